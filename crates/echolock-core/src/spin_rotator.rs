@@ -1,0 +1,822 @@
+//! The spin-rotator controller (paper `fig:blockdiagram`, `fig:modelfirstlevel`):
+//! a sawtooth drive of the phase coil whose amplitude is held at one spin rotation per period
+//! by feedback from the 2f content of the detector signal, and a continuous read-out of |P|,
+//! δ and C from the 1f lock-in and the DC level.
+//!
+//! One [`SpinRotator::step`] per detector sample returns the coil command for the next sample
+//! interval; work per step is bounded (a few dozen flops, plus a fixed amount once per
+//! period) and nothing is allocated.
+//!
+//! # The loop
+//!
+//! Once per period the error detector ([`crate::error_detector`]) estimates the relative
+//! amplitude error `e ≈ −(a/a0 − 1)` and the amplitude is updated multiplicatively,
+//! `a ← a (1 + g e + r)`, `r ← r + g_i e` (an integrator in `ln a`, so the loop gain does not
+//! depend on the beam energy), clamped to `[min_amplitude_a, max_amplitude_a]` with
+//! anti-windup. The gain is scheduled:
+//!
+//! * **acquisition**: `g = 2π B_acq / f`, no rate term, until `|e| < lock_tolerance` for
+//!   `lock_periods` periods in a row;
+//! * **tracking**: `g` falls as `1/(m + 1/g_acq)` with the periods `m` since lock (which
+//!   averages all measurements since lock, the fastest way to beat down the noise) until it
+//!   reaches `g_trk = 2π B_trk / f`; from then on a rate term `g_i = g_trk²/2` (a PI loop
+//!   with damping ≈ 0.7) follows beam-energy ramps without lag. Four periods in a row with `|e|` above four times
+//!   the lock tolerance return the loop to acquisition.
+//!
+//! Stability: with `e = −k x` per period the loop is `x ← (1 − g k) x`, stable for `g k < 2`;
+//! the paper's low-pass lock-in adds a pole and the limit becomes `g k < 1`. `k` is at most
+//! 4/3 (1 for the slope-normalised phase-referenced detector), so `B_acq` must stay below
+//! `limit · f / (2π k_max)`; settings beyond that are refused.
+//!
+//! While |P| is below `hold_threshold` the loop is frozen (sample/hold).
+//!
+//! # AC-coupled drivers
+//!
+//! The paper's current amplifier is AC-coupled (its input capacitor). A high-pass of corner
+//! `f_c` bends the sawtooth ("curved sawtooth", `fig:inputoutputreal`), which makes the spin
+//! rotate unevenly within a period. With `ac_corner_hz > 0` the command is pre-emphasised,
+//! `u = d + z`, `z ← z + (1 − e^{−2π f_c Δt}) d`, so that the high-pass output is exactly the
+//! staircase `d` (any initial mismatch decays with the high-pass time constant).
+
+use crate::coil::CoilDac;
+use crate::complex::Cf32;
+use crate::error_detector::{ErrorDetector, ErrorDetectorKind};
+use crate::guard::InputGuard;
+use crate::hold::SampleHold;
+use crate::lowpass::Lowpass;
+use crate::polarimeter::{Polarimeter, Polarisation};
+use crate::response::ResponseModel;
+use crate::sawtooth::{Sawtooth, SawtoothState};
+use crate::settings::{in_range, positive, SettingError};
+use crate::trig::sin_cos_turns;
+
+/// How the lock-in products are averaged.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Averaging {
+    /// Boxcar over exactly one sawtooth period (default; needs a whole number of samples per
+    /// period). Removes every harmonic exactly.
+    Boxcar,
+    /// The paper's first-order low-pass `1/(T s + 1)` of time constant `time_constant_s`;
+    /// its outputs are averaged over each period before use, so that the ripple it leaves at
+    /// f, 2f, … cannot bias the loop.
+    Lowpass {
+        /// Low-pass time constant T (s).
+        time_constant_s: f32,
+    },
+}
+
+/// Physical settings of the spin-rotator. Converted once by [`SpinRotatorConfig::new`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpinRotatorSettings {
+    /// Controller sample rate (Hz).
+    pub sample_rate_hz: f32,
+    /// Sawtooth frequency f (Hz); at most a tenth of the sample rate.
+    pub sawtooth_frequency_hz: f32,
+    /// Lock-in averaging.
+    pub averaging: Averaging,
+    /// Error detector of the amplitude loop.
+    pub detector: ErrorDetectorKind,
+    /// Divide the phase-referenced error by its phase-dependent slope.
+    pub normalise_slope: bool,
+    /// Sawtooth amplitude at start (A).
+    pub initial_amplitude_a: f32,
+    /// Lower clamp of the amplitude (A), > 0.
+    pub min_amplitude_a: f32,
+    /// Upper clamp of the amplitude (A): at most what the DAC can command.
+    pub max_amplitude_a: f32,
+    /// Loop bandwidth during acquisition (Hz).
+    pub acquisition_bandwidth_hz: f32,
+    /// Loop bandwidth once locked (Hz), ≤ the acquisition bandwidth.
+    pub tracking_bandwidth_hz: f32,
+    /// |e| (relative amplitude error) below which a period counts towards lock.
+    pub lock_tolerance: f32,
+    /// Consecutive periods within tolerance that declare lock.
+    pub lock_periods: u32,
+    /// Freeze the loop while |P| is below this (0 … 1; 0 disables).
+    pub hold_threshold: f32,
+    /// Detector background in detector units (subtracted from C).
+    pub background: f32,
+    /// Samples at or below this are saturated (detector units).
+    pub input_min: f32,
+    /// Samples at or above this are saturated (detector units).
+    pub input_max: f32,
+    /// Apparatus response (delay and poles) for the 2f lag compensation and, with
+    /// `correct_readout`, the 1f read-out. `None`: no compensation.
+    pub response: Option<ResponseModel>,
+    /// Correct |P| and δ for the apparatus response at f.
+    pub correct_readout: bool,
+    /// Relative wavelength spread σλ/λ0 for the envelope correction (0: none).
+    pub wavelength_spread_rel: f32,
+    /// Corner of the coil driver's AC coupling to pre-compensate (Hz; 0: none).
+    pub ac_corner_hz: f32,
+}
+
+impl Default for SpinRotatorSettings {
+    /// The paper's instrument: 5 Hz sawtooth at 1 kHz, Table I response, 0.6 A start.
+    fn default() -> Self {
+        SpinRotatorSettings {
+            sample_rate_hz: 1000.0,
+            sawtooth_frequency_hz: 5.0,
+            averaging: Averaging::Boxcar,
+            detector: ErrorDetectorKind::PhaseReferenced,
+            normalise_slope: true,
+            initial_amplitude_a: 0.6,
+            min_amplitude_a: 0.02,
+            max_amplitude_a: 1.0,
+            acquisition_bandwidth_hz: 0.5,
+            tracking_bandwidth_hz: 0.02,
+            lock_tolerance: 0.05,
+            lock_periods: 3,
+            hold_threshold: 0.05,
+            background: 0.0,
+            input_min: f32::NEG_INFINITY,
+            input_max: f32::INFINITY,
+            response: Some(ResponseModel {
+                tau_s: 6.328e-3,
+                f1_hz: 14.61,
+                f2_hz: 84.6,
+            }),
+            correct_readout: true,
+            wavelength_spread_rel: 0.0105,
+            ac_corner_hz: 0.0,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum AveragingConfig {
+    Boxcar,
+    Lowpass(Lowpass),
+}
+
+/// Coefficients of the spin-rotator, derived once from [`SpinRotatorSettings`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpinRotatorConfig {
+    sawtooth: Sawtooth,
+    inv_n: f32,
+    averaging: AveragingConfig,
+    detector: ErrorDetector,
+    polarimeter: Polarimeter,
+    hold: SampleHold,
+    guard: InputGuard,
+    initial_amplitude_a: f32,
+    min_amplitude_a: f32,
+    max_amplitude_a: f32,
+    gain_acquisition: f32,
+    gain_tracking: f32,
+    lock_tolerance: f32,
+    lock_periods: u32,
+    ac_gain: f32,
+    period_s: f32,
+    settings: SpinRotatorSettings,
+}
+
+/// Latest read-outs of the controller.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Readout {
+    /// Sawtooth amplitude of the current period (A).
+    pub amplitude_a: f32,
+    /// Amplitude error of the last valid period (≈ −(a/a0 − 1)).
+    pub error: f32,
+    /// |P| of the last valid period.
+    pub polarisation: f32,
+    /// δ of the last valid period (rad).
+    pub phase_rad: f32,
+    /// DC level C of the last period (detector units).
+    pub offset: f32,
+    /// `A1 + iA2` of the last valid period (detector units, corrected).
+    pub a: Cf32,
+    /// The loop is locked (tracking gains).
+    pub locked: bool,
+    /// The loop is frozen because |P| is below the hold threshold.
+    pub holding: bool,
+    /// The last period was valid (no NaN or saturated sample).
+    pub valid: bool,
+    /// Completed periods.
+    pub periods: u32,
+    /// Invalid (NaN or saturated) samples so far.
+    pub invalid_samples: u32,
+}
+
+/// Run-time state of the spin-rotator.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SpinRotatorState {
+    sawtooth: SawtoothState,
+    /// Boxcar sums or low-pass outputs: C, X1, Y1, X2, Y2.
+    lanes: [f32; 5],
+    /// Low-pass mode: per-period sums of the low-pass outputs C, X1, Y1 and of the error.
+    lp_sums: [f32; 4],
+    amplitude_a: f32,
+    period_amplitude_a: f32,
+    rate: f32,
+    ac_state: f32,
+    dc_estimate: f32,
+    period_invalid: bool,
+    lock_count: u32,
+    unlock_count: u32,
+    periods_since_lock: u32,
+    initialised: bool,
+    readout: Readout,
+}
+
+impl SpinRotatorConfig {
+    /// Validate `settings` and derive the coefficients. Every refusal names the setting.
+    pub fn new(settings: &SpinRotatorSettings) -> Result<Self, SettingError> {
+        let s = settings;
+        let boxcar = matches!(s.averaging, Averaging::Boxcar);
+        let sawtooth = Sawtooth::new(s.sawtooth_frequency_hz, s.sample_rate_hz, boxcar)?;
+        let averaging = match s.averaging {
+            Averaging::Boxcar => AveragingConfig::Boxcar,
+            Averaging::Lowpass { time_constant_s } => {
+                AveragingConfig::Lowpass(Lowpass::new(time_constant_s, s.sample_rate_hz)?)
+            }
+        };
+        positive("min_amplitude_a", s.min_amplitude_a, "must be > 0 (A)")?;
+        if !(s.max_amplitude_a.is_finite() && s.max_amplitude_a > s.min_amplitude_a) {
+            return Err(SettingError::new(
+                "max_amplitude_a",
+                s.max_amplitude_a,
+                "must be finite and > min_amplitude_a (A)",
+            ));
+        }
+        if !(s.initial_amplitude_a >= s.min_amplitude_a
+            && s.initial_amplitude_a <= s.max_amplitude_a)
+        {
+            return Err(SettingError::new(
+                "initial_amplitude_a",
+                s.initial_amplitude_a,
+                "must lie within [min_amplitude_a, max_amplitude_a] (A)",
+            ));
+        }
+        let hold = SampleHold::new(s.hold_threshold)?;
+        positive("lock_tolerance", s.lock_tolerance, "must be > 0 (relative amplitude error)")?;
+        if s.lock_periods == 0 {
+            return Err(SettingError::new("lock_periods", 0.0, "must be ≥ 1"));
+        }
+        if !s.background.is_finite() {
+            return Err(SettingError::new("background", s.background, "must be finite"));
+        }
+        if s.input_min.is_nan() || s.input_max.is_nan() || !(s.input_max > s.input_min) {
+            return Err(SettingError::new(
+                "input_max",
+                s.input_max,
+                "must be > input_min (detector units)",
+            ));
+        }
+        in_range(
+            "wavelength_spread_rel",
+            s.wavelength_spread_rel,
+            0.0,
+            0.5,
+            "must be in [0, 0.5]",
+        )?;
+        if !(s.ac_corner_hz.is_finite() && s.ac_corner_hz >= 0.0) {
+            return Err(SettingError::new("ac_corner_hz", s.ac_corner_hz, "must be ≥ 0 (Hz)"));
+        }
+        if s.ac_corner_hz > 0.1 * s.sawtooth_frequency_hz {
+            return Err(SettingError::new(
+                "ac_corner_hz",
+                s.ac_corner_hz,
+                "must be below a tenth of the sawtooth frequency",
+            )
+            .with_limit(0.1 * s.sawtooth_frequency_hz));
+        }
+
+        let f = s.sawtooth_frequency_hz;
+        let (h1, h2) = match s.response {
+            Some(r) => {
+                r.validate()?;
+                (r.eval(f), r.eval(2.0 * f))
+            }
+            None => (Cf32::ONE, Cf32::ONE),
+        };
+        let detector = ErrorDetector {
+            kind: s.detector,
+            lag_compensation: h1 / h2,
+            normalise_slope: s.normalise_slope,
+        };
+        let (k_cos, k_sin, k_dc) = Polarimeter::envelope_factors(s.wavelength_spread_rel);
+        let response_correction = if s.correct_readout {
+            Cf32::ONE / h1.conj()
+        } else {
+            Cf32::ONE
+        };
+        let polarimeter = Polarimeter {
+            background: s.background,
+            response_correction,
+            k_cos,
+            k_sin,
+            k_dc,
+        };
+
+        // Loop gains per period and the stability limit g·k_max < limit.
+        let limit = match averaging {
+            AveragingConfig::Boxcar => 2.0,
+            AveragingConfig::Lowpass(_) => 1.0,
+        };
+        let k_max = detector.max_slope();
+        let max_bw = limit * f / (core::f32::consts::TAU * k_max);
+        for (name, bw) in [
+            ("acquisition_bandwidth_hz", s.acquisition_bandwidth_hz),
+            ("tracking_bandwidth_hz", s.tracking_bandwidth_hz),
+        ] {
+            positive(name, bw, "must be > 0 (Hz)")?;
+            if bw >= max_bw {
+                return Err(SettingError::new(
+                    name,
+                    bw,
+                    "makes the amplitude loop unstable (gain × detector slope ≥ stability limit)",
+                )
+                .with_limit(max_bw));
+            }
+        }
+        if s.tracking_bandwidth_hz > s.acquisition_bandwidth_hz {
+            return Err(SettingError::new(
+                "tracking_bandwidth_hz",
+                s.tracking_bandwidth_hz,
+                "must not exceed acquisition_bandwidth_hz",
+            ));
+        }
+        let gain_acquisition = core::f32::consts::TAU * s.acquisition_bandwidth_hz / f;
+        let gain_tracking = core::f32::consts::TAU * s.tracking_bandwidth_hz / f;
+        let dt = 1.0 / s.sample_rate_hz as f64;
+        let ac_gain = if s.ac_corner_hz > 0.0 {
+            (1.0 - libm::exp(-core::f64::consts::TAU * s.ac_corner_hz as f64 * dt)) as f32
+        } else {
+            0.0
+        };
+        Ok(SpinRotatorConfig {
+            sawtooth,
+            inv_n: 1.0 / sawtooth.samples_per_period(),
+            averaging,
+            detector,
+            polarimeter,
+            hold,
+            guard: InputGuard {
+                min: s.input_min,
+                max: s.input_max,
+            },
+            initial_amplitude_a: s.initial_amplitude_a,
+            min_amplitude_a: s.min_amplitude_a,
+            max_amplitude_a: s.max_amplitude_a,
+            gain_acquisition,
+            gain_tracking,
+            lock_tolerance: s.lock_tolerance,
+            lock_periods: s.lock_periods,
+            ac_gain,
+            period_s: 1.0 / f,
+            settings: *s,
+        })
+    }
+
+    /// The settings this configuration was made from.
+    pub fn settings(&self) -> &SpinRotatorSettings {
+        &self.settings
+    }
+
+    /// Samples per sawtooth period.
+    pub fn samples_per_period(&self) -> f32 {
+        self.sawtooth.samples_per_period()
+    }
+
+    /// Sawtooth period (s).
+    pub fn period_s(&self) -> f32 {
+        self.period_s
+    }
+
+    /// Loop gains per period `(acquisition, tracking)`.
+    pub fn gains(&self) -> (f32, f32) {
+        (self.gain_acquisition, self.gain_tracking)
+    }
+
+    /// Largest amplitude that, with the AC pre-compensation, keeps the command within the
+    /// DAC's range (A).
+    pub fn dac_limited_max_amplitude_a(&self, dac: &CoilDac) -> f32 {
+        let margin = 1.0 + self.ac_gain * self.sawtooth.samples_per_period() * 0.25;
+        dac.max_current_a() / margin
+    }
+}
+
+/// The spin-rotator: configuration plus state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpinRotator {
+    /// Coefficients.
+    pub config: SpinRotatorConfig,
+    /// Run-time state.
+    pub state: SpinRotatorState,
+}
+
+impl SpinRotator {
+    /// A controller in its initial state.
+    pub fn new(settings: &SpinRotatorSettings) -> Result<Self, SettingError> {
+        let config = SpinRotatorConfig::new(settings)?;
+        Ok(SpinRotator {
+            config,
+            state: SpinRotatorState::new(&config),
+        })
+    }
+
+    /// Process one detector sample (taken at the start of the current sample interval) and
+    /// return the coil current to command over that interval (A).
+    #[inline]
+    pub fn step(&mut self, detector_sample: f32) -> f32 {
+        self.config.process(&mut self.state, detector_sample)
+    }
+
+    /// Latest read-outs.
+    pub fn readout(&self) -> &Readout {
+        &self.state.readout
+    }
+}
+
+impl SpinRotatorState {
+    /// Initial state for `config`.
+    pub fn new(config: &SpinRotatorConfig) -> Self {
+        let mut s = SpinRotatorState {
+            amplitude_a: config.initial_amplitude_a,
+            period_amplitude_a: config.initial_amplitude_a,
+            ..Default::default()
+        };
+        s.readout.amplitude_a = config.initial_amplitude_a;
+        s
+    }
+
+    /// Latest read-outs.
+    pub fn readout(&self) -> &Readout {
+        &self.readout
+    }
+}
+
+impl SpinRotatorConfig {
+    /// One sample: see [`SpinRotator::step`].
+    #[inline]
+    pub fn process(&self, st: &mut SpinRotatorState, y: f32) -> f32 {
+        let tick = self.sawtooth.next(&mut st.sawtooth);
+        if tick.period_start {
+            st.period_amplitude_a = st.amplitude_a;
+            st.readout.amplitude_a = st.amplitude_a;
+        }
+        if !st.initialised {
+            // First sample ever: take it as the DC estimate if it is usable.
+            if self.guard.is_valid(y) {
+                st.dc_estimate = y;
+                st.initialised = true;
+            }
+        }
+        let v = if self.guard.is_valid(y) {
+            y
+        } else {
+            st.readout.invalid_samples = st.readout.invalid_samples.saturating_add(1);
+            st.period_invalid = true;
+            st.dc_estimate
+        };
+        // Reference ψ = π(2x − 1): in turns, x − ½.
+        let (s1, c1) = sin_cos_turns(tick.turns - 0.5);
+        let s2 = 2.0 * s1 * c1;
+        let c2 = c1 * c1 - s1 * s1;
+        let d = v - st.dc_estimate;
+        match self.averaging {
+            AveragingConfig::Boxcar => {
+                st.lanes[0] += d;
+                st.lanes[1] += d * c1;
+                st.lanes[2] += d * s1;
+                st.lanes[3] += d * c2;
+                st.lanes[4] += d * s2;
+            }
+            AveragingConfig::Lowpass(lp) => {
+                let a = lp.alpha();
+                let inputs = [d, 2.0 * d * c1, 2.0 * d * s1, 2.0 * d * c2, 2.0 * d * s2];
+                for (lane, x) in st.lanes.iter_mut().zip(inputs) {
+                    *lane += a * (x - *lane);
+                }
+                let c = st.dc_estimate + st.lanes[0];
+                let x1 = Cf32::new(st.lanes[1], st.lanes[2]);
+                let x2 = Cf32::new(st.lanes[3], st.lanes[4]);
+                let pol = self.polarimeter.compute(c, x1);
+                let e = self.detector.error(pol.c_prime, x1, x2, cos_2delta(pol.a));
+                st.lp_sums[0] += st.lanes[0];
+                st.lp_sums[1] += st.lanes[1];
+                st.lp_sums[2] += st.lanes[2];
+                st.lp_sums[3] += if e.is_finite() { e } else { 0.0 };
+            }
+        }
+        if tick.period_end {
+            self.end_period(st);
+        }
+        let command = st.period_amplitude_a * tick.ramp;
+        let out = command + st.ac_state;
+        st.ac_state += self.ac_gain * command;
+        out
+    }
+
+    /// Once per period: read-outs, error, loop update.
+    fn end_period(&self, st: &mut SpinRotatorState) {
+        let n = self.inv_n;
+        let (c, x1, e_lowpass, x2) = match self.averaging {
+            AveragingConfig::Boxcar => {
+                let c = st.dc_estimate + st.lanes[0] * n;
+                let x1 = Cf32::new(2.0 * st.lanes[1] * n, 2.0 * st.lanes[2] * n);
+                let x2 = Cf32::new(2.0 * st.lanes[3] * n, 2.0 * st.lanes[4] * n);
+                st.lanes = [0.0; 5];
+                (c, x1, None, x2)
+            }
+            AveragingConfig::Lowpass(_) => {
+                let c = st.dc_estimate + st.lp_sums[0] * n;
+                let x1 = Cf32::new(st.lp_sums[1] * n, st.lp_sums[2] * n);
+                let e = st.lp_sums[3] * n;
+                st.lp_sums = [0.0; 4];
+                (c, x1, Some(e), Cf32::new(st.lanes[3], st.lanes[4]))
+            }
+        };
+        let r = &mut st.readout;
+        r.periods = r.periods.wrapping_add(1);
+        r.offset = c;
+        let valid = !st.period_invalid && c.is_finite() && x1.is_finite() && x2.is_finite();
+        st.period_invalid = false;
+        r.valid = valid;
+        if !valid {
+            return;
+        }
+        // In low-pass mode the lanes hold deviations from the DC estimate, which moves; keep
+        // the low-pass C lane consistent when the estimate changes.
+        if let AveragingConfig::Lowpass(_) = self.averaging {
+            st.lanes[0] -= c - st.dc_estimate;
+        }
+        st.dc_estimate = c;
+
+        let pol: Polarisation = self.polarimeter.compute(c, x1);
+        r.polarisation = pol.magnitude;
+        r.phase_rad = pol.phase_rad;
+        r.a = pol.a;
+        let e = match e_lowpass {
+            Some(e) => e,
+            None => self.detector.error(pol.c_prime, x1, x2, cos_2delta(pol.a)),
+        };
+        let e = if e.is_finite() { e.clamp(-0.5, 0.5) } else { 0.0 };
+        r.error = e;
+
+        if self.hold.update(&mut r.holding, pol.magnitude) {
+            st.lock_count = 0;
+            return;
+        }
+
+        // Lock detection.
+        if e.abs() < self.lock_tolerance {
+            st.lock_count = st.lock_count.saturating_add(1);
+        } else {
+            st.lock_count = 0;
+        }
+        if r.locked {
+            if e.abs() > 4.0 * self.lock_tolerance {
+                st.unlock_count += 1;
+                if st.unlock_count >= 4 {
+                    r.locked = false;
+                    st.rate = 0.0;
+                    st.lock_count = 0;
+                }
+            } else {
+                st.unlock_count = 0;
+            }
+        } else if st.lock_count >= self.lock_periods {
+            r.locked = true;
+            st.unlock_count = 0;
+            st.periods_since_lock = 0;
+        }
+
+        // Gain schedule and update.
+        let (g, gi) = if r.locked {
+            st.periods_since_lock = st.periods_since_lock.saturating_add(1);
+            let m = st.periods_since_lock as f32;
+            let g = 1.0 / (m + 1.0 / self.gain_acquisition);
+            if g > self.gain_tracking {
+                (g, 0.0)
+            } else {
+                let g = self.gain_tracking;
+                (g, 0.5 * g * g)
+            }
+        } else {
+            (self.gain_acquisition, 0.0)
+        };
+        st.rate = (st.rate + gi * e).clamp(-0.05, 0.05);
+        let a = st.amplitude_a * (1.0 + g * e + st.rate);
+        if a.is_finite() {
+            if a <= self.min_amplitude_a || a >= self.max_amplitude_a {
+                st.rate = 0.0;
+            }
+            st.amplitude_a = a.clamp(self.min_amplitude_a, self.max_amplitude_a);
+        }
+    }
+}
+
+/// `cos 2δ = (re² − im²)/|a|²` without trigonometry.
+#[inline]
+fn cos_2delta(a: Cf32) -> f32 {
+    let n = a.norm_sqr();
+    if n > 0.0 {
+        (a.re * a.re - a.im * a.im) / n
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ideal_settings() -> SpinRotatorSettings {
+        SpinRotatorSettings {
+            response: None,
+            wavelength_spread_rel: 0.0,
+            ..Default::default()
+        }
+    }
+
+    /// Ideal instrument (no delay, no poles): the sample taken at the end of an interval sees
+    /// the ramp there, `y = C (1 + P cos(Ω0 I − δ))` with `I` half a step above the command.
+    fn ideal_sample(sr: &SpinRotator, command_a: f32, omega: f32, p: f32, delta: f32) -> f32 {
+        let half_step = sr.readout().amplitude_a / sr.config.samples_per_period();
+        1.0 + p * libm::cosf(omega * (command_a + half_step) - delta)
+    }
+
+    fn run_ideal(settings: &SpinRotatorSettings, a0: f32, delta: f32, samples: usize) -> Readout {
+        let mut sr = SpinRotator::new(settings).unwrap();
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 1.0;
+        for _ in 0..samples {
+            let i = sr.step(y);
+            y = ideal_sample(&sr, i, omega, 0.36, delta);
+        }
+        *sr.readout()
+    }
+
+    #[test]
+    fn locks_and_reads_out_on_an_ideal_instrument() {
+        let s = ideal_settings();
+        for k in 0..16 {
+            let delta = k as f32 * core::f32::consts::TAU / 16.0 - 3.0;
+            for &start in &[0.3f32, 1.7] {
+                let a0 = 0.5;
+                let st = SpinRotatorSettings {
+                    initial_amplitude_a: start * a0,
+                    ..s
+                };
+                let r = run_ideal(&st, a0, delta, 200 * 80);
+                assert!(
+                    (r.amplitude_a / a0 - 1.0).abs() < 2e-3,
+                    "δ={delta} start={start}: a/a0={}",
+                    r.amplitude_a / a0
+                );
+                assert!(r.locked);
+                assert!((r.polarisation - 0.36).abs() < 2e-3, "{}", r.polarisation);
+                let dd = libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU);
+                // The command holds the mid-interval ramp value: no phase lag.
+                assert!(dd.abs() < 5e-3, "δ={delta}: read {}", r.phase_rad);
+            }
+        }
+    }
+
+    #[test]
+    fn refuses_bad_settings_by_name() {
+        let s = SpinRotatorSettings::default();
+        let cases: [(SpinRotatorSettings, &str); 7] = [
+            (
+                SpinRotatorSettings {
+                    averaging: Averaging::Lowpass {
+                        time_constant_s: 0.0,
+                    },
+                    ..s
+                },
+                "time_constant_s",
+            ),
+            (
+                SpinRotatorSettings {
+                    hold_threshold: 1.2,
+                    ..s
+                },
+                "hold_threshold",
+            ),
+            (
+                SpinRotatorSettings {
+                    sample_rate_hz: 1003.0,
+                    ..s
+                },
+                "sawtooth_frequency_hz",
+            ),
+            (
+                SpinRotatorSettings {
+                    acquisition_bandwidth_hz: 1.6,
+                    ..s
+                },
+                "acquisition_bandwidth_hz",
+            ),
+            (
+                SpinRotatorSettings {
+                    initial_amplitude_a: 2.0,
+                    ..s
+                },
+                "initial_amplitude_a",
+            ),
+            (
+                SpinRotatorSettings {
+                    lock_periods: 0,
+                    ..s
+                },
+                "lock_periods",
+            ),
+            (
+                SpinRotatorSettings {
+                    tracking_bandwidth_hz: -1.0,
+                    ..s
+                },
+                "tracking_bandwidth_hz",
+            ),
+        ];
+        for (settings, name) in cases {
+            let e = SpinRotatorConfig::new(&settings).unwrap_err();
+            assert_eq!(e.setting, name, "{e}");
+        }
+        // The stability limit is computed: 2 f / (2π k) with k = 1.
+        let e = SpinRotatorConfig::new(&cases[3].0).unwrap_err();
+        assert!((e.limit.unwrap() - 2.0 * 5.0 / core::f32::consts::TAU).abs() < 1e-4);
+        // A non-whole period is fine with the low-pass.
+        let lp = SpinRotatorSettings {
+            sample_rate_hz: 1003.0,
+            averaging: Averaging::Lowpass {
+                time_constant_s: 1.0,
+            },
+            acquisition_bandwidth_hz: 0.3,
+            ..s
+        };
+        assert!(SpinRotatorConfig::new(&lp).is_ok());
+    }
+
+    #[test]
+    fn nan_and_saturated_samples_do_not_corrupt_the_state() {
+        let s = SpinRotatorSettings {
+            input_min: 0.0,
+            input_max: 5.0,
+            ..ideal_settings()
+        };
+        let mut sr = SpinRotator::new(&s).unwrap();
+        let a0 = 0.5f32;
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 1.0;
+        for k in 0..200 * 60 {
+            let i = sr.step(y);
+            assert!(i.is_finite());
+            y = ideal_sample(&sr, i, omega, 0.36, 0.4);
+            if k % 997 == 0 {
+                y = f32::NAN;
+            } else if k % 1231 == 0 {
+                y = 5.0;
+            }
+        }
+        let r = sr.readout();
+        assert!(r.invalid_samples > 10);
+        assert!((r.amplitude_a / a0 - 1.0).abs() < 5e-3, "{}", r.amplitude_a);
+        assert!(r.polarisation.is_finite() && r.error.is_finite());
+    }
+
+    #[test]
+    fn holds_while_polarisation_is_absent() {
+        let s = ideal_settings();
+        let mut sr = SpinRotator::new(&s).unwrap();
+        let a0 = 0.5f32;
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 1.0;
+        let mut held_amplitude = 0.0;
+        for k in 0..200 * 120 {
+            let i = sr.step(y);
+            let p = if (200 * 40..200 * 80).contains(&k) { 0.0 } else { 0.36 };
+            y = ideal_sample(&sr, i, omega, p, 0.4);
+            if k == 200 * 41 {
+                held_amplitude = sr.readout().amplitude_a;
+                assert!(sr.readout().holding);
+            }
+            if k == 200 * 79 {
+                assert_eq!(sr.readout().amplitude_a, held_amplitude);
+            }
+        }
+        assert!(!sr.readout().holding);
+        assert!((sr.readout().amplitude_a / a0 - 1.0).abs() < 2e-3);
+    }
+}
+#[cfg(test)]
+mod debug_tests {
+    use super::*;
+    extern crate std;
+    #[test]
+    fn trace() {
+        let s = SpinRotatorSettings { response: None, wavelength_spread_rel: 0.0, initial_amplitude_a: 0.15, ..Default::default() };
+        let mut sr = SpinRotator::new(&s).unwrap();
+        let a0 = 0.5f32;
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 1.0;
+        for k in 0..200*40 {
+            let i = sr.step(y);
+            let half = sr.readout().amplitude_a / 200.0;
+            y = 1.0 + 0.36 * libm::cosf(omega * (i + half) + 3.0);
+            if k % 200 == 199 { let r = sr.readout(); std::println!("{} a/a0={:.5} e={:.5} P={:.4} d={:.4} L={}", k/200, r.amplitude_a/a0, r.error, r.polarisation, r.phase_rad, r.locked); }
+        }
+    }
+}

@@ -1,0 +1,914 @@
+//! The configuration of a run: the instrument, the sample, the noise, the controller and the
+//! run itself. It is the schema of the TOML files (`echolock config show` prints it); every
+//! field carries its unit in its name and has a documented default. The defaults are the
+//! paper's instrument (PHYSICS.md §2); [`Config::preset`] also knows the 2021 Cambridge
+//! machine. A file may give only some keys; unknown keys are errors (`deny_unknown_fields`),
+//! and [`Config::validate`] checks every range, naming the key, the value and what is allowed.
+
+use serde::{Deserialize, Serialize};
+
+/// A refused configuration value.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConfigError {
+    /// Dotted key, e.g. `beam.energy_mev`.
+    pub key: String,
+    /// The offending value as written.
+    pub value: String,
+    /// What is allowed.
+    pub allowed: String,
+}
+
+impl ConfigError {
+    /// A refusal of `key = value`.
+    pub fn new(key: &str, value: impl ToString, allowed: impl ToString) -> Self {
+        ConfigError {
+            key: key.to_string(),
+            value: value.to_string(),
+            allowed: allowed.to_string(),
+        }
+    }
+
+    /// The key in the file's own notation: `[beam] energy_mev`.
+    pub fn toml_key(&self) -> String {
+        match self.key.rsplit_once('.') {
+            Some((section, field)) => format!("[{section}] {field}"),
+            None => self.key.clone(),
+        }
+    }
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "`{}` = {}: {}", self.toml_key(), self.value, self.allowed)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// The whole configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// The run: duration, seed, sample rate.
+    pub run: RunConfig,
+    /// The atomic beam.
+    pub beam: BeamConfig,
+    /// The sample's effect on the polarisation.
+    pub sample: SampleConfig,
+    /// Fixed properties of the beam line.
+    pub instrument: InstrumentConfig,
+    /// The phase coil.
+    pub phase_coil: PhaseCoilConfig,
+    /// The spin-echo solenoids.
+    pub solenoids: SolenoidsConfig,
+    /// DAC and current amplifier of the phase coil.
+    pub coil_driver: CoilDriverConfig,
+    /// Detector, electrometer and ADC.
+    pub detector: DetectorConfig,
+    /// Noise sources.
+    pub noise: NoiseConfig,
+    /// The spin-rotator controller.
+    pub controller: ControllerConfig,
+    /// The four-point method.
+    pub four_point: FourPointConfig,
+}
+
+/// `[run]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// Simulated time (s). Default 60.
+    pub duration_s: f64,
+    /// Seed of every random number in the run. Default 1.
+    pub seed: u64,
+    /// Rate at which the instrument is driven and read, i.e. the controller's sample rate
+    /// (Hz). Default 1000.
+    pub sample_rate_hz: f64,
+    /// Physics sub-steps per sample (resolves the coil's L/R transient and the flyback blip
+    /// inside a sample interval). Default 1.
+    pub substeps: u32,
+    /// Write every n-th sample to the time-series CSV. Default 1.
+    pub record_every: u32,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            duration_s: 60.0,
+            seed: 1,
+            sample_rate_hz: 1000.0,
+            substeps: 1,
+            record_every: 1,
+        }
+    }
+}
+
+/// `[beam]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BeamConfig {
+    /// Mean beam energy E0 at t = 0 (meV). Default 8 (37.1 K nozzle).
+    pub energy_mev: f64,
+    /// Maximum beam polarisation (polariser, analyser, transmission). Default 0.6.
+    pub polarisation: f64,
+    /// Relative wavelength spread σλ/λ0 of a Gaussian distribution. Default 0.0105.
+    pub wavelength_spread_rel: f64,
+    /// Optional tabulated distribution: relative wavelengths λ/λ0 (strictly increasing).
+    /// When given (with `wavelength_table_density`), it replaces the Gaussian.
+    pub wavelength_table_rel: Vec<f64>,
+    /// Densities at `wavelength_table_rel` (≥ 0, any normalisation).
+    pub wavelength_table_density: Vec<f64>,
+    /// Spin-averaged detector current of the beam, C − background (A). Default 1e-9
+    /// (the paper's 1 nA range).
+    pub detector_current_a: f64,
+    /// Beam-energy schedule.
+    pub schedule: ScheduleConfig,
+}
+
+impl Default for BeamConfig {
+    fn default() -> Self {
+        BeamConfig {
+            energy_mev: 8.0,
+            polarisation: 0.6,
+            wavelength_spread_rel: 0.0105,
+            wavelength_table_rel: Vec::new(),
+            wavelength_table_density: Vec::new(),
+            detector_current_a: 1.0e-9,
+            schedule: ScheduleConfig::default(),
+        }
+    }
+}
+
+/// Kind of beam-energy schedule.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScheduleKind {
+    /// Constant energy `beam.energy_mev`.
+    Constant,
+    /// Nozzle temperature ramp from `beam.energy_mev` to `nozzle_end_k`.
+    NozzleRamp,
+    /// Piecewise-linear table `times_s`, `energies_mev`.
+    Table,
+}
+
+/// Shape of a nozzle ramp.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RampShape {
+    /// Constant rate between start and end.
+    Linear,
+    /// Raised cosine: the rate rises and falls smoothly (a nozzle heater's thermal lag).
+    Smooth,
+}
+
+/// `[beam.schedule]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ScheduleConfig {
+    /// `constant` (default), `nozzle-ramp` or `table`.
+    pub kind: ScheduleKind,
+    /// Ramp start (s). Default 150 (the paper's `fig:changepol`).
+    pub start_s: f64,
+    /// Ramp duration (s). Default 150.
+    pub duration_s: f64,
+    /// Nozzle temperature at the end of the ramp (K). Default 44.1 (9.5 meV).
+    pub nozzle_end_k: f64,
+    /// Ramp shape. Default `smooth`.
+    pub shape: RampShape,
+    /// Table: times (s), strictly increasing.
+    pub times_s: Vec<f64>,
+    /// Table: energies (meV) at `times_s`; held constant outside the table.
+    pub energies_mev: Vec<f64>,
+}
+
+impl Default for ScheduleConfig {
+    fn default() -> Self {
+        ScheduleConfig {
+            kind: ScheduleKind::Constant,
+            start_s: 150.0,
+            duration_s: 150.0,
+            nozzle_end_k: 44.1,
+            shape: RampShape::Smooth,
+            times_s: Vec::new(),
+            energies_mev: Vec::new(),
+        }
+    }
+}
+
+/// Sample model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SampleModel {
+    /// Fixed |S| = `polarisation`.
+    Static,
+    /// `|S| = polarisation · exp(−spin_echo_time_ps / lifetime_ps)`.
+    QuasiElastic,
+}
+
+/// `[sample]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SampleConfig {
+    /// `static` (default) or `quasi-elastic`.
+    pub model: SampleModel,
+    /// |sample factor| in [0, 1] (elastic amplitude for `quasi-elastic`). Default 0.597, so
+    /// the measured |P| = 0.6 × 0.597 = 0.3582 (the paper's value).
+    pub polarisation: f64,
+    /// Phase of the sample factor (rad). Default 0.4.
+    pub phase_rad: f64,
+    /// Spin-echo time t_SE (ps) for `quasi-elastic`. Default 0.
+    pub spin_echo_time_ps: f64,
+    /// Relaxation time τ (ps) for `quasi-elastic`. Default 100.
+    pub lifetime_ps: f64,
+    /// Optional: the polarisation vanishes from this time (s)…
+    pub vanish_start_s: Option<f64>,
+    /// …for this long (s) (a hold scenario).
+    pub vanish_duration_s: Option<f64>,
+}
+
+impl Default for SampleConfig {
+    fn default() -> Self {
+        SampleConfig {
+            model: SampleModel::Static,
+            polarisation: 0.597,
+            phase_rad: 0.4,
+            spin_echo_time_ps: 0.0,
+            lifetime_ps: 100.0,
+            vanish_start_s: None,
+            vanish_duration_s: None,
+        }
+    }
+}
+
+/// `[instrument]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InstrumentConfig {
+    /// Fixed spin phase of the instrument (misalignment, stray fields), added to the sample's
+    /// phase (rad). Default 0.
+    pub phase_offset_rad: f64,
+    /// Flight path from the phase coil to the detector (m). Default 4.7.
+    pub flight_path_m: f64,
+}
+
+impl Default for InstrumentConfig {
+    fn default() -> Self {
+        InstrumentConfig {
+            phase_offset_rad: 0.0,
+            flight_path_m: 4.7,
+        }
+    }
+}
+
+/// `[phase_coil]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PhaseCoilConfig {
+    /// Field integral per amp B_p (T·m/A). Default 1.5e-5 (Ω0 = 4.273 rad/A at 8 meV).
+    pub field_integral_t_m_per_a: f64,
+    /// L/R time constant of the coil (s); 0 for an ideal coil. Default 1e-4.
+    pub time_constant_s: f64,
+}
+
+impl Default for PhaseCoilConfig {
+    fn default() -> Self {
+        PhaseCoilConfig {
+            field_integral_t_m_per_a: 1.5e-5,
+            time_constant_s: 1.0e-4,
+        }
+    }
+}
+
+/// `[solenoids]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SolenoidsConfig {
+    /// Incoming solenoid field integral per amp (T·m/A). Default 7.26e-3 (Cambridge).
+    pub incoming_field_integral_t_m_per_a: f64,
+    /// Outgoing solenoid field integral per amp (T·m/A). Default 7.26e-3.
+    pub outgoing_field_integral_t_m_per_a: f64,
+    /// Incoming solenoid current (A). Default 0.
+    pub incoming_current_a: f64,
+    /// Outgoing solenoid current (A), precessing the other way. Default 0.
+    pub outgoing_current_a: f64,
+}
+
+impl Default for SolenoidsConfig {
+    fn default() -> Self {
+        SolenoidsConfig {
+            incoming_field_integral_t_m_per_a: 7.26e-3,
+            outgoing_field_integral_t_m_per_a: 7.26e-3,
+            incoming_current_a: 0.0,
+            outgoing_current_a: 0.0,
+        }
+    }
+}
+
+/// `[coil_driver]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CoilDriverConfig {
+    /// DAC resolution (bits). Default 12 (MCP4725).
+    pub dac_bits: u32,
+    /// DAC full scale (V). Default 5.
+    pub dac_full_scale_v: f64,
+    /// Current amplifier transconductance (A/V). Default 0.428.
+    pub amps_per_volt: f64,
+    /// Corner of the AC coupling (Hz); 0 for DC coupling. Default 0.1.
+    pub ac_corner_hz: f64,
+    /// Output current limit (A). Default 1.
+    pub current_limit_a: f64,
+}
+
+impl Default for CoilDriverConfig {
+    fn default() -> Self {
+        CoilDriverConfig {
+            dac_bits: 12,
+            dac_full_scale_v: 5.0,
+            amps_per_volt: 0.428,
+            ac_corner_hz: 0.1,
+            current_limit_a: 1.0,
+        }
+    }
+}
+
+/// `[detector]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DetectorConfig {
+    /// First detector pole (Hz); `inf` for none. Default 14.61 (Table I).
+    pub f1_hz: f64,
+    /// Second detector pole (Hz); `inf` for none. Default 84.6 (Table I).
+    pub f2_hz: f64,
+    /// Delay beyond the time of flight (electronics) (s). Default 0.
+    pub extra_delay_s: f64,
+    /// Detector background current (A). Default 6e-13 (Cambridge data).
+    pub background_a: f64,
+    /// Electrometer gain (V/A). Default 2.4e9.
+    pub electrometer_v_per_a: f64,
+    /// ADC resolution (bits). Default 10.
+    pub adc_bits: u32,
+    /// ADC full scale (V). Default 5.
+    pub adc_full_scale_v: f64,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        DetectorConfig {
+            f1_hz: 14.61,
+            f2_hz: 84.6,
+            extra_delay_s: 0.0,
+            background_a: 6.0e-13,
+            electrometer_v_per_a: 2.4e9,
+            adc_bits: 10,
+            adc_full_scale_v: 5.0,
+        }
+    }
+}
+
+/// `[noise]`
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NoiseConfig {
+    /// Master switch. Default true.
+    pub enabled: bool,
+    /// Effective count rate at the mean detector signal C (s⁻¹): counting (Poisson) noise,
+    /// so that a 1-s average of C has relative spread `1/√rate`. 0 disables it.
+    /// Default 3.6e5 (the Cambridge data: 0.17 % of C per 1-s reading).
+    pub count_rate_per_s: f64,
+    /// White electronic noise density at the electrometer input (A/√Hz). Default 1e-13.
+    pub electronic_noise_a_per_rt_hz: f64,
+    /// Relative rms of the slow beam-intensity drift. Default 0.002.
+    pub intensity_drift_rel: f64,
+    /// Correlation time of the intensity drift (s). Default 60.
+    pub intensity_drift_time_s: f64,
+}
+
+impl Default for NoiseConfig {
+    fn default() -> Self {
+        NoiseConfig {
+            enabled: true,
+            count_rate_per_s: 3.6e5,
+            electronic_noise_a_per_rt_hz: 1.0e-13,
+            intensity_drift_rel: 0.002,
+            intensity_drift_time_s: 60.0,
+        }
+    }
+}
+
+/// Error detector of the spin-rotator loop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DetectorKind {
+    /// The paper's: the larger of the 2f sin and cos outputs.
+    Paper,
+    /// Re(c2 c1*)/|c1|² with the 1f → 2f lag compensated.
+    PhaseReferenced,
+}
+
+/// Lock-in averaging.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AveragingKind {
+    /// Boxcar over exactly one period.
+    Boxcar,
+    /// First-order low-pass (the paper's).
+    Lowpass,
+}
+
+/// Where the controller's apparatus response comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ResponseSource {
+    /// From this configuration (time of flight at `beam.energy_mev`, detector poles).
+    Configured,
+    /// No response model: no lag compensation, no read-out correction.
+    None,
+}
+
+/// `[controller]`: the spin-rotator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ControllerConfig {
+    /// Sawtooth frequency (Hz). Default 5.
+    pub sawtooth_frequency_hz: f64,
+    /// `boxcar` (default) or `lowpass`.
+    pub averaging: AveragingKind,
+    /// Low-pass time constant (s), for `averaging = "lowpass"`. Default 1.
+    pub lowpass_time_constant_s: f64,
+    /// `phase-referenced` (default) or `paper`.
+    pub error_detector: DetectorKind,
+    /// Normalise the phase-referenced error by its phase-dependent slope. Default true.
+    pub normalise_slope: bool,
+    /// Sawtooth amplitude at start (A). Default 0.4.
+    pub initial_amplitude_a: f64,
+    /// Smallest amplitude the integrator may reach (A). Default 0.02.
+    pub min_amplitude_a: f64,
+    /// Largest amplitude (A); at most what the DAC can command. Default 1.0.
+    pub max_amplitude_a: f64,
+    /// Loop bandwidth while acquiring (Hz). Default 0.5.
+    pub acquisition_bandwidth_hz: f64,
+    /// Loop bandwidth once locked (Hz). Default 0.02.
+    pub tracking_bandwidth_hz: f64,
+    /// Relative amplitude error counted as "in lock". Default 0.05.
+    pub lock_tolerance: f64,
+    /// Consecutive periods in tolerance that declare lock. Default 3.
+    pub lock_periods: u32,
+    /// Freeze the loop while |P| is below this (0…1). Default 0.05.
+    pub hold_threshold: f64,
+    /// Apparatus response for lag compensation and read-out correction: `configured`
+    /// (default) or `none`. `echolock simulate --response FILE.json` overrides it.
+    pub response: ResponseSource,
+    /// Correct |P| and δ for the apparatus response at f. Default true.
+    pub correct_readout: bool,
+    /// Pre-compensate the driver's AC coupling (`coil_driver.ac_corner_hz`). Default true.
+    pub ac_compensation: bool,
+    /// Correct the read-out for the Gaussian envelope (`beam.wavelength_spread_rel`).
+    /// Default true.
+    pub envelope_correction: bool,
+}
+
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        ControllerConfig {
+            sawtooth_frequency_hz: 5.0,
+            averaging: AveragingKind::Boxcar,
+            lowpass_time_constant_s: 1.0,
+            error_detector: DetectorKind::PhaseReferenced,
+            normalise_slope: true,
+            initial_amplitude_a: 0.4,
+            min_amplitude_a: 0.02,
+            max_amplitude_a: 1.0,
+            acquisition_bandwidth_hz: 0.5,
+            tracking_bandwidth_hz: 0.02,
+            lock_tolerance: 0.05,
+            lock_periods: 3,
+            hold_threshold: 0.05,
+            response: ResponseSource::Configured,
+            correct_readout: true,
+            ac_compensation: true,
+            envelope_correction: true,
+        }
+    }
+}
+
+/// `[four_point]`: the four-point method.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FourPointConfig {
+    /// Number of phase-coil currents per set (≥ 3). Default 4.
+    pub points: u32,
+    /// First phase-coil current of a set (A). Default 0.
+    pub base_current_a: f64,
+    /// Wait after each current step before counting (s); −1 chooses it from the apparatus
+    /// response (time of flight plus five detector time constants). Default 0.05.
+    pub settle_s: f64,
+    /// Counting time per point (s). Default 1.
+    pub dwell_s: f64,
+    /// Duration of the calibration scan (s). Default 1200 (the paper's 20 min).
+    pub calibration_duration_s: f64,
+    /// Calibration scan half range of the incoming solenoid (A). Default 0.02.
+    pub calibration_half_range_a: f64,
+    /// Points of the calibration scan. Default 151.
+    pub calibration_points: u32,
+}
+
+impl Default for FourPointConfig {
+    fn default() -> Self {
+        FourPointConfig {
+            points: 4,
+            base_current_a: 0.0,
+            settle_s: 0.05,
+            dwell_s: 1.0,
+            calibration_duration_s: 1200.0,
+            calibration_half_range_a: 0.02,
+            calibration_points: 151,
+        }
+    }
+}
+
+/// Names of the built-in presets.
+pub const PRESETS: [&str; 2] = ["paper", "cambridge-2021"];
+
+impl Config {
+    /// A built-in preset: `paper` (the default instrument, PHYSICS.md §2) or
+    /// `cambridge-2021` (the machine seen in the facility's 2021 data: phase coil
+    /// Ω_p = 1.557 rad/A, solenoid Ω_in ≈ 2064.7 rad/A, C ≈ 1.75e-10 A).
+    pub fn preset(name: &str) -> Result<Config, ConfigError> {
+        match name {
+            "paper" => Ok(Config::default()),
+            "cambridge-2021" => Ok(Config::cambridge_2021()),
+            other => Err(ConfigError::new(
+                "preset",
+                format!("\"{other}\""),
+                format!("must be one of {}", PRESETS.join(", ")),
+            )),
+        }
+    }
+
+    fn cambridge_2021() -> Config {
+        let mut c = Config::default();
+        // beam_2021-06-23T10-22-19: E0 = 8.025 meV; field-integral ratio 1326 ⇒ the phase coil
+        // has B_p = 7.26e-3 / 1326 T·m/A, Ω_p ≈ 1.557 rad/A, a0 = π/Ω_p ≈ 2.02 A.
+        c.beam.energy_mev = 8.025;
+        c.beam.wavelength_spread_rel = 0.0113;
+        c.beam.detector_current_a = 1.75e-10;
+        c.sample.polarisation = 0.53;
+        c.sample.phase_rad = 0.0;
+        c.phase_coil.field_integral_t_m_per_a = 7.26e-3 / 1326.0;
+        c.phase_coil.time_constant_s = 2.0e-4;
+        // A Raspberry Pi Pico driver: 16-bit external DAC, ±5 A amplifier, 12-bit 3.3 V ADC.
+        c.coil_driver.dac_bits = 16;
+        c.coil_driver.amps_per_volt = 2.0;
+        c.coil_driver.current_limit_a = 5.0;
+        c.detector.electrometer_v_per_a = 1.0e10;
+        c.detector.adc_bits = 12;
+        c.detector.adc_full_scale_v = 3.3;
+        c.controller.initial_amplitude_a = 1.5;
+        c.controller.max_amplitude_a = 4.5;
+        c.four_point.base_current_a = 0.1;
+        c
+    }
+
+    /// Check every value; the first problem is reported with its key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let r = &self.run;
+        positive("run.duration_s", r.duration_s, "s")?;
+        if r.duration_s > 1.0e7 {
+            return Err(ConfigError::new("run.duration_s", r.duration_s, "must be ≤ 1e7 s"));
+        }
+        positive("run.sample_rate_hz", r.sample_rate_hz, "Hz")?;
+        if r.sample_rate_hz > 1.0e7 {
+            return Err(ConfigError::new(
+                "run.sample_rate_hz",
+                r.sample_rate_hz,
+                "must be ≤ 1e7 Hz",
+            ));
+        }
+        int_range("run.substeps", r.substeps, 1, 1000)?;
+        int_range("run.record_every", r.record_every, 1, u32::MAX)?;
+
+        let b = &self.beam;
+        energy("beam.energy_mev", b.energy_mev)?;
+        unit_interval("beam.polarisation", b.polarisation)?;
+        range("beam.wavelength_spread_rel", b.wavelength_spread_rel, 0.0, 0.5, "must be in [0, 0.5]")?;
+        if b.wavelength_table_rel.len() != b.wavelength_table_density.len() {
+            return Err(ConfigError::new(
+                "beam.wavelength_table_density",
+                format!("{} values", b.wavelength_table_density.len()),
+                format!(
+                    "must have as many values as beam.wavelength_table_rel ({})",
+                    b.wavelength_table_rel.len()
+                ),
+            ));
+        }
+        if !b.wavelength_table_rel.is_empty() {
+            echolock_physics::distribution::Tabulated::new(
+                b.wavelength_table_rel.clone(),
+                b.wavelength_table_density.clone(),
+            )
+            .map_err(|e| ConfigError::new("beam.wavelength_table_rel", "[…]", e))?;
+        }
+        positive("beam.detector_current_a", b.detector_current_a, "A")?;
+
+        let s = &b.schedule;
+        match s.kind {
+            ScheduleKind::Constant => {}
+            ScheduleKind::NozzleRamp => {
+                non_negative("beam.schedule.start_s", s.start_s, "s")?;
+                positive("beam.schedule.duration_s", s.duration_s, "s")?;
+                positive("beam.schedule.nozzle_end_k", s.nozzle_end_k, "K")?;
+                energy(
+                    "beam.schedule.nozzle_end_k",
+                    echolock_physics::energy_mev_from_nozzle_k(s.nozzle_end_k),
+                )
+                .map_err(|_| {
+                    ConfigError::new(
+                        "beam.schedule.nozzle_end_k",
+                        s.nozzle_end_k,
+                        "must give an energy in [0.5, 200] meV (2.3 … 928 K)",
+                    )
+                })?;
+            }
+            ScheduleKind::Table => {
+                if s.times_s.len() < 2 || s.times_s.len() != s.energies_mev.len() {
+                    return Err(ConfigError::new(
+                        "beam.schedule.energies_mev",
+                        format!("{} values for {} times", s.energies_mev.len(), s.times_s.len()),
+                        "needs at least 2 times and one energy per time",
+                    ));
+                }
+                for w in s.times_s.windows(2) {
+                    if !(w[1] > w[0]) || !w[0].is_finite() || !w[1].is_finite() {
+                        return Err(ConfigError::new(
+                            "beam.schedule.times_s",
+                            w[1],
+                            "must be finite and strictly increasing",
+                        ));
+                    }
+                }
+                for &e in &s.energies_mev {
+                    energy("beam.schedule.energies_mev", e)?;
+                }
+            }
+        }
+
+        let sa = &self.sample;
+        unit_interval("sample.polarisation", sa.polarisation)?;
+        finite("sample.phase_rad", sa.phase_rad)?;
+        if sa.model == SampleModel::QuasiElastic {
+            non_negative("sample.spin_echo_time_ps", sa.spin_echo_time_ps, "ps")?;
+            positive("sample.lifetime_ps", sa.lifetime_ps, "ps")?;
+        }
+        match (sa.vanish_start_s, sa.vanish_duration_s) {
+            (None, None) => {}
+            (Some(t), Some(d)) => {
+                non_negative("sample.vanish_start_s", t, "s")?;
+                positive("sample.vanish_duration_s", d, "s")?;
+            }
+            (Some(_), None) => {
+                return Err(ConfigError::new(
+                    "sample.vanish_duration_s",
+                    "(missing)",
+                    "must be given together with sample.vanish_start_s",
+                ));
+            }
+            (None, Some(_)) => {
+                return Err(ConfigError::new(
+                    "sample.vanish_start_s",
+                    "(missing)",
+                    "must be given together with sample.vanish_duration_s",
+                ));
+            }
+        }
+
+        finite("instrument.phase_offset_rad", self.instrument.phase_offset_rad)?;
+        range("instrument.flight_path_m", self.instrument.flight_path_m, 0.0, 100.0, "must be in [0, 100] m")?;
+
+        let pc = &self.phase_coil;
+        nonzero("phase_coil.field_integral_t_m_per_a", pc.field_integral_t_m_per_a)?;
+        range("phase_coil.time_constant_s", pc.time_constant_s, 0.0, 0.1, "must be in [0, 0.1] s")?;
+
+        let so = &self.solenoids;
+        finite("solenoids.incoming_field_integral_t_m_per_a", so.incoming_field_integral_t_m_per_a)?;
+        finite("solenoids.outgoing_field_integral_t_m_per_a", so.outgoing_field_integral_t_m_per_a)?;
+        finite("solenoids.incoming_current_a", so.incoming_current_a)?;
+        finite("solenoids.outgoing_current_a", so.outgoing_current_a)?;
+
+        let d = &self.coil_driver;
+        int_range("coil_driver.dac_bits", d.dac_bits, 1, 16)?;
+        positive("coil_driver.dac_full_scale_v", d.dac_full_scale_v, "V")?;
+        nonzero("coil_driver.amps_per_volt", d.amps_per_volt)?;
+        non_negative("coil_driver.ac_corner_hz", d.ac_corner_hz, "Hz")?;
+        if d.ac_corner_hz > 0.1 * self.controller.sawtooth_frequency_hz {
+            return Err(ConfigError::new(
+                "coil_driver.ac_corner_hz",
+                d.ac_corner_hz,
+                format!(
+                    "must be ≤ a tenth of controller.sawtooth_frequency_hz ({} Hz)",
+                    0.1 * self.controller.sawtooth_frequency_hz
+                ),
+            ));
+        }
+        positive("coil_driver.current_limit_a", d.current_limit_a, "A")?;
+
+        let de = &self.detector;
+        pole("detector.f1_hz", de.f1_hz)?;
+        pole("detector.f2_hz", de.f2_hz)?;
+        range("detector.extra_delay_s", de.extra_delay_s, 0.0, 1.0, "must be in [0, 1] s")?;
+        non_negative("detector.background_a", de.background_a, "A")?;
+        positive("detector.electrometer_v_per_a", de.electrometer_v_per_a, "V/A")?;
+        int_range("detector.adc_bits", de.adc_bits, 1, 16)?;
+        positive("detector.adc_full_scale_v", de.adc_full_scale_v, "V")?;
+
+        let n = &self.noise;
+        non_negative("noise.count_rate_per_s", n.count_rate_per_s, "s⁻¹")?;
+        non_negative("noise.electronic_noise_a_per_rt_hz", n.electronic_noise_a_per_rt_hz, "A/√Hz")?;
+        range("noise.intensity_drift_rel", n.intensity_drift_rel, 0.0, 0.5, "must be in [0, 0.5]")?;
+        positive("noise.intensity_drift_time_s", n.intensity_drift_time_s, "s")?;
+
+        let c = &self.controller;
+        positive("controller.sawtooth_frequency_hz", c.sawtooth_frequency_hz, "Hz")?;
+        if c.sawtooth_frequency_hz > 0.1 * r.sample_rate_hz {
+            return Err(ConfigError::new(
+                "controller.sawtooth_frequency_hz",
+                c.sawtooth_frequency_hz,
+                format!(
+                    "must not exceed a tenth of run.sample_rate_hz ({} Hz)",
+                    0.1 * r.sample_rate_hz
+                ),
+            ));
+        }
+        if c.averaging == AveragingKind::Boxcar {
+            let n = r.sample_rate_hz / c.sawtooth_frequency_hz;
+            if (n - n.round()).abs() > 1e-6 {
+                return Err(ConfigError::new(
+                    "controller.sawtooth_frequency_hz",
+                    c.sawtooth_frequency_hz,
+                    format!(
+                        "the boxcar average needs a whole number of samples per period, but run.sample_rate_hz / sawtooth_frequency_hz = {n}"
+                    ),
+                ));
+            }
+        }
+        positive("controller.lowpass_time_constant_s", c.lowpass_time_constant_s, "s")?;
+        positive("controller.min_amplitude_a", c.min_amplitude_a, "A")?;
+        if !(c.max_amplitude_a > c.min_amplitude_a) || !c.max_amplitude_a.is_finite() {
+            return Err(ConfigError::new(
+                "controller.max_amplitude_a",
+                c.max_amplitude_a,
+                "must be > controller.min_amplitude_a (A)",
+            ));
+        }
+        let dac_max = 0.5 * d.dac_full_scale_v * d.amps_per_volt.abs();
+        if c.max_amplitude_a > dac_max.min(d.current_limit_a) {
+            return Err(ConfigError::new(
+                "controller.max_amplitude_a",
+                c.max_amplitude_a,
+                format!(
+                    "must be ≤ {} A (what the DAC and the driver's current limit allow)",
+                    dac_max.min(d.current_limit_a)
+                ),
+            ));
+        }
+        if !(c.initial_amplitude_a >= c.min_amplitude_a && c.initial_amplitude_a <= c.max_amplitude_a)
+        {
+            return Err(ConfigError::new(
+                "controller.initial_amplitude_a",
+                c.initial_amplitude_a,
+                format!(
+                    "must lie within [{}, {}] A (controller.min_amplitude_a, max_amplitude_a)",
+                    c.min_amplitude_a, c.max_amplitude_a
+                ),
+            ));
+        }
+        positive("controller.acquisition_bandwidth_hz", c.acquisition_bandwidth_hz, "Hz")?;
+        positive("controller.tracking_bandwidth_hz", c.tracking_bandwidth_hz, "Hz")?;
+        range("controller.lock_tolerance", c.lock_tolerance, 1e-6, 1.0, "must be in (0, 1]")?;
+        int_range("controller.lock_periods", c.lock_periods, 1, 10_000)?;
+        unit_interval("controller.hold_threshold", c.hold_threshold)?;
+
+        let f = &self.four_point;
+        int_range("four_point.points", f.points, 3, 64)?;
+        finite("four_point.base_current_a", f.base_current_a)?;
+        if !(f.settle_s.is_finite() && (f.settle_s >= 0.0 || f.settle_s == -1.0)) {
+            return Err(ConfigError::new(
+                "four_point.settle_s",
+                f.settle_s,
+                "must be ≥ 0 s, or -1 to choose it from the apparatus response",
+            ));
+        }
+        positive("four_point.dwell_s", f.dwell_s, "s")?;
+        positive("four_point.calibration_duration_s", f.calibration_duration_s, "s")?;
+        positive("four_point.calibration_half_range_a", f.calibration_half_range_a, "A")?;
+        int_range("four_point.calibration_points", f.calibration_points, 16, 100_000)?;
+        Ok(())
+    }
+}
+
+fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(ConfigError::new(key, v, "must be a finite number"))
+    }
+}
+
+fn nonzero(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v != 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::new(key, v, "must be finite and non-zero"))
+    }
+}
+
+fn positive(key: &str, v: f64, unit: &str) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::new(key, v, format!("must be > 0 ({unit})")))
+    }
+}
+
+fn non_negative(key: &str, v: f64, unit: &str) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::new(key, v, format!("must be ≥ 0 ({unit})")))
+    }
+}
+
+fn unit_interval(key: &str, v: f64) -> Result<(), ConfigError> {
+    range(key, v, 0.0, 1.0, "must be in [0, 1]")
+}
+
+fn range(key: &str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::new(key, v, allowed))
+    }
+}
+
+fn energy(key: &str, v: f64) -> Result<(), ConfigError> {
+    range(key, v, 0.5, 200.0, "must be in [0.5, 200] (meV)")
+}
+
+fn pole(key: &str, v: f64) -> Result<(), ConfigError> {
+    if v > 0.0 && !v.is_nan() {
+        Ok(())
+    } else {
+        Err(ConfigError::new(key, v, "must be > 0 (Hz), or inf for no pole"))
+    }
+}
+
+fn int_range(key: &str, v: u32, lo: u32, hi: u32) -> Result<(), ConfigError> {
+    if v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(ConfigError::new(key, v, format!("must be an integer in [{lo}, {hi}]")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_and_presets_are_valid() {
+        for p in PRESETS {
+            Config::preset(p).unwrap().validate().unwrap();
+        }
+        assert_eq!(Config::preset("nope").unwrap_err().key, "preset");
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let mut c = Config::default();
+        c.beam.energy_mev = -3.0;
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "beam.energy_mev");
+        assert_eq!(e.to_string(), "`[beam] energy_mev` = -3: must be in [0.5, 200] (meV)");
+        let mut c = Config::default();
+        c.run.sample_rate_hz = 0.0;
+        assert_eq!(c.validate().unwrap_err().key, "run.sample_rate_hz");
+        let mut c = Config::default();
+        c.controller.sawtooth_frequency_hz = 150.0;
+        assert_eq!(c.validate().unwrap_err().key, "controller.sawtooth_frequency_hz");
+        let mut c = Config::default();
+        c.beam.schedule.kind = ScheduleKind::Table;
+        assert_eq!(c.validate().unwrap_err().key, "beam.schedule.energies_mev");
+    }
+
+    #[test]
+    fn toml_round_trip_and_partial_files() {
+        let c = Config::default();
+        let text = toml::to_string(&c).unwrap();
+        let back: Config = toml::from_str(&text).unwrap();
+        assert_eq!(back, c);
+        let partial: Config = toml::from_str("[beam]\nenergy_mev = 9.0\n").unwrap();
+        assert_eq!(partial.beam.energy_mev, 9.0);
+        assert_eq!(partial.beam.polarisation, 0.6);
+        assert!(toml::from_str::<Config>("[beam]\nenergy = 9.0\n").is_err());
+    }
+}

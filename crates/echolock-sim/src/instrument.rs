@@ -1,0 +1,585 @@
+//! The instrument: DAC → coil driver (gain, AC coupling, clipping) → coil (L/R) → spin
+//! precession (phase coil and solenoids) → polarised intensity (beam polarisation, sample
+//! factor, background, drift) → counting noise → time of flight → detector poles →
+//! electrometer (+ white noise) → ADC.
+//!
+//! Two interfaces: [`Instrument::step_physical`] takes the commanded coil current (A) and
+//! returns the detector current (A), unquantised; [`Instrument::step_raw`] takes a DAC code
+//! and returns an ADC code, exactly what a microcontroller sees. Each call advances one
+//! sample interval `1/fs`: the command is held over the interval (zero-order hold) and the
+//! returned value is the detector sampled at the end of it, i.e. at the start of the next
+//! interval, when the controller reads it.
+//!
+//! Signal model (crate `echolock-physics` conventions): with the total precession
+//! `φ0 = Ω_p i_coil + Ω_in I_in − Ω_out I_out` at the mean wavelength, the polarised intensity
+//! is `w = bkg + I_b · D(t) · [1 + Re(P · conj(χ(φ0)))]`, where `P = p_beam · S · e^{iδ_instr}`
+//! and `χ` is the characteristic function of the wavelength distribution (Gaussian:
+//! `e^{iφ0 − (sφ0)²/2}`, so `Re(P conj χ) = |P| e^{−(sφ0)²/2} cos(φ0 − δ)`).
+//!
+//! Simplifications, stated: within a (sub-)step the coil current enters the precession as
+//! its average over the step (use `run.substeps` to resolve the flyback); all atoms share
+//! one time of flight (the 1 % speed spread smears it by ≈ 66 µs, negligible at 5 Hz).
+
+use crate::config::{Config, ConfigError, SampleModel};
+use crate::detector::DelayedTwoPole;
+use crate::noise::{NoiseSource, OrnsteinUhlenbeck};
+use crate::schedule::EnergySchedule;
+use echolock_physics::distribution::Tabulated;
+use echolock_physics::{
+    precession_constant_rad_per_a, speed_m_per_s_from_energy_mev, Complex64, SampleFactor,
+    WavelengthDistribution,
+};
+
+/// Characteristic function evaluation: closed form, or a table of the slowly varying
+/// `g(φ) = χ(φ) e^{−iφ}` with linear interpolation (exact `e^{iφ}` restored).
+#[derive(Clone, Debug)]
+enum Characteristic {
+    Gaussian { spread_rel: f64 },
+    Table { phi0: f64, inv_dphi: f64, g: Vec<Complex64> },
+}
+
+impl Characteristic {
+    fn table(dist: &WavelengthDistribution, max_phase_rad: f64) -> Self {
+        let dphi = 0.01;
+        let n = (2.0 * max_phase_rad / dphi).ceil() as usize + 3;
+        let phi0 = -max_phase_rad - dphi;
+        let g = (0..n)
+            .map(|k| {
+                let phi = phi0 + k as f64 * dphi;
+                dist.characteristic(phi) * Complex64::from_polar(1.0, -phi)
+            })
+            .collect();
+        Characteristic::Table {
+            phi0,
+            inv_dphi: 1.0 / dphi,
+            g,
+        }
+    }
+
+    /// `Re(P · conj(χ(φ)))`.
+    #[inline]
+    fn projection(&self, p: Complex64, phi: f64) -> f64 {
+        let (s, c) = phi.sin_cos();
+        match self {
+            Characteristic::Gaussian { spread_rel } => {
+                let sp = spread_rel * phi;
+                (-0.5 * sp * sp).exp() * (p.re * c + p.im * s)
+            }
+            Characteristic::Table { phi0, inv_dphi, g } => {
+                let x = ((phi - phi0) * inv_dphi).clamp(0.0, (g.len() - 2) as f64);
+                let j = x as usize;
+                let f = x - j as f64;
+                let gi = g[j] * (1.0 - f) + g[j + 1] * f;
+                let chi = gi * Complex64::new(c, s);
+                p.re * chi.re + p.im * chi.im
+            }
+        }
+    }
+
+    fn chi(&self, phi: f64) -> Complex64 {
+        match self {
+            Characteristic::Gaussian { spread_rel } => {
+                echolock_physics::polarisation_gaussian(phi, *spread_rel)
+            }
+            Characteristic::Table { .. } => {
+                let re = self.projection(Complex64::new(1.0, 0.0), phi);
+                let im = self.projection(Complex64::new(0.0, 1.0), phi);
+                Complex64::new(re, im)
+            }
+        }
+    }
+}
+
+/// Beam-energy dependent quantities, cached.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Kinematics {
+    energy_mev: f64,
+    omega_p: f64,
+    solenoid_phase_rad: f64,
+    delay_s: f64,
+}
+
+/// A snapshot of the instrument's internal signals after a step.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Probe {
+    /// Time at the end of the step (s).
+    pub t_s: f64,
+    /// Coil current averaged over the step (A).
+    pub coil_current_a: f64,
+    /// Polarised intensity leaving the coil, noiseless (A of detector current).
+    pub intensity_a: f64,
+    /// Detector current at the end of the step (A), with noise.
+    pub detector_a: f64,
+    /// Beam energy (meV).
+    pub energy_mev: f64,
+}
+
+/// The simulated instrument.
+#[derive(Clone, Debug)]
+pub struct Instrument {
+    dt_s: f64,
+    h_s: f64,
+    substeps: u32,
+    step_index: u64,
+    schedule: EnergySchedule,
+    kin: Kinematics,
+    b_p: f64,
+    b_in: f64,
+    b_out: f64,
+    i_in: f64,
+    i_out: f64,
+    flight_path_m: f64,
+    extra_delay_s: f64,
+    chi: Characteristic,
+    pol: Complex64,
+    vanish: Option<(f64, f64)>,
+    beam_current_a: f64,
+    background_a: f64,
+    // coil chain
+    dac_amps_per_code: f64,
+    dac_mid: f64,
+    hp_state: f64,
+    hp_decay: f64,
+    hp_avg: f64,
+    current_limit_a: f64,
+    coil_current_a: f64,
+    lr_decay: f64,
+    lr_avg: f64,
+    // detector
+    detector: DelayedTwoPole,
+    electrometer_v_per_a: f64,
+    adc_levels: f64,
+    adc_full_scale_v: f64,
+    adc_max: u16,
+    // noise
+    noise: NoiseSource,
+    charge_per_count: Option<f64>,
+    white_a: f64,
+    drift: Option<OrnsteinUhlenbeck>,
+    drift_every: u32,
+    drift_count: u32,
+    drift_factor: f64,
+    last: Probe,
+}
+
+impl Instrument {
+    /// Build the instrument a configuration describes (validated first).
+    pub fn new(config: &Config) -> Result<Self, ConfigError> {
+        config.validate()?;
+        let c = config;
+        let fs = c.run.sample_rate_hz;
+        let dt = 1.0 / fs;
+        let substeps = c.run.substeps;
+        let h = dt / substeps as f64;
+        let schedule = EnergySchedule::from_config(&c.beam);
+
+        let sample = match c.sample.model {
+            SampleModel::Static => SampleFactor::Static {
+                polarisation: c.sample.polarisation,
+                phase_rad: c.sample.phase_rad,
+            },
+            SampleModel::QuasiElastic => SampleFactor::QuasiElastic {
+                amplitude: c.sample.polarisation,
+                spin_echo_time_ps: c.sample.spin_echo_time_ps,
+                lifetime_ps: c.sample.lifetime_ps,
+                phase_rad: c.sample.phase_rad,
+            },
+        };
+        let pol = c.beam.polarisation
+            * sample.value()
+            * Complex64::from_polar(1.0, c.instrument.phase_offset_rad);
+
+        let drv = &c.coil_driver;
+        let levels = (1u64 << drv.dac_bits) as f64;
+        let dac_amps_per_code = drv.amps_per_volt * drv.dac_full_scale_v / levels;
+        let hp_w = core::f64::consts::TAU * drv.ac_corner_hz * h;
+        let (hp_decay, hp_avg) = if hp_w > 0.0 {
+            ((-hp_w).exp(), -(-hp_w).exp_m1() / hp_w)
+        } else {
+            (1.0, 1.0)
+        };
+        let tl = c.phase_coil.time_constant_s;
+        let (lr_decay, lr_avg) = if tl > 0.0 {
+            let x = h / tl;
+            ((-x).exp(), -(-x).exp_m1() / x)
+        } else {
+            (0.0, 0.0)
+        };
+
+        let chi = if c.beam.wavelength_table_rel.is_empty() {
+            Characteristic::Gaussian {
+                spread_rel: c.beam.wavelength_spread_rel,
+            }
+        } else {
+            let t = Tabulated::new(
+                c.beam.wavelength_table_rel.clone(),
+                c.beam.wavelength_table_density.clone(),
+            )
+            .map_err(|e| ConfigError::new("beam.wavelength_table_rel", "[…]", e))?;
+            let dist = WavelengthDistribution::Tabulated(t);
+            // Largest precession reachable: the driver limit in the phase coil plus the
+            // solenoids, at the lowest energy of the schedule.
+            let e_min = schedule.min_energy_mev();
+            let wp = precession_constant_rad_per_a(c.phase_coil.field_integral_t_m_per_a, e_min);
+            let win = precession_constant_rad_per_a(
+                c.solenoids.incoming_field_integral_t_m_per_a,
+                e_min,
+            );
+            let wout = precession_constant_rad_per_a(
+                c.solenoids.outgoing_field_integral_t_m_per_a,
+                e_min,
+            );
+            let max = wp.abs() * drv.current_limit_a
+                + win.abs() * c.solenoids.incoming_current_a.abs()
+                + wout.abs() * c.solenoids.outgoing_current_a.abs()
+                + 1.0;
+            Characteristic::table(&dist, max)
+        };
+
+        let de = &c.detector;
+        let e_min = schedule.min_energy_mev();
+        let max_delay = c.instrument.flight_path_m / speed_m_per_s_from_energy_mev(e_min)
+            + de.extra_delay_s
+            + h;
+
+        let n = &c.noise;
+        let mean_signal = c.beam.detector_current_a + de.background_a;
+        let charge_per_count = (n.enabled && n.count_rate_per_s > 0.0)
+            .then(|| mean_signal / n.count_rate_per_s);
+        let white_a = if n.enabled {
+            n.electronic_noise_a_per_rt_hz * (0.5 * fs).sqrt()
+        } else {
+            0.0
+        };
+        let drift_every = 16u32;
+        let drift = (n.enabled && n.intensity_drift_rel > 0.0).then(|| {
+            OrnsteinUhlenbeck::new(
+                n.intensity_drift_rel,
+                n.intensity_drift_time_s,
+                h * drift_every as f64,
+            )
+        });
+
+        let mut inst = Instrument {
+            dt_s: dt,
+            h_s: h,
+            substeps,
+            step_index: 0,
+            schedule,
+            kin: Kinematics {
+                energy_mev: f64::NAN,
+                omega_p: 0.0,
+                solenoid_phase_rad: 0.0,
+                delay_s: 0.0,
+            },
+            b_p: c.phase_coil.field_integral_t_m_per_a,
+            b_in: c.solenoids.incoming_field_integral_t_m_per_a,
+            b_out: c.solenoids.outgoing_field_integral_t_m_per_a,
+            i_in: c.solenoids.incoming_current_a,
+            i_out: c.solenoids.outgoing_current_a,
+            flight_path_m: c.instrument.flight_path_m,
+            extra_delay_s: de.extra_delay_s,
+            chi,
+            pol,
+            vanish: c
+                .sample
+                .vanish_start_s
+                .zip(c.sample.vanish_duration_s)
+                .map(|(t, d)| (t, t + d)),
+            beam_current_a: c.beam.detector_current_a,
+            background_a: de.background_a,
+            dac_amps_per_code,
+            dac_mid: (levels / 2.0),
+            hp_state: 0.0,
+            hp_decay,
+            hp_avg,
+            current_limit_a: drv.current_limit_a,
+            coil_current_a: 0.0,
+            lr_decay,
+            lr_avg,
+            detector: DelayedTwoPole::new(de.f1_hz, de.f2_hz, h, max_delay, 0.0, 0.0),
+            electrometer_v_per_a: de.electrometer_v_per_a,
+            adc_levels: (1u64 << de.adc_bits) as f64,
+            adc_full_scale_v: de.adc_full_scale_v,
+            adc_max: ((1u64 << de.adc_bits) - 1) as u16,
+            noise: NoiseSource::new(c.run.seed, 0),
+            charge_per_count,
+            white_a,
+            drift,
+            drift_every,
+            drift_count: 0,
+            drift_factor: 1.0,
+            last: Probe::default(),
+        };
+        inst.update_kinematics(0.0);
+        if let Some(d) = inst.drift.as_mut() {
+            d.start(inst.noise.rng());
+            inst.drift_factor = d.factor();
+        }
+        // Steady state at zero coil current (the DAC has sat at mid-scale for a long time).
+        let w0 = inst.intensity(0.0, 0.0);
+        inst.detector = DelayedTwoPole::new(de.f1_hz, de.f2_hz, h, max_delay, inst.kin.delay_s, w0);
+        inst.last = Probe {
+            t_s: 0.0,
+            coil_current_a: 0.0,
+            intensity_a: w0,
+            detector_a: w0,
+            energy_mev: inst.kin.energy_mev,
+        };
+        Ok(inst)
+    }
+
+    fn update_kinematics(&mut self, t_s: f64) {
+        let e = self.schedule.energy_mev(t_s);
+        if e != self.kin.energy_mev {
+            self.update_kinematics_at_energy(e);
+        }
+    }
+
+    /// Noiseless polarised intensity (A of detector current) for a coil current, at time t.
+    #[inline]
+    fn intensity(&self, coil_current_a: f64, t_s: f64) -> f64 {
+        let phi = self.kin.omega_p * coil_current_a + self.kin.solenoid_phase_rad;
+        let polarised = match self.vanish {
+            Some((t0, t1)) if t_s >= t0 && t_s < t1 => 0.0,
+            _ => self.chi.projection(self.pol, phi),
+        };
+        self.background_a + self.beam_current_a * self.drift_factor * (1.0 + polarised)
+    }
+
+    /// Advance one sample interval with the coil commanded to `command_a` (A, relative to the
+    /// DAC's mid-scale); returns the detector current at the end of the interval (A).
+    pub fn step_physical(&mut self, command_a: f64) -> f64 {
+        let mut y = 0.0;
+        let mut coil_sum = 0.0;
+        let mut w_sum = 0.0;
+        for _ in 0..self.substeps {
+            let t = self.step_index as f64 * self.h_s;
+            if !self.schedule.is_constant() {
+                self.update_kinematics(t);
+            }
+            // AC coupling (exact first-order high-pass of the held input), clip, L/R.
+            let x = command_a;
+            let hp = (x - self.hp_state) * self.hp_avg;
+            self.hp_state = x + (self.hp_state - x) * self.hp_decay;
+            let u = hp.clamp(-self.current_limit_a, self.current_limit_a);
+            let i0 = self.coil_current_a;
+            let i_avg = u + (i0 - u) * self.lr_avg;
+            self.coil_current_a = u + (i0 - u) * self.lr_decay;
+            // Drift.
+            if let Some(d) = self.drift.as_mut() {
+                self.drift_count += 1;
+                if self.drift_count >= self.drift_every {
+                    self.drift_count = 0;
+                    self.drift_factor = d.advance(self.noise.rng());
+                }
+            }
+            let w = self.intensity(i_avg, t);
+            let w_noisy = match self.charge_per_count {
+                Some(q) => {
+                    let lambda = w * self.h_s / q;
+                    self.noise.poisson(lambda) * q / self.h_s
+                }
+                None => w,
+            };
+            y = self.detector.advance(w_noisy);
+            coil_sum += i_avg;
+            w_sum += w;
+            self.step_index += 1;
+        }
+        if self.white_a > 0.0 {
+            y += self.white_a * self.noise.normal();
+        }
+        let inv = 1.0 / self.substeps as f64;
+        self.last = Probe {
+            t_s: self.step_index as f64 * self.h_s,
+            coil_current_a: coil_sum * inv,
+            intensity_a: w_sum * inv,
+            detector_a: y,
+            energy_mev: self.kin.energy_mev,
+        };
+        y
+    }
+
+    /// Advance one sample interval with the DAC at `dac_code`; returns the ADC code of the
+    /// detector sampled at the end of the interval.
+    pub fn step_raw(&mut self, dac_code: u16) -> u16 {
+        let command = (dac_code as f64 - self.dac_mid) * self.dac_amps_per_code;
+        let y = self.step_physical(command);
+        self.adc_code(y)
+    }
+
+    /// ADC code of a detector current (electrometer, then a saturating converter).
+    pub fn adc_code(&self, detector_a: f64) -> u16 {
+        let v = detector_a * self.electrometer_v_per_a;
+        let code = (v / self.adc_full_scale_v * self.adc_levels).floor();
+        if code >= self.adc_max as f64 {
+            self.adc_max
+        } else if code > 0.0 {
+            code as u16
+        } else {
+            0
+        }
+    }
+
+    /// Set the solenoid currents (A), e.g. for a calibration scan.
+    pub fn set_solenoid_currents(&mut self, incoming_a: f64, outgoing_a: f64) {
+        self.i_in = incoming_a;
+        self.i_out = outgoing_a;
+        let e = self.kin.energy_mev;
+        self.kin.energy_mev = f64::NAN;
+        self.update_kinematics_at_energy(e);
+    }
+
+    fn update_kinematics_at_energy(&mut self, e: f64) {
+        let v = speed_m_per_s_from_energy_mev(e);
+        let g = echolock_physics::constants::HE3_GYROMAGNETIC_RAD_PER_S_T / v;
+        self.kin = Kinematics {
+            energy_mev: e,
+            omega_p: g * self.b_p,
+            solenoid_phase_rad: g * (self.b_in * self.i_in - self.b_out * self.i_out),
+            delay_s: self.flight_path_m / v + self.extra_delay_s,
+        };
+        self.detector.set_delay_s(self.kin.delay_s);
+    }
+
+    /// Internal signals after the last step.
+    pub fn probe(&self) -> &Probe {
+        &self.last
+    }
+
+    /// Time at the end of the last step (s).
+    pub fn time_s(&self) -> f64 {
+        self.step_index as f64 * self.h_s
+    }
+
+    /// Sample interval (s).
+    pub fn sample_interval_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// Beam energy now (meV).
+    pub fn energy_mev(&self) -> f64 {
+        self.kin.energy_mev
+    }
+
+    /// Beam energy at time `t_s` (meV).
+    pub fn energy_mev_at(&self, t_s: f64) -> f64 {
+        self.schedule.energy_mev(t_s)
+    }
+
+    /// The energy schedule.
+    pub fn schedule(&self) -> &EnergySchedule {
+        &self.schedule
+    }
+
+    /// Phase-coil rotation constant now (rad/A).
+    pub fn omega_p_rad_per_a(&self) -> f64 {
+        self.kin.omega_p
+    }
+
+    /// Perfect sawtooth amplitude π/Ω_p now (A).
+    pub fn perfect_amplitude_a(&self) -> f64 {
+        core::f64::consts::PI / self.kin.omega_p
+    }
+
+    /// Time of flight plus extra delay now (s).
+    pub fn delay_s(&self) -> f64 {
+        self.kin.delay_s
+    }
+
+    /// The polarisation the detector sees at zero phase-coil current, relative to the phase
+    /// coil: `P · conj(χ(φ_sol)) · e^{iφ_sol}` — magnitude = |P| (times the solenoids'
+    /// envelope), argument = the δ the read-out should give.
+    pub fn true_polarisation(&self) -> Complex64 {
+        let phi = self.kin.solenoid_phase_rad;
+        let chi = self.chi.chi(phi);
+        self.pol * chi.conj() * Complex64::from_polar(1.0, phi)
+    }
+
+    /// The noiseless signal model `w(I)` at the current energy (for analysis and tests).
+    pub fn noiseless_intensity_a(&self, coil_current_a: f64) -> f64 {
+        let phi = self.kin.omega_p * coil_current_a + self.kin.solenoid_phase_rad;
+        self.background_a + self.beam_current_a * (1.0 + self.chi.projection(self.pol, phi))
+    }
+
+    /// Detector background (A).
+    pub fn background_a(&self) -> f64 {
+        self.background_a
+    }
+
+    /// Electrometer gain (V/A).
+    pub fn electrometer_v_per_a(&self) -> f64 {
+        self.electrometer_v_per_a
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quiet() -> Config {
+        let mut c = Config::default();
+        c.noise.enabled = false;
+        c
+    }
+
+    #[test]
+    fn same_seed_same_run_bit_for_bit() {
+        let c = Config::default();
+        let run = |seed: u64| {
+            let mut c = c.clone();
+            c.run.seed = seed;
+            let mut inst = Instrument::new(&c).unwrap();
+            (0..5000)
+                .map(|k| inst.step_raw(2048 + ((k % 200) * 7) as u16))
+                .collect::<Vec<u16>>()
+        };
+        assert_eq!(run(5), run(5));
+        assert_ne!(run(5), run(6));
+        let phys = |seed: u64| {
+            let mut c = c.clone();
+            c.run.seed = seed;
+            let mut inst = Instrument::new(&c).unwrap();
+            (0..5000)
+                .map(|k| inst.step_physical(0.001 * (k % 200) as f64).to_bits())
+                .collect::<Vec<u64>>()
+        };
+        assert_eq!(phys(9), phys(9));
+    }
+
+    #[test]
+    fn steady_state_and_adc_scaling() {
+        let mut inst = Instrument::new(&quiet()).unwrap();
+        let y = inst.step_physical(0.0);
+        // C' (1 + |P| cos δ) + bkg at I = 0
+        let expect = 6e-13 + 1e-9 * (1.0 + 0.6 * 0.597 * 0.4f64.cos());
+        assert!((y / expect - 1.0).abs() < 1e-12, "{y} vs {expect}");
+        let code = inst.step_raw(2048);
+        assert_eq!(code, (expect * 2.4e9 / 5.0 * 1024.0).floor() as u16);
+        assert_eq!(inst.adc_code(1.0), 1023);
+        assert_eq!(inst.adc_code(-1.0), 0);
+        let p = inst.true_polarisation();
+        assert!((p.norm() - 0.3582).abs() < 1e-12 && (p.arg() - 0.4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn counting_noise_has_the_configured_level() {
+        // A 1-s average of a constant signal has relative spread 1/√rate.
+        let mut c = Config::default();
+        c.noise.electronic_noise_a_per_rt_hz = 0.0;
+        c.noise.intensity_drift_rel = 0.0;
+        let mut inst = Instrument::new(&c).unwrap();
+        let mut means = Vec::new();
+        for _ in 0..200 {
+            let m: f64 = (0..1000).map(|_| inst.step_physical(0.0)).sum::<f64>() / 1000.0;
+            means.push(m);
+        }
+        let mu = means.iter().sum::<f64>() / means.len() as f64;
+        let var = means.iter().map(|m| (m - mu).powi(2)).sum::<f64>() / (means.len() - 1) as f64;
+        let rel = var.sqrt() / mu;
+        // The effective count rate scales with the signal: rate · w / C.
+        let expect = 1.0 / (3.6e5 * mu / (1e-9 + 6e-13)).sqrt();
+        assert!((rel / expect - 1.0).abs() < 0.15, "{rel} vs {expect}");
+    }
+}
