@@ -5,7 +5,7 @@
 //! `mid = 2^(bits−1)` the code of zero current (the driver is AC-coupled, so only changes
 //! matter). ADC: `V = (code + ½) · V_per_LSB`, the centre of the code's bin.
 
-use crate::settings::{positive, SettingError};
+use crate::settings::{SettingError, positive};
 
 /// Phase-coil DAC plus current amplifier.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -27,7 +27,15 @@ mod tests {
     fn rejects_nan_infinities_and_rails() {
         let g = InputGuard { min: 0.0, max: 5.0 };
         assert!(g.is_valid(2.5));
-        for y in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, 5.0, 7.0, -1.0] {
+        for y in [
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            0.0,
+            5.0,
+            7.0,
+            -1.0,
+        ] {
             assert!(!g.is_valid(y), "{y}");
         }
     }

@@ -3,7 +3,7 @@
 //! so the integrator is frozen. A small hysteresis (release at 1.25× the threshold) stops
 //! chatter when |P| sits at the threshold.
 
-use crate::settings::{in_range, SettingError};
+use crate::settings::{SettingError, in_range};
 
 /// Hold configuration.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -15,7 +15,13 @@ pub struct SampleHold {
 impl SampleHold {
     /// Hold while |P| < `hold_threshold` (a polarisation, 0 … 1; 0 disables the hold).
     pub fn new(hold_threshold: f32) -> Result<Self, SettingError> {
-        in_range("hold_threshold", hold_threshold, 0.0, 1.0, "must be in [0, 1] (a polarisation)")?;
+        in_range(
+            "hold_threshold",
+            hold_threshold,
+            0.0,
+            1.0,
+            "must be in [0, 1] (a polarisation)",
+        )?;
         Ok(SampleHold {
             threshold: hold_threshold,
             release: (hold_threshold * 1.25).min(1.0),
@@ -25,7 +31,11 @@ impl SampleHold {
     /// Update the hold flag from the latest |P|; returns true while holding.
     #[inline]
     pub fn update(&self, holding: &mut bool, polarisation: f32) -> bool {
-        let p = if polarisation.is_finite() { polarisation } else { 0.0 };
+        let p = if polarisation.is_finite() {
+            polarisation
+        } else {
+            0.0
+        };
         *holding = if *holding {
             p < self.release
         } else {

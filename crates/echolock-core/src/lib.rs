@@ -30,6 +30,7 @@
 
 pub mod coil;
 pub mod complex;
+pub mod drive;
 pub mod error_detector;
 pub mod guard;
 pub mod hold;

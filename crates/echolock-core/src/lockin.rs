@@ -113,9 +113,15 @@ mod tests {
     fn boxcar_separates_harmonics_exactly() {
         let l = Lockin::new(LockinAveraging::Period(PeriodAverage::new(200)));
         let (o1, _) = run(&l, 1, 200, 1);
-        assert!((o1.re - 0.3).abs() < 1e-5 && (o1.im - 0.2).abs() < 1e-5, "{o1:?}");
+        assert!(
+            (o1.re - 0.3).abs() < 1e-5 && (o1.im - 0.2).abs() < 1e-5,
+            "{o1:?}"
+        );
         let (o2, _) = run(&l, 2, 200, 1);
-        assert!((o2.re - 0.05).abs() < 1e-5 && (o2.im + 0.07).abs() < 1e-5, "{o2:?}");
+        assert!(
+            (o2.re - 0.05).abs() < 1e-5 && (o2.im + 0.07).abs() < 1e-5,
+            "{o2:?}"
+        );
     }
 
     #[test]

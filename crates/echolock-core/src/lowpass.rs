@@ -1,7 +1,7 @@
 //! First-order low-pass `H(s) = 1/(T s + 1)` (paper, section S3.A), discretised exactly for a
 //! piecewise-constant input: `y ← y + α (x − y)` with `α = 1 − e^{−Δt/T}`.
 
-use crate::settings::{positive, SettingError};
+use crate::settings::{SettingError, positive};
 
 /// Coefficient of a first-order low-pass.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -61,6 +61,9 @@ mod tests {
         let e = Lowpass::new(0.0, 1000.0).unwrap_err();
         assert_eq!(e.setting, "time_constant_s");
         assert!(Lowpass::new(f32::NAN, 1000.0).is_err());
-        assert_eq!(Lowpass::new(1.0, -1.0).unwrap_err().setting, "sample_rate_hz");
+        assert_eq!(
+            Lowpass::new(1.0, -1.0).unwrap_err().setting,
+            "sample_rate_hz"
+        );
     }
 }

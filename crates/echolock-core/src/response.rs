@@ -3,7 +3,7 @@
 //! compensate the 1f → 2f lag in the phase-referenced error detector.
 
 use crate::complex::Cf32;
-use crate::settings::{positive, SettingError};
+use crate::settings::{SettingError, positive};
 
 /// Delay and poles of the apparatus (the DC gain does not matter to the controller).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -27,7 +27,11 @@ impl ResponseModel {
     /// Check the parameters.
     pub fn validate(&self) -> Result<(), SettingError> {
         if !(self.tau_s.is_finite() && self.tau_s >= 0.0) {
-            return Err(SettingError::new("response.tau_s", self.tau_s, "must be ≥ 0 (s)"));
+            return Err(SettingError::new(
+                "response.tau_s",
+                self.tau_s,
+                "must be ≥ 0 (s)",
+            ));
         }
         if self.f1_hz != f32::INFINITY {
             positive("response.f1_hz", self.f1_hz, "must be > 0 (Hz)")?;

@@ -5,7 +5,7 @@
 //! period, the boxcar average and the references repeat exactly forever. Otherwise a 32-bit
 //! phase accumulator gives the fractional phase (the boxcar average is then not available).
 
-use crate::settings::{positive, SettingError};
+use crate::settings::{SettingError, positive};
 
 /// How the phase advances.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -86,7 +86,9 @@ impl Sawtooth {
         } else {
             let inc = libm::round(4_294_967_296.0 / n) as u32;
             Ok(Sawtooth {
-                step: PhaseStep::Fractional { increment: inc.max(1) },
+                step: PhaseStep::Fractional {
+                    increment: inc.max(1),
+                },
                 samples_per_period: n as f32,
             })
         }
@@ -192,6 +194,9 @@ mod tests {
         let e = Sawtooth::new(101.0, 1000.0, false).unwrap_err();
         assert_eq!(e.limit, Some(100.0));
         assert!(Sawtooth::new(0.0, 1000.0, false).is_err());
-        assert_eq!(Sawtooth::new(5.0, 0.0, false).unwrap_err().setting, "sample_rate_hz");
+        assert_eq!(
+            Sawtooth::new(5.0, 0.0, false).unwrap_err().setting,
+            "sample_rate_hz"
+        );
     }
 }

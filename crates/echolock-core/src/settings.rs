@@ -44,7 +44,11 @@ impl core::fmt::Display for SettingError {
 impl core::error::Error for SettingError {}
 
 /// `Ok(())` if `value` is finite and strictly positive.
-pub(crate) fn positive(setting: &'static str, value: f32, unit: &'static str) -> Result<(), SettingError> {
+pub(crate) fn positive(
+    setting: &'static str,
+    value: f32,
+    unit: &'static str,
+) -> Result<(), SettingError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {

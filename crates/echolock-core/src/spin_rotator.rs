@@ -40,14 +40,14 @@
 
 use crate::coil::CoilDac;
 use crate::complex::Cf32;
+use crate::drive::{SawtoothDrive, SawtoothDriveState};
 use crate::error_detector::{ErrorDetector, ErrorDetectorKind};
 use crate::guard::InputGuard;
 use crate::hold::SampleHold;
 use crate::lowpass::Lowpass;
 use crate::polarimeter::{Polarimeter, Polarisation};
 use crate::response::ResponseModel;
-use crate::sawtooth::{Sawtooth, SawtoothState};
-use crate::settings::{in_range, positive, SettingError};
+use crate::settings::{SettingError, in_range, positive};
 use crate::trig::sin_cos_turns;
 
 /// How the lock-in products are averaged.
@@ -124,7 +124,7 @@ impl Default for SpinRotatorSettings {
             min_amplitude_a: 0.02,
             max_amplitude_a: 1.0,
             acquisition_bandwidth_hz: 0.5,
-            tracking_bandwidth_hz: 0.02,
+            tracking_bandwidth_hz: 0.01,
             lock_tolerance: 0.05,
             lock_periods: 3,
             hold_threshold: 0.05,
@@ -152,7 +152,7 @@ enum AveragingConfig {
 /// Coefficients of the spin-rotator, derived once from [`SpinRotatorSettings`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SpinRotatorConfig {
-    sawtooth: Sawtooth,
+    drive: SawtoothDrive,
     inv_n: f32,
     averaging: AveragingConfig,
     detector: ErrorDetector,
@@ -166,7 +166,6 @@ pub struct SpinRotatorConfig {
     gain_tracking: f32,
     lock_tolerance: f32,
     lock_periods: u32,
-    ac_gain: f32,
     period_s: f32,
     settings: SpinRotatorSettings,
 }
@@ -201,7 +200,7 @@ pub struct Readout {
 /// Run-time state of the spin-rotator.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SpinRotatorState {
-    sawtooth: SawtoothState,
+    drive: SawtoothDriveState,
     /// Boxcar sums or low-pass outputs: C, X1, Y1, X2, Y2.
     lanes: [f32; 5],
     /// Low-pass mode: per-period sums of the low-pass outputs C, X1, Y1 and of the error.
@@ -209,7 +208,6 @@ pub struct SpinRotatorState {
     amplitude_a: f32,
     period_amplitude_a: f32,
     rate: f32,
-    ac_state: f32,
     dc_estimate: f32,
     period_invalid: bool,
     lock_count: u32,
@@ -224,7 +222,12 @@ impl SpinRotatorConfig {
     pub fn new(settings: &SpinRotatorSettings) -> Result<Self, SettingError> {
         let s = settings;
         let boxcar = matches!(s.averaging, Averaging::Boxcar);
-        let sawtooth = Sawtooth::new(s.sawtooth_frequency_hz, s.sample_rate_hz, boxcar)?;
+        let drive = SawtoothDrive::new(
+            s.sawtooth_frequency_hz,
+            s.sample_rate_hz,
+            boxcar,
+            s.ac_corner_hz,
+        )?;
         let averaging = match s.averaging {
             Averaging::Boxcar => AveragingConfig::Boxcar,
             Averaging::Lowpass { time_constant_s } => {
@@ -249,12 +252,20 @@ impl SpinRotatorConfig {
             ));
         }
         let hold = SampleHold::new(s.hold_threshold)?;
-        positive("lock_tolerance", s.lock_tolerance, "must be > 0 (relative amplitude error)")?;
+        positive(
+            "lock_tolerance",
+            s.lock_tolerance,
+            "must be > 0 (relative amplitude error)",
+        )?;
         if s.lock_periods == 0 {
             return Err(SettingError::new("lock_periods", 0.0, "must be ≥ 1"));
         }
         if !s.background.is_finite() {
-            return Err(SettingError::new("background", s.background, "must be finite"));
+            return Err(SettingError::new(
+                "background",
+                s.background,
+                "must be finite",
+            ));
         }
         if s.input_min.is_nan() || s.input_max.is_nan() || !(s.input_max > s.input_min) {
             return Err(SettingError::new(
@@ -270,17 +281,6 @@ impl SpinRotatorConfig {
             0.5,
             "must be in [0, 0.5]",
         )?;
-        if !(s.ac_corner_hz.is_finite() && s.ac_corner_hz >= 0.0) {
-            return Err(SettingError::new("ac_corner_hz", s.ac_corner_hz, "must be ≥ 0 (Hz)"));
-        }
-        if s.ac_corner_hz > 0.1 * s.sawtooth_frequency_hz {
-            return Err(SettingError::new(
-                "ac_corner_hz",
-                s.ac_corner_hz,
-                "must be below a tenth of the sawtooth frequency",
-            )
-            .with_limit(0.1 * s.sawtooth_frequency_hz));
-        }
 
         let f = s.sawtooth_frequency_hz;
         let (h1, h2) = match s.response {
@@ -339,15 +339,9 @@ impl SpinRotatorConfig {
         }
         let gain_acquisition = core::f32::consts::TAU * s.acquisition_bandwidth_hz / f;
         let gain_tracking = core::f32::consts::TAU * s.tracking_bandwidth_hz / f;
-        let dt = 1.0 / s.sample_rate_hz as f64;
-        let ac_gain = if s.ac_corner_hz > 0.0 {
-            (1.0 - libm::exp(-core::f64::consts::TAU * s.ac_corner_hz as f64 * dt)) as f32
-        } else {
-            0.0
-        };
         Ok(SpinRotatorConfig {
-            sawtooth,
-            inv_n: 1.0 / sawtooth.samples_per_period(),
+            drive,
+            inv_n: 1.0 / drive.sawtooth.samples_per_period(),
             averaging,
             detector,
             polarimeter,
@@ -363,7 +357,6 @@ impl SpinRotatorConfig {
             gain_tracking,
             lock_tolerance: s.lock_tolerance,
             lock_periods: s.lock_periods,
-            ac_gain,
             period_s: 1.0 / f,
             settings: *s,
         })
@@ -376,7 +369,7 @@ impl SpinRotatorConfig {
 
     /// Samples per sawtooth period.
     pub fn samples_per_period(&self) -> f32 {
-        self.sawtooth.samples_per_period()
+        self.drive.sawtooth.samples_per_period()
     }
 
     /// Sawtooth period (s).
@@ -392,7 +385,7 @@ impl SpinRotatorConfig {
     /// Largest amplitude that, with the AC pre-compensation, keeps the command within the
     /// DAC's range (A).
     pub fn dac_limited_max_amplitude_a(&self, dac: &CoilDac) -> f32 {
-        let margin = 1.0 + self.ac_gain * self.sawtooth.samples_per_period() * 0.25;
+        let margin = 1.0 + self.drive.ac_gain() * self.samples_per_period() * 0.25;
         dac.max_current_a() / margin
     }
 }
@@ -451,7 +444,7 @@ impl SpinRotatorConfig {
     /// One sample: see [`SpinRotator::step`].
     #[inline]
     pub fn process(&self, st: &mut SpinRotatorState, y: f32) -> f32 {
-        let tick = self.sawtooth.next(&mut st.sawtooth);
+        let tick = self.drive.tick(&mut st.drive);
         if tick.period_start {
             st.period_amplitude_a = st.amplitude_a;
             st.readout.amplitude_a = st.amplitude_a;
@@ -503,10 +496,8 @@ impl SpinRotatorConfig {
         if tick.period_end {
             self.end_period(st);
         }
-        let command = st.period_amplitude_a * tick.ramp;
-        let out = command + st.ac_state;
-        st.ac_state += self.ac_gain * command;
-        out
+        self.drive
+            .command(&mut st.drive, &tick, st.period_amplitude_a)
     }
 
     /// Once per period: read-outs, error, loop update.
@@ -552,7 +543,11 @@ impl SpinRotatorConfig {
             Some(e) => e,
             None => self.detector.error(pol.c_prime, x1, x2, cos_2delta(pol.a)),
         };
-        let e = if e.is_finite() { e.clamp(-0.5, 0.5) } else { 0.0 };
+        let e = if e.is_finite() {
+            e.clamp(-0.5, 0.5)
+        } else {
+            0.0
+        };
         r.error = e;
 
         if self.hold.update(&mut r.holding, pol.magnitude) {
@@ -787,7 +782,11 @@ mod tests {
         let mut held_amplitude = 0.0;
         for k in 0..200 * 120 {
             let i = sr.step(y);
-            let p = if (200 * 40..200 * 80).contains(&k) { 0.0 } else { 0.36 };
+            let p = if (200 * 40..200 * 80).contains(&k) {
+                0.0
+            } else {
+                0.36
+            };
             y = ideal_sample(&sr, i, omega, p, 0.4);
             if k == 200 * 41 {
                 held_amplitude = sr.readout().amplitude_a;
@@ -799,24 +798,5 @@ mod tests {
         }
         assert!(!sr.readout().holding);
         assert!((sr.readout().amplitude_a / a0 - 1.0).abs() < 2e-3);
-    }
-}
-#[cfg(test)]
-mod debug_tests {
-    use super::*;
-    extern crate std;
-    #[test]
-    fn trace() {
-        let s = SpinRotatorSettings { response: None, wavelength_spread_rel: 0.0, initial_amplitude_a: 0.15, ..Default::default() };
-        let mut sr = SpinRotator::new(&s).unwrap();
-        let a0 = 0.5f32;
-        let omega = core::f32::consts::PI / a0;
-        let mut y = 1.0;
-        for k in 0..200*40 {
-            let i = sr.step(y);
-            let half = sr.readout().amplitude_a / 200.0;
-            y = 1.0 + 0.36 * libm::cosf(omega * (i + half) + 3.0);
-            if k % 200 == 199 { let r = sr.readout(); std::println!("{} a/a0={:.5} e={:.5} P={:.4} d={:.4} L={}", k/200, r.amplitude_a/a0, r.error, r.polarisation, r.phase_rad, r.locked); }
-        }
     }
 }

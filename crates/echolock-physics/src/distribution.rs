@@ -98,9 +98,7 @@ impl Tabulated {
     pub fn gaussian(spread_rel: f64, half_width_sigmas: f64, points: usize) -> Self {
         let n = points.max(2);
         let x: Vec<f64> = (0..n)
-            .map(|i| {
-                1.0 + spread_rel * half_width_sigmas * (2.0 * i as f64 / (n - 1) as f64 - 1.0)
-            })
+            .map(|i| 1.0 + spread_rel * half_width_sigmas * (2.0 * i as f64 / (n - 1) as f64 - 1.0))
             .collect();
         let density = x
             .iter()
@@ -212,7 +210,7 @@ mod tests {
     #[test]
     fn tabulated_gaussian_matches_closed_form() {
         let s = 0.0105;
-        let tab = WavelengthDistribution::Tabulated(Tabulated::gaussian(s, 9.0, 4001));
+        let tab = WavelengthDistribution::Tabulated(Tabulated::gaussian(s, 9.0, 20001));
         let closed = WavelengthDistribution::Gaussian { spread_rel: s };
         for &phi in &[0.0, 1.0, -3.1, 10.0, 100.0, 250.0, -400.0] {
             let a = tab.characteristic(phi);
@@ -247,14 +245,20 @@ mod tests {
             }
             let reference = num / den;
             let got = dist.characteristic(phi);
-            assert!((got - reference).norm() < 1e-8, "phi={phi}: {got} vs {reference}");
+            assert!(
+                (got - reference).norm() < 1e-8,
+                "phi={phi}: {got} vs {reference}"
+            );
         }
         assert!(t.mean() > 0.95 && t.mean() < 1.05);
     }
 
     #[test]
     fn bad_tables_are_refused() {
-        assert_eq!(Tabulated::new(vec![1.0], vec![1.0]), Err(TableError::TooShort(1)));
+        assert_eq!(
+            Tabulated::new(vec![1.0], vec![1.0]),
+            Err(TableError::TooShort(1))
+        );
         assert_eq!(
             Tabulated::new(vec![1.0, 1.0], vec![1.0, 1.0]),
             Err(TableError::NotIncreasing(1))
@@ -263,7 +267,10 @@ mod tests {
             Tabulated::new(vec![1.0, 2.0], vec![1.0, f64::NAN]),
             Err(TableError::BadDensity(1))
         );
-        assert_eq!(Tabulated::new(vec![1.0, 2.0], vec![0.0, 0.0]), Err(TableError::ZeroNorm));
+        assert_eq!(
+            Tabulated::new(vec![1.0, 2.0], vec![0.0, 0.0]),
+            Err(TableError::ZeroNorm)
+        );
         assert_eq!(
             Tabulated::new(vec![1.0, 2.0], vec![0.0]),
             Err(TableError::LengthMismatch(2, 1))

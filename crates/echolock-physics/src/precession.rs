@@ -116,7 +116,9 @@ mod tests {
         let v = speed_m_per_s_from_energy_mev(e);
         let k = HE3_MASS_KG * v / HBAR_J_S;
         let bi = 7.26e-3 * 3.0;
-        let facility = 4.0 * core::f64::consts::PI.powi(2) * HE3_GYROMAGNETIC_RAD_PER_S_T
+        let facility = 4.0
+            * core::f64::consts::PI.powi(2)
+            * HE3_GYROMAGNETIC_RAD_PER_S_T
             * HE3_MASS_KG.powi(2)
             * bi
             / (PLANCK_J_S.powi(2) * k.powi(3));

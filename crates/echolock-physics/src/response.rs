@@ -110,10 +110,7 @@ mod tests {
         assert_eq!(h.normalised_step(0.0), 0.0);
         assert_eq!(h.normalised_step(6.0e-3), 0.0);
         assert!((h.normalised_step(2.0) - 1.0).abs() < 1e-12);
-        let eq = ApparatusResponse {
-            f2_hz: 14.61,
-            ..h
-        };
+        let eq = ApparatusResponse { f2_hz: 14.61, ..h };
         let near = ApparatusResponse {
             f2_hz: 14.61 * (1.0 + 1e-6),
             ..h

@@ -48,9 +48,8 @@ impl SampleFactor {
     /// arg S (rad).
     pub fn phase_rad(&self) -> f64 {
         match *self {
-            SampleFactor::Static { phase_rad, .. } | SampleFactor::QuasiElastic { phase_rad, .. } => {
-                phase_rad
-            }
+            SampleFactor::Static { phase_rad, .. }
+            | SampleFactor::QuasiElastic { phase_rad, .. } => phase_rad,
         }
     }
 }

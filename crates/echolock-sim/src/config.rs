@@ -39,7 +39,13 @@ impl ConfigError {
 
 impl std::fmt::Display for ConfigError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "`{}` = {}: {}", self.toml_key(), self.value, self.allowed)
+        write!(
+            f,
+            "`{}` = {}: {}",
+            self.toml_key(),
+            self.value,
+            self.allowed
+        )
     }
 }
 
@@ -448,7 +454,7 @@ pub struct ControllerConfig {
     pub max_amplitude_a: f64,
     /// Loop bandwidth while acquiring (Hz). Default 0.5.
     pub acquisition_bandwidth_hz: f64,
-    /// Loop bandwidth once locked (Hz). Default 0.02.
+    /// Loop bandwidth once locked (Hz). Default 0.01.
     pub tracking_bandwidth_hz: f64,
     /// Relative amplitude error counted as "in lock". Default 0.05.
     pub lock_tolerance: f64,
@@ -480,7 +486,7 @@ impl Default for ControllerConfig {
             min_amplitude_a: 0.02,
             max_amplitude_a: 1.0,
             acquisition_bandwidth_hz: 0.5,
-            tracking_bandwidth_hz: 0.02,
+            tracking_bandwidth_hz: 0.01,
             lock_tolerance: 0.05,
             lock_periods: 3,
             hold_threshold: 0.05,
@@ -575,7 +581,11 @@ impl Config {
         let r = &self.run;
         positive("run.duration_s", r.duration_s, "s")?;
         if r.duration_s > 1.0e7 {
-            return Err(ConfigError::new("run.duration_s", r.duration_s, "must be ≤ 1e7 s"));
+            return Err(ConfigError::new(
+                "run.duration_s",
+                r.duration_s,
+                "must be ≤ 1e7 s",
+            ));
         }
         positive("run.sample_rate_hz", r.sample_rate_hz, "Hz")?;
         if r.sample_rate_hz > 1.0e7 {
@@ -591,7 +601,13 @@ impl Config {
         let b = &self.beam;
         energy("beam.energy_mev", b.energy_mev)?;
         unit_interval("beam.polarisation", b.polarisation)?;
-        range("beam.wavelength_spread_rel", b.wavelength_spread_rel, 0.0, 0.5, "must be in [0, 0.5]")?;
+        range(
+            "beam.wavelength_spread_rel",
+            b.wavelength_spread_rel,
+            0.0,
+            0.5,
+            "must be in [0, 0.5]",
+        )?;
         if b.wavelength_table_rel.len() != b.wavelength_table_density.len() {
             return Err(ConfigError::new(
                 "beam.wavelength_table_density",
@@ -634,7 +650,11 @@ impl Config {
                 if s.times_s.len() < 2 || s.times_s.len() != s.energies_mev.len() {
                     return Err(ConfigError::new(
                         "beam.schedule.energies_mev",
-                        format!("{} values for {} times", s.energies_mev.len(), s.times_s.len()),
+                        format!(
+                            "{} values for {} times",
+                            s.energies_mev.len(),
+                            s.times_s.len()
+                        ),
                         "needs at least 2 times and one energy per time",
                     ));
                 }
@@ -682,16 +702,40 @@ impl Config {
             }
         }
 
-        finite("instrument.phase_offset_rad", self.instrument.phase_offset_rad)?;
-        range("instrument.flight_path_m", self.instrument.flight_path_m, 0.0, 100.0, "must be in [0, 100] m")?;
+        finite(
+            "instrument.phase_offset_rad",
+            self.instrument.phase_offset_rad,
+        )?;
+        range(
+            "instrument.flight_path_m",
+            self.instrument.flight_path_m,
+            0.0,
+            100.0,
+            "must be in [0, 100] m",
+        )?;
 
         let pc = &self.phase_coil;
-        nonzero("phase_coil.field_integral_t_m_per_a", pc.field_integral_t_m_per_a)?;
-        range("phase_coil.time_constant_s", pc.time_constant_s, 0.0, 0.1, "must be in [0, 0.1] s")?;
+        nonzero(
+            "phase_coil.field_integral_t_m_per_a",
+            pc.field_integral_t_m_per_a,
+        )?;
+        range(
+            "phase_coil.time_constant_s",
+            pc.time_constant_s,
+            0.0,
+            0.1,
+            "must be in [0, 0.1] s",
+        )?;
 
         let so = &self.solenoids;
-        finite("solenoids.incoming_field_integral_t_m_per_a", so.incoming_field_integral_t_m_per_a)?;
-        finite("solenoids.outgoing_field_integral_t_m_per_a", so.outgoing_field_integral_t_m_per_a)?;
+        finite(
+            "solenoids.incoming_field_integral_t_m_per_a",
+            so.incoming_field_integral_t_m_per_a,
+        )?;
+        finite(
+            "solenoids.outgoing_field_integral_t_m_per_a",
+            so.outgoing_field_integral_t_m_per_a,
+        )?;
         finite("solenoids.incoming_current_a", so.incoming_current_a)?;
         finite("solenoids.outgoing_current_a", so.outgoing_current_a)?;
 
@@ -715,20 +759,48 @@ impl Config {
         let de = &self.detector;
         pole("detector.f1_hz", de.f1_hz)?;
         pole("detector.f2_hz", de.f2_hz)?;
-        range("detector.extra_delay_s", de.extra_delay_s, 0.0, 1.0, "must be in [0, 1] s")?;
+        range(
+            "detector.extra_delay_s",
+            de.extra_delay_s,
+            0.0,
+            1.0,
+            "must be in [0, 1] s",
+        )?;
         non_negative("detector.background_a", de.background_a, "A")?;
-        positive("detector.electrometer_v_per_a", de.electrometer_v_per_a, "V/A")?;
+        positive(
+            "detector.electrometer_v_per_a",
+            de.electrometer_v_per_a,
+            "V/A",
+        )?;
         int_range("detector.adc_bits", de.adc_bits, 1, 16)?;
         positive("detector.adc_full_scale_v", de.adc_full_scale_v, "V")?;
 
         let n = &self.noise;
         non_negative("noise.count_rate_per_s", n.count_rate_per_s, "s⁻¹")?;
-        non_negative("noise.electronic_noise_a_per_rt_hz", n.electronic_noise_a_per_rt_hz, "A/√Hz")?;
-        range("noise.intensity_drift_rel", n.intensity_drift_rel, 0.0, 0.5, "must be in [0, 0.5]")?;
-        positive("noise.intensity_drift_time_s", n.intensity_drift_time_s, "s")?;
+        non_negative(
+            "noise.electronic_noise_a_per_rt_hz",
+            n.electronic_noise_a_per_rt_hz,
+            "A/√Hz",
+        )?;
+        range(
+            "noise.intensity_drift_rel",
+            n.intensity_drift_rel,
+            0.0,
+            0.5,
+            "must be in [0, 0.5]",
+        )?;
+        positive(
+            "noise.intensity_drift_time_s",
+            n.intensity_drift_time_s,
+            "s",
+        )?;
 
         let c = &self.controller;
-        positive("controller.sawtooth_frequency_hz", c.sawtooth_frequency_hz, "Hz")?;
+        positive(
+            "controller.sawtooth_frequency_hz",
+            c.sawtooth_frequency_hz,
+            "Hz",
+        )?;
         if c.sawtooth_frequency_hz > 0.1 * r.sample_rate_hz {
             return Err(ConfigError::new(
                 "controller.sawtooth_frequency_hz",
@@ -751,7 +823,11 @@ impl Config {
                 ));
             }
         }
-        positive("controller.lowpass_time_constant_s", c.lowpass_time_constant_s, "s")?;
+        positive(
+            "controller.lowpass_time_constant_s",
+            c.lowpass_time_constant_s,
+            "s",
+        )?;
         positive("controller.min_amplitude_a", c.min_amplitude_a, "A")?;
         if !(c.max_amplitude_a > c.min_amplitude_a) || !c.max_amplitude_a.is_finite() {
             return Err(ConfigError::new(
@@ -771,7 +847,8 @@ impl Config {
                 ),
             ));
         }
-        if !(c.initial_amplitude_a >= c.min_amplitude_a && c.initial_amplitude_a <= c.max_amplitude_a)
+        if !(c.initial_amplitude_a >= c.min_amplitude_a
+            && c.initial_amplitude_a <= c.max_amplitude_a)
         {
             return Err(ConfigError::new(
                 "controller.initial_amplitude_a",
@@ -782,9 +859,23 @@ impl Config {
                 ),
             ));
         }
-        positive("controller.acquisition_bandwidth_hz", c.acquisition_bandwidth_hz, "Hz")?;
-        positive("controller.tracking_bandwidth_hz", c.tracking_bandwidth_hz, "Hz")?;
-        range("controller.lock_tolerance", c.lock_tolerance, 1e-6, 1.0, "must be in (0, 1]")?;
+        positive(
+            "controller.acquisition_bandwidth_hz",
+            c.acquisition_bandwidth_hz,
+            "Hz",
+        )?;
+        positive(
+            "controller.tracking_bandwidth_hz",
+            c.tracking_bandwidth_hz,
+            "Hz",
+        )?;
+        range(
+            "controller.lock_tolerance",
+            c.lock_tolerance,
+            1e-6,
+            1.0,
+            "must be in (0, 1]",
+        )?;
         int_range("controller.lock_periods", c.lock_periods, 1, 10_000)?;
         unit_interval("controller.hold_threshold", c.hold_threshold)?;
 
@@ -799,9 +890,22 @@ impl Config {
             ));
         }
         positive("four_point.dwell_s", f.dwell_s, "s")?;
-        positive("four_point.calibration_duration_s", f.calibration_duration_s, "s")?;
-        positive("four_point.calibration_half_range_a", f.calibration_half_range_a, "A")?;
-        int_range("four_point.calibration_points", f.calibration_points, 16, 100_000)?;
+        positive(
+            "four_point.calibration_duration_s",
+            f.calibration_duration_s,
+            "s",
+        )?;
+        positive(
+            "four_point.calibration_half_range_a",
+            f.calibration_half_range_a,
+            "A",
+        )?;
+        int_range(
+            "four_point.calibration_points",
+            f.calibration_points,
+            16,
+            100_000,
+        )?;
         Ok(())
     }
 }
@@ -858,7 +962,11 @@ fn pole(key: &str, v: f64) -> Result<(), ConfigError> {
     if v > 0.0 && !v.is_nan() {
         Ok(())
     } else {
-        Err(ConfigError::new(key, v, "must be > 0 (Hz), or inf for no pole"))
+        Err(ConfigError::new(
+            key,
+            v,
+            "must be > 0 (Hz), or inf for no pole",
+        ))
     }
 }
 
@@ -866,7 +974,11 @@ fn int_range(key: &str, v: u32, lo: u32, hi: u32) -> Result<(), ConfigError> {
     if v >= lo && v <= hi {
         Ok(())
     } else {
-        Err(ConfigError::new(key, v, format!("must be an integer in [{lo}, {hi}]")))
+        Err(ConfigError::new(
+            key,
+            v,
+            format!("must be an integer in [{lo}, {hi}]"),
+        ))
     }
 }
 
@@ -888,13 +1000,19 @@ mod tests {
         c.beam.energy_mev = -3.0;
         let e = c.validate().unwrap_err();
         assert_eq!(e.key, "beam.energy_mev");
-        assert_eq!(e.to_string(), "`[beam] energy_mev` = -3: must be in [0.5, 200] (meV)");
+        assert_eq!(
+            e.to_string(),
+            "`[beam] energy_mev` = -3: must be in [0.5, 200] (meV)"
+        );
         let mut c = Config::default();
         c.run.sample_rate_hz = 0.0;
         assert_eq!(c.validate().unwrap_err().key, "run.sample_rate_hz");
         let mut c = Config::default();
         c.controller.sawtooth_frequency_hz = 150.0;
-        assert_eq!(c.validate().unwrap_err().key, "controller.sawtooth_frequency_hz");
+        assert_eq!(
+            c.validate().unwrap_err().key,
+            "controller.sawtooth_frequency_hz"
+        );
         let mut c = Config::default();
         c.beam.schedule.kind = ScheduleKind::Table;
         assert_eq!(c.validate().unwrap_err().key, "beam.schedule.energies_mev");

@@ -49,8 +49,16 @@ fn interval_map(w1: f64, w2: f64, t: f64) -> ([f64; 3], [f64; 2]) {
     if t <= 0.0 {
         return ([1.0, 0.0, 1.0], [0.0, 0.0]);
     }
-    let e1 = if w1.is_infinite() { 0.0 } else { (-w1 * t).exp() };
-    let e2 = if w2.is_infinite() { 0.0 } else { (-w2 * t).exp() };
+    let e1 = if w1.is_infinite() {
+        0.0
+    } else {
+        (-w1 * t).exp()
+    };
+    let e2 = if w2.is_infinite() {
+        0.0
+    } else {
+        (-w2 * t).exp()
+    };
     let c = if w1.is_infinite() {
         0.0
     } else if w2.is_infinite() {
@@ -127,7 +135,8 @@ impl DelayedTwoPole {
         let i_old = if i_new == 0 { len - 1 } else { i_new - 1 };
         let (wo, wn) = (self.buf[i_old], self.buf[i_new]);
         let x1 = self.phi[0] * self.x1 + self.g_old[0] * wo + self.g_new[0] * wn;
-        let x2 = self.phi[1] * self.x1 + self.phi[2] * self.x2 + self.g_old[1] * wo + self.g_new[1] * wn;
+        let x2 =
+            self.phi[1] * self.x1 + self.phi[2] * self.x2 + self.g_old[1] * wo + self.g_new[1] * wn;
         self.x1 = x1;
         self.x2 = x2;
         x2

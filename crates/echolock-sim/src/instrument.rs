@@ -26,16 +26,22 @@ use crate::noise::{NoiseSource, OrnsteinUhlenbeck};
 use crate::schedule::EnergySchedule;
 use echolock_physics::distribution::Tabulated;
 use echolock_physics::{
-    precession_constant_rad_per_a, speed_m_per_s_from_energy_mev, Complex64, SampleFactor,
-    WavelengthDistribution,
+    Complex64, SampleFactor, WavelengthDistribution, precession_constant_rad_per_a,
+    speed_m_per_s_from_energy_mev,
 };
 
 /// Characteristic function evaluation: closed form, or a table of the slowly varying
 /// `g(φ) = χ(φ) e^{−iφ}` with linear interpolation (exact `e^{iφ}` restored).
 #[derive(Clone, Debug)]
 enum Characteristic {
-    Gaussian { spread_rel: f64 },
-    Table { phi0: f64, inv_dphi: f64, g: Vec<Complex64> },
+    Gaussian {
+        spread_rel: f64,
+    },
+    Table {
+        phi0: f64,
+        inv_dphi: f64,
+        g: Vec<Complex64>,
+    },
 }
 
 impl Characteristic {
@@ -221,14 +227,10 @@ impl Instrument {
             // solenoids, at the lowest energy of the schedule.
             let e_min = schedule.min_energy_mev();
             let wp = precession_constant_rad_per_a(c.phase_coil.field_integral_t_m_per_a, e_min);
-            let win = precession_constant_rad_per_a(
-                c.solenoids.incoming_field_integral_t_m_per_a,
-                e_min,
-            );
-            let wout = precession_constant_rad_per_a(
-                c.solenoids.outgoing_field_integral_t_m_per_a,
-                e_min,
-            );
+            let win =
+                precession_constant_rad_per_a(c.solenoids.incoming_field_integral_t_m_per_a, e_min);
+            let wout =
+                precession_constant_rad_per_a(c.solenoids.outgoing_field_integral_t_m_per_a, e_min);
             let max = wp.abs() * drv.current_limit_a
                 + win.abs() * c.solenoids.incoming_current_a.abs()
                 + wout.abs() * c.solenoids.outgoing_current_a.abs()
@@ -244,8 +246,8 @@ impl Instrument {
 
         let n = &c.noise;
         let mean_signal = c.beam.detector_current_a + de.background_a;
-        let charge_per_count = (n.enabled && n.count_rate_per_s > 0.0)
-            .then(|| mean_signal / n.count_rate_per_s);
+        let charge_per_count =
+            (n.enabled && n.count_rate_per_s > 0.0).then(|| mean_signal / n.count_rate_per_s);
         let white_a = if n.enabled {
             n.electronic_noise_a_per_rt_hz * (0.5 * fs).sqrt()
         } else {

@@ -7,10 +7,14 @@
 //! `echolock-core` (sawtooth, lock-in references). Units are SI with the unit in every name;
 //! energies in meV.
 
+pub mod closed_loop;
 pub mod config;
+pub mod controller;
 pub mod detector;
+pub mod fourier;
 pub mod instrument;
 pub mod noise;
+pub mod open_loop;
 pub mod schedule;
 
 pub use config::{Config, ConfigError};

@@ -120,7 +120,10 @@ mod tests {
             let se_mean = (lambda / count as f64).sqrt();
             // var of the sample variance ≈ (2λ² + λ)/n for a Poisson
             let se_var = ((2.0 * lambda * lambda + lambda) / count as f64).sqrt();
-            assert!((mean - lambda).abs() < 5.0 * se_mean, "λ={lambda}: mean {mean}");
+            assert!(
+                (mean - lambda).abs() < 5.0 * se_mean,
+                "λ={lambda}: mean {mean}"
+            );
             assert!((var - lambda).abs() < 5.0 * se_var, "λ={lambda}: var {var}");
         }
     }

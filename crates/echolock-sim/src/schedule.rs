@@ -117,9 +117,10 @@ impl EnergySchedule {
             EnergySchedule::NozzleRamp { start_k, end_k, .. } => {
                 energy_mev_from_nozzle_k(start_k.max(*end_k))
             }
-            EnergySchedule::Table { energies_mev, .. } => {
-                energies_mev.iter().copied().fold(f64::NEG_INFINITY, f64::max)
-            }
+            EnergySchedule::Table { energies_mev, .. } => energies_mev
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max),
         }
     }
 }

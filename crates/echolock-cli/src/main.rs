@@ -1,0 +1,88 @@
+//! `echolock`: measure spin polarisation in spin-echo spectrometers, simulated or real.
+//!
+//! Exit codes: 0 success; 2 bad input (arguments, configuration, data files), with a
+//! one-line message naming what was wrong; 1 any other failure (e.g. a file that cannot be
+//! written).
+
+mod error;
+mod figs;
+mod harmonics;
+mod progress;
+mod simulate;
+
+use clap::{Args, Parser, Subcommand};
+use error::CliError;
+use std::path::PathBuf;
+
+/// Spin polarisation in spin-echo experiments: four-point and spin-rotator (lock-in) methods,
+/// an instrument simulator, the apparatus response, and the board link.
+#[derive(Parser, Debug)]
+#[command(name = "echolock", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// Configuration options shared by every subcommand.
+#[derive(Args, Debug, Clone)]
+pub struct ConfigArgs {
+    /// Configuration file (TOML); keys it does not give keep their defaults.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Base preset the file is applied on: `paper` (default) or `cambridge-2021`.
+    #[arg(long, value_name = "NAME")]
+    pub preset: Option<String>,
+}
+
+impl ConfigArgs {
+    /// Load and validate.
+    pub fn load(&self) -> Result<echolock_sim::Config, CliError> {
+        echolock_io::load(self.config.as_deref(), self.preset.as_deref()).map_err(CliError::input)
+    }
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run a simulated measurement (default: the spin-rotator on the paper's instrument) and
+    /// write its time series, summary and figures.
+    Simulate(simulate::SimulateArgs),
+    /// Sweep the sawtooth amplitude and report the 1f, 2f and 3f components of the detector
+    /// signal (`fig:perfectampcomponents`).
+    Harmonics(harmonics::HarmonicsArgs),
+    /// Configuration files.
+    Config {
+        #[command(subcommand)]
+        command: ConfigCommand,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum ConfigCommand {
+    /// Print the fully resolved configuration (TOML).
+    Show {
+        #[command(flatten)]
+        config: ConfigArgs,
+    },
+}
+
+fn run(cli: Cli) -> Result<(), CliError> {
+    match cli.command {
+        Command::Simulate(a) => simulate::run(a),
+        Command::Harmonics(a) => harmonics::run(a),
+        Command::Config {
+            command: ConfigCommand::Show { config },
+        } => {
+            let c = config.load()?;
+            print!("{}", echolock_io::config_file::to_toml(&c));
+            Ok(())
+        }
+    }
+}
+
+fn main() {
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("echolock: {e}");
+        std::process::exit(e.code());
+    }
+}

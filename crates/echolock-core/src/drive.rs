@@ -1,0 +1,122 @@
+//! Open-loop sawtooth drive of the phase coil: the sawtooth generator times an amplitude,
+//! with the optional pre-compensation of an AC-coupled driver (see
+//! [`crate::spin_rotator`]). The spin-rotator uses it; open-loop measurements (harmonic
+//! sweeps, `fig:figure3`) use it alone.
+
+use crate::sawtooth::{Sawtooth, SawtoothState, SawtoothTick};
+use crate::settings::SettingError;
+
+/// Drive configuration.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SawtoothDrive {
+    /// The sawtooth generator.
+    pub sawtooth: Sawtooth,
+    ac_gain: f32,
+    ac_scale: f32,
+}
+
+/// Drive state.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SawtoothDriveState {
+    /// Sawtooth phase.
+    pub sawtooth: SawtoothState,
+    ac_state: f32,
+}
+
+impl SawtoothDrive {
+    /// A drive at `frequency_hz`, sampled at `sample_rate_hz`; `whole_period` demands a whole
+    /// number of samples per period; `ac_corner_hz > 0` pre-compensates an AC coupling of
+    /// that corner.
+    pub fn new(
+        frequency_hz: f32,
+        sample_rate_hz: f32,
+        whole_period: bool,
+        ac_corner_hz: f32,
+    ) -> Result<Self, SettingError> {
+        let sawtooth = Sawtooth::new(frequency_hz, sample_rate_hz, whole_period)?;
+        if !(ac_corner_hz.is_finite() && ac_corner_hz >= 0.0) {
+            return Err(SettingError::new(
+                "ac_corner_hz",
+                ac_corner_hz,
+                "must be ≥ 0 (Hz)",
+            ));
+        }
+        if ac_corner_hz > 0.1 * frequency_hz {
+            return Err(SettingError::new(
+                "ac_corner_hz",
+                ac_corner_hz,
+                "must be below a tenth of the sawtooth frequency",
+            )
+            .with_limit(0.1 * frequency_hz));
+        }
+        // For a held input u over an interval, the high-pass output averages
+        // (u − z)(1 − e^{−w})/w and its internal state moves by (u − z)(1 − e^{−w}), with
+        // w = 2π f_c Δt. Choosing u = z + d·w/(1 − e^{−w}) makes the average exactly d and
+        // moves z by d·w.
+        let (ac_gain, ac_scale) = if ac_corner_hz > 0.0 {
+            let w = core::f64::consts::TAU * ac_corner_hz as f64 / sample_rate_hz as f64;
+            (w as f32, (w / -libm::expm1(-w)) as f32)
+        } else {
+            (0.0, 1.0)
+        };
+        Ok(SawtoothDrive {
+            sawtooth,
+            ac_gain,
+            ac_scale,
+        })
+    }
+
+    /// Pre-emphasis gain per sample (0 without AC compensation).
+    pub fn ac_gain(&self) -> f32 {
+        self.ac_gain
+    }
+
+    /// Next sample: the tick and the coil command for amplitude `amplitude_a`. The caller
+    /// latches the amplitude at `tick.period_start` (see [`Self::tick`] and
+    /// [`Self::command`] for the two halves).
+    #[inline]
+    pub fn tick(&self, state: &mut SawtoothDriveState) -> SawtoothTick {
+        self.sawtooth.next(&mut state.sawtooth)
+    }
+
+    /// Command (A) for the ramp value of `tick` at `amplitude_a`, pre-emphasised.
+    #[inline]
+    pub fn command(
+        &self,
+        state: &mut SawtoothDriveState,
+        tick: &SawtoothTick,
+        amplitude_a: f32,
+    ) -> f32 {
+        let d = amplitude_a * tick.ramp;
+        let out = state.ac_state + d * self.ac_scale;
+        state.ac_state += self.ac_gain * d;
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The exact high-pass of the pre-emphasised command, averaged over each interval, is the
+    /// plain staircase.
+    #[test]
+    fn pre_emphasis_undoes_the_high_pass() {
+        let fc = 0.1f32;
+        let fs = 1000.0f32;
+        let d = SawtoothDrive::new(5.0, fs, true, fc).unwrap();
+        let mut st = SawtoothDriveState::default();
+        let w = core::f64::consts::TAU * fc as f64 / fs as f64;
+        let decay = libm::exp(-w);
+        let mut z = 0.0f64; // high-pass internal low-pass state
+        let mut worst = 0.0f64;
+        for _ in 0..20_000 {
+            let t = d.tick(&mut st);
+            let u = d.command(&mut st, &t, 0.7) as f64;
+            let avg = (u - z) * (1.0 - decay) / w; // mean output over the interval
+            worst = worst.max((avg - 0.7 * t.ramp as f64).abs());
+            z = u + (z - u) * decay;
+        }
+        assert!(worst < 2e-5, "{worst}");
+    }
+}

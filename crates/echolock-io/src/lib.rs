@@ -1,0 +1,7 @@
+//! Files in and out: configuration (TOML, validated, one-line errors that name the key),
+//! time series and results (CSV, JSON).
+
+pub mod config_file;
+pub mod table;
+
+pub use config_file::{ConfigFileError, load, parse};

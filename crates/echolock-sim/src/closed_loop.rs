@@ -1,0 +1,290 @@
+//! Closed loop: the `echolock-core` spin-rotator drives the simulated instrument through the
+//! raw-code interface, exactly as the board does: ADC code → volts → `SpinRotator::step` →
+//! coil current → DAC code → instrument → next ADC code.
+//!
+//! Memory does not grow with the run length: samples and periods are handed to an
+//! [`Observer`] as they happen and the summary is computed on line.
+
+use crate::config::{Config, ConfigError};
+use crate::controller::{converters, spin_rotator_settings};
+use crate::instrument::Instrument;
+use echolock_core::response::ResponseModel;
+use echolock_core::{Readout, SpinRotator};
+
+/// One sample of a closed-loop run.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoopSample {
+    /// Time at the start of the interval (s).
+    pub t_s: f64,
+    /// Coil current commanded (A, after DAC quantisation).
+    pub command_a: f64,
+    /// DAC code.
+    pub dac_code: u16,
+    /// Coil current averaged over the interval (A).
+    pub coil_a: f64,
+    /// Detector current sampled at the end of the interval (A).
+    pub detector_a: f64,
+    /// ADC code of that sample.
+    pub adc_code: u16,
+}
+
+/// One sawtooth period of a closed-loop run (the controller's read-outs at its end).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LoopPeriod {
+    /// Time at the end of the period (s).
+    pub t_s: f64,
+    /// Sawtooth amplitude during the period (A).
+    pub amplitude_a: f64,
+    /// π/Ω0 at the middle of the period (A).
+    pub perfect_amplitude_a: f64,
+    /// Error estimate (≈ −(a/a0 − 1)).
+    pub error: f64,
+    /// |P| read-out.
+    pub polarisation: f64,
+    /// δ read-out (rad).
+    pub phase_rad: f64,
+    /// DC level C (V at the ADC).
+    pub offset_v: f64,
+    /// Locked flag.
+    pub locked: bool,
+    /// Holding flag.
+    pub holding: bool,
+    /// No NaN or saturated sample in the period.
+    pub valid: bool,
+    /// Beam energy at the middle of the period (meV).
+    pub energy_mev: f64,
+    /// Nozzle temperature at the middle of the period (K).
+    pub nozzle_k: f64,
+}
+
+/// Receives a run's samples and periods as they happen.
+pub trait Observer {
+    /// A sample (every sample).
+    fn sample(&mut self, _sample: &LoopSample) {}
+    /// A completed period.
+    fn period(&mut self, _period: &LoopPeriod) {}
+    /// Fraction of the run done (called about a hundred times per run).
+    fn progress(&mut self, _fraction: f64) {}
+}
+
+/// An observer that keeps nothing.
+pub struct Discard;
+impl Observer for Discard {}
+
+/// Summary of a closed-loop run (the `--json` output of `echolock simulate`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LoopSummary {
+    /// π/Ω0 at the final beam energy (A).
+    pub perfect_amplitude_a: f64,
+    /// Sawtooth amplitude of the last period (A).
+    pub final_amplitude_a: f64,
+    /// First time after which |a/a0 − 1| ≤ 1 % until the end (s); None if never.
+    pub lock_time_s: Option<f64>,
+    /// Time the controller declared lock and kept it to the end (s).
+    pub controller_lock_time_s: Option<f64>,
+    /// Standard deviation of a/a0 over the last quarter.
+    pub amplitude_jitter: f64,
+    /// Mean of a/a0 − 1 over the last quarter.
+    pub amplitude_bias: f64,
+    /// Largest |a/a0 − 1| after `lock_time_s`.
+    pub max_amplitude_error: f64,
+    /// Mean |P| read-out over the last quarter (valid, not holding).
+    pub polarisation: f64,
+    /// Spread (standard deviation) of the per-period |P| read-outs over the last quarter.
+    pub polarisation_std: f64,
+    /// Mean δ read-out over the last quarter (rad).
+    pub phase_rad: f64,
+    /// Spread of the per-period δ read-outs over the last quarter (rad).
+    pub phase_std_rad: f64,
+    /// Periods averaged in the last quarter.
+    pub quarter_periods: u64,
+    /// |P| the simulator was given (beam × sample, × solenoid envelope).
+    pub true_polarisation: f64,
+    /// δ the simulator produces (sample phase + instrument offset − solenoid phase) (rad).
+    pub true_phase_rad: f64,
+    /// Samples simulated.
+    pub samples: u64,
+    /// Periods completed.
+    pub periods: u64,
+    /// Invalid samples seen by the controller.
+    pub invalid_samples: u64,
+    /// Simulated time (s).
+    pub sim_seconds: f64,
+}
+
+/// Running mean and variance (Welford).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Welford {
+    n: u64,
+    mean: f64,
+    m2: f64,
+}
+
+impl Welford {
+    /// Add a value.
+    pub fn push(&mut self, x: f64) {
+        self.n += 1;
+        let d = x - self.mean;
+        self.mean += d / self.n as f64;
+        self.m2 += d * (x - self.mean);
+    }
+    /// Count.
+    pub fn count(&self) -> u64 {
+        self.n
+    }
+    /// Mean (0 if empty).
+    pub fn mean(&self) -> f64 {
+        self.mean
+    }
+    /// Sample standard deviation (0 with fewer than two values).
+    pub fn std(&self) -> f64 {
+        if self.n > 1 {
+            (self.m2 / (self.n - 1) as f64).sqrt()
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Wrap an angle into (−π, π].
+pub fn wrap_rad(x: f64) -> f64 {
+    let t = core::f64::consts::TAU;
+    let y = x.rem_euclid(t);
+    if y > core::f64::consts::PI { y - t } else { y }
+}
+
+/// Run the spin-rotator against the instrument for `config.run.duration_s`.
+/// `response` overrides the configured apparatus response (a measured one).
+pub fn run_closed_loop<O: Observer>(
+    config: &Config,
+    response: Option<ResponseModel>,
+    observer: &mut O,
+) -> Result<LoopSummary, ConfigError> {
+    let mut inst = Instrument::new(config)?;
+    let settings = spin_rotator_settings(config, response)
+        .map_err(|e| ConfigError::new(&format!("controller.{}", e.setting), e.value, e.allowed))?;
+    let mut sr = SpinRotator::new(&settings)
+        .map_err(|e| ConfigError::new(&format!("controller.{}", e.setting), e.value, e.allowed))?;
+    let (dac, adc) = converters(config)
+        .map_err(|e| ConfigError::new(&format!("coil_driver.{}", e.setting), e.value, e.allowed))?;
+
+    let fs = config.run.sample_rate_hz;
+    let dt = 1.0 / fs;
+    let samples = (config.run.duration_s * fs).round() as u64;
+    let quarter_from_s = 0.75 * samples as f64 * dt;
+    let period_s = 1.0 / config.controller.sawtooth_frequency_hz;
+
+    let mut code_in = inst.adc_code(inst.probe().detector_a);
+    let mut last_periods = 0u32;
+    let mut period_start_s = 0.0;
+    let mut amp_stats = Welford::default();
+    let mut pol_stats = Welford::default();
+    let mut phase_stats = Welford::default();
+    let mut phase_ref: Option<f64> = None;
+    let mut last_out_of_band_s: Option<f64> = Some(0.0);
+    let mut last_unlocked_s: Option<f64> = Some(0.0);
+    let mut max_err_since = 0.0f64;
+    let mut last_amplitude = settings.initial_amplitude_a as f64;
+    let progress_every = (samples / 100).max(1);
+    let mut periods = 0u64;
+
+    for j in 0..samples {
+        let y = adc.volts(code_in);
+        let cmd = sr.step(y);
+        let code = dac.code(cmd);
+        code_in = inst.step_raw(code);
+        let p = *inst.probe();
+        let t_start = j as f64 * dt;
+        observer.sample(&LoopSample {
+            t_s: t_start,
+            command_a: dac.current_a(code) as f64,
+            dac_code: code,
+            coil_a: p.coil_current_a,
+            detector_a: p.detector_a,
+            adc_code: code_in,
+        });
+        let r: Readout = *sr.readout();
+        if r.periods != last_periods {
+            last_periods = r.periods;
+            periods += 1;
+            // The period that just ended ran from period_start_s to the start of this sample
+            // plus one interval.
+            let t_end = t_start + dt;
+            let t_mid = 0.5 * (period_start_s + t_end);
+            let e_mid = inst.energy_mev_at(t_mid);
+            let omega = echolock_physics::precession_constant_rad_per_a(
+                config.phase_coil.field_integral_t_m_per_a,
+                e_mid,
+            );
+            let a0 = echolock_physics::perfect_amplitude_a(omega);
+            let rel = last_amplitude / a0 - 1.0;
+            let period = LoopPeriod {
+                t_s: t_end,
+                amplitude_a: last_amplitude,
+                perfect_amplitude_a: a0,
+                error: r.error as f64,
+                polarisation: r.polarisation as f64,
+                phase_rad: r.phase_rad as f64,
+                offset_v: r.offset as f64,
+                locked: r.locked,
+                holding: r.holding,
+                valid: r.valid,
+                energy_mev: e_mid,
+                nozzle_k: echolock_physics::nozzle_k_from_energy_mev(e_mid),
+            };
+            observer.period(&period);
+            if rel.abs() > 0.01 {
+                last_out_of_band_s = Some(t_end);
+                max_err_since = 0.0;
+            } else {
+                max_err_since = max_err_since.max(rel.abs());
+            }
+            if !r.locked {
+                last_unlocked_s = Some(t_end);
+            }
+            if period_start_s >= quarter_from_s - 1e-12 {
+                amp_stats.push(rel);
+                if r.valid && !r.holding {
+                    pol_stats.push(r.polarisation as f64);
+                    let ph = r.phase_rad as f64;
+                    let reference = *phase_ref.get_or_insert(ph);
+                    phase_stats.push(reference + wrap_rad(ph - reference));
+                }
+            }
+            period_start_s = t_end;
+        }
+        // The amplitude the controller will use for the next period.
+        last_amplitude = r.amplitude_a as f64;
+        if j % progress_every == 0 {
+            observer.progress(j as f64 / samples as f64);
+        }
+    }
+    observer.progress(1.0);
+    let truth = inst.true_polarisation();
+    let end_s = samples as f64 * dt;
+    // "Locked until the end" needs at least one period in band after the last excursion.
+    let lock_time_s = last_out_of_band_s.and_then(|t| (t + period_s <= end_s + 1e-9).then_some(t));
+    let controller_lock_time_s =
+        last_unlocked_s.and_then(|t| (t + period_s <= end_s + 1e-9).then_some(t));
+    let r = *sr.readout();
+    Ok(LoopSummary {
+        perfect_amplitude_a: inst.perfect_amplitude_a(),
+        final_amplitude_a: r.amplitude_a as f64,
+        lock_time_s,
+        controller_lock_time_s,
+        amplitude_jitter: amp_stats.std(),
+        amplitude_bias: amp_stats.mean(),
+        max_amplitude_error: max_err_since,
+        polarisation: pol_stats.mean(),
+        polarisation_std: pol_stats.std(),
+        phase_rad: wrap_rad(phase_stats.mean()),
+        phase_std_rad: phase_stats.std(),
+        quarter_periods: pol_stats.count(),
+        true_polarisation: truth.norm(),
+        true_phase_rad: truth.arg(),
+        samples,
+        periods,
+        invalid_samples: r.invalid_samples as u64,
+        sim_seconds: end_s,
+    })
+}
