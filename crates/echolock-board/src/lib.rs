@@ -1,0 +1,2 @@
+//! Board application logic and drivers (issue 6).
+#![no_std]
