@@ -24,6 +24,7 @@ pub struct DelayedTwoPole {
     w2: f64,
     step_s: f64,
     buf: Vec<f64>,
+    mask: usize,
     pos: usize,
     delay_steps: f64,
     whole: usize,
@@ -80,12 +81,13 @@ impl DelayedTwoPole {
         delay_s: f64,
         w0: f64,
     ) -> Self {
-        let len = ((max_delay_s.max(delay_s) / step_s).ceil() as usize) + 4;
+        let len = (((max_delay_s.max(delay_s) / step_s).ceil() as usize) + 4).next_power_of_two();
         let mut d = DelayedTwoPole {
             w1: core::f64::consts::TAU * f1_hz,
             w2: core::f64::consts::TAU * f2_hz,
             step_s,
             buf: vec![w0; len],
+            mask: len - 1,
             pos: 0,
             delay_steps: -1.0,
             whole: 0,
@@ -128,11 +130,10 @@ impl DelayedTwoPole {
     /// output at the end of the step.
     #[inline]
     pub fn advance(&mut self, w: f64) -> f64 {
-        let len = self.buf.len();
-        self.pos = if self.pos + 1 == len { 0 } else { self.pos + 1 };
+        self.pos = (self.pos + 1) & self.mask;
         self.buf[self.pos] = w;
-        let i_new = (self.pos + len - self.whole) % len;
-        let i_old = if i_new == 0 { len - 1 } else { i_new - 1 };
+        let i_new = self.pos.wrapping_sub(self.whole) & self.mask;
+        let i_old = i_new.wrapping_sub(1) & self.mask;
         let (wo, wn) = (self.buf[i_old], self.buf[i_new]);
         let x1 = self.phi[0] * self.x1 + self.g_old[0] * wo + self.g_new[0] * wn;
         let x2 =

@@ -62,16 +62,19 @@ impl Characteristic {
         }
     }
 
-    /// `Re(P · conj(χ(φ)))`.
+    /// `Re(P · conj(χ(φ)))`; `p_polar` is `(|P|, arg P)`.
     #[inline]
-    fn projection(&self, p: Complex64, phi: f64) -> f64 {
-        let (s, c) = phi.sin_cos();
+    fn projection(&self, p: Complex64, p_polar: (f64, f64), phi: f64) -> f64 {
         match self {
             Characteristic::Gaussian { spread_rel } => {
+                // Re(P e^{−iφ}) e^{−(sφ)²/2} = |P| cos(φ − arg P) e^{−(sφ)²/2}
                 let sp = spread_rel * phi;
-                (-0.5 * sp * sp).exp() * (p.re * c + p.im * s)
+                p_polar.0
+                    * crate::fastmath::exp_neg_half_square(sp)
+                    * crate::fastmath::cos(phi - p_polar.1)
             }
             Characteristic::Table { phi0, inv_dphi, g } => {
+                let (s, c) = crate::fastmath::sin_cos(phi);
                 let x = ((phi - phi0) * inv_dphi).clamp(0.0, (g.len() - 2) as f64);
                 let j = x as usize;
                 let f = x - j as f64;
@@ -88,8 +91,12 @@ impl Characteristic {
                 echolock_physics::polarisation_gaussian(phi, *spread_rel)
             }
             Characteristic::Table { .. } => {
-                let re = self.projection(Complex64::new(1.0, 0.0), phi);
-                let im = self.projection(Complex64::new(0.0, 1.0), phi);
+                let re = self.projection(Complex64::new(1.0, 0.0), (1.0, 0.0), phi);
+                let im = self.projection(
+                    Complex64::new(0.0, 1.0),
+                    (1.0, core::f64::consts::FRAC_PI_2),
+                    phi,
+                );
                 Complex64::new(re, im)
             }
         }
@@ -126,6 +133,7 @@ pub struct Instrument {
     dt_s: f64,
     h_s: f64,
     substeps: u32,
+    inv_substeps: f64,
     step_index: u64,
     schedule: EnergySchedule,
     kin: Kinematics,
@@ -138,6 +146,7 @@ pub struct Instrument {
     extra_delay_s: f64,
     chi: Characteristic,
     pol: Complex64,
+    pol_polar: (f64, f64),
     vanish: Option<(f64, f64)>,
     beam_current_a: f64,
     background_a: f64,
@@ -154,12 +163,13 @@ pub struct Instrument {
     // detector
     detector: DelayedTwoPole,
     electrometer_v_per_a: f64,
-    adc_levels: f64,
-    adc_full_scale_v: f64,
+    adc_codes_per_a: f64,
     adc_max: u16,
     // noise
     noise: NoiseSource,
-    charge_per_count: Option<f64>,
+    counting: bool,
+    counts_per_a: f64,
+    a_per_count: f64,
     white_a: f64,
     drift: Option<OrnsteinUhlenbeck>,
     drift_every: u32,
@@ -266,6 +276,7 @@ impl Instrument {
             dt_s: dt,
             h_s: h,
             substeps,
+            inv_substeps: 1.0 / substeps as f64,
             step_index: 0,
             schedule,
             kin: Kinematics {
@@ -283,6 +294,7 @@ impl Instrument {
             extra_delay_s: de.extra_delay_s,
             chi,
             pol,
+            pol_polar: (pol.norm(), pol.arg()),
             vanish: c
                 .sample
                 .vanish_start_s
@@ -301,11 +313,14 @@ impl Instrument {
             lr_avg,
             detector: DelayedTwoPole::new(de.f1_hz, de.f2_hz, h, max_delay, 0.0, 0.0),
             electrometer_v_per_a: de.electrometer_v_per_a,
-            adc_levels: (1u64 << de.adc_bits) as f64,
-            adc_full_scale_v: de.adc_full_scale_v,
+            adc_codes_per_a: de.electrometer_v_per_a / de.adc_full_scale_v
+                * (1u64 << de.adc_bits) as f64,
             adc_max: ((1u64 << de.adc_bits) - 1) as u16,
             noise: NoiseSource::new(c.run.seed, 0),
-            charge_per_count,
+            counting: charge_per_count.is_some(),
+            // expected counts in a step = w h / q; back to current: counts q / h
+            counts_per_a: charge_per_count.map(|q| h / q).unwrap_or(0.0),
+            a_per_count: charge_per_count.map(|q| q / h).unwrap_or(0.0),
             white_a,
             drift,
             drift_every,
@@ -319,7 +334,8 @@ impl Instrument {
             inst.drift_factor = d.factor();
         }
         // Steady state at zero coil current (the DAC has sat at mid-scale for a long time).
-        let w0 = inst.intensity(0.0, 0.0);
+        let w0 = inst.background_a
+            + inst.beam_current_a * inst.drift_factor * inst.polarised_factor(0.0, 0.0);
         inst.detector = DelayedTwoPole::new(de.f1_hz, de.f2_hz, h, max_delay, inst.kin.delay_s, w0);
         inst.last = Probe {
             t_s: 0.0,
@@ -338,15 +354,50 @@ impl Instrument {
         }
     }
 
-    /// Noiseless polarised intensity (A of detector current) for a coil current, at time t.
-    #[inline]
-    fn intensity(&self, coil_current_a: f64, t_s: f64) -> f64 {
+    /// `1 + Re(P conj χ(φ))` for a coil current at time t (0 inside a vanishing window).
+    #[inline(always)]
+    fn polarised_factor(&self, coil_current_a: f64, t_s: f64) -> f64 {
         let phi = self.kin.omega_p * coil_current_a + self.kin.solenoid_phase_rad;
         let polarised = match self.vanish {
             Some((t0, t1)) if t_s >= t0 && t_s < t1 => 0.0,
-            _ => self.chi.projection(self.pol, phi),
+            _ => self.chi.projection(self.pol, self.pol_polar, phi),
         };
-        self.background_a + self.beam_current_a * self.drift_factor * (1.0 + polarised)
+        1.0 + polarised
+    }
+
+    /// Coil chain over one (sub-)step with the command held at `x`: AC coupling (exact
+    /// first-order high-pass), current limit, L/R; returns the step's mean coil current.
+    #[inline(always)]
+    fn coil_substep(&mut self, x: f64) -> f64 {
+        let hp = (x - self.hp_state) * self.hp_avg;
+        self.hp_state = x + (self.hp_state - x) * self.hp_decay;
+        let u = hp.clamp(-self.current_limit_a, self.current_limit_a);
+        let i0 = self.coil_current_a;
+        self.coil_current_a = u + (i0 - u) * self.lr_decay;
+        u + (i0 - u) * self.lr_avg
+    }
+
+    /// The random part of a (sub-)step, in the fixed order of the run's random numbers:
+    /// drift update, intensity, counting noise, detector. Returns (noiseless intensity,
+    /// detector output).
+    #[inline(always)]
+    fn noisy_substep(&mut self, polarised_factor: f64) -> (f64, f64) {
+        if let Some(d) = self.drift.as_mut() {
+            self.drift_count += 1;
+            if self.drift_count >= self.drift_every {
+                self.drift_count = 0;
+                self.drift_factor = d.advance(self.noise.rng());
+            }
+        }
+        let w = self.background_a + self.beam_current_a * self.drift_factor * polarised_factor;
+        let w_noisy = if self.counting {
+            self.noise.poisson(w * self.counts_per_a) * self.a_per_count
+        } else {
+            w
+        };
+        let y = self.detector.advance(w_noisy);
+        self.step_index += 1;
+        (w, y)
     }
 
     /// Advance one sample interval with the coil commanded to `command_a` (A, relative to the
@@ -356,51 +407,73 @@ impl Instrument {
         let mut coil_sum = 0.0;
         let mut w_sum = 0.0;
         for _ in 0..self.substeps {
-            let t = self.step_index as f64 * self.h_s;
+            let t = (self.step_index as i64) as f64 * self.h_s;
             if !self.schedule.is_constant() {
                 self.update_kinematics(t);
             }
-            // AC coupling (exact first-order high-pass of the held input), clip, L/R.
-            let x = command_a;
-            let hp = (x - self.hp_state) * self.hp_avg;
-            self.hp_state = x + (self.hp_state - x) * self.hp_decay;
-            let u = hp.clamp(-self.current_limit_a, self.current_limit_a);
-            let i0 = self.coil_current_a;
-            let i_avg = u + (i0 - u) * self.lr_avg;
-            self.coil_current_a = u + (i0 - u) * self.lr_decay;
-            // Drift.
-            if let Some(d) = self.drift.as_mut() {
-                self.drift_count += 1;
-                if self.drift_count >= self.drift_every {
-                    self.drift_count = 0;
-                    self.drift_factor = d.advance(self.noise.rng());
-                }
-            }
-            let w = self.intensity(i_avg, t);
-            let w_noisy = match self.charge_per_count {
-                Some(q) => {
-                    let lambda = w * self.h_s / q;
-                    self.noise.poisson(lambda) * q / self.h_s
-                }
-                None => w,
-            };
-            y = self.detector.advance(w_noisy);
+            let i_avg = self.coil_substep(command_a);
+            let f = self.polarised_factor(i_avg, t);
+            let (w, out) = self.noisy_substep(f);
+            y = out;
             coil_sum += i_avg;
             w_sum += w;
-            self.step_index += 1;
         }
         if self.white_a > 0.0 {
             y += self.white_a * self.noise.normal();
         }
-        let inv = 1.0 / self.substeps as f64;
         self.last = Probe {
-            t_s: self.step_index as f64 * self.h_s,
-            coil_current_a: coil_sum * inv,
-            intensity_a: w_sum * inv,
+            t_s: (self.step_index as i64) as f64 * self.h_s,
+            coil_current_a: coil_sum * self.inv_substeps,
+            intensity_a: w_sum * self.inv_substeps,
             detector_a: y,
             energy_mev: self.kin.energy_mev,
         };
         y
+    }
+
+    /// Open-loop block: `out[k]` is what [`Self::step_physical`]`(commands[k])` would return,
+    /// bit for bit (same arithmetic, same order of random numbers), computed in passes over
+    /// the block so that the independent per-sample work (the precession's trigonometry)
+    /// overlaps across samples. Falls back to sample-by-sample stepping with sub-steps or a
+    /// changing beam energy.
+    pub fn run_block_physical(&mut self, commands: &[f64], out: &mut [f64]) {
+        let n = commands.len().min(out.len());
+        if self.substeps != 1 || !self.schedule.is_constant() {
+            for (c, o) in commands[..n].iter().zip(out[..n].iter_mut()) {
+                *o = self.step_physical(*c);
+            }
+            return;
+        }
+        const B: usize = 256;
+        let mut coil = [0.0f64; B];
+        let mut factor = [0.0f64; B];
+        for (cmds, outs) in commands[..n].chunks(B).zip(out[..n].chunks_mut(B)) {
+            let m = cmds.len();
+            let k0 = self.step_index;
+            for (i, &c) in coil[..m].iter_mut().zip(cmds) {
+                *i = self.coil_substep(c);
+            }
+            for (k, (f, &i)) in factor[..m].iter_mut().zip(&coil[..m]).enumerate() {
+                let t = ((k0 + k as u64) as i64) as f64 * self.h_s;
+                *f = self.polarised_factor(i, t);
+            }
+            let mut w_last = 0.0;
+            for (o, &f) in outs.iter_mut().zip(&factor[..m]) {
+                let (w, mut y) = self.noisy_substep(f);
+                if self.white_a > 0.0 {
+                    y += self.white_a * self.noise.normal();
+                }
+                *o = y;
+                w_last = w;
+            }
+            self.last = Probe {
+                t_s: (self.step_index as i64) as f64 * self.h_s,
+                coil_current_a: coil[m - 1],
+                intensity_a: w_last,
+                detector_a: outs[m - 1],
+                energy_mev: self.kin.energy_mev,
+            };
+        }
     }
 
     /// Advance one sample interval with the DAC at `dac_code`; returns the ADC code of the
@@ -411,14 +484,16 @@ impl Instrument {
         self.adc_code(y)
     }
 
-    /// ADC code of a detector current (electrometer, then a saturating converter).
+    /// ADC code of a detector current (electrometer, then a saturating converter):
+    /// `floor(V / V_fs · 2^bits)` clamped to the code range.
+    #[inline]
     pub fn adc_code(&self, detector_a: f64) -> u16 {
-        let v = detector_a * self.electrometer_v_per_a;
-        let code = (v / self.adc_full_scale_v * self.adc_levels).floor();
-        if code >= self.adc_max as f64 {
+        let x = detector_a * self.adc_codes_per_a;
+        if x >= self.adc_max as f64 {
             self.adc_max
-        } else if code > 0.0 {
-            code as u16
+        } else if x >= 0.0 {
+            // truncation is floor for x ≥ 0
+            x as u16
         } else {
             0
         }
@@ -452,7 +527,7 @@ impl Instrument {
 
     /// Time at the end of the last step (s).
     pub fn time_s(&self) -> f64 {
-        self.step_index as f64 * self.h_s
+        (self.step_index as i64) as f64 * self.h_s
     }
 
     /// Sample interval (s).
@@ -502,7 +577,8 @@ impl Instrument {
     /// The noiseless signal model `w(I)` at the current energy (for analysis and tests).
     pub fn noiseless_intensity_a(&self, coil_current_a: f64) -> f64 {
         let phi = self.kin.omega_p * coil_current_a + self.kin.solenoid_phase_rad;
-        self.background_a + self.beam_current_a * (1.0 + self.chi.projection(self.pol, phi))
+        self.background_a
+            + self.beam_current_a * (1.0 + self.chi.projection(self.pol, self.pol_polar, phi))
     }
 
     /// Detector background (A).
@@ -548,6 +624,22 @@ mod tests {
                 .collect::<Vec<u64>>()
         };
         assert_eq!(phys(9), phys(9));
+    }
+
+    #[test]
+    fn block_stepping_is_bit_identical() {
+        let c = Config::default();
+        let mut a = Instrument::new(&c).unwrap();
+        let mut b = Instrument::new(&c).unwrap();
+        let cmds: Vec<f64> = (0..3000)
+            .map(|k| 0.7 * (((k % 200) as f64 + 0.5) / 100.0 - 1.0))
+            .collect();
+        let one: Vec<u64> = cmds.iter().map(|&x| a.step_physical(x).to_bits()).collect();
+        let mut out = vec![0.0; cmds.len()];
+        b.run_block_physical(&cmds, &mut out);
+        let blk: Vec<u64> = out.iter().map(|y| y.to_bits()).collect();
+        assert_eq!(one, blk);
+        assert_eq!(a.probe(), b.probe());
     }
 
     #[test]

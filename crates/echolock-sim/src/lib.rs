@@ -11,10 +11,12 @@ pub mod closed_loop;
 pub mod config;
 pub mod controller;
 pub mod detector;
+pub mod fastmath;
 pub mod fourier;
 pub mod instrument;
 pub mod noise;
 pub mod open_loop;
+pub mod poisson;
 pub mod schedule;
 
 pub use config::{Config, ConfigError};

@@ -10,7 +10,7 @@
 //!   `x ← ρ x + σ_d √(1 − ρ²) N(0, 1)`, `ρ = e^{−Δt/T_d}`.
 
 use rand::SeedableRng;
-use rand_distr::{Distribution, Poisson, StandardNormal};
+use rand_distr::{Distribution, StandardNormal};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 /// Exact Ornstein–Uhlenbeck update of a unit-rms process.
@@ -77,18 +77,10 @@ impl NoiseSource {
         &mut self.rng
     }
 
-    /// A Poisson deviate of mean `lambda` (0 for λ ≤ 0).
+    /// A Poisson deviate of mean `lambda` (0 for λ ≤ 0); see [`crate::poisson`].
     #[inline]
     pub fn poisson(&mut self, lambda: f64) -> f64 {
-        if lambda > 0.0 {
-            match Poisson::new(lambda) {
-                Ok(p) => p.sample(&mut self.rng),
-                // λ beyond 1.8e19 counts: the relative noise is negligible.
-                Err(_) => lambda,
-            }
-        } else {
-            0.0
-        }
+        crate::poisson::poisson(&mut self.rng, lambda)
     }
 
     /// A standard normal deviate.

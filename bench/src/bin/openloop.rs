@@ -1,0 +1,76 @@
+//! Open-loop benchmark (issue 2): the default instrument driven by a fixed sawtooth at the
+//! perfect amplitude, through the physical interface (`Instrument::run_block_physical`,
+//! bit-identical to `step_physical` sample by sample), for N samples (default 10⁷), on one
+//! core. Compared side by side with `bench/openloop_numpy.py` by `bench/openloop.sh`.
+//!
+//! Prints one JSON line: samples, best-of-3 seconds, ns per sample, samples per second, the
+//! mean detector current (a check that the work was done) and the peak resident memory of
+//! the process, which must not grow with N (the run is streamed; nothing is stored).
+
+use echolock_core::drive::{SawtoothDrive, SawtoothDriveState};
+use echolock_sim::{Config, Instrument};
+use std::time::Instant;
+
+fn peak_rss_kib() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
+fn main() {
+    let n: u64 = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse::<f64>().ok())
+        .map(|x| x as u64)
+        .unwrap_or(10_000_000);
+    let config = Config::default();
+    let mut best = f64::INFINITY;
+    let mut mean = 0.0;
+    for rep in 0..3u64 {
+        let mut c = config.clone();
+        c.run.seed = rep + 1;
+        let Ok(mut inst) = Instrument::new(&c) else {
+            eprintln!("invalid default configuration");
+            std::process::exit(1);
+        };
+        let Ok(drive) = SawtoothDrive::new(5.0, 1000.0, true, 0.1) else {
+            eprintln!("invalid drive");
+            std::process::exit(1);
+        };
+        let a = inst.perfect_amplitude_a() as f32;
+        let mut st = SawtoothDriveState::default();
+        let t0 = Instant::now();
+        let mut sum = 0.0;
+        // Blocks of 4096 samples: the drive fills the commands, the instrument's block
+        // interface computes the detector signal (bit-identical to stepping one by one).
+        let mut cmds = vec![0.0f64; 4096];
+        let mut out = vec![0.0f64; 4096];
+        let mut done = 0u64;
+        while done < n {
+            let m = (n - done).min(4096) as usize;
+            for c in &mut cmds[..m] {
+                let tick = drive.tick(&mut st);
+                *c = drive.command(&mut st, &tick, a) as f64;
+            }
+            inst.run_block_physical(&cmds[..m], &mut out[..m]);
+            sum += out[..m].iter().sum::<f64>();
+            done += m as u64;
+        }
+        let dt = t0.elapsed().as_secs_f64();
+        best = best.min(dt);
+        mean = sum / n as f64;
+    }
+    println!(
+        "{{\"samples\": {n}, \"seconds\": {best}, \"ns_per_sample\": {}, \"samples_per_s\": {}, \"mean_detector_a\": {mean}, \"peak_rss_kib\": {}}}",
+        best / n as f64 * 1e9,
+        n as f64 / best,
+        peak_rss_kib()
+            .map(|k| k.to_string())
+            .unwrap_or_else(|| "null".into())
+    );
+}
