@@ -116,22 +116,22 @@ pub fn run(a: HarmonicsArgs) -> Result<(), CliError> {
         written.extend(figs::perfect_amp_components(&sweep, dir)?);
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         match zero {
-            Some(z) => println!(
+            Some(z) => say!(
                 "perfect amplitude a0 = π/Ω0 = {:.6} A; 2f zero crossing at {:.6} A ({:+.4} % of a0)",
                 sweep.perfect_amplitude_a,
                 z,
                 100.0 * (z / sweep.perfect_amplitude_a - 1.0)
             ),
-            None => println!(
+            None => say!(
                 "perfect amplitude a0 = π/Ω0 = {:.6} A; the signed 2f component does not change sign on the grid",
                 sweep.perfect_amplitude_a
             ),
         }
         for p in written {
-            println!("  wrote {}", p.display());
+            say!("  wrote {}", p.display());
         }
     }
     Ok(())

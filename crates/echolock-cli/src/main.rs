@@ -5,6 +5,8 @@
 //! written).
 
 mod error;
+#[macro_use]
+mod out;
 mod figs;
 mod harmonics;
 mod progress;
@@ -73,7 +75,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
             command: ConfigCommand::Show { config },
         } => {
             let c = config.load()?;
-            print!("{}", echolock_io::config_file::to_toml(&c));
+            out::text(&echolock_io::config_file::to_toml(&c));
             Ok(())
         }
     }

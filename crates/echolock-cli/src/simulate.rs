@@ -224,11 +224,11 @@ fn report(
     line: impl FnOnce() -> String,
 ) {
     if json_out {
-        println!("{}", serde_json::to_string_pretty(v).unwrap_or_default());
+        say!("{}", serde_json::to_string_pretty(v).unwrap_or_default());
     } else {
-        println!("{}", line());
+        say!("{}", line());
         for p in written {
-            println!("  wrote {}", p.display());
+            say!("  wrote {}", p.display());
         }
     }
 }

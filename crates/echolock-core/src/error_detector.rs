@@ -22,6 +22,17 @@
 //!   4/3; dividing by `1 − cos 2δ / 3` (δ from the same period) makes `e ≈ −x` for every
 //!   phase, so the loop gain no longer depends on the sample. It is also independent of the
 //!   beam intensity and of |P| (a ratio of two harmonics).
+//!
+//!   Beyond first order the normalised error is, for *every* δ, the same function of `x`
+//!   (found numerically and then in closed form from the exact Fourier coefficients of the
+//!   ramp, `c_k ∝ (−1)^{k+1} sin(πx) [e^{−iδ}/(1+x−k) + e^{iδ}/(1+x+k)]`):
+//!
+//!   `e(x) = −3x(x + 2) / (2(1 − x)(3 + x))`,
+//!
+//!   monotonic from `3/8` at `a = 0` to `−∞` at `a = 2a0`. Its inverse
+//!   `x̂ = (√(9 − 30e + 16e²) − (3 − 2e)) / (3 − 2e)` turns one period's error into the
+//!   amplitude error itself, so the loop can take a full Newton step `a ← a/(1 + x̂)` from
+//!   anywhere in `0 < a < 2a0` (the detector then reports `−x̂`).
 
 use crate::complex::Cf32;
 
@@ -39,10 +50,26 @@ pub enum ErrorDetectorKind {
 pub struct ErrorDetector {
     /// Kind.
     pub kind: ErrorDetectorKind,
-    /// `h(f)/h(2f)` for the lag compensation (1 without a response model).
+    /// `h(f)/h(2f)` for the lag compensation at the configured beam energy (1 without a
+    /// response model); the spin-rotator may update it as the beam energy changes.
     pub lag_compensation: Cf32,
-    /// Divide the phase-referenced error by its phase-dependent slope `1 − cos 2δ / 3`.
+    /// Divide the phase-referenced error by its phase-dependent slope `1 − cos 2δ / 3` and
+    /// linearise it (report `−x̂`, the inverse of the universal error curve).
     pub normalise_slope: bool,
+}
+
+/// The universal normalised error curve `e(x) = −3x(x + 2) / (2(1 − x)(3 + x))` of the
+/// phase-referenced detector for a sawtooth of amplitude `a0 (1 + x)` (ideal instrument).
+pub fn universal_error(x: f32) -> f32 {
+    -3.0 * x * (x + 2.0) / (2.0 * (1.0 - x) * (3.0 + x))
+}
+
+/// The inverse of [`universal_error`]: the relative amplitude error `x̂` for a normalised
+/// error `e` (clamped to the curve's range, `e < 3/8`, so `x̂ ≥ −0.87`).
+pub fn amplitude_error_from_error(e: f32) -> f32 {
+    let e = e.clamp(-1.0e3, 0.37);
+    let b = 3.0 - 2.0 * e;
+    (libm::sqrtf(9.0 - 30.0 * e + 16.0 * e * e) - b) / b
 }
 
 impl ErrorDetector {
@@ -56,9 +83,23 @@ impl ErrorDetector {
     }
 
     /// Error from the DC level above background `c_prime`, the measured 1f and 2f outputs
-    /// `x1 + iy1`, `x2 + iy2`, and `cos 2δ` of the coil-side phase.
+    /// `x1 + iy1`, `x2 + iy2`, and `cos 2δ` of the coil-side phase, with the configured lag
+    /// compensation.
     #[inline]
     pub fn error(&self, c_prime: f32, x1y1: Cf32, x2y2: Cf32, cos_2delta: f32) -> f32 {
+        self.error_with_lag(c_prime, x1y1, x2y2, cos_2delta, self.lag_compensation)
+    }
+
+    /// [`Self::error`] with the lag compensation `h(f)/h(2f)` given.
+    #[inline]
+    pub fn error_with_lag(
+        &self,
+        c_prime: f32,
+        x1y1: Cf32,
+        x2y2: Cf32,
+        cos_2delta: f32,
+        lag_compensation: Cf32,
+    ) -> f32 {
         match self.kind {
             ErrorDetectorKind::Paper => {
                 if c_prime > 0.0 {
@@ -75,13 +116,74 @@ impl ErrorDetector {
                 if !(n > 0.0) {
                     return 0.0;
                 }
-                let e = -(c2 * c1.conj() * self.lag_compensation).re / n;
+                let e = -(c2 * c1.conj() * lag_compensation).re / n;
                 if self.normalise_slope {
-                    e / (1.0 - cos_2delta * (1.0 / 3.0))
+                    -amplitude_error_from_error(e / (1.0 - cos_2delta * (1.0 / 3.0)))
                 } else {
                     e
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::trig::sin_cos_turns;
+
+    /// The closed form against a direct computation of the harmonics of
+    /// `cos((1 + x)ψ − δ)` over a period (4000 samples), for many δ.
+    #[test]
+    fn universal_curve_matches_direct_harmonics() {
+        let n = 4000;
+        for xi in -16..=16 {
+            let x = xi as f32 * 0.05;
+            for di in 0..12 {
+                let delta = di as f32 * 0.52;
+                let (mut x1, mut y1, mut x2, mut y2) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+                for k in 0..n {
+                    let turns = (k as f32 + 0.5) / n as f32 - 0.5; // ψ/2π
+                    let psi = turns * core::f32::consts::TAU;
+                    let y = libm::cosf((1.0 + x) * psi - delta) as f64;
+                    let (s1, c1) = sin_cos_turns(turns);
+                    let (s2, c2) = sin_cos_turns(2.0 * turns);
+                    x1 += 2.0 * y * c1 as f64;
+                    y1 += 2.0 * y * s1 as f64;
+                    x2 += 2.0 * y * c2 as f64;
+                    y2 += 2.0 * y * s2 as f64;
+                }
+                let s = 1.0 / n as f32;
+                let x1y1 = Cf32::new(x1 as f32 * s, y1 as f32 * s);
+                let x2y2 = Cf32::new(x2 as f32 * s, y2 as f32 * s);
+                let det = ErrorDetector {
+                    kind: ErrorDetectorKind::PhaseReferenced,
+                    lag_compensation: Cf32::ONE,
+                    normalise_slope: false,
+                };
+                let c2d = (x1y1.re * x1y1.re - x1y1.im * x1y1.im) / x1y1.norm_sqr();
+                let raw = det.error(1.0, x1y1, x2y2, c2d) / (1.0 - c2d / 3.0);
+                let want = universal_error(x);
+                assert!(
+                    (raw - want).abs() < 2e-3 * (1.0 + want.abs()),
+                    "x={x} δ={delta}: {raw} vs {want}"
+                );
+                if x > -0.8 {
+                    let back = amplitude_error_from_error(raw);
+                    assert!((back - x).abs() < 3e-3, "x={x} δ={delta}: x̂={back}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn inverse_is_exact_on_the_curve() {
+        for i in -85..=95 {
+            let x = i as f32 * 0.01;
+            let e = universal_error(x);
+            assert!((amplitude_error_from_error(e) - x).abs() < 1e-4, "{x}");
+        }
+        assert!(amplitude_error_from_error(0.5) < -0.85);
+        assert!(amplitude_error_from_error(f32::NEG_INFINITY).is_finite());
     }
 }

@@ -64,7 +64,13 @@ impl Polarimeter {
     /// |P| and δ from the DC level `c` and the 1f output `x1 + i y1`.
     #[inline]
     pub fn compute(&self, c: f32, x1y1: Cf32) -> Polarisation {
-        let a = x1y1 * self.response_correction;
+        self.compute_with(c, x1y1, self.response_correction)
+    }
+
+    /// [`Self::compute`] with the response correction `1/conj(h(f))` given.
+    #[inline]
+    pub fn compute_with(&self, c: f32, x1y1: Cf32, response_correction: Cf32) -> Polarisation {
+        let a = x1y1 * response_correction;
         let a = Cf32::new(a.re / self.k_cos, a.im / self.k_sin);
         let c_prime = c - self.background - self.k_dc * a.re;
         let magnitude = if c_prime > 0.0 {

@@ -28,7 +28,8 @@
 //! 4/3 (1 for the slope-normalised phase-referenced detector), so `B_acq` must stay below
 //! `limit · f / (2π k_max)`; settings beyond that are refused.
 //!
-//! While |P| is below `hold_threshold` the loop is frozen (sample/hold).
+//! Once the loop has locked, it is frozen while |P| is below `hold_threshold`
+//! (sample/hold).
 //!
 //! # AC-coupled drivers
 //!
@@ -105,6 +106,15 @@ pub struct SpinRotatorSettings {
     pub response: Option<ResponseModel>,
     /// Correct |P| and δ for the apparatus response at f.
     pub correct_readout: bool,
+    /// Amplitude (A) at which `response.tau_s` holds, i.e. π/Ω0 at the beam energy of the
+    /// response model; 0 keeps the response fixed. When the beam energy drifts the time of
+    /// flight changes with it, as `1/v ∝ 1/a0`: once locked, the controller rescales the
+    /// flight part of the delay by `reference / a` (it needs no other information, because
+    /// the locked amplitude *is* a measurement of the beam speed).
+    pub response_reference_amplitude_a: f32,
+    /// Part of `response.tau_s` that does not scale with the time of flight (electronics,
+    /// the coil's L/R) (s).
+    pub response_fixed_delay_s: f32,
     /// Relative wavelength spread σλ/λ0 for the envelope correction (0: none).
     pub wavelength_spread_rel: f32,
     /// Corner of the coil driver's AC coupling to pre-compensate (Hz; 0: none).
@@ -137,6 +147,8 @@ impl Default for SpinRotatorSettings {
                 f2_hz: 84.6,
             }),
             correct_readout: true,
+            response_reference_amplitude_a: 0.0,
+            response_fixed_delay_s: 0.0,
             wavelength_spread_rel: 0.0105,
             ac_corner_hz: 0.0,
         }
@@ -167,6 +179,7 @@ pub struct SpinRotatorConfig {
     lock_tolerance: f32,
     lock_periods: u32,
     period_s: f32,
+    response: Option<ResponseModel>,
     settings: SpinRotatorSettings,
 }
 
@@ -214,6 +227,11 @@ pub struct SpinRotatorState {
     unlock_count: u32,
     periods_since_lock: u32,
     initialised: bool,
+    ever_locked: bool,
+    /// Current lag compensation and response correction (follow the beam energy).
+    lag_compensation: Cf32,
+    response_correction: Cf32,
+    response_amplitude_a: f32,
     readout: Readout,
 }
 
@@ -290,6 +308,26 @@ impl SpinRotatorConfig {
             }
             None => (Cf32::ONE, Cf32::ONE),
         };
+        if !(s.response_reference_amplitude_a.is_finite()
+            && s.response_reference_amplitude_a >= 0.0)
+        {
+            return Err(SettingError::new(
+                "response_reference_amplitude_a",
+                s.response_reference_amplitude_a,
+                "must be ≥ 0 (A; 0 keeps the response fixed)",
+            ));
+        }
+        let tau = s.response.map(|r| r.tau_s).unwrap_or(0.0);
+        if !(s.response_fixed_delay_s.is_finite()
+            && s.response_fixed_delay_s >= 0.0
+            && s.response_fixed_delay_s <= tau)
+        {
+            return Err(SettingError::new(
+                "response_fixed_delay_s",
+                s.response_fixed_delay_s,
+                "must be in [0, response.tau_s] (s)",
+            ));
+        }
         let detector = ErrorDetector {
             kind: s.detector,
             lag_compensation: h1 / h2,
@@ -358,6 +396,7 @@ impl SpinRotatorConfig {
             lock_tolerance: s.lock_tolerance,
             lock_periods: s.lock_periods,
             period_s: 1.0 / f,
+            response: s.response,
             settings: *s,
         })
     }
@@ -428,6 +467,9 @@ impl SpinRotatorState {
         let mut s = SpinRotatorState {
             amplitude_a: config.initial_amplitude_a,
             period_amplitude_a: config.initial_amplitude_a,
+            lag_compensation: config.detector.lag_compensation,
+            response_correction: config.polarimeter.response_correction,
+            response_amplitude_a: config.settings.response_reference_amplitude_a,
             ..Default::default()
         };
         s.readout.amplitude_a = config.initial_amplitude_a;
@@ -485,8 +527,14 @@ impl SpinRotatorConfig {
                 let c = st.dc_estimate + st.lanes[0];
                 let x1 = Cf32::new(st.lanes[1], st.lanes[2]);
                 let x2 = Cf32::new(st.lanes[3], st.lanes[4]);
-                let pol = self.polarimeter.compute(c, x1);
-                let e = self.detector.error(pol.c_prime, x1, x2, cos_2delta(pol.a));
+                let pol = self.polarimeter.compute_with(c, x1, st.response_correction);
+                let e = self.detector.error_with_lag(
+                    pol.c_prime,
+                    x1,
+                    x2,
+                    cos_2delta(pol.a),
+                    st.lag_compensation,
+                );
                 st.lp_sums[0] += st.lanes[0];
                 st.lp_sums[1] += st.lanes[1];
                 st.lp_sums[2] += st.lanes[2];
@@ -535,22 +583,31 @@ impl SpinRotatorConfig {
         }
         st.dc_estimate = c;
 
-        let pol: Polarisation = self.polarimeter.compute(c, x1);
+        let pol: Polarisation = self.polarimeter.compute_with(c, x1, st.response_correction);
         r.polarisation = pol.magnitude;
         r.phase_rad = pol.phase_rad;
         r.a = pol.a;
         let e = match e_lowpass {
             Some(e) => e,
-            None => self.detector.error(pol.c_prime, x1, x2, cos_2delta(pol.a)),
+            None => self.detector.error_with_lag(
+                pol.c_prime,
+                x1,
+                x2,
+                cos_2delta(pol.a),
+                st.lag_compensation,
+            ),
         };
         let e = if e.is_finite() {
-            e.clamp(-0.5, 0.5)
+            e.clamp(-0.8, 0.8)
         } else {
             0.0
         };
         r.error = e;
 
-        if self.hold.update(&mut r.holding, pol.magnitude) {
+        // The hold only applies once the loop has locked: while acquiring, a small |P|
+        // reading may just mean a wrong amplitude (at a ≪ a0 the spin hardly turns and the
+        // 1f component is weak), and freezing then would never let the loop find the signal.
+        if st.ever_locked && self.hold.update(&mut r.holding, pol.magnitude) {
             st.lock_count = 0;
             return;
         }
@@ -574,6 +631,7 @@ impl SpinRotatorConfig {
             }
         } else if st.lock_count >= self.lock_periods {
             r.locked = true;
+            st.ever_locked = true;
             st.unlock_count = 0;
             st.periods_since_lock = 0;
         }
@@ -593,12 +651,43 @@ impl SpinRotatorConfig {
             (self.gain_acquisition, 0.0)
         };
         st.rate = (st.rate + gi * e).clamp(-0.05, 0.05);
-        let a = st.amplitude_a * (1.0 + g * e + st.rate);
+        // A step of g along ln a towards the period's estimate a/(1 − e) of a0: exact
+        // (Newton) for g = 1 with the linearised detector, a(1 + g e) to first order.
+        let step = libm::expf(-g * libm::logf(1.0 - e));
+        let a = st.amplitude_a * step * (1.0 + st.rate);
         if a.is_finite() {
             if a <= self.min_amplitude_a || a >= self.max_amplitude_a {
                 st.rate = 0.0;
             }
             st.amplitude_a = a.clamp(self.min_amplitude_a, self.max_amplitude_a);
+        }
+        if r.locked {
+            self.follow_time_of_flight(st);
+        }
+    }
+
+    /// Rescale the flight part of the response delay to the locked amplitude (∝ beam speed)
+    /// when it has moved by more than 0.1 % since the last update.
+    fn follow_time_of_flight(&self, st: &mut SpinRotatorState) {
+        let reference = self.settings.response_reference_amplitude_a;
+        let Some(model) = self.response else {
+            return;
+        };
+        if !(reference > 0.0) || (st.amplitude_a / st.response_amplitude_a - 1.0).abs() < 1e-3 {
+            return;
+        }
+        st.response_amplitude_a = st.amplitude_a;
+        let fixed = self.settings.response_fixed_delay_s;
+        let scaled = ResponseModel {
+            tau_s: fixed + (model.tau_s - fixed) * reference / st.amplitude_a,
+            ..model
+        };
+        let f = self.settings.sawtooth_frequency_hz;
+        let h1 = scaled.eval(f);
+        let h2 = scaled.eval(2.0 * f);
+        st.lag_compensation = h1 / h2;
+        if self.settings.correct_readout {
+            st.response_correction = Cf32::ONE / h1.conj();
         }
     }
 }

@@ -162,11 +162,10 @@ pub fn run_closed_loop<O: Observer>(
 ) -> Result<LoopSummary, ConfigError> {
     let mut inst = Instrument::new(config)?;
     let settings = spin_rotator_settings(config, response)
-        .map_err(|e| ConfigError::new(&format!("controller.{}", e.setting), e.value, e.allowed))?;
-    let mut sr = SpinRotator::new(&settings)
-        .map_err(|e| ConfigError::new(&format!("controller.{}", e.setting), e.value, e.allowed))?;
-    let (dac, adc) = converters(config)
-        .map_err(|e| ConfigError::new(&format!("coil_driver.{}", e.setting), e.value, e.allowed))?;
+        .map_err(|e| ConfigError::from_setting("controller", e))?;
+    let mut sr =
+        SpinRotator::new(&settings).map_err(|e| ConfigError::from_setting("controller", e))?;
+    let (dac, adc) = converters(config).map_err(|e| ConfigError::from_setting("coil_driver", e))?;
 
     let fs = config.run.sample_rate_hz;
     let dt = 1.0 / fs;

@@ -37,6 +37,18 @@ impl ConfigError {
     }
 }
 
+impl ConfigError {
+    /// A controller setting refused by `echolock-core`, under the configuration section
+    /// `section` (e.g. `controller`); a computed limit is included in the explanation.
+    pub fn from_setting(section: &str, e: echolock_core::SettingError) -> Self {
+        let allowed = match e.limit {
+            Some(l) => format!("{} (limit {l})", e.allowed),
+            None => e.allowed.to_string(),
+        };
+        ConfigError::new(&format!("{section}.{}", e.setting), e.value, allowed)
+    }
+}
+
 impl std::fmt::Display for ConfigError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
@@ -272,7 +284,11 @@ impl Default for InstrumentConfig {
 pub struct PhaseCoilConfig {
     /// Field integral per amp B_p (T·m/A). Default 1.5e-5 (Ω0 = 4.273 rad/A at 8 meV).
     pub field_integral_t_m_per_a: f64,
-    /// L/R time constant of the coil (s); 0 for an ideal coil. Default 1e-4.
+    /// Time constant of the coil current's response to a step of the command (s): the L/R of
+    /// the coil as the current amplifier drives it; 0 for an ideal coil. Default 2e-5 (a
+    /// current-feedback amplifier). At the flyback it sets the width of the "blip" (the spin
+    /// turning back through a whole rotation); longer ones bias the locked amplitude by
+    /// a phase-dependent amount (≈ ±0.5 % at 1e-4 s, ±0.09 % at 2e-5 s, for 1 kHz sampling).
     pub time_constant_s: f64,
 }
 
@@ -280,7 +296,7 @@ impl Default for PhaseCoilConfig {
     fn default() -> Self {
         PhaseCoilConfig {
             field_integral_t_m_per_a: 1.5e-5,
-            time_constant_s: 1.0e-4,
+            time_constant_s: 2.0e-5,
         }
     }
 }
@@ -467,6 +483,10 @@ pub struct ControllerConfig {
     pub response: ResponseSource,
     /// Correct |P| and δ for the apparatus response at f. Default true.
     pub correct_readout: bool,
+    /// Once locked, rescale the time-of-flight part of the response delay with the locked
+    /// amplitude (which measures the beam speed: a0 = π v / (γ B_p)), so that the read-out
+    /// stays corrected when the beam energy drifts. Default true.
+    pub follow_time_of_flight: bool,
     /// Pre-compensate the driver's AC coupling (`coil_driver.ac_corner_hz`). Default true.
     pub ac_compensation: bool,
     /// Correct the read-out for the Gaussian envelope (`beam.wavelength_spread_rel`).
@@ -492,6 +512,7 @@ impl Default for ControllerConfig {
             hold_threshold: 0.05,
             response: ResponseSource::Configured,
             correct_readout: true,
+            follow_time_of_flight: true,
             ac_compensation: true,
             envelope_correction: true,
         }

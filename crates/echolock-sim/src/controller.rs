@@ -7,13 +7,17 @@ use echolock_core::response::ResponseModel;
 use echolock_core::{Averaging, ErrorDetectorKind, SettingError, SpinRotatorSettings};
 use echolock_physics::speed_m_per_s_from_energy_mev;
 
-/// The apparatus response the configuration describes at its initial beam energy: time of
-/// flight over `instrument.flight_path_m` plus `detector.extra_delay_s`, and the detector
+/// The apparatus response, from the commanded coil current to the detector, that the
+/// configuration describes at its initial beam energy: time of flight over
+/// `instrument.flight_path_m`, `detector.extra_delay_s`, the coil's L/R time constant
+/// (a first-order lag of corner 1/(2π L/R) ≫ f acts as a delay of L/R), and the detector
 /// poles.
 pub fn configured_response(config: &Config) -> ResponseModel {
     let v = speed_m_per_s_from_energy_mev(config.beam.energy_mev);
     ResponseModel {
-        tau_s: (config.instrument.flight_path_m / v + config.detector.extra_delay_s) as f32,
+        tau_s: (config.instrument.flight_path_m / v
+            + config.detector.extra_delay_s
+            + config.phase_coil.time_constant_s) as f32,
         f1_hz: config.detector.f1_hz as f32,
         f2_hz: config.detector.f2_hz as f32,
     }
@@ -47,6 +51,19 @@ pub fn spin_rotator_settings(
         (None, ResponseSource::Configured) => Some(configured_response(config)),
         (None, ResponseSource::None) => None,
     };
+    // The delay that does not scale with the time of flight: electronics and the coil.
+    let fixed_delay_s = match (response, c.response) {
+        (Some(r), ResponseSource::Configured) => {
+            ((config.detector.extra_delay_s + config.phase_coil.time_constant_s) as f32)
+                .min(r.tau_s)
+        }
+        _ => 0.0,
+    };
+    let a0 =
+        echolock_physics::perfect_amplitude_a(echolock_physics::precession_constant_rad_per_a(
+            config.phase_coil.field_integral_t_m_per_a,
+            config.beam.energy_mev,
+        ));
     Ok(SpinRotatorSettings {
         sample_rate_hz: config.run.sample_rate_hz as f32,
         sawtooth_frequency_hz: c.sawtooth_frequency_hz as f32,
@@ -74,6 +91,16 @@ pub fn spin_rotator_settings(
         input_max: adc.max_volts(),
         response,
         correct_readout: c.correct_readout,
+        response_reference_amplitude_a: if c.follow_time_of_flight && response.is_some() {
+            a0.abs() as f32
+        } else {
+            0.0
+        },
+        response_fixed_delay_s: if c.follow_time_of_flight {
+            fixed_delay_s
+        } else {
+            0.0
+        },
         wavelength_spread_rel: if c.envelope_correction {
             config.beam.wavelength_spread_rel as f32
         } else {

@@ -54,7 +54,7 @@ fn drive_for(config: &Config) -> Result<SawtoothDrive, ConfigError> {
         true,
         ac,
     )
-    .map_err(|e| ConfigError::new(&format!("controller.{}", e.setting), e.value, e.allowed))
+    .map_err(|e| ConfigError::from_setting("controller", e))
 }
 
 /// Run the configured instrument with a fixed sawtooth of `amplitude_a` for `duration_s`,
@@ -68,8 +68,8 @@ pub fn run_open_loop(
 ) -> Result<OpenLoopSummary, ConfigError> {
     let mut inst = Instrument::new(config)?;
     let drive = drive_for(config)?;
-    let (dac, _adc) = converters(config)
-        .map_err(|e| ConfigError::new(&format!("coil_driver.{}", e.setting), e.value, e.allowed))?;
+    let (dac, _adc) =
+        converters(config).map_err(|e| ConfigError::from_setting("coil_driver", e))?;
     if !(amplitude_a.is_finite() && amplitude_a > 0.0) {
         return Err(ConfigError::new(
             "amplitude_a",

@@ -1,0 +1,352 @@
+//! Issue 3 acceptance: the spin-rotator closed loop against the simulated instrument, with
+//! noise and fixed seeds (and without noise where the statement is about determinism).
+//! Numbers printed with `cargo test -p echolock-cli --test spin_rotator -- --nocapture`.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use echolock_sim::Config;
+use echolock_sim::closed_loop::{Discard, LoopPeriod, LoopSummary, Observer, run_closed_loop};
+use echolock_sim::config::DetectorKind;
+use std::path::PathBuf;
+
+struct Periods(Vec<LoopPeriod>);
+impl Observer for Periods {
+    fn period(&mut self, p: &LoopPeriod) {
+        self.0.push(*p);
+    }
+}
+
+fn a0(energy_mev: f64) -> f64 {
+    echolock_physics::perfect_amplitude_a(echolock_physics::precession_constant_rad_per_a(
+        1.5e-5, energy_mev,
+    ))
+}
+
+fn run(c: &Config) -> LoopSummary {
+    run_closed_loop(c, None, &mut Discard).unwrap()
+}
+
+fn phase(k: usize) -> f64 {
+    k as f64 * std::f64::consts::TAU / 16.0
+}
+
+/// 16 sample phases × (0.3 a0 at 8 meV, 0.3 a0 at 5 meV, 1.7 a0 at 5 meV), default detector,
+/// default noise: every run locks (|a/a0 − 1| ≤ 1 % to the end) within 10 s.
+/// 1.7 a0 at 8 meV (1.25 A) is beyond the paper driver's ±1 A, hence 5 meV (a0 = 0.58 A).
+#[test]
+fn default_detector_locks_for_every_phase_from_both_sides() {
+    let mut worst: f64 = 0.0;
+    let mut times = Vec::new();
+    for (energy, ratio) in [(8.0, 0.3), (5.0, 0.3), (5.0, 1.7)] {
+        for k in 0..16 {
+            let mut c = Config::default();
+            c.beam.energy_mev = energy;
+            c.sample.phase_rad = phase(k);
+            c.controller.initial_amplitude_a = ratio * a0(energy);
+            c.run.duration_s = 40.0;
+            c.run.seed = 100 + k as u64;
+            let s = run(&c);
+            let t = s
+                .lock_time_s
+                .unwrap_or_else(|| panic!("E={energy} start {ratio} phase {k}: no lock"));
+            assert!(
+                t <= 10.0,
+                "E={energy} start {ratio} phase {k}: lock after {t} s"
+            );
+            worst = worst.max(t);
+            times.push(t);
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "phase-referenced: 48 runs lock, median {:.1} s, worst {worst:.1} s",
+        times[times.len() / 2]
+    );
+}
+
+/// The paper's detector (`fig:modelfirstlevel`: the larger of the 2f sin and cos outputs)
+/// locks only for some sample phases. Without noise (so that the outcome is deterministic),
+/// it never locks from 0.3 a0, and from 1.7 a0 only for the phases recorded here.
+#[test]
+fn paper_detector_fails_for_most_sample_phases() {
+    let mut locked_from_below = Vec::new();
+    let mut locked_from_above = Vec::new();
+    for (ratio, list) in [(0.3, &mut locked_from_below), (1.7, &mut locked_from_above)] {
+        for k in 0..16 {
+            let mut c = Config::default();
+            c.noise.enabled = false;
+            c.beam.energy_mev = 5.0;
+            c.sample.phase_rad = phase(k);
+            c.controller.error_detector = DetectorKind::Paper;
+            c.controller.initial_amplitude_a = ratio * a0(5.0);
+            c.run.duration_s = 60.0;
+            if run(&c).lock_time_s.is_some() {
+                list.push(k);
+            }
+        }
+    }
+    println!(
+        "paper detector locks from 0.3 a0 for phases {locked_from_below:?}, from 1.7 a0 for {locked_from_above:?} (of 0..16, δ = k·2π/16)"
+    );
+    assert_eq!(locked_from_below, Vec::<usize>::new());
+    assert_eq!(locked_from_above, vec![11, 12, 13, 14]);
+}
+
+/// Lock time with the default tuning and the default (real-instrument) noise: ≤ 10 s for
+/// every seed; the median is reported (aim: ≤ 3 s).
+#[test]
+fn lock_time_with_default_noise() {
+    let mut t = Vec::new();
+    for seed in 1..=24 {
+        let mut c = Config::default();
+        c.run.seed = seed;
+        c.run.duration_s = 40.0;
+        c.controller.initial_amplitude_a = 0.3 * a0(8.0);
+        let s = run(&c);
+        let lt = s.lock_time_s.expect("locks");
+        assert!(lt <= 10.0, "seed {seed}: {lt} s");
+        t.push(lt);
+    }
+    t.sort_by(f64::total_cmp);
+    let median = t[t.len() / 2];
+    println!(
+        "lock time from 0.3 a0, 24 seeds: median {median:.1} s, worst {:.1} s",
+        t[23]
+    );
+    assert!(median <= 3.0, "median lock time {median} s");
+}
+
+/// The amplitude jitter once locked agrees with the noise floor computed from the
+/// per-period error noise and the loop gain: var(x) = g σ_e² / (2 − g) for a first-order
+/// loop of gain g per period (the tracking loop adds a small rate term).
+#[test]
+fn amplitude_jitter_is_at_the_noise_floor() {
+    let mut c = Config::default();
+    c.run.duration_s = 1200.0;
+    c.noise.intensity_drift_rel = 0.0;
+    let mut p = Periods(Vec::new());
+    run_closed_loop(&c, None, &mut p).unwrap();
+    let locked: Vec<&LoopPeriod> = p.0.iter().filter(|q| q.t_s > 100.0).collect();
+    let sd = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
+    };
+    let e: Vec<f64> = locked.iter().map(|q| q.error).collect();
+    let x: Vec<f64> = locked
+        .iter()
+        .map(|q| q.amplitude_a / q.perfect_amplitude_a - 1.0)
+        .collect();
+    let g = std::f64::consts::TAU * c.controller.tracking_bandwidth_hz
+        / c.controller.sawtooth_frequency_hz;
+    let floor = (g / (2.0 - g)).sqrt() * sd(&e);
+    // The noise per period from the counting statistics alone (PHYSICS.md §7):
+    // σ_e = √(2/(N_T |P|²)) / (1 − cos 2δ / 3), N_T counts per period.
+    let counts = c.noise.count_rate_per_s * 0.2;
+    let p_mag: f64 = 0.3582;
+    let counting = (2.0 / (counts * p_mag * p_mag)).sqrt() / (1.0 - (0.8f64).cos() / 3.0);
+    println!(
+        "per-period error noise {:.2} % (counting statistics predict {:.2} %), amplitude jitter {:.3} %, first-order floor {:.3} %",
+        100.0 * sd(&e),
+        100.0 * counting,
+        100.0 * sd(&x),
+        100.0 * floor
+    );
+    assert!((sd(&e) / counting - 1.0).abs() < 0.1);
+    assert!(sd(&x) < 1.4 * floor && sd(&x) > 0.8 * floor);
+}
+
+/// Without noise the loop settles within 0.1 % of a0, less the envelope's (computable) shift
+/// of the 2f zero, for every sample phase.
+#[test]
+fn settles_within_a_tenth_of_a_percent_without_noise() {
+    // The envelope shift: the 2f zero of an otherwise ideal instrument.
+    let mut ideal = Config::default();
+    ideal.noise.enabled = false;
+    ideal.coil_driver.ac_corner_hz = 0.0;
+    ideal.phase_coil.time_constant_s = 0.0;
+    ideal.instrument.flight_path_m = 0.0;
+    ideal.detector.f1_hz = f64::INFINITY;
+    ideal.detector.f2_hz = f64::INFINITY;
+    let sweep =
+        echolock_sim::open_loop::harmonic_sweep(&ideal, 0.9 * a0(8.0), 1.1 * a0(8.0), 11, |_| {})
+            .unwrap();
+    let shift = sweep.zero_crossing_2f_a.unwrap() / sweep.perfect_amplitude_a - 1.0;
+    assert!(shift < 0.0 && shift > -3e-4, "envelope shift {shift}");
+    let mut worst: f64 = 0.0;
+    for k in 0..16 {
+        let mut c = Config::default();
+        c.noise.enabled = false;
+        c.run.duration_s = 200.0;
+        c.sample.phase_rad = phase(k);
+        let s = run(&c);
+        let x = s.final_amplitude_a / s.perfect_amplitude_a - 1.0;
+        worst = worst.max((x - shift).abs());
+        assert!((x - shift).abs() < 1e-3, "phase {k}: a/a0 − 1 = {x}");
+    }
+    println!(
+        "noise-free settling: envelope shift {:.4} %, worst |a/a0 − 1 − shift| {:.4} %",
+        100.0 * shift,
+        100.0 * worst
+    );
+}
+
+/// Steady state: |P| within 0.5 % of the truth and δ within 5 mrad after the response
+/// correction (mean of the last-quarter read-outs over 8 seeds); without the correction the
+/// bias is that of the apparatus response at f, |h(f)| and arg h(f).
+#[test]
+fn steady_state_readout() {
+    let runs = |correct: bool| {
+        let (mut p, mut d) = (0.0, 0.0);
+        for seed in 1..=8 {
+            let mut c = Config::default();
+            c.run.seed = seed;
+            c.run.duration_s = 120.0;
+            c.controller.correct_readout = correct;
+            let s = run(&c);
+            p += s.polarisation / 8.0;
+            d += s.phase_rad / 8.0;
+        }
+        (p, d)
+    };
+    let (p, d) = runs(true);
+    let truth = 0.6 * 0.597;
+    println!(
+        "corrected read-out: |P| = {p:.5} ({:+.3} %), δ = {d:.5} rad ({:+.2} mrad)",
+        100.0 * (p / truth - 1.0),
+        1e3 * (d - 0.4)
+    );
+    assert!((p / truth - 1.0).abs() < 0.005);
+    assert!((d - 0.4).abs() < 0.005);
+    let (pu, du) = runs(false);
+    let h = echolock_sim::controller::configured_response(&Config::default()).eval(5.0);
+    println!(
+        "uncorrected read-out: |P| = {pu:.5} ({:+.2} %; |h(f)| − 1 = {:+.2} %), δ = {du:.4} rad ({:+.1} mrad; −arg h(f) = {:+.1} mrad)",
+        100.0 * (pu / truth - 1.0),
+        100.0 * (h.norm() as f64 - 1.0),
+        1e3 * (du - 0.4),
+        -1e3 * h.arg() as f64
+    );
+    assert!((pu / truth - h.norm() as f64).abs() < 0.005);
+    assert!((du - 0.4 + h.arg() as f64).abs() < 0.01);
+}
+
+fn scenario(name: &str) -> Config {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../scenarios")
+        .join(name);
+    echolock_io::load(Some(&path), None).unwrap()
+}
+
+/// Tracking the nozzle ramp of `scenarios/nozzle-ramp.toml` (36 K → 44.1 K from 150 s over
+/// 300 s): the amplitude stays within 0.5 % of the instantaneous a0 throughout (from 30 s,
+/// once the acquisition has settled, to the end: before, during and after the ramp), and its
+/// 10-second means within 0.2 %; the read-out stays unbiased because the time of flight is
+/// followed.
+#[test]
+fn tracks_the_nozzle_ramp() {
+    let c = scenario("nozzle-ramp.toml");
+    let mut p = Periods(Vec::new());
+    let s = run_closed_loop(&c, None, &mut p).unwrap();
+    let lock = s.lock_time_s.expect("locks");
+    assert!(lock < 10.0);
+    let after: Vec<&LoopPeriod> = p.0.iter().filter(|q| q.t_s > 30.0).collect();
+    let x: Vec<f64> = after
+        .iter()
+        .map(|q| q.amplitude_a / q.perfect_amplitude_a - 1.0)
+        .collect();
+    let worst = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let worst10 = x
+        .chunks(50)
+        .map(|w| (w.iter().sum::<f64>() / w.len() as f64).abs())
+        .fold(0.0f64, f64::max);
+    let first = p.0.first().unwrap().perfect_amplitude_a;
+    let last = p.0.last().unwrap().perfect_amplitude_a;
+    println!(
+        "nozzle ramp: a0 {first:.4} → {last:.4} A; lock after {lock:.1} s; from 30 s on worst |a/a0 − 1| {:.3} %, worst 10-s mean {:.3} %; final δ {:.4} rad (true {:.4})",
+        100.0 * worst,
+        100.0 * worst10,
+        s.phase_rad,
+        s.true_phase_rad
+    );
+    assert!(last / first > 1.1);
+    assert!(worst < 0.005);
+    assert!(worst10 < 0.002);
+    assert!((s.phase_rad - s.true_phase_rad).abs() < 0.005);
+    assert!((s.polarisation / s.true_polarisation - 1.0).abs() < 0.005);
+}
+
+/// Hold (`scenarios/hold.toml`): while the polarisation is gone (30 s) the amplitude drifts
+/// by less than 0.5 %, and when it returns the loop relocks within the lock time.
+#[test]
+fn holds_while_the_polarisation_is_gone() {
+    let c = scenario("hold.toml");
+    let (t0, t1) = (30.0, 60.0);
+    let mut p = Periods(Vec::new());
+    let s = run_closed_loop(&c, None, &mut p).unwrap();
+    let during: Vec<&LoopPeriod> =
+        p.0.iter()
+            .filter(|q| q.t_s > t0 + 0.5 && q.t_s < t1)
+            .collect();
+    assert!(during.iter().filter(|q| q.holding).count() as f64 > 0.9 * during.len() as f64);
+    let before = p.0.iter().rfind(|q| q.t_s < t0).unwrap().amplitude_a;
+    let drift = during
+        .iter()
+        .map(|q| (q.amplitude_a / before - 1.0).abs())
+        .fold(0.0f64, f64::max);
+    // Relock: the last time after the return that |a/a0 − 1| exceeded 1 %.
+    let relock =
+        p.0.iter()
+            .filter(|q| q.t_s > t1 && (q.amplitude_a / q.perfect_amplitude_a - 1.0).abs() > 0.01)
+            .map(|q| q.t_s - t1)
+            .fold(0.0f64, f64::max);
+    println!(
+        "hold: amplitude drift while |P| = 0: {:.3} %; back within 1 % after {relock:.1} s; final |P| {:.4}",
+        100.0 * drift,
+        s.polarisation
+    );
+    assert!(drift < 0.005);
+    assert!(relock <= 10.0);
+    assert!(s.lock_time_s.is_some());
+}
+
+/// Bad settings are refused with an error naming the setting.
+#[test]
+fn bad_settings_name_the_setting() {
+    type Edit = Box<dyn Fn(&mut Config)>;
+    let cases: Vec<(Edit, &str)> = vec![
+        (
+            Box::new(|c| {
+                c.controller.averaging = echolock_sim::config::AveragingKind::Lowpass;
+                c.controller.lowpass_time_constant_s = 0.0
+            }),
+            "controller.lowpass_time_constant_s",
+        ),
+        (
+            Box::new(|c| c.controller.hold_threshold = 1.5),
+            "controller.hold_threshold",
+        ),
+        (
+            Box::new(|c| c.controller.hold_threshold = -0.1),
+            "controller.hold_threshold",
+        ),
+        (
+            Box::new(|c| c.run.sample_rate_hz = 1003.0),
+            "controller.sawtooth_frequency_hz",
+        ),
+        (
+            Box::new(|c| c.controller.acquisition_bandwidth_hz = 2.0),
+            "controller.acquisition_bandwidth_hz",
+        ),
+    ];
+    for (set, key) in cases {
+        let mut c = Config::default();
+        set(&mut c);
+        let e = run_closed_loop(&c, None, &mut Discard).unwrap_err();
+        assert_eq!(e.key, key, "{e}");
+    }
+    // The stability limit is computed: 2 f / (2π) for the normalised detector at 5 Hz.
+    let mut c = Config::default();
+    c.controller.acquisition_bandwidth_hz = 1.6;
+    let e = run_closed_loop(&c, None, &mut Discard).unwrap_err();
+    assert!(e.allowed.contains("unstable"), "{e}");
+    assert!(e.allowed.contains("1.59"), "{e}");
+}
