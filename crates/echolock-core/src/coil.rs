@@ -44,7 +44,13 @@ impl CoilDac {
     /// Code commanding `current_a` (relative to the mid-scale code), rounded and clamped.
     #[inline]
     pub fn code(&self, current_a: f32) -> u16 {
-        let c = libm::floorf(self.mid + current_a * self.codes_per_amp + 0.5);
+        // Round half up; NaN or out-of-range values end at a clamp.
+        let x = self.mid + current_a * self.codes_per_amp + 0.5;
+        let c = if x.abs() < 1.0e9 {
+            crate::trig::floor_small(x)
+        } else {
+            x
+        };
         if c >= self.max_code as f32 {
             self.max_code
         } else if c > 0.0 {

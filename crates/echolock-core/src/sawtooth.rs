@@ -99,6 +99,16 @@ impl Sawtooth {
         self.samples_per_period
     }
 
+    /// Phase advance per sample, in turns.
+    pub fn step_turns(&self) -> f64 {
+        match self.step {
+            PhaseStep::Exact {
+                samples_per_period, ..
+            } => 1.0 / samples_per_period as f64,
+            PhaseStep::Fractional { increment } => increment as f64 / 4_294_967_296.0,
+        }
+    }
+
     /// The whole number of samples per period, if the phase is exact.
     pub fn whole_samples_per_period(&self) -> Option<u32> {
         match self.step {

@@ -180,6 +180,9 @@ pub struct SpinRotatorConfig {
     lock_periods: u32,
     period_s: f32,
     response: Option<ResponseModel>,
+    /// cos and sin of the reference's phase step per sample.
+    ref_cos: f32,
+    ref_sin: f32,
     settings: SpinRotatorSettings,
 }
 
@@ -232,6 +235,11 @@ pub struct SpinRotatorState {
     lag_compensation: Cf32,
     response_correction: Cf32,
     response_amplitude_a: f32,
+    /// Running mean of |P| while locked.
+    polarisation_mean: f32,
+    /// Lock-in reference (sin ψ, cos ψ) of the last sample and samples since it was exact.
+    reference: (f32, f32),
+    ref_age: u32,
     readout: Readout,
 }
 
@@ -397,6 +405,8 @@ impl SpinRotatorConfig {
             lock_periods: s.lock_periods,
             period_s: 1.0 / f,
             response: s.response,
+            ref_cos: libm::cos(core::f64::consts::TAU * drive.sawtooth.step_turns()) as f32,
+            ref_sin: libm::sin(core::f64::consts::TAU * drive.sawtooth.step_turns()) as f32,
             settings: *s,
         })
     }
@@ -505,8 +515,22 @@ impl SpinRotatorConfig {
             st.period_invalid = true;
             st.dc_estimate
         };
-        // Reference ψ = π(2x − 1): in turns, x − ½.
-        let (s1, c1) = sin_cos_turns(tick.turns - 0.5);
+        // Reference ψ = π(2x − 1), in turns x − ½: exact (polynomial) at the start of each
+        // period and every 32 samples, otherwise by rotating the previous sample's reference
+        // by the phase step (4 multiplications instead of a polynomial; the rounding error
+        // grows to at most ~2e-6 before the next resynchronisation).
+        let (s1, c1) = if tick.period_start || st.ref_age >= 31 {
+            st.ref_age = 0;
+            sin_cos_turns(tick.turns - 0.5)
+        } else {
+            st.ref_age += 1;
+            let (s, c) = st.reference;
+            (
+                s * self.ref_cos + c * self.ref_sin,
+                c * self.ref_cos - s * self.ref_sin,
+            )
+        };
+        st.reference = (s1, c1);
         let s2 = 2.0 * s1 * c1;
         let c2 = c1 * c1 - s1 * s1;
         let d = v - st.dc_estimate;
@@ -611,6 +635,17 @@ impl SpinRotatorConfig {
             st.lock_count = 0;
             return;
         }
+        // Once locked, a period whose |P| has fallen to less than half of its running mean
+        // carries an error dominated by noise (the error is normalised by |c1|²): skip it
+        // rather than take a large step (it happens as the polarisation fades into a hold).
+        if r.locked {
+            if pol.magnitude < 0.5 * st.polarisation_mean {
+                return;
+            }
+            st.polarisation_mean += 0.1 * (pol.magnitude - st.polarisation_mean);
+        } else {
+            st.polarisation_mean = pol.magnitude;
+        }
 
         // Lock detection.
         if e.abs() < self.lock_tolerance {
@@ -636,7 +671,13 @@ impl SpinRotatorConfig {
             st.periods_since_lock = 0;
         }
 
-        // Gain schedule and update.
+        // Gain schedule and update. Once locked, a single period moves the amplitude by at
+        // most g · 4 × the lock tolerance.
+        let e = if r.locked {
+            e.clamp(-4.0 * self.lock_tolerance, 4.0 * self.lock_tolerance)
+        } else {
+            e
+        };
         let (g, gi) = if r.locked {
             st.periods_since_lock = st.periods_since_lock.saturating_add(1);
             let m = st.periods_since_lock as f32;

@@ -6,13 +6,21 @@
 //! quadrant), and Taylor polynomials of degree 7 (sin) and 8 (cos) on |θ| ≤ π/4 give an
 //! absolute error below 4e-7 (tested against `f64` below).
 
-/// `(sin 2πx, cos 2πx)` for `x` in turns (any finite value).
+/// `floor(x)` for |x| < 2³¹ by integer conversion (a function call in `libm` on targets
+/// without a rounding instruction, which is most of them); NaN gives 0.
+#[inline(always)]
+pub fn floor_small(x: f32) -> f32 {
+    let f = (x as i32) as f32;
+    if f > x { f - 1.0 } else { f }
+}
+
+/// `(sin 2πx, cos 2πx)` for `x` in turns (|x| < 2³⁰).
 #[inline]
 pub fn sin_cos_turns(x: f32) -> (f32, f32) {
     // r in [-0.5, 0.5]
-    let r = x - libm::floorf(x + 0.5);
+    let r = x - floor_small(x + 0.5);
     // quadrant q in {-2,..,2}, f in [-1/8, 1/8]
-    let q4 = libm::floorf(4.0 * r + 0.5);
+    let q4 = floor_small(4.0 * r + 0.5);
     let f = r - 0.25 * q4;
     let t = f * core::f32::consts::TAU;
     let t2 = t * t;
@@ -42,6 +50,18 @@ mod tests {
             worst = worst.max((c as f64 - libm::cos(xd)).abs());
         }
         assert!(worst < 4e-7, "worst error {worst}");
+    }
+
+    #[test]
+    fn floor_small_is_floor() {
+        for i in -4000..4000 {
+            let x = i as f32 * 0.137 + 0.01;
+            assert_eq!(floor_small(x), libm::floorf(x), "{x}");
+        }
+        for x in [0.0f32, -0.0, 1.0, -1.0, 2.5, -2.5, 1e9, -1e9] {
+            assert_eq!(floor_small(x), libm::floorf(x), "{x}");
+        }
+        assert_eq!(floor_small(f32::NAN), 0.0);
     }
 
     #[test]

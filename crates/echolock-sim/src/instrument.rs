@@ -112,19 +112,16 @@ struct Kinematics {
     delay_s: f64,
 }
 
-/// A snapshot of the instrument's internal signals after a step.
+/// A snapshot of the instrument's internal signals after a step (the time is
+/// [`Instrument::time_s`], the beam energy [`Instrument::energy_mev`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Probe {
-    /// Time at the end of the step (s).
-    pub t_s: f64,
     /// Coil current averaged over the step (A).
     pub coil_current_a: f64,
     /// Polarised intensity leaving the coil, noiseless (A of detector current).
     pub intensity_a: f64,
     /// Detector current at the end of the step (A), with noise.
     pub detector_a: f64,
-    /// Beam energy (meV).
-    pub energy_mev: f64,
 }
 
 /// The simulated instrument.
@@ -335,14 +332,12 @@ impl Instrument {
         }
         // Steady state at zero coil current (the DAC has sat at mid-scale for a long time).
         let w0 = inst.background_a
-            + inst.beam_current_a * inst.drift_factor * inst.polarised_factor(0.0, 0.0);
+            + inst.beam_current_a * inst.drift_factor * inst.polarised_factor(0.0, 0);
         inst.detector = DelayedTwoPole::new(de.f1_hz, de.f2_hz, h, max_delay, inst.kin.delay_s, w0);
         inst.last = Probe {
-            t_s: 0.0,
             coil_current_a: 0.0,
             intensity_a: w0,
             detector_a: w0,
-            energy_mev: inst.kin.energy_mev,
         };
         Ok(inst)
     }
@@ -354,15 +349,18 @@ impl Instrument {
         }
     }
 
-    /// `1 + Re(P conj χ(φ))` for a coil current at time t (0 inside a vanishing window).
+    /// `1 + Re(P conj χ(φ))` for a coil current during step `step_index` (0 inside a
+    /// vanishing window).
     #[inline(always)]
-    fn polarised_factor(&self, coil_current_a: f64, t_s: f64) -> f64 {
+    fn polarised_factor(&self, coil_current_a: f64, step_index: u64) -> f64 {
+        if let Some((t0, t1)) = self.vanish {
+            let t = (step_index as i64) as f64 * self.h_s;
+            if t >= t0 && t < t1 {
+                return 1.0;
+            }
+        }
         let phi = self.kin.omega_p * coil_current_a + self.kin.solenoid_phase_rad;
-        let polarised = match self.vanish {
-            Some((t0, t1)) if t_s >= t0 && t_s < t1 => 0.0,
-            _ => self.chi.projection(self.pol, self.pol_polar, phi),
-        };
-        1.0 + polarised
+        1.0 + self.chi.projection(self.pol, self.pol_polar, phi)
     }
 
     /// Coil chain over one (sub-)step with the command held at `x`: AC coupling (exact
@@ -403,16 +401,33 @@ impl Instrument {
     /// Advance one sample interval with the coil commanded to `command_a` (A, relative to the
     /// DAC's mid-scale); returns the detector current at the end of the interval (A).
     pub fn step_physical(&mut self, command_a: f64) -> f64 {
+        if self.substeps == 1 {
+            // The common case, without the sub-step bookkeeping.
+            if !self.schedule.is_constant() {
+                self.update_kinematics((self.step_index as i64) as f64 * self.h_s);
+            }
+            let i_avg = self.coil_substep(command_a);
+            let f = self.polarised_factor(i_avg, self.step_index);
+            let (w, mut y) = self.noisy_substep(f);
+            if self.white_a > 0.0 {
+                y += self.white_a * self.noise.normal();
+            }
+            self.last = Probe {
+                coil_current_a: i_avg,
+                intensity_a: w,
+                detector_a: y,
+            };
+            return y;
+        }
         let mut y = 0.0;
         let mut coil_sum = 0.0;
         let mut w_sum = 0.0;
         for _ in 0..self.substeps {
-            let t = (self.step_index as i64) as f64 * self.h_s;
             if !self.schedule.is_constant() {
-                self.update_kinematics(t);
+                self.update_kinematics((self.step_index as i64) as f64 * self.h_s);
             }
             let i_avg = self.coil_substep(command_a);
-            let f = self.polarised_factor(i_avg, t);
+            let f = self.polarised_factor(i_avg, self.step_index);
             let (w, out) = self.noisy_substep(f);
             y = out;
             coil_sum += i_avg;
@@ -422,11 +437,9 @@ impl Instrument {
             y += self.white_a * self.noise.normal();
         }
         self.last = Probe {
-            t_s: (self.step_index as i64) as f64 * self.h_s,
             coil_current_a: coil_sum * self.inv_substeps,
             intensity_a: w_sum * self.inv_substeps,
             detector_a: y,
-            energy_mev: self.kin.energy_mev,
         };
         y
     }
@@ -454,8 +467,7 @@ impl Instrument {
                 *i = self.coil_substep(c);
             }
             for (k, (f, &i)) in factor[..m].iter_mut().zip(&coil[..m]).enumerate() {
-                let t = ((k0 + k as u64) as i64) as f64 * self.h_s;
-                *f = self.polarised_factor(i, t);
+                *f = self.polarised_factor(i, k0 + k as u64);
             }
             let mut w_last = 0.0;
             for (o, &f) in outs.iter_mut().zip(&factor[..m]) {
@@ -467,11 +479,9 @@ impl Instrument {
                 w_last = w;
             }
             self.last = Probe {
-                t_s: (self.step_index as i64) as f64 * self.h_s,
                 coil_current_a: coil[m - 1],
                 intensity_a: w_last,
                 detector_a: outs[m - 1],
-                energy_mev: self.kin.energy_mev,
             };
         }
     }

@@ -9,9 +9,103 @@
 //!   `σ_d` and correlation time `T_d`, advanced exactly:
 //!   `x ← ρ x + σ_d √(1 − ρ²) N(0, 1)`, `ρ = e^{−Δt/T_d}`.
 
-use rand::SeedableRng;
-use rand_distr::{Distribution, StandardNormal};
+use rand::{Rng, RngExt, SeedableRng};
+
 use rand_xoshiro::Xoshiro256PlusPlus;
+use std::sync::LazyLock;
+
+/// Marsaglia & Tsang's ziggurat for the standard normal ("The ziggurat method for
+/// generating random variables", J. Stat. Softw. 5(8), 2000) with 256 layers, `r =
+/// 3.6541528853610088`, layer area `v = 0.00492867323399`: `x[0] = v/f(r)`, `x[1] = r`,
+/// `x[i+1] = f⁻¹(f(x[i]) + v/x[i])`, `x[256] = 0`, `f(x) = e^{−x²/2}`. One 64-bit random
+/// number gives the layer (8 bits), the sign (1 bit) and the abscissa (53 bits); 98.8 % of
+/// draws end there. The wedges are tested exactly and the tail beyond r is sampled by
+/// Marsaglia's method, so the result is exactly normal (tested below against the CDF).
+pub struct Ziggurat {
+    x: [f64; 257],
+    f: [f64; 257],
+}
+
+const ZIG_R: f64 = 3.654_152_885_361_009;
+const ZIG_V: f64 = 0.004_928_673_233_99;
+
+static ZIGGURAT: LazyLock<Ziggurat> = LazyLock::new(|| {
+    let f = |x: f64| (-0.5 * x * x).exp();
+    let mut z = Ziggurat {
+        x: [0.0; 257],
+        f: [0.0; 257],
+    };
+    z.x[0] = ZIG_V / f(ZIG_R);
+    z.x[1] = ZIG_R;
+    for i in 1..256 {
+        let y = f(z.x[i]) + ZIG_V / z.x[i];
+        z.x[i + 1] = if y >= 1.0 {
+            0.0
+        } else {
+            (-2.0 * y.ln()).sqrt()
+        };
+    }
+    z.x[256] = 0.0;
+    for i in 0..257 {
+        z.f[i] = f(z.x[i]);
+    }
+    z
+});
+
+/// A standard normal deviate (the ziggurat, [`Ziggurat`]).
+#[inline]
+pub fn standard_normal(rng: &mut Xoshiro256PlusPlus) -> f64 {
+    ziggurat_normal(rng, &ZIGGURAT)
+}
+
+/// A standard normal deviate by the ziggurat: the fast path inline, the rest out of line.
+#[inline(always)]
+fn ziggurat_normal(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat) -> f64 {
+    let bits = rng.next_u64();
+    let i = (bits & 0xff) as usize;
+    // 53 bits: exact through i64 (one instruction, unlike u64 → f64).
+    let u = ((bits >> 11) as i64) as f64 * (1.0 / 9_007_199_254_740_992.0);
+    let x = u * z.x[i];
+    if x < z.x[i + 1] {
+        return if bits & 0x100 != 0 { -x } else { x };
+    }
+    ziggurat_slow(rng, z, bits, x)
+}
+
+/// The ziggurat's rare steps: the wedge test of layer `i` and the tail; then new draws.
+#[cold]
+#[inline(never)]
+fn ziggurat_slow(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat, first_bits: u64, first_x: f64) -> f64 {
+    let (mut bits, mut x) = (first_bits, first_x);
+    loop {
+        let i = (bits & 0xff) as usize;
+        let negative = bits & 0x100 != 0;
+        if x < z.x[i + 1] {
+            return if negative { -x } else { x };
+        }
+        if i == 0 {
+            // Tail beyond r: x = r − ln(U1)/r, accepted if −2 ln(U2) > (x − r)².
+            loop {
+                let u1: f64 = rng.random();
+                let u2: f64 = rng.random();
+                let xt = -(1.0 - u1).ln() / ZIG_R;
+                let yt = -(1.0 - u2).ln();
+                if 2.0 * yt > xt * xt {
+                    let v = ZIG_R + xt;
+                    return if negative { -v } else { v };
+                }
+            }
+        }
+        // Wedge between layers i and i+1: accept under the density.
+        let u2: f64 = rng.random();
+        if z.f[i] + u2 * (z.f[i + 1] - z.f[i]) < (-0.5 * x * x).exp() {
+            return if negative { -x } else { x };
+        }
+        bits = rng.next_u64();
+        let u = ((bits >> 11) as i64) as f64 * (1.0 / 9_007_199_254_740_992.0);
+        x = u * z.x[(bits & 0xff) as usize];
+    }
+}
 
 /// Exact Ornstein–Uhlenbeck update of a unit-rms process.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -37,14 +131,14 @@ impl OrnsteinUhlenbeck {
 
     /// Start from a draw of the stationary distribution.
     pub fn start(&mut self, rng: &mut Xoshiro256PlusPlus) {
-        let z: f64 = StandardNormal.sample(rng);
+        let z: f64 = standard_normal(rng);
         self.x = z;
     }
 
     /// Advance by one interval; returns the multiplicative factor `1 + rms · x`.
     #[inline]
     pub fn advance(&mut self, rng: &mut Xoshiro256PlusPlus) -> f64 {
-        let z: f64 = StandardNormal.sample(rng);
+        let z: f64 = standard_normal(rng);
         self.x = self.rho * self.x + self.kick * z;
         1.0 + self.rms * self.x
     }
@@ -56,9 +150,18 @@ impl OrnsteinUhlenbeck {
 }
 
 /// The run's random numbers.
-#[derive(Clone, Debug)]
+#[derive(Clone)]
 pub struct NoiseSource {
     rng: Xoshiro256PlusPlus,
+    zig: &'static Ziggurat,
+}
+
+impl std::fmt::Debug for NoiseSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NoiseSource")
+            .field("rng", &self.rng)
+            .finish()
+    }
 }
 
 impl NoiseSource {
@@ -69,7 +172,10 @@ impl NoiseSource {
         for _ in 0..stream {
             rng.jump();
         }
-        NoiseSource { rng }
+        NoiseSource {
+            rng,
+            zig: &ZIGGURAT,
+        }
     }
 
     /// The generator.
@@ -80,13 +186,20 @@ impl NoiseSource {
     /// A Poisson deviate of mean `lambda` (0 for λ ≤ 0); see [`crate::poisson`].
     #[inline]
     pub fn poisson(&mut self, lambda: f64) -> f64 {
-        crate::poisson::poisson(&mut self.rng, lambda)
+        let z = self.ziggurat();
+        crate::poisson::poisson_with(&mut self.rng, lambda, &mut |r| ziggurat_normal(r, z))
     }
 
-    /// A standard normal deviate.
+    /// A standard normal deviate (ziggurat).
     #[inline]
     pub fn normal(&mut self) -> f64 {
-        StandardNormal.sample(&mut self.rng)
+        ziggurat_normal(&mut self.rng, self.zig)
+    }
+
+    /// A Poisson deviate and the ziggurat together (the counting noise of a step).
+    #[inline]
+    fn ziggurat(&self) -> &'static Ziggurat {
+        self.zig
     }
 }
 
@@ -138,6 +251,68 @@ mod tests {
         assert!((rms - 0.01).abs() < 0.0005, "{rms}");
         let rho = lag / s2;
         assert!((rho - (-0.1f64).exp()).abs() < 0.01, "{rho}");
+    }
+
+    /// The ziggurat's deviates follow the normal CDF: a χ² test on 100 equiprobable bins and
+    /// the first four moments, 2·10⁶ draws, fixed seed.
+    #[test]
+    fn ziggurat_is_normal() {
+        let mut n = NoiseSource::new(11, 0);
+        let count = 2_000_000;
+        let bins = 100usize;
+        let mut hist = vec![0u64; bins];
+        let (mut m1, mut m2, mut m3, mut m4) = (0.0, 0.0, 0.0, 0.0);
+        let cdf = |x: f64| 0.5 * (1.0 + erf(x / core::f64::consts::SQRT_2));
+        let mut tail = 0u64;
+        for _ in 0..count {
+            let x = n.normal();
+            let b = ((cdf(x) * bins as f64) as usize).min(bins - 1);
+            hist[b] += 1;
+            m1 += x;
+            m2 += x * x;
+            m3 += x * x * x;
+            m4 += x * x * x * x;
+            if x.abs() > ZIG_R {
+                tail += 1;
+            }
+        }
+        let e = count as f64 / bins as f64;
+        let chi2: f64 = hist.iter().map(|&o| (o as f64 - e).powi(2) / e).sum();
+        assert!(
+            chi2 < 99.0 + 3.1 * (2.0f64 * 99.0).sqrt() + 6.0,
+            "χ² = {chi2}"
+        );
+        let c = count as f64;
+        assert!((m1 / c).abs() < 5.0 / c.sqrt());
+        assert!((m2 / c - 1.0).abs() < 5.0 * (2.0 / c).sqrt());
+        assert!((m3 / c).abs() < 5.0 * (15.0 / c).sqrt());
+        assert!((m4 / c - 3.0).abs() < 5.0 * (96.0 / c).sqrt());
+        // P(|x| > r) = 2.58e-4: the tail is exercised.
+        let p_tail = tail as f64 / c;
+        assert!((p_tail / 2.58e-4 - 1.0).abs() < 0.15, "{p_tail}");
+    }
+
+    /// erf by its Taylor series (|x| < 3) or the continued fraction complement.
+    fn erf(x: f64) -> f64 {
+        if x.abs() > 3.0 {
+            let t = x.abs();
+            // erfc via continued fraction (Lentz), enough for the tails
+            let mut f = t;
+            for k in (1..60).rev() {
+                f = t + (k as f64 / 2.0) / f;
+            }
+            let erfc = (-t * t).exp() / (f * core::f64::consts::PI.sqrt());
+            return x.signum() * (1.0 - erfc);
+        }
+        let mut sum = 0.0;
+        let mut term = x;
+        let mut k = 0.0;
+        while term.abs() > 1e-17 {
+            sum += term / (2.0 * k + 1.0);
+            k += 1.0;
+            term *= -x * x / k;
+        }
+        2.0 / core::f64::consts::PI.sqrt() * sum
     }
 
     #[test]

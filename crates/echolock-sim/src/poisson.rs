@@ -12,12 +12,22 @@
 //! (tested below against the probability mass function).
 
 use rand::RngExt;
-use rand_distr::{Distribution, Exp1, StandardNormal};
+use rand_distr::{Distribution, Exp1};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
 /// A Poisson deviate of mean `lambda` (0 for `lambda ≤ 0` or NaN).
 #[inline]
 pub fn poisson(rng: &mut Xoshiro256PlusPlus, lambda: f64) -> f64 {
+    poisson_with(rng, lambda, &mut crate::noise::standard_normal)
+}
+
+/// [`poisson`] with the standard normal deviates of step N drawn by `normal`.
+#[inline(always)]
+pub fn poisson_with(
+    rng: &mut Xoshiro256PlusPlus,
+    lambda: f64,
+    normal: &mut impl FnMut(&mut Xoshiro256PlusPlus) -> f64,
+) -> f64 {
     if !(lambda > 0.0) {
         return 0.0;
     }
@@ -30,7 +40,7 @@ pub fn poisson(rng: &mut Xoshiro256PlusPlus, lambda: f64) -> f64 {
     }
     let s = lambda.sqrt();
     // Step N: a normal deviate.
-    let t: f64 = StandardNormal.sample(rng);
+    let t: f64 = normal(rng);
     let g = lambda + s * t;
     if g >= 0.0 {
         // g ≥ 0 and < 2^53: the integer conversion truncates, i.e. floors.
