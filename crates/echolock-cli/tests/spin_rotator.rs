@@ -350,3 +350,26 @@ fn bad_settings_name_the_setting() {
     assert!(e.allowed.contains("unstable"), "{e}");
     assert!(e.allowed.contains("1.59"), "{e}");
 }
+
+/// The paper's first-order low-pass lock-ins (`averaging = "lowpass"`) also lock with the
+/// phase-referenced detector (at a bandwidth inside their lower stability limit), and read
+/// out |P| and δ as well as the boxcar.
+#[test]
+fn lowpass_averaging_locks_and_reads_out() {
+    let mut c = Config::default();
+    c.controller.averaging = echolock_sim::config::AveragingKind::Lowpass;
+    c.controller.lowpass_time_constant_s = 0.5;
+    c.controller.acquisition_bandwidth_hz = 0.3;
+    c.run.duration_s = 90.0;
+    let s = run(&c);
+    let lock = s.lock_time_s.expect("locks");
+    println!(
+        "low-pass lock-ins: lock after {lock:.1} s, a/a0 − 1 = {:+.3} %, |P| {:.4}, δ {:.4}",
+        100.0 * (s.final_amplitude_a / s.perfect_amplitude_a - 1.0),
+        s.polarisation,
+        s.phase_rad
+    );
+    assert!(lock < 15.0);
+    assert!((s.polarisation / s.true_polarisation - 1.0).abs() < 0.01);
+    assert!((s.phase_rad - s.true_phase_rad).abs() < 0.01);
+}

@@ -45,7 +45,9 @@ use crate::drive::{SawtoothDrive, SawtoothDriveState};
 use crate::error_detector::{ErrorDetector, ErrorDetectorKind};
 use crate::guard::InputGuard;
 use crate::hold::SampleHold;
-use crate::lowpass::Lowpass;
+use crate::lockin::{Lockin, LockinAveraging, LockinState};
+use crate::lowpass::{Lowpass, LowpassState};
+use crate::period_average::{PeriodAverage, PeriodAverageState};
 use crate::polarimeter::{Polarimeter, Polarisation};
 use crate::response::ResponseModel;
 use crate::settings::{SettingError, in_range, positive};
@@ -157,7 +159,7 @@ impl Default for SpinRotatorSettings {
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum AveragingConfig {
-    Boxcar,
+    Boxcar(PeriodAverage),
     Lowpass(Lowpass),
 }
 
@@ -167,6 +169,7 @@ pub struct SpinRotatorConfig {
     drive: SawtoothDrive,
     inv_n: f32,
     averaging: AveragingConfig,
+    lockin: Lockin,
     detector: ErrorDetector,
     polarimeter: Polarimeter,
     hold: SampleHold,
@@ -217,10 +220,14 @@ pub struct Readout {
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SpinRotatorState {
     drive: SawtoothDriveState,
-    /// Boxcar sums or low-pass outputs: C, X1, Y1, X2, Y2.
-    lanes: [f32; 5],
-    /// Low-pass mode: per-period sums of the low-pass outputs C, X1, Y1 and of the error.
-    lp_sums: [f32; 4],
+    /// DC level (deviation from the estimate): boxcar sum or low-pass output.
+    dc: PeriodAverageState,
+    dc_lowpass: LowpassState,
+    /// Lock-ins at 1f and 2f (the outputs of the last period or sample).
+    lockin1: LockinState,
+    lockin2: LockinState,
+    /// Low-pass mode: per-period sums of the low-pass outputs C, X1, Y1, X2, Y2.
+    lp_sums: [f32; 5],
     amplitude_a: f32,
     period_amplitude_a: f32,
     rate: f32,
@@ -255,11 +262,17 @@ impl SpinRotatorConfig {
             s.ac_corner_hz,
         )?;
         let averaging = match s.averaging {
-            Averaging::Boxcar => AveragingConfig::Boxcar,
+            Averaging::Boxcar => AveragingConfig::Boxcar(PeriodAverage::new(
+                drive.sawtooth.whole_samples_per_period().unwrap_or(1),
+            )),
             Averaging::Lowpass { time_constant_s } => {
                 AveragingConfig::Lowpass(Lowpass::new(time_constant_s, s.sample_rate_hz)?)
             }
         };
+        let lockin = Lockin::new(match averaging {
+            AveragingConfig::Boxcar(pa) => LockinAveraging::Period(pa),
+            AveragingConfig::Lowpass(lp) => LockinAveraging::Lowpass(lp),
+        });
         positive("min_amplitude_a", s.min_amplitude_a, "must be > 0 (A)")?;
         if !(s.max_amplitude_a.is_finite() && s.max_amplitude_a > s.min_amplitude_a) {
             return Err(SettingError::new(
@@ -357,7 +370,7 @@ impl SpinRotatorConfig {
 
         // Loop gains per period and the stability limit g·k_max < limit.
         let limit = match averaging {
-            AveragingConfig::Boxcar => 2.0,
+            AveragingConfig::Boxcar(_) => 2.0,
             AveragingConfig::Lowpass(_) => 1.0,
         };
         let k_max = detector.max_slope();
@@ -389,6 +402,7 @@ impl SpinRotatorConfig {
             drive,
             inv_n: 1.0 / drive.sawtooth.samples_per_period(),
             averaging,
+            lockin,
             detector,
             polarimeter,
             hold,
@@ -534,35 +548,26 @@ impl SpinRotatorConfig {
         let s2 = 2.0 * s1 * c1;
         let c2 = c1 * c1 - s1 * s1;
         let d = v - st.dc_estimate;
+        let o1 = self
+            .lockin
+            .process(&mut st.lockin1, d, (s1, c1), tick.period_end);
+        let o2 = self
+            .lockin
+            .process(&mut st.lockin2, d, (s2, c2), tick.period_end);
         match self.averaging {
-            AveragingConfig::Boxcar => {
-                st.lanes[0] += d;
-                st.lanes[1] += d * c1;
-                st.lanes[2] += d * s1;
-                st.lanes[3] += d * c2;
-                st.lanes[4] += d * s2;
-            }
+            AveragingConfig::Boxcar(pa) => pa.accumulate(&mut st.dc, d),
             AveragingConfig::Lowpass(lp) => {
-                let a = lp.alpha();
-                let inputs = [d, 2.0 * d * c1, 2.0 * d * s1, 2.0 * d * c2, 2.0 * d * s2];
-                for (lane, x) in st.lanes.iter_mut().zip(inputs) {
-                    *lane += a * (x - *lane);
+                // The low-pass outputs are averaged over each period before use: their ripple
+                // at f, 2f, … averages out exactly, and the error computed from the averages
+                // has no ripple-product bias (averaging the error of rippling outputs would).
+                let dev = lp.process(&mut st.dc_lowpass, d);
+                if let (Some(x1), Some(x2)) = (o1, o2) {
+                    st.lp_sums[0] += dev;
+                    st.lp_sums[1] += x1.re;
+                    st.lp_sums[2] += x1.im;
+                    st.lp_sums[3] += x2.re;
+                    st.lp_sums[4] += x2.im;
                 }
-                let c = st.dc_estimate + st.lanes[0];
-                let x1 = Cf32::new(st.lanes[1], st.lanes[2]);
-                let x2 = Cf32::new(st.lanes[3], st.lanes[4]);
-                let pol = self.polarimeter.compute_with(c, x1, st.response_correction);
-                let e = self.detector.error_with_lag(
-                    pol.c_prime,
-                    x1,
-                    x2,
-                    cos_2delta(pol.a),
-                    st.lag_compensation,
-                );
-                st.lp_sums[0] += st.lanes[0];
-                st.lp_sums[1] += st.lanes[1];
-                st.lp_sums[2] += st.lanes[2];
-                st.lp_sums[3] += if e.is_finite() { e } else { 0.0 };
             }
         }
         if tick.period_end {
@@ -575,20 +580,17 @@ impl SpinRotatorConfig {
     /// Once per period: read-outs, error, loop update.
     fn end_period(&self, st: &mut SpinRotatorState) {
         let n = self.inv_n;
-        let (c, x1, e_lowpass, x2) = match self.averaging {
-            AveragingConfig::Boxcar => {
-                let c = st.dc_estimate + st.lanes[0] * n;
-                let x1 = Cf32::new(2.0 * st.lanes[1] * n, 2.0 * st.lanes[2] * n);
-                let x2 = Cf32::new(2.0 * st.lanes[3] * n, 2.0 * st.lanes[4] * n);
-                st.lanes = [0.0; 5];
-                (c, x1, None, x2)
+        let (c, x1, x2) = match self.averaging {
+            AveragingConfig::Boxcar(pa) => {
+                let c = st.dc_estimate + pa.dump(&mut st.dc);
+                (c, st.lockin1.output, st.lockin2.output)
             }
             AveragingConfig::Lowpass(_) => {
                 let c = st.dc_estimate + st.lp_sums[0] * n;
                 let x1 = Cf32::new(st.lp_sums[1] * n, st.lp_sums[2] * n);
-                let e = st.lp_sums[3] * n;
-                st.lp_sums = [0.0; 4];
-                (c, x1, Some(e), Cf32::new(st.lanes[3], st.lanes[4]))
+                let x2 = Cf32::new(st.lp_sums[3] * n, st.lp_sums[4] * n);
+                st.lp_sums = [0.0; 5];
+                (c, x1, x2)
             }
         };
         let r = &mut st.readout;
@@ -600,10 +602,10 @@ impl SpinRotatorConfig {
         if !valid {
             return;
         }
-        // In low-pass mode the lanes hold deviations from the DC estimate, which moves; keep
+        // In low-pass mode the DC low-pass holds the deviation from the DC estimate, which moves; keep
         // the low-pass C lane consistent when the estimate changes.
         if let AveragingConfig::Lowpass(_) = self.averaging {
-            st.lanes[0] -= c - st.dc_estimate;
+            st.dc_lowpass.y -= c - st.dc_estimate;
         }
         st.dc_estimate = c;
 
@@ -611,16 +613,13 @@ impl SpinRotatorConfig {
         r.polarisation = pol.magnitude;
         r.phase_rad = pol.phase_rad;
         r.a = pol.a;
-        let e = match e_lowpass {
-            Some(e) => e,
-            None => self.detector.error_with_lag(
-                pol.c_prime,
-                x1,
-                x2,
-                cos_2delta(pol.a),
-                st.lag_compensation,
-            ),
-        };
+        let e = self.detector.error_with_lag(
+            pol.c_prime,
+            x1,
+            x2,
+            cos_2delta(pol.a),
+            st.lag_compensation,
+        );
         let e = if e.is_finite() {
             e.clamp(-0.8, 0.8)
         } else {
