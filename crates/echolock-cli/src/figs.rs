@@ -273,9 +273,10 @@ pub fn closed_loop_figures(
                     x_label: "nozzle temperature (K)".into(),
                     y_label: "amplitude / perfect amplitude".into(),
                     series: vec![Series::points(
-                        "a / a0 per period",
+                        "a / a0 per period, once locked",
                         periods
                             .iter()
+                            .filter(|p| p.locked)
                             .map(|p| (p.nozzle_k, p.amplitude_a / p.perfect_amplitude_a))
                             .collect(),
                         0,

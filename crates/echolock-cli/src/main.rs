@@ -8,6 +8,7 @@ mod error;
 #[macro_use]
 mod out;
 mod figs;
+mod figures;
 mod harmonics;
 mod progress;
 mod simulate;
@@ -51,6 +52,8 @@ enum Command {
     /// Sweep the sawtooth amplitude and report the 1f, 2f and 3f components of the detector
     /// signal (`fig:perfectampcomponents`).
     Harmonics(harmonics::HarmonicsArgs),
+    /// Regenerate the paper's figures (and new ones) from simulation, with an index.
+    Figures(figures::FiguresArgs),
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -71,6 +74,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Harmonics(a) => harmonics::run(a),
+        Command::Figures(a) => figures::run(a),
         Command::Config {
             command: ConfigCommand::Show { config },
         } => {

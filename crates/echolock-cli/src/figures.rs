@@ -1,0 +1,308 @@
+//! `echolock figures --out DIR`: every figure of the paper that data can make, regenerated
+//! from simulation (PNG and SVG), plus new ones, with an index (`DIR/index.md`) that gives
+//! each figure a one-line caption. Figures are named by the paper's LaTeX labels.
+
+use crate::ConfigArgs;
+use crate::error::CliError;
+use crate::figs;
+use crate::progress::Progress;
+use clap::Args;
+use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
+use echolock_sim::Config;
+use echolock_sim::closed_loop::{Discard, LoopPeriod, LoopSample, Observer, run_closed_loop};
+use echolock_sim::config::{DetectorKind, ScheduleKind};
+use echolock_sim::open_loop::{harmonic_sweep, run_open_loop};
+use std::path::{Path, PathBuf};
+
+/// Options of `echolock figures`.
+#[derive(Args, Debug)]
+pub struct FiguresArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Output folder.
+    #[arg(long, value_name = "DIR", default_value = "out/figures")]
+    out: PathBuf,
+}
+
+/// One written figure and its caption.
+struct Entry {
+    stem: String,
+    caption: String,
+}
+
+/// The paper's idealised model: no coil dynamics, no delay, no detector response, no noise.
+pub fn idealised(c: &Config) -> Config {
+    let mut c = c.clone();
+    c.noise.enabled = false;
+    c.coil_driver.ac_corner_hz = 0.0;
+    c.phase_coil.time_constant_s = 0.0;
+    c.instrument.flight_path_m = 0.0;
+    c.detector.f1_hz = f64::INFINITY;
+    c.detector.f2_hz = f64::INFINITY;
+    c
+}
+
+struct Keep {
+    periods: Vec<LoopPeriod>,
+    last: Vec<LoopSample>,
+    keep: usize,
+}
+
+impl Observer for Keep {
+    fn period(&mut self, p: &LoopPeriod) {
+        self.periods.push(*p);
+    }
+    fn sample(&mut self, s: &LoopSample) {
+        if self.last.len() == self.keep {
+            self.last.remove(0);
+        }
+        self.last.push(*s);
+    }
+}
+
+fn closed(c: &Config) -> Result<(echolock_sim::closed_loop::LoopSummary, Keep), CliError> {
+    let keep = (3.0 * c.run.sample_rate_hz / c.controller.sawtooth_frequency_hz) as usize;
+    let mut k = Keep {
+        periods: Vec::new(),
+        last: Vec::with_capacity(keep),
+        keep,
+    };
+    let s = run_closed_loop(c, None, &mut k)?;
+    Ok((s, k))
+}
+
+fn stem_of(paths: &[PathBuf]) -> String {
+    paths
+        .first()
+        .and_then(|p| p.file_stem())
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_default()
+}
+
+/// Run `echolock figures`.
+pub fn run(a: FiguresArgs) -> Result<(), CliError> {
+    let base = a.config.load()?;
+    let dir = &a.out;
+    std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+    let progress = Progress::new("figures");
+    let mut entries: Vec<Entry> = Vec::new();
+    let steps = 5.0;
+    let mut done = 0.0;
+    let mut tick = |progress: &Progress| {
+        done += 1.0;
+        progress.set(done / steps);
+    };
+
+    // fig:figure3 — the idealised model under a sawtooth at the perfect amplitude.
+    {
+        let ideal = idealised(&base);
+        let a0 = echolock_sim::Instrument::new(&ideal)?.perfect_amplitude_a();
+        let n = (3.0 * ideal.run.sample_rate_hz / ideal.controller.sawtooth_frequency_hz) as usize;
+        let mut window = Vec::with_capacity(n);
+        run_open_loop(
+            &ideal,
+            a0,
+            3.0 / ideal.controller.sawtooth_frequency_hz,
+            |s| {
+                if window.len() < n {
+                    window.push((s.t_s, s.coil_a, s.detector_a));
+                }
+            },
+            |_| {},
+        )?;
+        let p = figs::figure3(&window, a0, a0, dir)?;
+        entries.push(Entry {
+            stem: stem_of(&p),
+            caption: "Idealised model (no delay, no detector response): a sawtooth current at the perfect amplitude gives a sinusoidal detector signal.".into(),
+        });
+        tick(&progress);
+    }
+
+    // fig:perfectampcomponents — harmonic content against amplitude (idealised model).
+    {
+        let ideal = idealised(&base);
+        let a0 = echolock_sim::Instrument::new(&ideal)?.perfect_amplitude_a();
+        let hi = (1.9 * a0).min(ideal.coil_driver.current_limit_a);
+        let sweep = harmonic_sweep(&ideal, 0.1 * a0, hi, 91, |_| {})?;
+        let p = figs::perfect_amp_components(&sweep, dir)?;
+        entries.push(Entry {
+            stem: stem_of(&p),
+            caption: format!(
+                "1f, 2f and 3f components against sawtooth amplitude (idealised model); the signed 2f component changes sign at {:.5} A, π/Ω0 = {:.5} A.",
+                sweep.zero_crossing_2f_a.unwrap_or(f64::NAN),
+                sweep.perfect_amplitude_a
+            ),
+        });
+        tick(&progress);
+    }
+
+    // fig:imperfectresponse, fig:polandphasereal, fig:inputoutputreal — the realistic model,
+    // closed loop from a small amplitude.
+    {
+        let mut c = base.clone();
+        let a0 = echolock_sim::Instrument::new(&c)?.perfect_amplitude_a();
+        c.controller.initial_amplitude_a = (0.3 * a0).max(c.controller.min_amplitude_a);
+        c.run.duration_s = c.run.duration_s.max(60.0);
+        let (s, k) = closed(&c)?;
+        let written = figs::closed_loop_figures(&k.periods, &k.last, &s, &c, dir)?;
+        for p in written
+            .iter()
+            .filter(|p| p.extension().is_some_and(|e| e == "png"))
+        {
+            let stem = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_default();
+            let caption = match stem.as_str() {
+                "imperfectresponse" => format!(
+                    "Closed-loop response of the realistic model from 0.3 a0: the sawtooth amplitude against time, with the perfect amplitude; within 1 % after {} s.",
+                    s.lock_time_s.map(|t| format!("{t:.1}")).unwrap_or_else(|| "—".into())
+                ),
+                "polandphasereal" => format!(
+                    "|P| and δ read out every period: {:.4} ± {:.4} (true {:.4}) and {:.4} ± {:.4} rad (true {:.4}) over the last quarter.",
+                    s.polarisation, s.polarisation_std, s.true_polarisation, s.phase_rad, s.phase_std_rad, s.true_phase_rad
+                ),
+                "inputoutputreal" => "Phase-coil current and detector signal once locked, with a 5 Hz sine fit to the detector signal.".into(),
+                _ => continue,
+            };
+            entries.push(Entry { stem, caption });
+        }
+        tick(&progress);
+    }
+
+    // fig:changepol — tracking the nozzle ramp.
+    {
+        let mut c = base.clone();
+        c.beam.energy_mev = echolock_physics::energy_mev_from_nozzle_k(36.0);
+        c.beam.schedule.kind = ScheduleKind::NozzleRamp;
+        c.beam.schedule.start_s = 150.0;
+        c.beam.schedule.duration_s = 300.0;
+        c.beam.schedule.nozzle_end_k = 44.1;
+        c.run.duration_s = 600.0;
+        let a0 = echolock_sim::Instrument::new(&c)?.perfect_amplitude_a();
+        c.controller.initial_amplitude_a = (0.6 * a0).max(c.controller.min_amplitude_a);
+        let sub = dir.join(".changepol");
+        let (s, k) = closed(&c)?;
+        let written = figs::closed_loop_figures(&k.periods, &k.last, &s, &c, &sub)?;
+        for p in written {
+            let name = p
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default();
+            if name.starts_with("changepol.") {
+                let to = dir.join(&name);
+                std::fs::rename(&p, &to).map_err(|e| CliError::io(&to, e))?;
+            }
+        }
+        let _ = std::fs::remove_dir_all(&sub);
+        entries.push(Entry {
+            stem: "changepol".into(),
+            caption: "The sawtooth amplitude follows the beam energy as the nozzle warms from 36 K to 44.1 K (default noise), with the nozzle temperature and a/a0 against it.".into(),
+        });
+        tick(&progress);
+    }
+
+    // New: lock behaviour against sample phase for both error detectors.
+    {
+        let mut rows: Vec<(f64, [f64; 4])> = Vec::new();
+        for k in 0..32 {
+            let phase = k as f64 * std::f64::consts::TAU / 32.0;
+            let mut out = [0.0; 4];
+            for (j, (det, ratio)) in [
+                (DetectorKind::PhaseReferenced, 0.3),
+                (DetectorKind::PhaseReferenced, 1.3),
+                (DetectorKind::Paper, 0.3),
+                (DetectorKind::Paper, 1.3),
+            ]
+            .iter()
+            .enumerate()
+            {
+                let mut c = base.clone();
+                c.sample.phase_rad = phase;
+                c.controller.error_detector = *det;
+                let a0 = echolock_sim::Instrument::new(&c)?.perfect_amplitude_a();
+                c.controller.initial_amplitude_a =
+                    (ratio * a0).clamp(c.controller.min_amplitude_a, c.controller.max_amplitude_a);
+                c.run.duration_s = 60.0;
+                let s = run_closed_loop(&c, None, &mut Discard)?;
+                out[j] = s.final_amplitude_a / s.perfect_amplitude_a;
+            }
+            rows.push((phase, out));
+        }
+        let series = |j: usize, label: &str, color: usize| Series {
+            label: label.into(),
+            points: rows.iter().map(|(p, o)| (*p, o[j])).collect(),
+            mark: Mark::Points,
+            color,
+        };
+        let fig = Figure::new(
+            "Lock against sample phase: amplitude after 60 s, from 0.3 a0 and 1.3 a0",
+            vec![
+                Panel {
+                    x_label: "sample phase δ (rad)".into(),
+                    y_label: "final a / a0 (phase-referenced, default)".into(),
+                    series: vec![series(0, "from 0.3 a0", 0), series(1, "from 1.3 a0", 1)],
+                    hlines: vec![Reference {
+                        value: 1.0,
+                        label: "perfect amplitude".into(),
+                    }],
+                    y_range: Some((0.0, 1.8)),
+                    ..Default::default()
+                },
+                Panel {
+                    x_label: "sample phase δ (rad)".into(),
+                    y_label: "final a / a0 (paper's detector)".into(),
+                    series: vec![series(2, "from 0.3 a0", 0), series(3, "from 1.3 a0", 1)],
+                    hlines: vec![Reference {
+                        value: 1.0,
+                        label: "perfect amplitude".into(),
+                    }],
+                    y_range: Some((0.0, 1.8)),
+                    ..Default::default()
+                },
+            ],
+        );
+        let p = save(&fig, dir, "lockvsphase")?;
+        let fail = |j: usize| {
+            rows.iter()
+                .filter(|(_, o)| (o[j] - 1.0).abs() > 0.01)
+                .count()
+        };
+        entries.push(Entry {
+            stem: stem_of(&p),
+            caption: format!(
+                "Lock behaviour against the sample phase (32 phases, default noise): the phase-referenced detector ends within 1 % of a0 from 0.3 a0 for {} and from 1.3 a0 for {} of 32 phases; the paper's detector for {} and {}.",
+                32 - fail(0),
+                32 - fail(1),
+                32 - fail(2),
+                32 - fail(3)
+            ),
+        });
+        tick(&progress);
+    }
+
+    write_index(dir, &entries)?;
+    progress.finish();
+    say!(
+        "wrote {} figures to {} (index: {})",
+        entries.len(),
+        dir.display(),
+        dir.join("index.md").display()
+    );
+    Ok(())
+}
+
+fn write_index(dir: &Path, entries: &[Entry]) -> Result<(), CliError> {
+    let mut text = String::from(
+        "# echolock figures\n\nRegenerated by `echolock figures`; PNG and SVG of each. Figures named `fig:…` in the paper keep its label.\n\n| figure | caption |\n|---|---|\n",
+    );
+    for e in entries {
+        text.push_str(&format!(
+            "| [{0}]({0}.png) ([svg]({0}.svg)) | {1} |\n",
+            e.stem,
+            e.caption.replace('|', "\\|")
+        ));
+    }
+    let p = dir.join("index.md");
+    std::fs::write(&p, text).map_err(|e| CliError::io(&p, e))
+}
