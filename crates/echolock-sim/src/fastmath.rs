@@ -112,6 +112,24 @@ pub fn cos(x: f64) -> f64 {
     if q == 1 || q == 2 { -v } else { v }
 }
 
+/// `cos(x[k] − shift)` for a block, written without branches so that the compiler can
+/// vectorise it; requires |x − shift| < 1e9 (checked by the caller). Same accuracy as [`cos`].
+#[inline]
+pub fn cos_block(x: &[f64], shift: f64, out: &mut [f64]) {
+    for (o, &xi) in out.iter_mut().zip(x) {
+        let y = xi - shift;
+        let q = (y * TWO_OVER_PI + MAGIC) - MAGIC;
+        let r = ((y - q * PI_2_P1) - q * PI_2_P2) - q * PI_2_P3;
+        let r2 = r * r;
+        let qi = q as i32;
+        let odd = (qi & 1) as f64;
+        let negative = (((qi + 1) & 2) >> 1) as f64;
+        let c = horner(r2, &COS);
+        let s = r * horner(r2, &SIN);
+        *o = (odd * s + (1.0 - odd) * c) * (1.0 - 2.0 * negative);
+    }
+}
+
 /// `e^x`; relative error < 3e-16 for −700 < x < 700, `std` beyond.
 #[inline]
 pub fn exp(x: f64) -> f64 {
@@ -183,6 +201,16 @@ mod tests {
             x += 0.000_731_3;
         }
         assert!(worst < 1.0e-15, "worst {worst}");
+    }
+
+    #[test]
+    fn cos_block_matches_cos() {
+        let x: Vec<f64> = (0..5000).map(|k| (k as f64 - 2500.0) * 0.0173).collect();
+        let mut out = vec![0.0; x.len()];
+        cos_block(&x, 0.37, &mut out);
+        for (o, xi) in out.iter().zip(&x) {
+            assert!((o - (xi - 0.37).cos()).abs() < 1e-15, "{xi}");
+        }
     }
 
     #[test]

@@ -363,6 +363,50 @@ impl Instrument {
         1.0 + self.chi.projection(self.pol, self.pol_polar, phi)
     }
 
+    /// The polarised factor of a block by vectorisable loops, when the signal model allows
+    /// (Gaussian wavelength spread, no vanishing window, phases < 1e5 rad, envelope exponent
+    /// < 0.01 everywhere); returns false otherwise. The arithmetic is that of
+    /// [`Self::polarised_factor`] up to rounding (≲ 1e-16 relative).
+    fn block_projection(&self, coil: &[f64], factor: &mut [f64]) -> bool {
+        let Characteristic::Gaussian { spread_rel } = self.chi else {
+            return false;
+        };
+        if self.vanish.is_some() || coil.len() > 256 {
+            return false;
+        }
+        let mut phi = [0.0f64; 256];
+        let n = coil.len();
+        let mut max_abs = 0.0f64;
+        for (p, &i) in phi[..n].iter_mut().zip(coil) {
+            *p = self.kin.omega_p * i + self.kin.solenoid_phase_rad;
+            max_abs = max_abs.max(p.abs());
+        }
+        let sp = spread_rel * max_abs;
+        if !(max_abs < 1.0e5 && 0.5 * sp * sp < 0.01) {
+            return false;
+        }
+        let mut c = [0.0f64; 256];
+        crate::fastmath::cos_block(&phi[..n], self.pol_polar.1, &mut c[..n]);
+        const E: [f64; 7] = [
+            1.0,
+            -1.0,
+            0.5,
+            -1.0 / 6.0,
+            1.0 / 24.0,
+            -1.0 / 120.0,
+            1.0 / 720.0,
+        ];
+        let mag = self.pol_polar.0;
+        for ((f, &p), &ck) in factor.iter_mut().zip(&phi[..n]).zip(&c[..n]) {
+            let x = spread_rel * p;
+            let u = 0.5 * x * x;
+            let env =
+                E[0] + u * (E[1] + u * (E[2] + u * (E[3] + u * (E[4] + u * (E[5] + u * E[6])))));
+            *f = 1.0 + mag * env * ck;
+        }
+        true
+    }
+
     /// Coil chain over one (sub-)step with the command held at `x`: AC coupling (exact
     /// first-order high-pass), current limit, L/R; returns the step's mean coil current.
     #[inline(always)]
@@ -466,8 +510,10 @@ impl Instrument {
             for (i, &c) in coil[..m].iter_mut().zip(cmds) {
                 *i = self.coil_substep(c);
             }
-            for (k, (f, &i)) in factor[..m].iter_mut().zip(&coil[..m]).enumerate() {
-                *f = self.polarised_factor(i, k0 + k as u64);
+            if !self.block_projection(&coil[..m], &mut factor[..m]) {
+                for (k, (f, &i)) in factor[..m].iter_mut().zip(&coil[..m]).enumerate() {
+                    *f = self.polarised_factor(i, k0 + k as u64);
+                }
             }
             let mut w_last = 0.0;
             for (o, &f) in outs.iter_mut().zip(&factor[..m]) {
