@@ -1,0 +1,364 @@
+//! Frames round-trip; the decoder survives anything; a corrupted stream loses only the
+//! damaged frames and never yields a frame that was not sent.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use echolock_protocol::*;
+use proptest::prelude::*;
+
+fn any_f32() -> impl Strategy<Value = f32> {
+    prop_oneof![
+        any::<f32>(),
+        -10.0f32..10.0,
+        Just(f32::INFINITY),
+        Just(f32::NEG_INFINITY)
+    ]
+}
+
+fn any_setting() -> impl Strategy<Value = Setting> {
+    (0usize..KEYS.len(), any_f32(), any::<u32>(), any::<bool>()).prop_map(|(k, x, n, b)| {
+        let base = BoardSettings {
+            method: if b {
+                MethodKind::SpinRotator
+            } else {
+                MethodKind::FourPoint
+            },
+            sample_rate_hz: x,
+            sawtooth_frequency_hz: x,
+            averaging: if b {
+                AveragingKind::Boxcar
+            } else {
+                AveragingKind::Lowpass
+            },
+            lowpass_time_constant_s: x,
+            error_detector: if b {
+                DetectorKind::Paper
+            } else {
+                DetectorKind::PhaseReferenced
+            },
+            normalise_slope: b,
+            initial_amplitude_a: x,
+            min_amplitude_a: x,
+            max_amplitude_a: x,
+            acquisition_bandwidth_hz: x,
+            tracking_bandwidth_hz: x,
+            lock_tolerance: x,
+            lock_periods: n,
+            hold_threshold: x,
+            background_v: x,
+            response: b,
+            response_tau_s: x,
+            response_f1_hz: x,
+            response_f2_hz: x,
+            correct_readout: b,
+            wavelength_spread_rel: x,
+            ac_corner_hz: x,
+            telemetry_every_samples: n,
+        };
+        base.entries()[k]
+    })
+}
+
+fn any_settings() -> impl Strategy<Value = BoardSettings> {
+    proptest::collection::vec(any_setting(), 0..30).prop_map(|changes| {
+        let mut s = BoardSettings {
+            method: MethodKind::SpinRotator,
+            sample_rate_hz: 1000.0,
+            sawtooth_frequency_hz: 5.0,
+            averaging: AveragingKind::Boxcar,
+            lowpass_time_constant_s: 1.0,
+            error_detector: DetectorKind::PhaseReferenced,
+            normalise_slope: true,
+            initial_amplitude_a: 0.6,
+            min_amplitude_a: 0.02,
+            max_amplitude_a: 1.0,
+            acquisition_bandwidth_hz: 0.5,
+            tracking_bandwidth_hz: 0.01,
+            lock_tolerance: 0.05,
+            lock_periods: 3,
+            hold_threshold: 0.05,
+            background_v: 0.0,
+            response: true,
+            response_tau_s: 6e-3,
+            response_f1_hz: 14.6,
+            response_f2_hz: 84.6,
+            correct_readout: true,
+            wavelength_spread_rel: 0.01,
+            ac_corner_hz: 0.0,
+            telemetry_every_samples: 10,
+        };
+        for c in &changes {
+            s = s.with(c);
+        }
+        s
+    })
+}
+
+fn any_text<const N: usize>() -> impl Strategy<Value = heapless::String<N>> {
+    ".{0,60}".prop_map(|t: String| bounded::<N>(&t))
+}
+
+fn any_message() -> impl Strategy<Value = Message> {
+    let telemetry = (
+        any::<u32>(),
+        any::<u16>(),
+        any::<u16>(),
+        any_f32(),
+        any_f32(),
+        any::<[bool; 3]>(),
+        any::<[u32; 4]>(),
+    )
+        .prop_map(|(i, a, d, x, y, f, n)| {
+            Message::Telemetry(Telemetry {
+                sample_index: i,
+                adc_code: a,
+                dac_code: d,
+                method: if f[0] {
+                    Some(MethodKind::SpinRotator)
+                } else {
+                    None
+                },
+                amplitude_a: x,
+                error: y,
+                polarisation: x,
+                phase_rad: y,
+                offset_v: x,
+                locked: f[0],
+                holding: f[1],
+                valid: f[2],
+                periods: n[0],
+                invalid_samples: n[1],
+                overruns: n[2],
+                dropped_frames: n[3],
+            })
+        });
+    let info = || {
+        (any::<u8>(), any_text(), any_text()).prop_map(|(v, f, h)| BoardInfo {
+            protocol_version: v,
+            firmware: f,
+            hardware: h,
+            settings_source: SettingsSource::StoredInvalid,
+        })
+    };
+    let command = prop_oneof![
+        Just(Command::Ping),
+        Just(Command::GetSettings),
+        Just(Command::RestoreDefaults),
+        proptest::collection::vec(any_setting(), 0..=MAX_CHANGES)
+            .prop_map(|v| Command::Set(heapless::Vec::from_slice(&v).unwrap())),
+    ];
+    let outcome = prop_oneof![
+        info().prop_map(Outcome::Pong),
+        any_settings().prop_map(Outcome::Settings),
+        (any_settings(), any::<bool>(), any::<bool>()).prop_map(|(settings, restarted, stored)| {
+            Outcome::Applied {
+                settings,
+                restarted,
+                stored,
+            }
+        }),
+        (any_text(), any_text(), proptest::option::of(any_f32()))
+            .prop_map(|(key, reason, limit)| { Outcome::Refused(Refusal { key, reason, limit }) }),
+    ];
+    prop_oneof![
+        telemetry,
+        info().prop_map(Message::Hello),
+        (any::<u32>(), outcome)
+            .prop_map(|(to_seq, outcome)| Message::Reply(Reply { to_seq, outcome })),
+        command.prop_map(Message::Command),
+    ]
+}
+
+/// Bitwise equality (NaN payloads included), through the encoding.
+fn same(a: &Frame, b: &Frame) -> bool {
+    let mut x = [0u8; MAX_WIRE_BYTES];
+    let mut y = [0u8; MAX_WIRE_BYTES];
+    let n = encode(a, &mut x).unwrap();
+    let m = encode(b, &mut y).unwrap();
+    x[..n] == y[..m]
+}
+
+fn decode_all(decoder: &mut FrameDecoder, bytes: &[u8]) -> Vec<Result<Frame, DecodeError>> {
+    bytes.iter().filter_map(|&b| decoder.push(b)).collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(512))]
+
+    #[test]
+    fn every_frame_round_trips(seq in any::<u32>(), message in any_message()) {
+        let frame = Frame { seq, message };
+        let mut wire = [0u8; MAX_WIRE_BYTES];
+        let n = encode(&frame, &mut wire).unwrap();
+        prop_assert!(n <= MAX_WIRE_BYTES);
+        prop_assert_eq!(wire[0], 0);
+        prop_assert_eq!(wire[n - 1], 0);
+        prop_assert!(!wire[1..n - 1].contains(&0));
+        let got = decode_all(&mut FrameDecoder::synchronised(), &wire[..n]);
+        prop_assert_eq!(got.len(), 1);
+        let back = got[0].clone().unwrap();
+        prop_assert!(same(&back, &frame), "{:?} != {:?}", back, frame);
+    }
+
+    #[test]
+    fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..2000)) {
+        let mut d = FrameDecoder::new();
+        for r in decode_all(&mut d, &bytes) {
+            // Random bytes passing a CRC-32 is a 2⁻³² event per block.
+            prop_assert!(r.is_err());
+        }
+        prop_assert!(d.pending() <= MAX_WIRE_BYTES);
+        let _ = decode_raw(&bytes);
+    }
+
+    #[test]
+    fn a_frame_after_garbage_decodes(
+        garbage in proptest::collection::vec(any::<u8>(), 0..700),
+        seq in any::<u32>(),
+        message in any_message(),
+    ) {
+        let frame = Frame { seq, message };
+        let mut wire = [0u8; MAX_WIRE_BYTES];
+        let n = encode(&frame, &mut wire).unwrap();
+        let mut stream = garbage.clone();
+        stream.extend_from_slice(&wire[..n]);
+        let got = decode_all(&mut FrameDecoder::new(), &stream);
+        let last = got.last().unwrap().clone().unwrap();
+        prop_assert!(same(&last, &frame));
+        prop_assert!(got[..got.len() - 1].iter().all(|r| r.is_err()));
+    }
+}
+
+#[test]
+fn intact_frames_of_another_version_or_kind_are_named() {
+    // Version 2.
+    let mut raw = vec![2u8, 5, 3, 0];
+    raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
+    assert_eq!(decode_raw(&raw), Err(DecodeError::Version(2)));
+    // Version 1, seq 300, message index 9 (no such message).
+    let mut raw = vec![1u8, 0xAC, 0x02, 9];
+    raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
+    assert_eq!(
+        decode_raw(&raw),
+        Err(DecodeError::UnknownMessage { seq: 300 })
+    );
+    // Trailing bytes after a valid message are refused too.
+    let mut raw = vec![1u8, 1, 3, 0, 0xEE];
+    raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
+    assert_eq!(
+        decode_raw(&raw),
+        Err(DecodeError::UnknownMessage { seq: 1 })
+    );
+}
+
+/// xorshift64*: a fixed-seed generator for the corruption test.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    fn uniform(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+fn telemetry(i: u32) -> Frame {
+    Frame {
+        seq: i,
+        message: Message::Telemetry(Telemetry {
+            sample_index: i * 10,
+            adc_code: (i * 37 % 4096) as u16,
+            dac_code: (i * 91 % 4096) as u16,
+            method: Some(MethodKind::SpinRotator),
+            amplitude_a: 0.55 + 1e-4 * (i % 100) as f32,
+            error: -1e-3,
+            polarisation: 0.36,
+            phase_rad: 0.4,
+            offset_v: 1.2,
+            locked: i % 3 == 0,
+            holding: false,
+            valid: true,
+            periods: i / 20,
+            invalid_samples: 0,
+            overruns: 0,
+            dropped_frames: 0,
+        }),
+    }
+}
+
+/// Bit errors at 10⁻³ per byte plus bursts of inserted garbage: no corrupted frame is
+/// accepted, every intact frame is, and the decoder is back in step at the next frame.
+#[test]
+fn corrupted_stream_loses_only_damaged_frames() {
+    let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+    let frames = 200_000u32;
+    let mut stream = Vec::new();
+    let mut damaged = vec![false; frames as usize];
+    let mut bit_errors = 0u64;
+    let mut garbage_bursts = 0u64;
+    let mut wire = [0u8; MAX_WIRE_BYTES];
+    for i in 0..frames {
+        let n = encode(&telemetry(i), &mut wire).unwrap();
+        for &b in &wire[..n] {
+            let mut b = b;
+            if rng.uniform() < 1e-3 {
+                b ^= 1 << (rng.next() % 8);
+                bit_errors += 1;
+                damaged[i as usize] = true;
+            }
+            stream.push(b);
+        }
+        if rng.uniform() < 2e-3 {
+            // Garbage between frames, zeros included (e.g. a glitch on the line).
+            let len = 1 + rng.next() % 64;
+            for _ in 0..len {
+                stream.push(rng.next() as u8);
+            }
+            garbage_bursts += 1;
+        }
+    }
+    let mut d = FrameDecoder::synchronised();
+    let mut accepted = vec![false; frames as usize];
+    let mut errors = 0u64;
+    for &b in &stream {
+        match d.push(b) {
+            Some(Ok(f)) => {
+                assert!(f.seq < frames, "a frame that was never sent: {f:?}");
+                assert!(
+                    same(&f, &telemetry(f.seq)),
+                    "corrupted frame {} accepted",
+                    f.seq
+                );
+                assert!(!accepted[f.seq as usize], "frame {} twice", f.seq);
+                accepted[f.seq as usize] = true;
+            }
+            Some(Err(e)) => {
+                assert!(
+                    e.is_corruption()
+                        || matches!(e, DecodeError::Version(_))
+                        || matches!(e, DecodeError::UnknownMessage { .. })
+                        || e == DecodeError::Malformed,
+                    "{e:?}"
+                );
+                errors += 1;
+            }
+            None => {}
+        }
+    }
+    let lost = accepted.iter().filter(|a| !**a).count();
+    let damaged_count = damaged.iter().filter(|d| **d).count();
+    eprintln!(
+        "{frames} frames, {bit_errors} bit errors, {garbage_bursts} garbage bursts: \
+         {damaged_count} damaged, {lost} lost, {errors} errors counted"
+    );
+    assert!(bit_errors > 5_000 && garbage_bursts > 100);
+    // Every frame has a delimiter of its own on both sides, so a damaged frame (or garbage
+    // glued to it) costs that frame only: the decoder is in step again at the next one.
+    for i in 0..frames as usize {
+        assert_eq!(accepted[i], !damaged[i], "frame {i}");
+    }
+    assert_eq!(lost, damaged_count);
+    assert!(errors as usize >= damaged_count, "errors not counted");
+}
