@@ -1,2 +1,43 @@
-//! Board application logic and drivers (issue 6).
-#![no_std]
+//! The echolock board's application logic and drivers, `no_std` and generic over the
+//! hardware, so that the RP2040 firmware (`firmware/`) and the virtual board
+//! (`echolock board virtual`) run the same code:
+//!
+//! * [`app::Board`]: the fixed-rate sample step (ADC code → method → DAC code), telemetry
+//!   frames, commands that change settings (validated whole, then swapped in, then stored);
+//! * [`method`]: the measurement methods behind one [`method::Controller`] interface (the
+//!   spin-rotator today; the four-point sequencer plugs in as a second variant);
+//! * [`settings`]: the wire's settings ⇔ the controller's physical settings, defaults,
+//!   validation;
+//! * [`store`]: the settings record kept in flash;
+//! * [`mcp4725`]: the MCP4725 DAC over `embedded-hal` 1.0 I²C; [`hardware`]: the ADC, DAC
+//!   and store traits;
+//! * [`vector`]: a deterministic closed-loop test vector (host ⇔ emulated chip comparison).
+//!
+//! # Conventions (written once, here)
+//!
+//! * SI units with the unit in every name; detector levels are volts at the ADC input
+//!   (`DetectorAdc::volts`, the centre of the code's bin); coil currents in amperes relative
+//!   to the DAC's mid-scale code.
+//! * One call of [`app::Board::sample`] per sample interval: it takes the ADC code converted at
+//!   the start of the interval and returns the DAC code to hold over it (the core's timing
+//!   convention).
+//! * Nothing allocates, nothing panics on input from the link; a refused command changes
+//!   nothing.
+#![cfg_attr(not(test), no_std)]
+// No allocator: a refusal (key and reason, 224 bytes) is returned by value; it is rare and off
+// the sample path.
+#![allow(clippy::result_large_err)]
+
+pub mod app;
+pub mod hardware;
+pub mod mcp4725;
+pub mod method;
+pub mod settings;
+pub mod store;
+pub mod tx;
+pub mod vector;
+
+pub use app::{Board, FIRMWARE, Plan, plan};
+pub use hardware::{CoilOutput, DetectorInput, Hardware, MemoryStore, SettingsStore};
+pub use method::{Controller, Method, MethodStatus};
+pub use settings::{Prepared, default_settings, prepare};

@@ -37,7 +37,7 @@
 //!
 //! | index | message | direction | content |
 //! |---|---|---|---|
-//! | 0 | [`Message::Telemetry`] | board → host | [`Telemetry`]: sample index, ADC and DAC codes, method, amplitude (A), error, \|P\|, δ (rad), C (V), locked / holding / valid, periods, invalid samples, overruns, dropped frames |
+//! | 0 | [`Message::Telemetry`] | board → host | [`Telemetry`]: sample index, ADC and DAC codes, method, amplitude (A), error, \|P\|, δ (rad), C (V), locked / holding / valid, periods, invalid samples, overruns, hardware errors, dropped frames |
 //! | 1 | [`Message::Hello`] | board → host | [`BoardInfo`], once after reset |
 //! | 2 | [`Message::Reply`] | board → host | [`Reply`]: the `seq` of the command it answers and an [`Outcome`]: `Pong`, `Settings`, `Applied { settings, restarted, stored }` or `Refused { key, reason, limit }` |
 //! | 3 | [`Message::Command`] | host → board | [`Command`]: `Ping`, `GetSettings`, `Set([Setting; ≤ 8])`, `RestoreDefaults` |

@@ -68,6 +68,8 @@ pub struct Telemetry {
     pub invalid_samples: u32,
     /// Samples the fixed-rate loop could not take on time since reset.
     pub overruns: u32,
+    /// Failed ADC reads or DAC writes since reset.
+    pub hardware_errors: u32,
     /// Frames dropped since reset because the link's buffer was full.
     pub dropped_frames: u32,
 }

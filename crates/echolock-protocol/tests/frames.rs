@@ -128,6 +128,7 @@ fn any_message() -> impl Strategy<Value = Message> {
                 periods: n[0],
                 invalid_samples: n[1],
                 overruns: n[2],
+                hardware_errors: n[0] ^ n[1],
                 dropped_frames: n[3],
             })
         });
@@ -283,6 +284,7 @@ fn telemetry(i: u32) -> Frame {
             periods: i / 20,
             invalid_samples: 0,
             overruns: 0,
+            hardware_errors: 0,
             dropped_frames: 0,
         }),
     }

@@ -1,0 +1,93 @@
+//! What the board logic needs from the hardware, as traits: the detector ADC, the coil DAC
+//! and a place to keep the settings. The RP2040 firmware implements them with its ADC, an
+//! MCP4725 on I²C ([`crate::mcp4725`]) and a flash sector; the virtual board with the
+//! instrument simulator and a file; the tests with mocks.
+
+use echolock_core::coil::{CoilDac, DetectorAdc};
+
+/// The ADC that samples the electrometer's output.
+pub trait DetectorInput {
+    /// Why a conversion failed.
+    type Error: core::fmt::Debug;
+    /// One conversion (raw code, `0 … 2^bits − 1`).
+    fn read_code(&mut self) -> Result<u16, Self::Error>;
+}
+
+/// The DAC that sets the phase-coil current amplifier's input.
+pub trait CoilOutput {
+    /// Why a write failed.
+    type Error: core::fmt::Debug;
+    /// Output `code` (`0 … 2^bits − 1`).
+    fn write_code(&mut self, code: u16) -> Result<(), Self::Error>;
+}
+
+/// Non-volatile storage for one settings record (a flash sector, a file, RAM in tests).
+pub trait SettingsStore {
+    /// Why a read or write failed.
+    type Error: core::fmt::Debug;
+    /// Copy the stored bytes into `buf` (the whole record area, whatever it holds: an erased
+    /// area reads as `0xFF`).
+    fn read(&mut self, buf: &mut [u8]) -> Result<(), Self::Error>;
+    /// Replace the stored bytes with `record`.
+    fn write(&mut self, record: &[u8]) -> Result<(), Self::Error>;
+}
+
+/// The fixed facts of a board: its converters, its name, and the fastest sample rate its
+/// loop sustains.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hardware {
+    /// Coil DAC and current amplifier.
+    pub dac: CoilDac,
+    /// Detector ADC.
+    pub adc: DetectorAdc,
+    /// Name reported to the host (`rp2040`, `virtual`).
+    pub name: &'static str,
+    /// Highest `sample_rate_hz` accepted (Hz).
+    pub max_sample_rate_hz: f32,
+}
+
+/// A store in RAM (tests; a virtual board without `--flash`). Starts erased.
+#[derive(Clone, Debug)]
+pub struct MemoryStore {
+    /// The bytes held.
+    pub bytes: [u8; crate::store::RECORD_CAPACITY],
+    /// Writes so far.
+    pub writes: u32,
+    /// Make every write fail (to test a failing flash).
+    pub fail_writes: bool,
+}
+
+impl Default for MemoryStore {
+    fn default() -> Self {
+        MemoryStore {
+            bytes: [0xFF; crate::store::RECORD_CAPACITY],
+            writes: 0,
+            fail_writes: false,
+        }
+    }
+}
+
+/// A [`MemoryStore`] write that was made to fail.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StoreFailed;
+
+impl SettingsStore for MemoryStore {
+    type Error = StoreFailed;
+
+    fn read(&mut self, buf: &mut [u8]) -> Result<(), StoreFailed> {
+        let n = buf.len().min(self.bytes.len());
+        buf[..n].copy_from_slice(&self.bytes[..n]);
+        buf[n..].fill(0xFF);
+        Ok(())
+    }
+
+    fn write(&mut self, record: &[u8]) -> Result<(), StoreFailed> {
+        if self.fail_writes || record.len() > self.bytes.len() {
+            return Err(StoreFailed);
+        }
+        self.bytes.fill(0xFF);
+        self.bytes[..record.len()].copy_from_slice(record);
+        self.writes += 1;
+        Ok(())
+    }
+}

@@ -1,0 +1,141 @@
+//! The measurement methods the board can run, behind one interface: one detector sample in,
+//! one coil command out, and a common status for telemetry. The spin-rotator is here; the
+//! four-point sequencer (issue 4) becomes a second variant of [`Method`] with its own
+//! [`Controller`] implementation and a case in [`Method::build`].
+
+use crate::hardware::Hardware;
+use crate::settings::{refusal, spin_rotator_settings};
+use echolock_core::{SpinRotator, SpinRotatorConfig};
+use echolock_protocol::{BoardSettings, MethodKind, Refusal};
+
+/// What every method reports (telemetry).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MethodStatus {
+    /// Coil-current amplitude the method is driving (A).
+    pub amplitude_a: f32,
+    /// The method's error signal (spin-rotator: ≈ −(a/a0 − 1)).
+    pub error: f32,
+    /// Latest |P|.
+    pub polarisation: f32,
+    /// Latest δ (rad).
+    pub phase_rad: f32,
+    /// Latest DC level C (V at the ADC).
+    pub offset_v: f32,
+    /// Locked (spin-rotator) or settled (four-point).
+    pub locked: bool,
+    /// Held because |P| is below the threshold.
+    pub holding: bool,
+    /// The latest measurement had no invalid sample.
+    pub valid: bool,
+    /// Completed measurement cycles (sawtooth periods, four-point sequences).
+    pub periods: u32,
+    /// Invalid samples so far.
+    pub invalid_samples: u32,
+}
+
+/// A method: one sample in (V at the ADC; NaN for a failed conversion), the coil current to
+/// command over the next interval out (A).
+pub trait Controller {
+    /// One sample.
+    fn step(&mut self, detector_v: f32) -> f32;
+    /// The latest read-outs.
+    fn status(&self) -> MethodStatus;
+}
+
+impl Controller for SpinRotator {
+    #[inline]
+    fn step(&mut self, detector_v: f32) -> f32 {
+        SpinRotator::step(self, detector_v)
+    }
+
+    fn status(&self) -> MethodStatus {
+        let r = self.readout();
+        MethodStatus {
+            amplitude_a: r.amplitude_a,
+            error: r.error,
+            polarisation: r.polarisation,
+            phase_rad: r.phase_rad,
+            offset_v: r.offset,
+            locked: r.locked,
+            holding: r.holding,
+            valid: r.valid,
+            periods: r.periods,
+            invalid_samples: r.invalid_samples,
+        }
+    }
+}
+
+/// The method running on the board (enum dispatch: no allocation, no trait objects).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[allow(clippy::large_enum_variant)] // one variant today; the board holds exactly one
+pub enum Method {
+    /// The spin-rotator.
+    SpinRotator(SpinRotator),
+}
+
+impl Method {
+    /// Validate `b` for `hw` and build its method in its initial state.
+    pub fn build(b: &BoardSettings, hw: &Hardware) -> Result<Method, Refusal> {
+        match b.method {
+            MethodKind::SpinRotator => {
+                let s = spin_rotator_settings(b, hw);
+                let config = SpinRotatorConfig::new(&s).map_err(|e| refusal(&e))?;
+                let dac_max = config.dac_limited_max_amplitude_a(&hw.dac);
+                if !(b.max_amplitude_a <= dac_max) {
+                    let mut r = Refusal::formatted(
+                        "max_amplitude_a",
+                        format_args!(
+                            "`max_amplitude_a` = {}: must be ≤ {} (A), the largest sawtooth the DAC can command",
+                            b.max_amplitude_a, dac_max
+                        ),
+                    );
+                    r.limit = Some(dac_max);
+                    return Err(r);
+                }
+                let sr = SpinRotator {
+                    config,
+                    state: echolock_core::SpinRotatorState::new(&config),
+                };
+                Ok(Method::SpinRotator(sr))
+            }
+            MethodKind::FourPoint => Err(Refusal::new(
+                "method",
+                "`method` = four-point: not available in this firmware yet (issue 4); allowed: spin-rotator",
+            )),
+        }
+    }
+
+    /// Which method this is.
+    pub fn kind(&self) -> MethodKind {
+        match self {
+            Method::SpinRotator(_) => MethodKind::SpinRotator,
+        }
+    }
+
+    /// Take over `new`'s coefficients but keep this method's run-time state (same kind and
+    /// same sampling, see [`crate::settings::needs_restart`]). Returns false, changing nothing,
+    /// if the kinds differ.
+    pub fn retune(&mut self, new: &Method) -> bool {
+        match (self, new) {
+            (Method::SpinRotator(old), Method::SpinRotator(n)) => {
+                old.config = n.config;
+                true
+            }
+        }
+    }
+}
+
+impl Controller for Method {
+    #[inline]
+    fn step(&mut self, detector_v: f32) -> f32 {
+        match self {
+            Method::SpinRotator(m) => Controller::step(m, detector_v),
+        }
+    }
+
+    fn status(&self) -> MethodStatus {
+        match self {
+            Method::SpinRotator(m) => Controller::status(m),
+        }
+    }
+}

@@ -1,0 +1,538 @@
+//! The board logic as the host sees it through the wire: commands accepted whole or refused
+//! whole, settings that survive a reset, telemetry numbered without gaps, and the hardware
+//! path down to the DAC's I²C bytes.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use echolock_board::hardware::StoreFailed;
+use echolock_board::mcp4725::{DEFAULT_ADDRESS, Mcp4725};
+use echolock_board::vector::{NoClock, STANDARD_SAMPLES, run, vector_hardware};
+use echolock_board::*;
+use echolock_protocol::*;
+use embedded_hal_mock::eh1::i2c::{Mock, Transaction};
+use proptest::prelude::*;
+
+fn board(store: &mut MemoryStore) -> Board {
+    Board::start(vector_hardware().unwrap(), store, &default_settings()).unwrap()
+}
+
+fn frames_out(board: &mut Board, decoder: &mut FrameDecoder) -> Vec<Frame> {
+    let mut out = Vec::new();
+    let mut buf = [0u8; 512];
+    loop {
+        let n = board.poll_output(&mut buf);
+        if n == 0 {
+            break;
+        }
+        for &b in &buf[..n] {
+            if let Some(r) = decoder.push(b) {
+                out.push(r.expect("the board sends intact frames"));
+            }
+        }
+    }
+    out
+}
+
+fn command(seq: u32, c: Command) -> Vec<u8> {
+    let mut wire = [0u8; MAX_WIRE_BYTES];
+    let n = encode(
+        &Frame {
+            seq,
+            message: Message::Command(c),
+        },
+        &mut wire,
+    )
+    .unwrap();
+    wire[..n].to_vec()
+}
+
+fn set(changes: &[Setting]) -> Command {
+    Command::Set(heapless::Vec::from_slice(changes).unwrap())
+}
+
+fn replies(frames: &[Frame]) -> Vec<Reply> {
+    frames
+        .iter()
+        .filter_map(|f| match &f.message {
+            Message::Reply(r) => Some(r.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Samples `range`, reading the link after each one as the firmware's main loop does.
+fn run_samples(b: &mut Board, d: &mut FrameDecoder, range: std::ops::Range<u32>) -> Vec<Frame> {
+    let mut frames = Vec::new();
+    for k in range {
+        b.sample(Some(adc(k)));
+        frames.extend(frames_out(b, d));
+    }
+    frames
+}
+
+/// A sine-ish detector signal: enough to keep the controller busy.
+fn adc(k: u32) -> u16 {
+    (1500.0 + 400.0 * ((k as f32) * 0.0314).cos()) as u16
+}
+
+#[test]
+fn starts_with_hello_then_numbered_telemetry() {
+    let mut store = MemoryStore::default();
+    let mut b = board(&mut store);
+    let mut d = FrameDecoder::new();
+    let mut frames = frames_out(&mut b, &mut d);
+    frames.extend(run_samples(&mut b, &mut d, 0..1000));
+    assert!(matches!(&frames[0].message, Message::Hello(info)
+        if info.settings_source == SettingsSource::Defaults && info.hardware == "vector"));
+    assert_eq!(frames.len(), 1 + 1000 / 10);
+    for (i, f) in frames.iter().enumerate() {
+        assert_eq!(f.seq, i as u32);
+    }
+    let Message::Telemetry(t) = &frames[100].message else {
+        panic!("telemetry expected")
+    };
+    assert_eq!(t.sample_index, 1000);
+    assert_eq!(t.adc_code, adc(999));
+    assert_eq!(t.method, Some(MethodKind::SpinRotator));
+}
+
+#[test]
+fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
+    let mut store = MemoryStore::default();
+    let mut b = board(&mut store);
+    let mut d = FrameDecoder::new();
+    run_samples(&mut b, &mut d, 0..500);
+    let before = *b.method();
+    b.receive(
+        &command(
+            41,
+            set(&[
+                Setting::HoldThreshold(0.1),
+                Setting::TrackingBandwidthHz(0.02),
+                Setting::TelemetryEverySamples(5),
+            ]),
+        ),
+        &mut store,
+    );
+    let r = replies(&frames_out(&mut b, &mut d));
+    assert_eq!(r.len(), 1);
+    assert_eq!(r[0].to_seq, 41);
+    let Outcome::Applied {
+        settings,
+        restarted,
+        stored,
+    } = r[0].outcome
+    else {
+        panic!("{:?}", r[0])
+    };
+    assert!(!restarted && stored);
+    assert_eq!(settings.hold_threshold, 0.1);
+    assert_eq!(settings.tracking_bandwidth_hz, 0.02);
+    assert_eq!(b.settings(), &settings);
+    // Gains changed: the controller kept its state (amplitude, lock, averages).
+    let (Method::SpinRotator(old), Method::SpinRotator(new)) = (before, *b.method());
+    assert_eq!(old.state, new.state);
+    assert_ne!(old.config, new.config);
+    // A sampling change restarts it.
+    b.receive(
+        &command(42, set(&[Setting::SawtoothFrequencyHz(4.0)])),
+        &mut store,
+    );
+    let r = replies(&frames_out(&mut b, &mut d));
+    assert!(matches!(
+        r[0].outcome,
+        Outcome::Applied {
+            restarted: true,
+            ..
+        }
+    ));
+    assert_eq!(store.writes, 2);
+
+    // Reset: the stored settings come back.
+    let again = board(&mut store);
+    assert_eq!(again.info().settings_source, SettingsSource::Stored);
+    assert_eq!(again.settings().sawtooth_frequency_hz, 4.0);
+    assert_eq!(again.settings().hold_threshold, 0.1);
+    assert_eq!(again.settings().telemetry_every_samples, 5);
+
+    // Restore defaults, stored too.
+    let mut b = again;
+    b.receive(&command(43, Command::RestoreDefaults), &mut store);
+    let r = replies(&frames_out(&mut b, &mut d));
+    assert!(matches!(
+        r[0].outcome,
+        Outcome::Applied { stored: true, .. }
+    ));
+    assert_eq!(b.settings(), &default_settings());
+    assert_eq!(board(&mut store).settings(), &default_settings());
+}
+
+#[test]
+fn a_damaged_or_invalid_stored_record_falls_back_to_defaults() {
+    let mut store = MemoryStore::default();
+    let mut b = board(&mut store);
+    b.receive(&command(1, set(&[Setting::HoldThreshold(0.2)])), &mut store);
+    store.bytes[20] ^= 0x40;
+    let b = board(&mut store);
+    assert_eq!(b.info().settings_source, SettingsSource::StoredInvalid);
+    assert_eq!(b.settings(), &default_settings());
+    // An intact record of settings this hardware refuses (e.g. written by another board).
+    let bad = BoardSettings {
+        sample_rate_hz: 1e6,
+        ..default_settings()
+    };
+    let (rec, n) = echolock_board::store::encode_record(&bad).unwrap();
+    store.bytes.fill(0xFF);
+    store.bytes[..n].copy_from_slice(&rec[..n]);
+    let b = board(&mut store);
+    assert_eq!(b.info().settings_source, SettingsSource::StoredInvalid);
+    assert_eq!(b.settings(), &default_settings());
+}
+
+#[test]
+fn a_failing_store_is_reported_but_the_change_applies() {
+    let mut store = MemoryStore {
+        fail_writes: true,
+        ..MemoryStore::default()
+    };
+    let mut b = board(&mut store);
+    let mut d = FrameDecoder::new();
+    b.receive(&command(7, set(&[Setting::HoldThreshold(0.2)])), &mut store);
+    let r = replies(&frames_out(&mut b, &mut d));
+    assert!(matches!(
+        r[0].outcome,
+        Outcome::Applied { stored: false, .. }
+    ));
+    let _ = StoreFailed;
+}
+
+#[test]
+fn get_ping_and_unknown_commands_are_answered() {
+    let mut store = MemoryStore::default();
+    let mut b = board(&mut store);
+    let mut d = FrameDecoder::new();
+    b.receive(&command(1, Command::Ping), &mut store);
+    b.receive(&command(2, Command::GetSettings), &mut store);
+    // An intact frame of message index 9 (unknown), seq 3.
+    let mut raw = vec![1u8, 3, 9];
+    raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
+    let mut wire = vec![0u8; 64];
+    let n = echolock_protocol::cobs::encode(&raw, &mut wire[1..]).unwrap();
+    wire.truncate(n + 2);
+    wire[n + 1] = 0;
+    b.receive(&wire, &mut store);
+    // A Set command whose setting index does not exist (index 99): unknown as well.
+    let mut raw = vec![1u8, 4, 3, 2, 1, 99];
+    raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
+    let mut wire = vec![0u8; 64];
+    let n = echolock_protocol::cobs::encode(&raw, &mut wire[1..]).unwrap();
+    wire.truncate(n + 2);
+    wire[n + 1] = 0;
+    b.receive(&wire, &mut store);
+    let r = replies(&frames_out(&mut b, &mut d));
+    assert_eq!(r.len(), 4);
+    assert!(matches!(&r[0].outcome, Outcome::Pong(i) if i.protocol_version == PROTOCOL_VERSION));
+    assert!(matches!(&r[1].outcome, Outcome::Settings(s) if s == &default_settings()));
+    for (reply, seq) in r[2..].iter().zip([3, 4]) {
+        assert_eq!(reply.to_seq, seq);
+        let Outcome::Refused(refusal) = &reply.outcome else {
+            panic!("{reply:?}")
+        };
+        assert_eq!(refusal.key, "command");
+        assert!(
+            refusal.reason.contains("unknown command"),
+            "{}",
+            refusal.reason
+        );
+    }
+    assert_eq!(b.settings(), &default_settings());
+    assert_eq!(store.writes, 0);
+}
+
+#[test]
+fn out_of_range_values_are_refused_by_name_with_the_limit() {
+    let cases: Vec<(Vec<Setting>, &str, &str)> = vec![
+        (
+            vec![Setting::AcquisitionBandwidthHz(3.0)],
+            "acquisition_bandwidth_hz",
+            "unstable",
+        ),
+        (
+            vec![Setting::HoldThreshold(1.5)],
+            "hold_threshold",
+            "[0, 1]",
+        ),
+        (
+            vec![Setting::SampleRateHz(f32::NAN)],
+            "sample_rate_hz",
+            "NaN",
+        ),
+        (
+            vec![Setting::SampleRateHz(2e5)],
+            "sample_rate_hz",
+            "fastest rate",
+        ),
+        (vec![Setting::LockPeriods(0)], "lock_periods", "≥ 1"),
+        (
+            vec![Setting::TelemetryEverySamples(0)],
+            "telemetry_every_samples",
+            "[1,",
+        ),
+        (vec![Setting::MaxAmplitudeA(5.0)], "max_amplitude_a", "DAC"),
+        (
+            vec![Setting::Method(MethodKind::FourPoint)],
+            "method",
+            "not available",
+        ),
+        (
+            vec![Setting::BackgroundV(f32::INFINITY)],
+            "background_v",
+            "finite",
+        ),
+        (
+            vec![
+                Setting::Averaging(AveragingKind::Lowpass),
+                Setting::LowpassTimeConstantS(-1.0),
+            ],
+            "lowpass_time_constant_s",
+            "> 0",
+        ),
+        // The first change alone is fine; together with the second it is refused whole.
+        (
+            vec![Setting::HoldThreshold(0.2), Setting::ResponseF1Hz(-3.0)],
+            "response_f1_hz",
+            "> 0",
+        ),
+        (vec![], "command", "without any setting"),
+    ];
+    for (changes, key, words) in cases {
+        let mut store = MemoryStore::default();
+        let mut b = board(&mut store);
+        let mut d = FrameDecoder::new();
+        b.receive(&command(9, set(&changes)), &mut store);
+        let r = replies(&frames_out(&mut b, &mut d));
+        let Outcome::Refused(refusal) = &r[0].outcome else {
+            panic!("{changes:?} accepted")
+        };
+        assert_eq!(refusal.key, key, "{changes:?}: {}", refusal.reason);
+        assert!(refusal.reason.contains(words), "{}", refusal.reason);
+        assert_eq!(b.settings(), &default_settings());
+        assert_eq!(store.writes, 0);
+        if key == "acquisition_bandwidth_hz" || key == "max_amplitude_a" {
+            assert!(refusal.limit.is_some());
+        }
+    }
+}
+
+fn any_change() -> impl Strategy<Value = Setting> {
+    let x = prop_oneof![
+        any::<f32>(),
+        -2.0f32..2.0,
+        0.0f32..20_000.0,
+        Just(f32::NAN),
+        Just(f32::INFINITY)
+    ];
+    (0usize..KEYS.len(), x, any::<u32>(), any::<bool>()).prop_map(|(k, x, n, flag)| {
+        let mut s = default_settings();
+        s = s.with(&Setting::SampleRateHz(x));
+        let all = BoardSettings {
+            method: if flag {
+                MethodKind::FourPoint
+            } else {
+                MethodKind::SpinRotator
+            },
+            sawtooth_frequency_hz: x,
+            averaging: if flag {
+                AveragingKind::Lowpass
+            } else {
+                AveragingKind::Boxcar
+            },
+            lowpass_time_constant_s: x,
+            error_detector: if flag {
+                DetectorKind::Paper
+            } else {
+                DetectorKind::PhaseReferenced
+            },
+            normalise_slope: flag,
+            initial_amplitude_a: x,
+            min_amplitude_a: x,
+            max_amplitude_a: x,
+            acquisition_bandwidth_hz: x,
+            tracking_bandwidth_hz: x,
+            lock_tolerance: x,
+            lock_periods: n % 8,
+            hold_threshold: x,
+            background_v: x,
+            response: flag,
+            response_tau_s: x,
+            response_f1_hz: x,
+            response_f2_hz: x,
+            correct_readout: flag,
+            wavelength_spread_rel: x,
+            ac_corner_hz: x,
+            telemetry_every_samples: n % 4,
+            ..s
+        };
+        all.entries()[k]
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// Any command either applies whole (and then the board runs the validated settings) or
+    /// is refused with a key and a reason and changes nothing at all: the refused board and
+    /// an untouched twin produce the same DAC codes and telemetry afterwards.
+    #[test]
+    fn a_command_applies_whole_or_changes_nothing(
+        changes in proptest::collection::vec(any_change(), 1..=MAX_CHANGES),
+        warmup in 0u32..800,
+    ) {
+        let mut store = MemoryStore::default();
+        let mut b = board(&mut store);
+        let mut d = FrameDecoder::new();
+        run_samples(&mut b, &mut d, 0..warmup);
+        let mut twin = b.clone();
+        let mut twin_store = store.clone();
+        b.receive(&command(5, set(&changes)), &mut store);
+        let frames = frames_out(&mut b, &mut d);
+        let r = replies(&frames);
+        prop_assert_eq!(r.len(), 1);
+        match &r[0].outcome {
+            Outcome::Applied { settings, stored, .. } => {
+                let mut expect = default_settings();
+                for c in &changes {
+                    expect = expect.with(c);
+                }
+                prop_assert_eq!(settings, &expect);
+                prop_assert_eq!(b.settings(), &expect);
+                prop_assert!(*stored);
+                prop_assert!(prepare(&expect, b.hardware()).is_ok());
+            }
+            Outcome::Refused(refusal) => {
+                prop_assert!(KEYS.iter().any(|(k, _)| *k == refusal.key.as_str()));
+                prop_assert!(refusal.reason.contains(refusal.key.as_str()), "{}", refusal.reason);
+                prop_assert_eq!(b.settings(), twin.settings());
+                prop_assert_eq!(b.method(), twin.method());
+                prop_assert_eq!(store.writes, 0);
+                let mut d2 = FrameDecoder::new();
+                let _ = frames_out(&mut twin, &mut d2);
+                for k in warmup..warmup + 400 {
+                    prop_assert_eq!(b.sample(Some(adc(k))), twin.sample(Some(adc(k))));
+                }
+                let _ = &mut twin_store;
+            }
+            other => prop_assert!(false, "{:?}", other),
+        }
+    }
+}
+
+#[test]
+fn a_full_link_drops_frames_and_the_gap_shows() {
+    let mut store = MemoryStore::default();
+    let mut b = board(&mut store);
+    // Nobody reads for 30 s of samples: the buffer fills.
+    for k in 0..30_000 {
+        b.sample(Some(adc(k)));
+    }
+    assert!(b.dropped_frames() > 0);
+    let mut d = FrameDecoder::new();
+    let frames = frames_out(&mut b, &mut d);
+    for k in 30_000..30_100 {
+        b.sample(Some(adc(k)));
+    }
+    let later = frames_out(&mut b, &mut d);
+    let last_kept = frames.last().unwrap().seq;
+    let next = later.first().unwrap();
+    assert_eq!(next.seq - last_kept - 1, b.dropped_frames());
+    let Message::Telemetry(t) = &later.last().unwrap().message else {
+        panic!()
+    };
+    assert_eq!(t.dropped_frames, b.dropped_frames());
+}
+
+struct FakeAdc(u32, bool);
+impl DetectorInput for FakeAdc {
+    type Error = ();
+    fn read_code(&mut self) -> Result<u16, ()> {
+        self.0 += 1;
+        if self.1 { Err(()) } else { Ok(adc(self.0)) }
+    }
+}
+
+#[test]
+fn the_hardware_path_writes_the_dac_code_over_i2c() {
+    let mut store = MemoryStore::default();
+    let mut b = board(&mut store);
+    let mut twin = b.clone();
+    // The codes the board will produce, from its twin.
+    let codes: Vec<u16> = (1..=3).map(|k| twin.sample(Some(adc(k)))).collect();
+    let bytes = |c: u16| vec![(c >> 8) as u8, (c & 0xFF) as u8];
+    let expectations: Vec<Transaction> = codes
+        .iter()
+        .map(|&c| Transaction::write(DEFAULT_ADDRESS, bytes(c)))
+        .collect();
+    let mut i2c = Mock::new(&expectations);
+    let mut dac = Mcp4725::new(i2c.clone(), DEFAULT_ADDRESS);
+    let mut a = FakeAdc(0, false);
+    for _ in 0..3 {
+        b.step_hardware(&mut a, &mut dac);
+    }
+    i2c.done();
+
+    // A failed conversion and a failed write: both counted; the controller sees an invalid
+    // sample and goes on.
+    let code = twin.sample(None);
+    let mut i2c = Mock::new(&[Transaction::write(DEFAULT_ADDRESS, bytes(code))
+        .with_error(embedded_hal::i2c::ErrorKind::Bus)]);
+    let mut dac = Mcp4725::new(i2c.clone(), DEFAULT_ADDRESS);
+    let invalid_before = b.method().status().invalid_samples;
+    b.step_hardware(&mut FakeAdc(0, true), &mut dac);
+    i2c.done();
+    assert_eq!(b.method().status().invalid_samples, invalid_before + 1);
+    let mut d = FrameDecoder::new();
+    for k in 0..10 {
+        b.sample(Some(adc(k)));
+    }
+    let f = frames_out(&mut b, &mut d);
+    let Message::Telemetry(t) = &f.last().unwrap().message else {
+        panic!()
+    };
+    assert_eq!(
+        t.hardware_errors, 2,
+        "one failed conversion, one failed write"
+    );
+}
+
+#[test]
+fn the_vector_locks_holds_and_takes_commands() {
+    let mut text = String::new();
+    let cost = run(STANDARD_SAMPLES, &mut text, &mut NoClock).unwrap();
+    assert_eq!(cost.samples, STANDARD_SAMPLES);
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 100 + 1, "one line per period and the end line");
+    assert!(
+        lines[35].ends_with("L-V"),
+        "locked before the beam changes: {}",
+        lines[35]
+    );
+    assert!(
+        lines[62].contains('H'),
+        "holding without polarisation: {}",
+        lines[62]
+    );
+    assert!(
+        lines[99].contains('L'),
+        "locked again at the end: {}",
+        lines[99]
+    );
+    let end = lines[100];
+    assert!(end.starts_with("end samples=20000"));
+    // The accepted command set hold_threshold = 0.08; the refused one (0.01 with an unstable
+    // bandwidth) changed nothing; two frames were not understood (the unknown command was
+    // answered, the refusal counted nothing as damaged).
+    assert!(
+        end.contains(&format!("hold_threshold={:08x}", 0.08f32.to_bits())),
+        "{end}"
+    );
+    assert!(end.contains("rx_errors=0"), "{end}");
+}
