@@ -26,9 +26,10 @@ pub const FIRMWARE: &str = concat!("echolock ", env!("CARGO_PKG_VERSION"));
 /// telemetry at the default rate); frames that do not fit are dropped and counted.
 pub const TX_CAPACITY: usize = 8192;
 
-/// The board: settings, the running method, counters, and the link's buffers.
+/// The board: settings, the running method, counters, and the link's buffers (`TX` bytes of
+/// output queue).
 #[derive(Clone, Debug)]
-pub struct Board {
+pub struct Board<const TX: usize = TX_CAPACITY> {
     hw: Hardware,
     settings: BoardSettings,
     method: Method,
@@ -41,7 +42,7 @@ pub struct Board {
     dropped_frames: u32,
     rx_errors: u32,
     rx: FrameDecoder,
-    tx: TxQueue<TX_CAPACITY>,
+    tx: TxQueue<TX>,
 }
 
 /// What to do about one received frame (see [`plan`]).
@@ -132,14 +133,14 @@ pub fn plan(
     }
 }
 
-impl Board {
+impl<const TX: usize> Board<TX> {
     /// Start the board on `hw`: the settings stored in `store` if they are intact and valid,
     /// else `defaults`. Fails only if `defaults` themselves are refused. Queues a `Hello`.
     pub fn start<S: SettingsStore>(
         hw: Hardware,
         store: &mut S,
         defaults: &BoardSettings,
-    ) -> Result<Board, Refusal> {
+    ) -> Result<Self, Refusal> {
         let (prepared, source) = match store::load(store) {
             Ok(s) => match prepare(&s, &hw) {
                 Ok(p) => (p, SettingsSource::Stored),

@@ -102,7 +102,9 @@ pub fn run<W: Write, C: Clock>(
     let hw = vector_hardware().map_err(|_| core::fmt::Error)?;
     let mut store = MemoryStore::default();
     let defaults = default_settings();
-    let mut board = match Board::start(hw, &mut store, &defaults) {
+    // A small output queue: the vector reads the link after every sample, and the emulated
+    // Cortex-M0 has 16 kB of RAM.
+    let mut board = match Board::<1024>::start(hw, &mut store, &defaults) {
         Ok(b) => b,
         Err(_) => return Err(core::fmt::Error),
     };
