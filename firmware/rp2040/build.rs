@@ -1,0 +1,11 @@
+//! Puts this package's `memory.x` where cortex-m-rt's `link.x` looks for it.
+use std::{env, fs, path::PathBuf};
+
+fn main() {
+    let out = PathBuf::from(env::var_os("OUT_DIR").unwrap_or_default());
+    if let Err(e) = fs::write(out.join("memory.x"), include_bytes!("memory.x")) {
+        println!("cargo::error=cannot write memory.x: {e}");
+    }
+    println!("cargo::rustc-link-search={}", out.display());
+    println!("cargo::rerun-if-changed=memory.x");
+}

@@ -1,0 +1,40 @@
+//! The Pico's side of the board: pins, converters and limits. Edit here for other wiring.
+//!
+//! | signal | pin |
+//! |---|---|
+//! | electrometer output → ADC0 | GP26 (0 … 3.3 V) |
+//! | MCP4725 SDA / SCL (I²C0, 400 kHz) | GP4 / GP5 |
+//! | host link | USB (CDC-ACM serial) |
+
+use echolock_board::Hardware;
+use echolock_core::SettingError;
+use echolock_core::coil::{CoilDac, DetectorAdc};
+
+/// Crystal of the Pico (Hz).
+pub const XTAL_FREQ_HZ: u32 = 12_000_000;
+/// I²C clock for the DAC (Hz): fast mode, 29 bit times per 2-byte fast write (73 µs).
+pub const I2C_FREQ_HZ: u32 = 400_000;
+/// The DAC's I²C address (A0 low).
+pub const DAC_ADDRESS: u8 = echolock_board::mcp4725::DEFAULT_ADDRESS;
+/// The MCP4725's supply, which is its full scale (V).
+pub const DAC_FULL_SCALE_V: f32 = 5.0;
+/// Transconductance of the coil current amplifier (A/V; the paper's 0.428).
+pub const AMPS_PER_VOLT: f32 = 0.428;
+/// The RP2040 ADC: 12 bits over 3.3 V.
+pub const ADC_BITS: u32 = 12;
+/// ADC reference (V).
+pub const ADC_FULL_SCALE_V: f32 = 3.3;
+/// Highest sample rate accepted (Hz). The emulator's instruction count (README) puts the worst
+/// sample at ≈ 20 000 instructions ≈ 240 µs at 125 MHz, plus 73 µs of I²C: ≈ 0.32 ms, so
+/// 2 kHz leaves more than a third of every interval spare.
+pub const MAX_SAMPLE_RATE_HZ: f32 = 2_000.0;
+
+/// The board's converters and limits.
+pub fn hardware() -> Result<Hardware, SettingError> {
+    Ok(Hardware {
+        dac: CoilDac::new(12, DAC_FULL_SCALE_V, AMPS_PER_VOLT)?,
+        adc: DetectorAdc::new(ADC_BITS, ADC_FULL_SCALE_V)?,
+        name: "rp2040",
+        max_sample_rate_hz: MAX_SAMPLE_RATE_HZ,
+    })
+}
