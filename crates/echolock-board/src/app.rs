@@ -349,6 +349,11 @@ impl<const TX: usize> Board<TX> {
         self.rx_errors
     }
 
+    /// Frames numbered so far (the next frame's sequence number).
+    pub fn frames_numbered(&self) -> u32 {
+        self.seq
+    }
+
     /// Frames dropped because the output buffer was full.
     pub fn dropped_frames(&self) -> u32 {
         self.dropped_frames

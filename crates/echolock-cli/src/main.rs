@@ -4,9 +4,12 @@
 //! one-line message naming what was wrong; 1 any other failure (e.g. a file that cannot be
 //! written).
 
+mod board;
 mod error;
 mod figs;
 mod harmonics;
+mod link;
+mod logger;
 mod progress;
 mod simulate;
 
@@ -49,6 +52,11 @@ enum Command {
     /// Sweep the sawtooth amplitude and report the 1f, 2f and 3f components of the detector
     /// signal (`fig:perfectampcomponents`).
     Harmonics(harmonics::HarmonicsArgs),
+    /// Boards: a virtual board on a pseudo-terminal (`virtual`), and commands to a board
+    /// (`set`, `get`, `reset`).
+    Board(board::BoardArgs),
+    /// Record a board's frames to a file (JSON lines), with a live status line.
+    Log(logger::LogArgs),
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -69,6 +77,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Harmonics(a) => harmonics::run(a),
+        Command::Board(a) => board::run(a),
+        Command::Log(a) => logger::run(a),
         Command::Config {
             command: ConfigCommand::Show { config },
         } => {

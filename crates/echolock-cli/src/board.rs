@@ -1,0 +1,421 @@
+//! `echolock board`: the virtual board, and commands to a board (virtual or real).
+//!
+//! The virtual board runs the firmware's application logic (`echolock_board::Board`, the
+//! same code the RP2040 runs) against the instrument simulator through the raw ADC/DAC codes,
+//! in real time (or `--speed` times faster), and speaks the wire protocol on a
+//! pseudo-terminal whose path it prints first: `pty: /dev/pts/N`.
+
+use crate::ConfigArgs;
+use crate::error::CliError;
+use crate::link::{DEFAULT_BAUD, fresh_seq, open, outcome_json, request, settings_json};
+use clap::{Args, Subcommand};
+use echolock_board::settings::board_settings;
+use echolock_board::{Board, Hardware, MemoryStore, SettingsStore};
+use echolock_protocol::{Command, KEYS, MAX_CHANGES, Outcome, ParseSettingError, Setting};
+use echolock_sim::Instrument;
+use echolock_sim::controller::{converters, spin_rotator_settings};
+use serialport::SerialPort;
+use std::io::Write;
+use std::os::fd::AsRawFd;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// `echolock board …`
+#[derive(Args, Debug)]
+pub struct BoardArgs {
+    #[command(subcommand)]
+    command: BoardCommand,
+}
+
+#[derive(Subcommand, Debug)]
+enum BoardCommand {
+    /// Run a virtual board (the firmware's logic against the simulator) on a pseudo-terminal.
+    Virtual(VirtualArgs),
+    /// Change settings on a board: `KEY=VALUE …`, applied together or not at all.
+    Set(SetArgs),
+    /// Print a board's settings (JSON).
+    Get(PortArgs),
+    /// Restore a board's built-in defaults.
+    Reset(PortArgs),
+}
+
+/// Options of `echolock board virtual`.
+#[derive(Args, Debug)]
+pub struct VirtualArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Run this many times faster than real time.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "X",
+        default_value_t = 1.0
+    )]
+    speed: f64,
+    /// Stop after this much board time (s); default: run until killed.
+    #[arg(long, allow_negative_numbers = true, value_name = "T")]
+    duration_s: Option<f64>,
+    /// Keep the settings in this file (the board's flash); default: in memory.
+    #[arg(long, value_name = "FILE")]
+    flash: Option<PathBuf>,
+}
+
+/// The port of a board.
+#[derive(Args, Debug)]
+pub struct PortArgs {
+    /// Serial port of the board.
+    #[arg(long, value_name = "PATH")]
+    port: String,
+    /// Baud rate.
+    #[arg(long, value_name = "B", default_value_t = DEFAULT_BAUD)]
+    baud: u32,
+    /// Seconds to wait for the answer.
+    #[arg(long, value_name = "S", default_value_t = 3.0)]
+    timeout_s: f64,
+}
+
+/// Options of `echolock board set`.
+#[derive(Args, Debug)]
+pub struct SetArgs {
+    #[command(flatten)]
+    port: PortArgs,
+    /// `KEY=VALUE` pairs (up to 8), e.g. `hold_threshold=0.1 tracking_bandwidth_hz=0.02`.
+    #[arg(value_name = "KEY=VALUE", required = true)]
+    changes: Vec<String>,
+}
+
+/// Run `echolock board …`.
+pub fn run(a: BoardArgs) -> Result<(), CliError> {
+    match a.command {
+        BoardCommand::Virtual(v) => run_virtual(v),
+        BoardCommand::Set(s) => run_set(s),
+        BoardCommand::Get(p) => {
+            let answer = ask(&p, Command::GetSettings)?;
+            match answer {
+                Outcome::Settings(s) => {
+                    println!("{}", settings_json(&s));
+                    Ok(())
+                }
+                other => Err(CliError::failure(format!(
+                    "unexpected answer: {}",
+                    outcome_json(&other)
+                ))),
+            }
+        }
+        BoardCommand::Reset(p) => report(ask(&p, Command::RestoreDefaults)?),
+    }
+}
+
+fn ask(p: &PortArgs, command: Command) -> Result<Outcome, CliError> {
+    if !(p.timeout_s.is_finite() && p.timeout_s > 0.0) {
+        return Err(CliError::input(format!(
+            "--timeout-s = {}: must be > 0 (s)",
+            p.timeout_s
+        )));
+    }
+    let mut port = open(&p.port, p.baud)?;
+    let reply = request(
+        port.as_mut(),
+        fresh_seq(),
+        command,
+        Duration::from_secs_f64(p.timeout_s),
+    )?;
+    Ok(reply.outcome)
+}
+
+/// Print the board's answer; a refusal is bad input (exit 2) with the board's reason.
+fn report(outcome: Outcome) -> Result<(), CliError> {
+    match outcome {
+        Outcome::Refused(r) => {
+            let limit = r.limit.map(|l| format!(" (limit {l})")).unwrap_or_default();
+            Err(CliError::input(format!(
+                "the board refused it: {}{limit}; nothing was changed",
+                r.reason
+            )))
+        }
+        other => {
+            println!("{}", outcome_json(&other));
+            Ok(())
+        }
+    }
+}
+
+/// Parse `KEY=VALUE` into a setting, with an error that names the key and what it takes.
+pub fn parse_change(text: &str) -> Result<Setting, CliError> {
+    let Some((key, value)) = text.split_once('=') else {
+        return Err(CliError::input(format!(
+            "`{text}`: expected KEY=VALUE (keys: {})",
+            key_list()
+        )));
+    };
+    let key = key.trim();
+    Setting::parse(key, value).map_err(|e| match e {
+        ParseSettingError::UnknownKey => CliError::input(format!(
+            "unknown setting `{key}`; the board's settings are: {}",
+            key_list()
+        )),
+        ParseSettingError::BadValue(what) => {
+            let unit = KEYS
+                .iter()
+                .find(|(k, _)| *k == key)
+                .map(|(_, u)| *u)
+                .unwrap_or("");
+            CliError::input(format!(
+                "`{key}` = {}: must be {what}; `{key}` takes {unit}",
+                value.trim()
+            ))
+        }
+    })
+}
+
+fn key_list() -> String {
+    KEYS.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", ")
+}
+
+fn run_set(a: SetArgs) -> Result<(), CliError> {
+    if a.changes.len() > MAX_CHANGES {
+        return Err(CliError::input(format!(
+            "{} settings given: at most {MAX_CHANGES} per command",
+            a.changes.len()
+        )));
+    }
+    let mut changes = heapless::Vec::<Setting, MAX_CHANGES>::new();
+    for c in &a.changes {
+        let _ = changes.push(parse_change(c)?);
+    }
+    report(ask(&a.port, Command::Set(changes))?)
+}
+
+/// The settings record in a file, as the firmware keeps it in its flash sector.
+struct FileStore {
+    path: PathBuf,
+}
+
+impl SettingsStore for FileStore {
+    type Error = std::io::Error;
+
+    fn read(&mut self, buf: &mut [u8]) -> Result<(), std::io::Error> {
+        buf.fill(0xFF);
+        match std::fs::read(&self.path) {
+            Ok(bytes) => {
+                let n = bytes.len().min(buf.len());
+                buf[..n].copy_from_slice(&bytes[..n]);
+                Ok(())
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+            Err(e) => Err(e),
+        }
+    }
+
+    fn write(&mut self, record: &[u8]) -> Result<(), std::io::Error> {
+        // Write then rename: a crash leaves the old record or the new one, never half.
+        let tmp = self.path.with_extension("tmp");
+        std::fs::write(&tmp, record)?;
+        std::fs::rename(&tmp, &self.path)
+    }
+}
+
+enum Store {
+    Memory(Box<MemoryStore>),
+    File(FileStore),
+}
+
+impl SettingsStore for Store {
+    type Error = String;
+
+    fn read(&mut self, buf: &mut [u8]) -> Result<(), String> {
+        match self {
+            Store::Memory(m) => m.read(buf).map_err(|e| format!("{e:?}")),
+            Store::File(f) => f.read(buf).map_err(|e| e.to_string()),
+        }
+    }
+
+    fn write(&mut self, record: &[u8]) -> Result<(), String> {
+        match self {
+            Store::Memory(m) => m.write(record).map_err(|e| format!("{e:?}")),
+            Store::File(f) => f.write(record).map_err(|e| e.to_string()),
+        }
+    }
+}
+
+/// Largest `--speed`.
+const MAX_SPEED: f64 = 10_000.0;
+
+fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
+    if !(a.speed.is_finite() && a.speed > 0.0 && a.speed <= MAX_SPEED) {
+        return Err(CliError::input(format!(
+            "--speed = {}: must be in (0, {MAX_SPEED}] (× real time)",
+            a.speed
+        )));
+    }
+    if let Some(t) = a.duration_s
+        && !(t.is_finite() && t > 0.0)
+    {
+        return Err(CliError::input(format!(
+            "--duration-s = {t}: must be > 0 (s)"
+        )));
+    }
+    let mut config = a.config.load()?;
+    config.validate()?;
+    let key = |prefix: &str, e: echolock_core::SettingError| {
+        CliError::input(format!(
+            "`[{prefix}] {}` = {}: {}",
+            e.setting, e.value, e.allowed
+        ))
+    };
+    let (dac, adc) = converters(&config).map_err(|e| key("coil_driver", e))?;
+    let controller = spin_rotator_settings(&config, None).map_err(|e| key("controller", e))?;
+    let hw = Hardware {
+        dac,
+        adc,
+        name: "virtual",
+        max_sample_rate_hz: 100_000.0,
+    };
+    let defaults = board_settings(&controller);
+    let mut store = match &a.flash {
+        Some(p) => Store::File(FileStore { path: p.clone() }),
+        None => Store::Memory(Box::default()),
+    };
+    let mut board: Board = Board::start(hw, &mut store, &defaults).map_err(|r| {
+        CliError::input(format!(
+            "the configuration gives the board settings it refuses: {}",
+            r.reason
+        ))
+    })?;
+    let mut fs_hz = board.settings().sample_rate_hz as f64;
+    config.run.sample_rate_hz = fs_hz;
+    let mut inst = Instrument::new(&config)?;
+
+    let (master, slave) = serialport::TTYPort::pair()
+        .map_err(|e| CliError::failure(format!("cannot open a pseudo-terminal: {e}")))?;
+    let name = slave
+        .name()
+        .ok_or_else(|| CliError::failure("the pseudo-terminal has no name"))?;
+    // Close our end of the slave: a reader opens it by name, and while nobody has it open
+    // the master reads EIO, which tells the board that nobody listens.
+    drop(slave);
+    let fd = master.as_raw_fd();
+    nix::fcntl::fcntl(
+        fd,
+        nix::fcntl::FcntlArg::F_SETFL(nix::fcntl::OFlag::O_NONBLOCK),
+    )
+    .map_err(|e| CliError::failure(format!("pseudo-terminal: {e}")))?;
+    nix::fcntl::fcntl(
+        fd,
+        nix::fcntl::FcntlArg::F_SETFD(nix::fcntl::FdFlag::FD_CLOEXEC),
+    )
+    .map_err(|e| CliError::failure(format!("pseudo-terminal: {e}")))?;
+    {
+        let mut stdout = std::io::stdout().lock();
+        writeln!(stdout, "pty: {name}")
+            .and_then(|_| stdout.flush())
+            .map_err(CliError::failure)?;
+    }
+    eprintln!(
+        "virtual board: {} at {} Hz, {}× real time{}; stop with Ctrl-C",
+        board.info().firmware,
+        fs_hz,
+        a.speed,
+        a.duration_s
+            .map(|t| format!(", for {t} s"))
+            .unwrap_or_default()
+    );
+
+    let total: Option<u64> = a.duration_s.map(|t| (t * fs_hz).round() as u64);
+    let mut code_in = inst.adc_code(inst.probe().detector_a);
+    let mut done: u64 = 0;
+    let mut clock = Instant::now();
+    let mut done_at_clock: u64 = 0;
+    let mut pending: Vec<u8> = Vec::with_capacity(1 << 16);
+    let mut chunk = [0u8; 4096];
+    let mut rx = [0u8; 1024];
+    let mut listener: bool;
+    let mut sent_frames_bytes = 0u64;
+    let mut finished_at: Option<Instant> = None;
+    loop {
+        // Samples due by now.
+        let due = done_at_clock + (clock.elapsed().as_secs_f64() * fs_hz * a.speed) as u64;
+        let due = total.map_or(due, |t| due.min(t));
+        // At most 50 ms of board time per round, so that the link is served in between.
+        let batch_end = due.min(done + (0.05 * fs_hz * a.speed).max(1.0) as u64);
+        while done < batch_end {
+            let code_out = board.sample(Some(code_in));
+            code_in = inst.step_raw(code_out);
+            done += 1;
+        }
+
+        // Commands from the host.
+        match nix::unistd::read(fd, &mut rx) {
+            Ok(n) if n > 0 => {
+                listener = true;
+                let before = board.settings().sample_rate_hz;
+                board.receive(&rx[..n], &mut store);
+                if board.settings().sample_rate_hz != before {
+                    // The simulated instrument is rebuilt at the new rate (it restarts).
+                    fs_hz = board.settings().sample_rate_hz as f64;
+                    config.run.sample_rate_hz = fs_hz;
+                    inst = Instrument::new(&config)?;
+                    code_in = inst.adc_code(inst.probe().detector_a);
+                    clock = Instant::now();
+                    done_at_clock = done;
+                }
+            }
+            Ok(_) | Err(nix::errno::Errno::EAGAIN) => listener = true,
+            // EIO: the slave is not open; nobody listens.
+            Err(_) => listener = false,
+        }
+
+        // Telemetry and replies to the host; discarded while nobody listens (a reader
+        // that comes later starts with a clean, gap-free stream).
+        loop {
+            let n = board.poll_output(&mut chunk);
+            if n == 0 {
+                break;
+            }
+            if listener {
+                pending.extend_from_slice(&chunk[..n]);
+            }
+        }
+        if !listener {
+            pending.clear();
+        }
+        while !pending.is_empty() {
+            match nix::unistd::write(fd, &pending) {
+                Ok(n) => {
+                    sent_frames_bytes += n as u64;
+                    pending.drain(..n);
+                }
+                Err(_) => break,
+            }
+        }
+        // A reader that stalls for long: keep at most 1 MB, then drop whole frames on the
+        // board's side (its queue fills and it counts them).
+        if pending.len() > 1 << 20 {
+            pending.clear();
+        }
+
+        if let Some(t) = total
+            && done >= t
+        {
+            // Let the last frames go out (up to half a second), then stop.
+            let f = *finished_at.get_or_insert_with(Instant::now);
+            if (pending.is_empty() && board.output_pending() == 0)
+                || f.elapsed() > Duration::from_millis(500)
+            {
+                break;
+            }
+        }
+        if done >= due {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    eprintln!(
+        "virtual board: samples={} frames={} frames_dropped={} bytes_sent={} board_time_s={:.3}",
+        done,
+        board.frames_numbered(),
+        board.dropped_frames(),
+        sent_frames_bytes,
+        done as f64 / fs_hz
+    );
+    Ok(())
+}

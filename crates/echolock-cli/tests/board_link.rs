@@ -1,0 +1,215 @@
+//! The board link end to end, through real pseudo-terminals: virtual board → logger, a
+//! logger killed with SIGKILL, and commands with `board set`.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use serde_json::Value;
+use std::io::{BufRead, BufReader, Read};
+use std::path::PathBuf;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::Duration;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_echolock"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("echolock-link-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Start a virtual board; returns the child and its pseudo-terminal.
+fn virtual_board(args: &[&str]) -> (Child, String) {
+    let mut child = bin()
+        .args(["board", "virtual"])
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(child.stdout.as_mut().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    let pty = first
+        .strip_prefix("pty: ")
+        .unwrap_or_else(|| panic!("first line of stdout: {first:?}"))
+        .trim()
+        .to_string();
+    assert!(pty.starts_with("/dev/"), "{pty}");
+    (child, pty)
+}
+
+fn stderr_of(child: &mut Child) -> String {
+    let mut s = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut s).unwrap();
+    s
+}
+
+fn lines(path: &PathBuf) -> Vec<Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn field(text: &str, key: &str) -> u64 {
+    text.split_whitespace()
+        .find_map(|w| w.strip_prefix(key).and_then(|v| v.strip_prefix('=')))
+        .unwrap_or_else(|| panic!("no {key} in {text}"))
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn virtual_board_to_logger_every_frame_no_gaps() {
+    let d = tmp("e2e");
+    let out = d.join("frames.jsonl");
+    let (mut board, pty) = virtual_board(&["--duration-s", "6"]);
+    // No --duration-s: the logger stops when the board closes the link.
+    let log = bin()
+        .args([
+            "log",
+            "--port",
+            &pty,
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        log.status.success(),
+        "{}",
+        String::from_utf8_lossy(&log.stderr)
+    );
+    let status = board.wait().unwrap();
+    let board_err = stderr_of(&mut board);
+    assert!(status.success(), "{board_err}");
+    let summary: Value = serde_json::from_slice(&log.stdout).unwrap();
+    eprintln!("logger: {summary}\nboard: {board_err}");
+    assert_eq!(summary["gaps"], 0);
+    assert_eq!(summary["crc_errors"], 0);
+    assert_eq!(summary["decode_errors"], 0);
+    let frames = summary["frames"].as_u64().unwrap();
+    // 100 telemetry frames per second for 6 s, less the moment before the logger opened.
+    assert!(frames >= 450, "{frames} frames");
+
+    let file = lines(&out);
+    assert_eq!(file.len() as u64, frames, "every frame is in the file");
+    let first = file[0]["seq"].as_u64().unwrap();
+    for (i, f) in file.iter().enumerate() {
+        assert_eq!(f["seq"].as_u64().unwrap(), first + i as u64, "line {i}");
+    }
+    // Up to the very last frame the board numbered.
+    let numbered = field(&board_err, "frames");
+    assert_eq!(file.last().unwrap()["seq"].as_u64().unwrap(), numbered - 1);
+    assert_eq!(field(&board_err, "frames_dropped"), 0);
+    // The virtual instrument locks within the run (paper instrument, 5 Hz sawtooth).
+    let last = file.last().unwrap();
+    assert_eq!(last["kind"], "telemetry");
+    assert_eq!(last["sample_index"], 6000);
+    assert!(last["polarisation"].as_f64().unwrap() > 0.1, "{last}");
+}
+
+#[test]
+fn a_killed_logger_leaves_a_readable_file() {
+    let d = tmp("kill");
+    let out = d.join("frames.jsonl");
+    let (mut board, pty) = virtual_board(&["--speed", "2"]);
+    let mut log = bin()
+        .args(["log", "--port", &pty, "--out", out.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(2600));
+    // SIGKILL: no chance to flush.
+    log.kill().unwrap();
+    log.wait().unwrap();
+    board.kill().unwrap();
+    board.wait().unwrap();
+    let text = std::fs::read_to_string(&out).unwrap();
+    let complete: Vec<&str> = text.lines().filter(|l| l.ends_with('}')).collect();
+    for l in &complete {
+        let v: Value = serde_json::from_str(l).unwrap();
+        assert!(v["seq"].is_u64());
+    }
+    // 200 frames/s at --speed 2; at most the last half second (and the start-up) is lost.
+    assert!(complete.len() >= 300, "{} complete lines", complete.len());
+    let partial = text.lines().count() - complete.len();
+    assert!(partial <= 1);
+}
+
+fn run(args: &[&str]) -> Output {
+    bin().args(args).output().unwrap()
+}
+
+#[test]
+fn board_set_applies_whole_or_refuses_with_the_reason() {
+    let (mut board, pty) = virtual_board(&["--speed", "10", "--duration-s", "60"]);
+    let ok = run(&[
+        "board",
+        "set",
+        "--port",
+        &pty,
+        "hold_threshold=0.1",
+        "lock_periods=4",
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let v: Value = serde_json::from_slice(&ok.stdout).unwrap();
+    assert_eq!(v["outcome"], "applied");
+    assert_eq!(v["settings"]["hold_threshold"], 0.1);
+    assert_eq!(v["settings"]["lock_periods"], 4);
+
+    // Refused by the board: named, with its limit; the valid change beside it is not applied.
+    let bad = run(&[
+        "board",
+        "set",
+        "--port",
+        &pty,
+        "hold_threshold=0.2",
+        "acquisition_bandwidth_hz=3",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("`acquisition_bandwidth_hz` = 3"), "{err}");
+    assert!(err.contains("unstable") && err.contains("limit"), "{err}");
+    assert!(err.contains("nothing was changed"), "{err}");
+
+    // Refused on the host: unknown key, bad value.
+    let unknown = run(&["board", "set", "--port", &pty, "gain=3"]);
+    assert_eq!(unknown.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&unknown.stderr).contains("unknown setting `gain`"));
+    let nan = run(&["board", "set", "--port", &pty, "lock_periods=two"]);
+    assert_eq!(nan.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&nan.stderr).contains("`lock_periods` = two"));
+
+    let get = run(&["board", "get", "--port", &pty]);
+    assert!(get.status.success());
+    let s: Value = serde_json::from_slice(&get.stdout).unwrap();
+    assert_eq!(
+        s["hold_threshold"], 0.1,
+        "the refused command changed nothing"
+    );
+    assert_eq!(s["lock_periods"], 4);
+    assert_eq!(s["acquisition_bandwidth_hz"], 0.5);
+
+    let reset = run(&["board", "reset", "--port", &pty]);
+    assert!(reset.status.success());
+    let s: Value = serde_json::from_slice(&reset.stdout).unwrap();
+    assert_eq!(s["settings"]["lock_periods"], 3);
+    board.kill().unwrap();
+    board.wait().unwrap();
+
+    let no_port = run(&["board", "get", "--port", "/dev/nonexistent-echolock"]);
+    assert_eq!(no_port.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&no_port.stderr).contains("--port /dev/nonexistent-echolock"));
+}
