@@ -36,7 +36,7 @@ fn elf() -> Option<PathBuf> {
         return Some(PathBuf::from(p));
     }
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let mut candidates = vec![root.join("firmware/target")];
+    let mut candidates = vec![root.join("firmware/qemu-check/target")];
     if let Some(t) = std::env::var_os("CARGO_TARGET_DIR") {
         candidates.insert(0, PathBuf::from(t));
     }

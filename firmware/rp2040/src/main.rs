@@ -24,18 +24,18 @@ use critical_section::Mutex;
 use echolock_board::mcp4725::{Mcp4725, PowerDown};
 use echolock_board::{Board, Plan, default_settings, plan, store};
 use echolock_protocol::{FrameDecoder, Outcome};
-use panic_halt as _;
-use rp2040_hal as hal;
+use hal::Clock;
 use hal::fugit::RateExtU32;
 use hal::gpio::bank0::{Gpio4, Gpio5, Gpio26};
 use hal::gpio::{FunctionI2C, FunctionSioInput, Pin, PullNone, PullUp};
 use hal::pac;
 use hal::pac::interrupt;
 use hal::timer::{Alarm, Alarm0, Instant};
-use hal::Clock;
+use panic_halt as _;
+use rp2040_hal as hal;
+use usb_device::UsbError;
 use usb_device::class_prelude::UsbBusAllocator;
 use usb_device::prelude::{StringDescriptors, UsbDeviceBuilder, UsbVidPid};
-use usb_device::UsbError;
 use usbd_serial::SerialPort;
 
 /// Second-stage boot loader for the Pico's W25Q080-compatible flash.
@@ -134,10 +134,17 @@ fn halt() -> ! {
 
 /// Answer one received frame: validate outside the critical section, swap in inside it,
 /// store, reply.
-fn handle(received: Result<echolock_protocol::Frame, echolock_protocol::DecodeError>, flash: &mut flash::FlashStore) {
-    let Some((settings, hw, info)) =
-        with_loop(|l| (*l.board.settings(), *l.board.hardware(), l.board.info().clone()))
-    else {
+fn handle(
+    received: Result<echolock_protocol::Frame, echolock_protocol::DecodeError>,
+    flash: &mut flash::FlashStore,
+) {
+    let Some((settings, hw, info)) = with_loop(|l| {
+        (
+            *l.board.settings(),
+            *l.board.hardware(),
+            l.board.info().clone(),
+        )
+    }) else {
         return;
     };
     match plan(&settings, &hw, &info, received) {
@@ -231,7 +238,9 @@ fn main() -> ! {
         board.note_hardware_error();
     }
 
-    let Some(mut alarm) = timer.alarm_0() else { halt() };
+    let Some(mut alarm) = timer.alarm_0() else {
+        halt()
+    };
     alarm.enable_interrupt();
     let period = period_ns(board.settings().sample_rate_hz);
     let mut sample_loop = SampleLoop {
