@@ -24,9 +24,11 @@ pub const AMPS_PER_VOLT: f32 = 0.428;
 pub const ADC_BITS: u32 = 12;
 /// ADC reference (V).
 pub const ADC_FULL_SCALE_V: f32 = 3.3;
-/// Highest sample rate accepted (Hz). The emulator's instruction count (README) puts the worst
-/// sample at ≈ 20 000 instructions ≈ 240 µs at 125 MHz, plus 73 µs of I²C: ≈ 0.32 ms, so
-/// 2 kHz leaves more than a third of every interval spare.
+/// Highest sample rate accepted (Hz). The emulator counts ≈ 6 800 instructions for a mean
+/// sample and ≈ 20 000 for the worst (a period's end with a telemetry frame); at 1.55 cycles
+/// per instruction (`tools/cycle-estimate.py`) and 125 MHz that is 84 µs and 250 µs, plus
+/// 73 µs of blocking I²C and ≈ 3 µs of ADC and interrupt entry: 0.16 ms mean, 0.33 ms worst.
+/// At 2 kHz (0.5 ms) the worst sample leaves a third of its interval to the USB main loop.
 pub const MAX_SAMPLE_RATE_HZ: f32 = 2_000.0;
 
 /// The board's converters and limits.
