@@ -159,13 +159,10 @@ fn handle(
             })
             .unwrap_or(false);
             let stored = store::save(flash, &prepared.settings);
+            // The loop stood still while the flash was written; the alarm that fell due
+            // meanwhile fires as soon as interrupts are back, and its tick counts the samples
+            // it missed as overruns.
             with_loop(|l| {
-                // The loop stood still while the flash was written: count what it missed.
-                let now = l.now_ns();
-                if l.next_ns + l.period_ns < now {
-                    let missed = (now - l.next_ns) / l.period_ns;
-                    l.board.note_overruns(missed.min(u32::MAX as u64) as u32);
-                }
                 l.board.reply(
                     to_seq,
                     Outcome::Applied {
