@@ -426,6 +426,50 @@ proptest! {
     }
 }
 
+fn framed(payload: &[u8]) -> Vec<u8> {
+    let mut raw = vec![PROTOCOL_VERSION];
+    raw.extend_from_slice(payload);
+    raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
+    let mut wire = vec![0u8; echolock_protocol::cobs::max_encoded_len(raw.len()) + 2];
+    let n = echolock_protocol::cobs::encode(&raw, &mut wire[1..]).unwrap();
+    wire.truncate(n + 2);
+    wire[n + 1] = 0;
+    wire
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(1024))]
+
+    /// Whatever arrives on the link (noise, or intact frames of arbitrary content), the board
+    /// never panics, answers only frames that carry a sequence number, and changes its
+    /// settings only for a `Set` or `RestoreDefaults` it accepted.
+    #[test]
+    fn the_board_survives_any_input(
+        noise in proptest::collection::vec(any::<u8>(), 0..600),
+        payloads in proptest::collection::vec(proptest::collection::vec(any::<u8>(), 0..80), 0..6),
+    ) {
+        let mut store = MemoryStore::default();
+        let mut b = board(&mut store);
+        let mut d = FrameDecoder::new();
+        let _ = frames_out(&mut b, &mut d);
+        let mut input = noise.clone();
+        for p in &payloads {
+            input.extend_from_slice(&framed(p));
+        }
+        b.receive(&input, &mut store);
+        let r = replies(&frames_out(&mut b, &mut d));
+        let applied = r.iter().any(|x| matches!(x.outcome, Outcome::Applied { .. }));
+        if !applied {
+            prop_assert_eq!(b.settings(), &default_settings());
+            prop_assert_eq!(store.writes, 0);
+        }
+        prop_assert!(r.len() <= payloads.len() + 1);
+        for k in 0..50 {
+            b.sample(Some(adc(k)));
+        }
+    }
+}
+
 #[test]
 fn a_full_link_drops_frames_and_the_gap_shows() {
     let mut store = MemoryStore::default();

@@ -229,6 +229,77 @@ proptest! {
     }
 }
 
+/// `version ‖ payload ‖ CRC`, framed: an intact frame with arbitrary content.
+fn framed(payload: &[u8]) -> Vec<u8> {
+    let mut raw = vec![PROTOCOL_VERSION];
+    raw.extend_from_slice(payload);
+    raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
+    let mut wire = vec![0u8; cobs::max_encoded_len(raw.len()) + 2];
+    let n = cobs::encode(&raw, &mut wire[1..]).unwrap();
+    wire.truncate(n + 2);
+    wire[n + 1] = 0;
+    wire
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2048))]
+
+    /// Arbitrary content behind a *valid* CRC reaches the message decoder (postcard): it
+    /// must come out as a frame or a named error, never a panic, whatever the bytes.
+    #[test]
+    fn arbitrary_payloads_behind_a_valid_crc_never_panic(
+        payload in proptest::collection::vec(any::<u8>(), 0..300),
+    ) {
+        let got = decode_all(&mut FrameDecoder::synchronised(), &framed(&payload));
+        prop_assert!(got.len() <= 1);
+        for r in got {
+            match r {
+                Ok(f) => {
+                    // Whatever decoded re-encodes to a frame that decodes to itself.
+                    let mut wire = [0u8; MAX_WIRE_BYTES];
+                    if let Ok(n) = encode(&f, &mut wire) {
+                        let again = decode_all(&mut FrameDecoder::synchronised(), &wire[..n]);
+                        prop_assert!(same(again[0].as_ref().unwrap(), &f));
+                    }
+                }
+                Err(e) => prop_assert!(
+                    matches!(e, DecodeError::Malformed | DecodeError::UnknownMessage { .. } | DecodeError::TooShort | DecodeError::TooLong),
+                    "{e:?}"
+                ),
+            }
+        }
+    }
+
+    /// Valid frames with random damage (bit flips, insertions, deletions, truncation): every
+    /// block the decoder accepts is exactly a frame that was sent.
+    #[test]
+    fn mutated_frames_are_never_accepted_changed(
+        seq in any::<u32>(),
+        message in any_message(),
+        edits in proptest::collection::vec((0usize..400, any::<u8>(), 0u8..4), 1..6),
+    ) {
+        let frame = Frame { seq, message };
+        let mut wire = [0u8; MAX_WIRE_BYTES];
+        let n = encode(&frame, &mut wire).unwrap();
+        let mut bytes = wire[..n].to_vec();
+        for (at, value, kind) in edits {
+            let at = at % bytes.len();
+            match kind {
+                0 => bytes[at] ^= value | 1,
+                1 => bytes.insert(at, value),
+                2 => { bytes.remove(at); }
+                _ => bytes.truncate(at.max(1)),
+            }
+            if bytes.is_empty() { bytes.push(0); }
+        }
+        for r in decode_all(&mut FrameDecoder::synchronised(), &bytes) {
+            if let Ok(f) = r {
+                prop_assert!(same(&f, &frame), "a damaged frame was accepted: {:?}", f);
+            }
+        }
+    }
+}
+
 #[test]
 fn intact_frames_of_another_version_or_kind_are_named() {
     // Version 2.
