@@ -292,10 +292,8 @@ proptest! {
             }
             if bytes.is_empty() { bytes.push(0); }
         }
-        for r in decode_all(&mut FrameDecoder::synchronised(), &bytes) {
-            if let Ok(f) = r {
-                prop_assert!(same(&f, &frame), "a damaged frame was accepted: {:?}", f);
-            }
+        for f in decode_all(&mut FrameDecoder::synchronised(), &bytes).into_iter().flatten() {
+            prop_assert!(same(&f, &frame), "a damaged frame was accepted: {:?}", f);
         }
     }
 }
