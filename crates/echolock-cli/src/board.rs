@@ -397,10 +397,12 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
         if let Some(t) = total
             && done >= t
         {
-            // Let the last frames go out (up to half a second), then stop.
+            // Let the last frames go out, then linger: closing the master hangs the
+            // pseudo-terminal up and discards whatever its reader has not read yet.
             let f = *finished_at.get_or_insert_with(Instant::now);
-            if (pending.is_empty() && board.output_pending() == 0)
-                || f.elapsed() > Duration::from_millis(500)
+            let drained = pending.is_empty() && board.output_pending() == 0;
+            if (drained && f.elapsed() > Duration::from_millis(500))
+                || f.elapsed() > Duration::from_secs(3)
             {
                 break;
             }

@@ -107,8 +107,20 @@ fn the_logger_drops_and_counts_corrupted_frames() {
             Err(e) => panic!("{e}"),
         }
     }
-    // Let the logger drain the pty, then close it: the logger ends with the link.
-    std::thread::sleep(Duration::from_millis(800));
+    // Let the logger drain the pty (its file has every intact frame), then close it: the
+    // logger ends with the link. Closing earlier would discard what it has not read.
+    let intact = damaged.iter().filter(|d| !**d).count();
+    let t1 = Instant::now();
+    while t1.elapsed() < Duration::from_secs(30) {
+        let n = std::fs::read_to_string(&out)
+            .map(|t| t.lines().count())
+            .unwrap_or(0);
+        if n >= intact {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_millis(200));
     drop(master);
     let o = log.wait_with_output().unwrap();
     assert!(o.status.success());
