@@ -4,12 +4,15 @@
 //! one-line message naming what was wrong; 1 any other failure (e.g. a file that cannot be
 //! written).
 
+mod board;
 mod error;
 #[macro_use]
 mod out;
 mod figs;
 mod figures;
 mod harmonics;
+mod link;
+mod logger;
 mod progress;
 mod simulate;
 
@@ -54,6 +57,11 @@ enum Command {
     Harmonics(harmonics::HarmonicsArgs),
     /// Regenerate the paper's figures (and new ones) from simulation, with an index.
     Figures(figures::FiguresArgs),
+    /// Boards: a virtual board on a pseudo-terminal (`virtual`), and commands to a board
+    /// (`set`, `get`, `reset`).
+    Board(board::BoardArgs),
+    /// Record a board's frames to a file (JSON lines), with a live status line.
+    Log(logger::LogArgs),
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -75,6 +83,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Simulate(a) => simulate::run(a),
         Command::Harmonics(a) => harmonics::run(a),
         Command::Figures(a) => figures::run(a),
+        Command::Board(a) => board::run(a),
+        Command::Log(a) => logger::run(a),
         Command::Config {
             command: ConfigCommand::Show { config },
         } => {

@@ -483,6 +483,20 @@ impl SpinRotator {
     pub fn readout(&self) -> &Readout {
         &self.state.readout
     }
+
+    /// Take new coefficients but keep the run-time state (amplitude, lock, averages): for
+    /// settings that do not change the sampling (gains, thresholds, response model). The
+    /// state's copies of the response corrections are refreshed from `config`.
+    pub fn retune(&mut self, config: SpinRotatorConfig) {
+        self.config = config;
+        let st = &mut self.state;
+        st.lag_compensation = config.detector.lag_compensation;
+        st.response_correction = config.polarimeter.response_correction;
+        st.response_amplitude_a = config.settings.response_reference_amplitude_a;
+        if st.readout.locked {
+            config.follow_time_of_flight(st);
+        }
+    }
 }
 
 impl SpinRotatorState {
