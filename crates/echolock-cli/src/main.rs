@@ -6,8 +6,11 @@
 
 mod error;
 mod figs;
+mod figs_response;
 mod harmonics;
 mod progress;
+mod response;
+mod response_file;
 mod simulate;
 
 use clap::{Args, Parser, Subcommand};
@@ -49,6 +52,8 @@ enum Command {
     /// Sweep the sawtooth amplitude and report the 1f, 2f and 3f components of the detector
     /// signal (`fig:perfectampcomponents`).
     Harmonics(harmonics::HarmonicsArgs),
+    /// The apparatus response function: square-wave measurement and fit of H(s).
+    Response(response::ResponseArgs),
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -69,6 +74,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Harmonics(a) => harmonics::run(a),
+        Command::Response(a) => response::run(a),
         Command::Config {
             command: ConfigCommand::Show { config },
         } => {

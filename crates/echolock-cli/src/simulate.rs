@@ -42,6 +42,11 @@ pub struct SimulateArgs {
     /// Do not draw figures.
     #[arg(long)]
     no_figures: bool,
+    /// Apparatus response file (JSON, from `echolock response fit --out DIR`): its τ, f1 and
+    /// f2 replace the configured response in the spin-rotator's lag compensation and
+    /// read-out correction.
+    #[arg(long, value_name = "FILE.json")]
+    response: Option<PathBuf>,
 }
 
 fn prepare_out(dir: &Path) -> Result<(), CliError> {
@@ -76,6 +81,16 @@ pub fn run(a: SimulateArgs) -> Result<(), CliError> {
         config.run.seed = s;
     }
     config.validate()?;
+    if a.open_loop && a.response.is_some() {
+        return Err(CliError::input(
+            "--response is only used by the closed loop (the spin-rotator's lag compensation and read-out correction), not with --open-loop",
+        ));
+    }
+    let response = a
+        .response
+        .as_deref()
+        .map(crate::response_file::load)
+        .transpose()?;
     prepare_out(&a.out)?;
     let resolved = a.out.join("config.toml");
     std::fs::write(&resolved, echolock_io::config_file::to_toml(&config))
@@ -88,7 +103,7 @@ pub fn run(a: SimulateArgs) -> Result<(), CliError> {
                 "--amplitude-a is only used with --open-loop (the closed loop finds the amplitude itself; its start is `[controller] initial_amplitude_a`)",
             ));
         }
-        closed_loop(&a, &config)
+        closed_loop(&a, &config, response)
     }
 }
 
@@ -313,7 +328,11 @@ impl Observer for Recorder {
     }
 }
 
-fn closed_loop(a: &SimulateArgs, config: &echolock_sim::Config) -> Result<(), CliError> {
+fn closed_loop(
+    a: &SimulateArgs,
+    config: &echolock_sim::Config,
+    response: Option<echolock_core::response::ResponseModel>,
+) -> Result<(), CliError> {
     let series_path = a.out.join("timeseries.csv");
     let periods_path = a.out.join("periods.csv");
     let series = if a.no_series {
@@ -368,7 +387,7 @@ fn closed_loop(a: &SimulateArgs, config: &echolock_sim::Config) -> Result<(), Cl
         progress: Progress::new("simulate"),
     };
     let started = Instant::now();
-    let summary = run_closed_loop(config, None, &mut rec)?;
+    let summary = run_closed_loop(config, response, &mut rec)?;
     let wall = started.elapsed().as_secs_f64();
     rec.progress.finish();
     if let Some((name, e)) = rec.error.take() {
@@ -380,7 +399,17 @@ fn closed_loop(a: &SimulateArgs, config: &echolock_sim::Config) -> Result<(), Cl
     if let Some(c) = rec.periods_csv.take() {
         c.finish().map_err(|e| CliError::io(&periods_path, e))?;
     }
-    let v = summary_json(&summary, wall, config);
+    let mut v = summary_json(&summary, wall, config);
+    v["response"] = match (&a.response, response) {
+        (Some(p), Some(r)) => json!({
+            "source": p.display().to_string(),
+            "tau_s": r.tau_s, "f1_hz": r.f1_hz, "f2_hz": r.f2_hz,
+        }),
+        _ => json!(match config.controller.response {
+            echolock_sim::config::ResponseSource::Configured => "configured",
+            echolock_sim::config::ResponseSource::None => "none",
+        }),
+    };
     write_json(&a.out.join("summary.json"), &v)?;
     let mut written = vec![a.out.join("summary.json"), periods_path];
     if !a.no_series {

@@ -2,6 +2,7 @@
 //! time series and results (CSV, JSON).
 
 pub mod config_file;
+pub mod response_trace;
 pub mod table;
 
 pub use config_file::{ConfigFileError, load, parse};

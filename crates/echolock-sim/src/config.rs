@@ -71,6 +71,8 @@ pub struct Config {
     pub coil_driver: CoilDriverConfig,
     /// Detector, electrometer and ADC.
     pub detector: DetectorConfig,
+    /// The square-wave measurement of the apparatus response (`echolock response measure`).
+    pub response: crate::square_wave::ResponseMeasurementConfig,
     /// Noise sources.
     pub noise: NoiseConfig,
     /// The spin-rotator controller.
@@ -774,6 +776,7 @@ impl Config {
         )?;
         int_range("detector.adc_bits", de.adc_bits, 1, 16)?;
         positive("detector.adc_full_scale_v", de.adc_full_scale_v, "V")?;
+        self.response.validate(self)?;
 
         let n = &self.noise;
         non_negative("noise.count_rate_per_s", n.count_rate_per_s, "s⁻¹")?;

@@ -16,6 +16,7 @@ pub mod instrument;
 pub mod noise;
 pub mod open_loop;
 pub mod schedule;
+pub mod square_wave;
 
 pub use config::{Config, ConfigError};
 pub use instrument::{Instrument, Probe};

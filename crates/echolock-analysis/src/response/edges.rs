@@ -1,0 +1,197 @@
+//! The square wave's edges in the coil current: its two levels, the rising and falling
+//! transitions (to a fraction of a sample), hence its period and duty cycle.
+//!
+//! Levels are the 10th and 90th percentiles of the coil current (robust to the edges
+//! themselves, to spikes, and to the droop of an AC-coupled driver). A transition is counted
+//! with hysteresis (it must cross from below 30 % to above 70 % of the way between the levels,
+//! or back), and timed where the linearly interpolated current crosses the middle.
+
+use super::error::ResponseError;
+
+/// The edges of a square-wave coil current.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Edges {
+    /// Low level (A): 10th percentile.
+    pub low_a: f64,
+    /// High level (A): 90th percentile.
+    pub high_a: f64,
+    /// Rising transitions, in samples from the start (fractional).
+    pub rising: Vec<f64>,
+    /// Falling transitions, in samples from the start (fractional).
+    pub falling: Vec<f64>,
+}
+
+impl Edges {
+    /// Period in samples from a least-squares line through the rising edges (None with fewer
+    /// than two).
+    pub fn period_samples(&self) -> Option<f64> {
+        let r = &self.rising;
+        let m = r.len();
+        if m < 2 {
+            return None;
+        }
+        let mean_j = (m - 1) as f64 / 2.0;
+        let mean_t = r.iter().sum::<f64>() / m as f64;
+        let (mut sxy, mut sxx) = (0.0, 0.0);
+        for (j, t) in r.iter().enumerate() {
+            let dj = j as f64 - mean_j;
+            sxy += dj * (t - mean_t);
+            sxx += dj * dj;
+        }
+        Some(sxy / sxx)
+    }
+
+    /// Phase of the rising edges within a cycle of `n` samples, in samples `[0, n)`
+    /// (circular mean; None without rising edges).
+    pub fn rising_phase_samples(&self, n: f64) -> Option<f64> {
+        circular_mean(&self.rising, n)
+    }
+
+    /// Fraction of the cycle spent at the high level (None without both kinds of edge).
+    pub fn duty_cycle(&self, n: f64) -> Option<f64> {
+        let r = circular_mean(&self.rising, n)?;
+        let f = circular_mean(&self.falling, n)?;
+        Some((f - r).rem_euclid(n) / n)
+    }
+}
+
+fn circular_mean(times: &[f64], n: f64) -> Option<f64> {
+    if times.is_empty() {
+        return None;
+    }
+    let (mut c, mut s) = (0.0, 0.0);
+    for t in times {
+        let a = core::f64::consts::TAU * t / n;
+        c += a.cos();
+        s += a.sin();
+    }
+    Some((s.atan2(c) / core::f64::consts::TAU * n).rem_euclid(n))
+}
+
+/// The `q`-quantile (0…1) of `x` (by selection, O(n)).
+fn quantile(x: &[f64], q: f64) -> f64 {
+    let mut v = x.to_vec();
+    let k = ((v.len() - 1) as f64 * q).round() as usize;
+    let (_, m, _) = v.select_nth_unstable_by(k, f64::total_cmp);
+    *m
+}
+
+/// Find the edges of the square wave in `coil_a` (finite values, at least two samples).
+pub fn find_edges(coil_a: &[f64]) -> Result<Edges, ResponseError> {
+    let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
+    for &x in coil_a {
+        min = min.min(x);
+        max = max.max(x);
+    }
+    let scale = min.abs().max(max.abs());
+    if !(max - min > 1e-12 * scale) || max == min {
+        return Err(ResponseError::ConstantCoil { value_a: coil_a[0] });
+    }
+    let low = quantile(coil_a, 0.1);
+    let high = quantile(coil_a, 0.9);
+    let span = high - low;
+    if !(span > 1e-6 * (max - min)) {
+        return Err(ResponseError::NoSquareWave {
+            detail: format!(
+                "80 % of its samples lie within {span:e} A of each other, although it ranges over {:e} A (spikes, not two levels)",
+                max - min
+            ),
+        });
+    }
+    let lower = low + 0.3 * span;
+    let upper = low + 0.7 * span;
+    let mid = 0.5 * (low + high);
+    let mut rising = Vec::new();
+    let mut falling = Vec::new();
+    // State: Some(true) high, Some(false) low, None not yet known.
+    let mut state: Option<bool> = None;
+    for (i, &x) in coil_a.iter().enumerate() {
+        let new = if x >= upper {
+            Some(true)
+        } else if x <= lower {
+            Some(false)
+        } else {
+            continue;
+        };
+        if let (Some(old), Some(now)) = (state, new) {
+            if old != now {
+                // Walk back to the crossing of the middle level.
+                let mut j = i;
+                while j > 0 && ((coil_a[j - 1] >= mid) == now) {
+                    j -= 1;
+                }
+                let t = if j == 0 {
+                    0.0
+                } else {
+                    let (a, b) = (coil_a[j - 1], coil_a[j]);
+                    (j - 1) as f64 + (mid - a) / (b - a)
+                };
+                if now {
+                    rising.push(t);
+                } else {
+                    falling.push(t);
+                }
+            }
+        }
+        state = new;
+    }
+    if rising.is_empty() && falling.is_empty() {
+        return Err(ResponseError::NoSquareWave {
+            detail: format!(
+                "it never switches between its low level {low:e} A and its high level {high:e} A"
+            ),
+        });
+    }
+    Ok(Edges {
+        low_a: low,
+        high_a: high,
+        rising,
+        falling,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(n: usize, period: f64, offset: f64) -> Vec<f64> {
+        (0..n)
+            .map(|i| {
+                let ph = ((i as f64 - offset) / period).rem_euclid(1.0);
+                if ph < 0.5 { 1.2 } else { 0.8 }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn edges_period_and_duty() {
+        let x = square(1000, 100.0, 30.3);
+        let e = find_edges(&x).unwrap();
+        assert_eq!((e.low_a, e.high_a), (0.8, 1.2));
+        assert_eq!(e.rising.len(), 10);
+        assert_eq!(e.falling.len(), 10);
+        assert!((e.period_samples().unwrap() - 100.0).abs() < 1e-9);
+        // A jump between samples 30 and 31 is timed at 30.5.
+        assert!((e.rising[0] - 30.5).abs() < 1e-12, "{:?}", e.rising);
+        assert!((e.rising_phase_samples(100.0).unwrap() - 30.5).abs() < 1e-9);
+        assert!((e.duty_cycle(100.0).unwrap() - 0.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn constant_and_spiky_currents_are_refused() {
+        assert!(matches!(
+            find_edges(&[0.25; 50]),
+            Err(ResponseError::ConstantCoil { value_a: 0.25 })
+        ));
+        let mut x = vec![0.25; 50];
+        x[10] = 1.0;
+        assert!(matches!(
+            find_edges(&x),
+            Err(ResponseError::NoSquareWave { .. })
+        ));
+        let slow: Vec<f64> = (0..100).map(|i| i as f64).collect();
+        // A ramp crosses once, upward: one rising edge.
+        let e = find_edges(&slow).unwrap();
+        assert!(e.rising.len() <= 1 && e.falling.is_empty());
+    }
+}

@@ -1,0 +1,704 @@
+//! From a square-wave trace to the measured frequency response (the Bode data).
+//!
+//! The trace is cut into segments of whole cycles (one cycle when `1/(fΔt)` is a whole
+//! number of samples, otherwise the fewest cycles, up to 16, that are). Each segment's coil
+//! current `x` and detector signal `y`, less their means, are Fourier-transformed (realfft,
+//! sign e^{−iωt}); at the square wave's odd harmonics `f_k = k f` the ratio
+//!
+//! `R_k = Y(f_k) / X(f_k)`
+//!
+//! estimates `H(f_k)` (paper eq. `transferfunction`). The segments' ratios are averaged; the
+//! covariance of the mean (real and imaginary parts, 2×2) comes from their scatter, divided
+//! by the number of segments. The gain is `|R̄|` less its noise bias (`√(|R̄|² − σ²)`, σ² the
+//! total variance of the mean), the phase `arg R̄`.
+//!
+//! **Which harmonics.** Odd harmonics up to `max_frequency_hz` (default `fs/40`, where a
+//! sharp square-wave edge sampled at fs biases the gain by at most ≈ (π/40)²/3 = 0.2 %; see
+//! the simulator's `square_wave` module), and of those the run from the fundamental upward
+//! whose signal-to-noise ratio `|R̄|/σ` is at least `min_snr` (default 5).
+//!
+//! **Linearity (rising against falling edges).** Each cycle is split into the half that
+//! starts just before a rising edge (1/16 of a cycle before it) and the half that starts just
+//! before the falling edge. Transforming each half alone gives the response "from the upward
+//! transition" `R↑_k = Y↑/X↑` and "from the downward transition" `R↓_k`. For a linear,
+//! time-invariant apparatus driven by a symmetric square wave the second half is the mirror
+//! image of the first, so `R↑ = R↓` exactly, however long the response takes to settle; a
+//! dynamic non-linearity (e.g. a detector that responds faster to rising than to falling
+//! intensity) breaks the equality. The statistic is `χ² = Σ_k d̄_kᵀ C_k⁻¹ d̄_k` over the
+//! harmonics used, with `d = R↑ − R↓` averaged over segments (2 degrees of freedom per
+//! harmonic). Because `C_k` is itself estimated from M segments, each harmonic's statistic is
+//! Hotelling's `T²`, for which `T² (M − 2)/(2(M − 1))` follows an F(2, M − 2) distribution
+//! exactly (Gaussian noise), with survival `p_k = (1 + 2F/(M − 2))^{−(M−2)/2}`; the harmonics'
+//! p-values are combined by Fisher's method, `X = −2 Σ ln p_k ~ χ²(2K)`. A static
+//! non-linearity cannot be seen this way (nor by the paper's check): a two-level signal stays
+//! two-level.
+
+use super::chi2::chi2_survival;
+use super::edges::{Edges, find_edges};
+use super::error::ResponseError;
+use super::trace::Trace;
+use echolock_physics::Complex64;
+use realfft::RealFftPlanner;
+
+/// Default smallest signal-to-noise ratio of a harmonic used in the fit.
+pub const DEFAULT_MIN_SNR: f64 = 5.0;
+
+/// Default highest frequency analysed, as a fraction of the sampling rate.
+pub const DEFAULT_MAX_FREQUENCY_PER_SAMPLE_RATE: f64 = 1.0 / 40.0;
+
+/// Largest relative difference between the stated frequency and the coil current's.
+pub const FREQUENCY_TOLERANCE: f64 = 2e-3;
+
+/// Most cycles per segment tried when a cycle is not a whole number of samples.
+pub const MAX_CYCLES_PER_SEGMENT: usize = 16;
+
+/// Fewest harmonics the fits need (four parameters).
+pub const MIN_HARMONICS: usize = 4;
+
+/// Relative floor on the standard deviation of a ratio (noise-free traces).
+const RELATIVE_NOISE_FLOOR: f64 = 1e-9;
+
+/// Options of [`analyse`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct AnalysisOptions {
+    /// Square-wave frequency (Hz).
+    pub frequency_hz: f64,
+    /// Highest harmonic frequency considered (Hz); default `fs/40`.
+    pub max_frequency_hz: Option<f64>,
+    /// Smallest signal-to-noise ratio of a harmonic used in the fit.
+    pub min_snr: f64,
+}
+
+impl AnalysisOptions {
+    /// Defaults for a square wave of `frequency_hz`.
+    pub fn new(frequency_hz: f64) -> Self {
+        AnalysisOptions {
+            frequency_hz,
+            max_frequency_hz: None,
+            min_snr: DEFAULT_MIN_SNR,
+        }
+    }
+}
+
+/// A complex mean with the covariance of the mean.
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct ComplexMean {
+    /// The mean.
+    pub mean: Complex64,
+    /// Variance of the real part of the mean.
+    pub var_re: f64,
+    /// Covariance of the real and imaginary parts of the mean.
+    pub cov_re_im: f64,
+    /// Variance of the imaginary part of the mean.
+    pub var_im: f64,
+}
+
+impl ComplexMean {
+    /// Mean of `values` (at least two) and the covariance of the mean from their scatter;
+    /// the total variance is floored at `(1e-9 |mean|)²` so that noise-free data keep finite
+    /// weights.
+    pub fn of(values: impl Iterator<Item = Complex64> + Clone) -> Self {
+        let (mut n, mut sum) = (0usize, Complex64::new(0.0, 0.0));
+        for v in values.clone() {
+            n += 1;
+            sum += v;
+        }
+        let mean = sum / n as f64;
+        let (mut a, mut b, mut c) = (0.0, 0.0, 0.0);
+        for v in values {
+            let d = v - mean;
+            a += d.re * d.re;
+            b += d.re * d.im;
+            c += d.im * d.im;
+        }
+        let k = 1.0 / ((n.max(2) - 1) as f64 * n as f64);
+        let (mut var_re, cov_re_im, mut var_im) = (a * k, b * k, c * k);
+        let floor = (RELATIVE_NOISE_FLOOR * mean.norm()).powi(2);
+        if var_re + var_im < floor {
+            var_re += 0.5 * floor;
+            var_im += 0.5 * floor;
+        }
+        ComplexMean {
+            mean,
+            var_re,
+            cov_re_im,
+            var_im,
+        }
+    }
+
+    /// Total variance `var_re + var_im`.
+    pub fn variance(&self) -> f64 {
+        self.var_re + self.var_im
+    }
+
+    /// Standard deviation of the mean along the direction of angle `angle_rad` in the complex
+    /// plane.
+    pub fn std_along(&self, angle_rad: f64) -> f64 {
+        let (s, c) = angle_rad.sin_cos();
+        (c * c * self.var_re + 2.0 * s * c * self.cov_re_im + s * s * self.var_im)
+            .max(0.0)
+            .sqrt()
+    }
+
+    /// `dᵀ C⁻¹ d` for a complex offset `d` (C the 2×2 covariance; circular if singular).
+    pub fn mahalanobis2(&self, d: Complex64) -> f64 {
+        let det = self.var_re * self.var_im - self.cov_re_im * self.cov_re_im;
+        if det > 1e-12 * (self.var_re * self.var_im) && det > 0.0 {
+            (self.var_im * d.re * d.re - 2.0 * self.cov_re_im * d.re * d.im
+                + self.var_re * d.im * d.im)
+                / det
+        } else {
+            d.norm_sqr() / (0.5 * self.variance())
+        }
+    }
+}
+
+/// The measured response at one odd harmonic.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BodePoint {
+    /// Harmonic number k (odd).
+    pub harmonic: u32,
+    /// `k f` (Hz).
+    pub frequency_hz: f64,
+    /// Mean ratio `Y/X` over segments, with the covariance of the mean.
+    pub ratio: ComplexMean,
+    /// Gain `|H|`, noise bias removed (detector unit per A).
+    pub gain: f64,
+    /// Its standard deviation.
+    pub gain_err: f64,
+    /// Phase `arg H` in (−π, π] (rad).
+    pub phase_rad: f64,
+    /// Its standard deviation (rad).
+    pub phase_err_rad: f64,
+    /// `|R̄|/σ`.
+    pub snr: f64,
+    /// Amplitude of the coil current's harmonic (A), `2|X|/L`.
+    pub coil_amplitude_a: f64,
+    /// Amplitude of the detector signal's harmonic (detector unit).
+    pub detector_amplitude: f64,
+    /// Response from the rising edges (mean over segments).
+    pub rising: Complex64,
+    /// Response from the falling edges.
+    pub falling: Complex64,
+    /// Rising minus falling, with the covariance of its mean.
+    pub rising_minus_falling: ComplexMean,
+    /// Selected for the fits.
+    pub used: bool,
+}
+
+/// The linearity check over the harmonics used.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Linearity {
+    /// `Σ_k d̄_kᵀ C_k⁻¹ d̄_k` (Hotelling's T² summed over the harmonics).
+    pub t2: f64,
+    /// Fisher's combination `X = −2 Σ ln p_k` of the per-harmonic p-values.
+    pub chi2: f64,
+    /// Degrees of freedom of `chi2` (2 per harmonic).
+    pub dof: usize,
+    /// `P(χ²_dof ≥ chi2)` if the apparatus is linear (NaN with fewer than four segments).
+    pub p_value: f64,
+    /// Largest `| |R↑|/|R↓| − 1 |`.
+    pub max_gain_difference_rel: f64,
+    /// Largest `|arg R↑ − arg R↓|` (rad).
+    pub max_phase_difference_rad: f64,
+    /// `p_value ≥ 0.001`, or the two agree to 1e-4 (indistinguishable in practice; a
+    /// noise-free trace gives a huge χ² for any difference at all), or too few segments to
+    /// tell.
+    pub consistent: bool,
+}
+
+/// The measured frequency response of a trace.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BodeData {
+    /// Every odd harmonic up to `max_frequency_hz`; `used` marks those fitted.
+    pub points: Vec<BodePoint>,
+    /// Stated square-wave frequency (Hz).
+    pub frequency_hz: f64,
+    /// Frequency of the coil current's rising edges (Hz).
+    pub edge_frequency_hz: f64,
+    /// Sample interval (s).
+    pub sample_interval_s: f64,
+    /// Samples per cycle, `1/(f Δt)`.
+    pub samples_per_cycle: f64,
+    /// Cycles per segment.
+    pub cycles_per_segment: usize,
+    /// Segments averaged.
+    pub segments: usize,
+    /// Highest frequency considered (Hz).
+    pub max_frequency_hz: f64,
+    /// Smallest SNR used.
+    pub min_snr: f64,
+    /// Mean coil current over the analysed samples (A).
+    pub operating_point_a: f64,
+    /// High minus low level of the coil current (A).
+    pub coil_step_a: f64,
+    /// Fraction of a cycle at the high level.
+    pub duty_cycle: f64,
+    /// Rising against falling edges.
+    pub linearity: Linearity,
+}
+
+impl BodeData {
+    /// The points used by the fits.
+    pub fn used(&self) -> impl Iterator<Item = &BodePoint> {
+        self.points.iter().filter(|p| p.used)
+    }
+
+    /// Number of points used.
+    pub fn used_count(&self) -> usize {
+        self.used().count()
+    }
+}
+
+fn segment_length(n_cycle: f64) -> Option<(usize, usize)> {
+    (1..=MAX_CYCLES_PER_SEGMENT).find_map(|q| {
+        let l = q as f64 * n_cycle;
+        ((l - l.round()).abs() <= 0.01).then_some((q, l.round() as usize))
+    })
+}
+
+fn check_frequency(
+    edges: &Edges,
+    n_cycle: f64,
+    fs: f64,
+    f: f64,
+    cycles: f64,
+) -> Result<f64, ResponseError> {
+    let mismatch = |estimated_hz| ResponseError::FrequencyMismatch {
+        frequency_hz: f,
+        estimated_hz,
+        rising_edges: edges.rising.len(),
+        expected_cycles: cycles,
+    };
+    let p = edges.period_samples().ok_or_else(|| mismatch(None))?;
+    if !(p > 0.0) || (p / n_cycle - 1.0).abs() > FREQUENCY_TOLERANCE {
+        return Err(mismatch(Some(fs / p)));
+    }
+    // The right period but too few edges (a burst, then nothing) is also a mismatch.
+    if (edges.rising.len() as f64) < cycles - 1.5 {
+        return Err(mismatch(None));
+    }
+    Ok(fs / p)
+}
+
+/// Measure the frequency response of `trace` at the odd harmonics of its square wave.
+pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, ResponseError> {
+    let dt = trace.sample_interval_s();
+    let fs = 1.0 / dt;
+    let f = options.frequency_hz;
+    if !(f.is_finite() && f > 0.0) {
+        return Err(ResponseError::InvalidOption {
+            name: "--frequency-hz",
+            value: f,
+            allowed: "must be > 0 (Hz)".into(),
+        });
+    }
+    let n_cycle = fs / f;
+    if n_cycle < 8.0 {
+        return Err(ResponseError::InvalidOption {
+            name: "--frequency-hz",
+            value: f,
+            allowed: format!(
+                "must be at most an eighth of the trace's sample rate, {} Hz (a square wave needs at least 8 samples per cycle)",
+                fs / 8.0
+            ),
+        });
+    }
+    if !(options.min_snr.is_finite() && options.min_snr > 0.0) {
+        return Err(ResponseError::InvalidOption {
+            name: "--min-snr",
+            value: options.min_snr,
+            allowed: "must be > 0".into(),
+        });
+    }
+    let max_f = options
+        .max_frequency_hz
+        .unwrap_or(fs * DEFAULT_MAX_FREQUENCY_PER_SAMPLE_RATE);
+    if options.max_frequency_hz.is_some() && !(max_f >= f && max_f < 0.5 * fs) {
+        return Err(ResponseError::InvalidOption {
+            name: "--max-frequency-hz",
+            value: max_f,
+            allowed: format!("must lie in [f, fs/2) = [{f}, {}) Hz", 0.5 * fs),
+        });
+    }
+    let n = trace.len();
+    let cycles = n as f64 / n_cycle;
+    if cycles < 2.0 {
+        return Err(ResponseError::TooFewCycles {
+            cycles,
+            frequency_hz: f,
+            duration_s: trace.duration_s(),
+            detail: String::new(),
+        });
+    }
+    let coil = trace.coil_a();
+    let det = trace.detector();
+    let edges = find_edges(coil)?;
+    let edge_frequency_hz = check_frequency(&edges, n_cycle, fs, f, cycles)?;
+    let (q, seg_len) = segment_length(n_cycle).ok_or(ResponseError::NotWholeSamples {
+        samples_per_cycle: n_cycle,
+        tried_cycles: MAX_CYCLES_PER_SEGMENT,
+    })?;
+    let m = n / seg_len;
+    if m < 2 {
+        return Err(ResponseError::TooFewCycles {
+            cycles,
+            frequency_hz: f,
+            duration_s: trace.duration_s(),
+            detail: format!(
+                "a cycle holds {n_cycle:.4} samples, so the analysis uses segments of {q} cycles ({seg_len} samples), and only {m} fits"
+            ),
+        });
+    }
+
+    // Harmonics: odd k, k f ≤ max_f, below the segment's Nyquist bin.
+    let harmonics: Vec<u32> = (1..)
+        .step_by(2)
+        .take_while(|&k| (k as f64) * f <= max_f * (1.0 + 1e-9) && (k * q) < seg_len / 2)
+        .map(|k| k as u32)
+        .collect();
+
+    // Rising-edge half of each cycle (starts 1/16 cycle before the rising edge).
+    let rise = edges.rising_phase_samples(n_cycle).unwrap_or(0.0);
+    let start = rise - n_cycle / 16.0;
+    let half = 0.5 * n_cycle;
+    let mask: Vec<bool> = (0..seg_len)
+        .map(|o| (o as f64 - start).rem_euclid(n_cycle) < half)
+        .collect();
+
+    let mut planner = RealFftPlanner::<f64>::new();
+    let fft = planner.plan_fft_forward(seg_len);
+    let mut input = fft.make_input_vec();
+    let mut scratch = fft.make_scratch_vec();
+    let mut spec = [
+        fft.make_output_vec(),
+        fft.make_output_vec(),
+        fft.make_output_vec(),
+        fft.make_output_vec(),
+    ];
+    let kh = harmonics.len();
+    let mut full = vec![Complex64::new(0.0, 0.0); m * kh];
+    let mut up = full.clone();
+    let mut down = full.clone();
+    let mut coil_amp = vec![0.0; kh];
+    let mut det_amp = vec![0.0; kh];
+    let mut coil_sum = 0.0;
+    let fft_err = |e: realfft::FftError| ResponseError::FitFailed {
+        detail: format!("FFT: {e}"),
+    };
+    for j in 0..m {
+        let range = j * seg_len..(j + 1) * seg_len;
+        for (c, signal) in [coil, det].into_iter().enumerate() {
+            let s = &signal[range.clone()];
+            let mean = s.iter().sum::<f64>() / seg_len as f64;
+            if c == 0 {
+                coil_sum += mean;
+            }
+            for (dst, &v) in input.iter_mut().zip(s) {
+                *dst = v - mean;
+            }
+            fft.process_with_scratch(&mut input, &mut spec[2 * c], &mut scratch)
+                .map_err(fft_err)?;
+            for ((dst, &v), &keep) in input.iter_mut().zip(s).zip(&mask) {
+                *dst = if keep { v - mean } else { 0.0 };
+            }
+            fft.process_with_scratch(&mut input, &mut spec[2 * c + 1], &mut scratch)
+                .map_err(fft_err)?;
+        }
+        for (i, &k) in harmonics.iter().enumerate() {
+            let b = k as usize * q;
+            let (x, xa) = (spec[0][b], spec[1][b]);
+            let (y, ya) = (spec[2][b], spec[3][b]);
+            full[j * kh + i] = y / x;
+            up[j * kh + i] = ya / xa;
+            down[j * kh + i] = (y - ya) / (x - xa);
+            coil_amp[i] += 2.0 * x.norm() / seg_len as f64 / m as f64;
+            det_amp[i] += 2.0 * y.norm() / seg_len as f64 / m as f64;
+        }
+    }
+
+    let mut points = Vec::with_capacity(kh);
+    let mut contiguous = true;
+    for (i, &k) in harmonics.iter().enumerate() {
+        let column = |v: &[Complex64]| (0..m).map(move |j| v[j * kh + i]).collect::<Vec<_>>();
+        let r = column(&full);
+        let finite = r.iter().all(|z| z.re.is_finite() && z.im.is_finite());
+        let ratio = ComplexMean::of(r.iter().copied());
+        let u = column(&up);
+        let d = column(&down);
+        let diff = ComplexMean::of(u.iter().zip(&d).map(|(a, b)| a - b));
+        let mean_u = u.iter().sum::<Complex64>() / m as f64;
+        let mean_d = d.iter().sum::<Complex64>() / m as f64;
+        let sigma = ratio.variance().sqrt();
+        let norm = ratio.mean.norm();
+        let snr = if finite { norm / sigma } else { 0.0 };
+        let phase = ratio.mean.arg();
+        let gain = (norm * norm - ratio.variance()).max(0.0).sqrt();
+        let used = contiguous && finite && snr >= options.min_snr;
+        contiguous = used;
+        points.push(BodePoint {
+            harmonic: k,
+            frequency_hz: k as f64 * f,
+            ratio,
+            gain: if gain > 0.0 { gain } else { norm },
+            gain_err: ratio.std_along(phase),
+            phase_rad: phase,
+            phase_err_rad: ratio.std_along(phase + core::f64::consts::FRAC_PI_2) / norm,
+            snr,
+            coil_amplitude_a: coil_amp[i],
+            detector_amplitude: det_amp[i],
+            rising: mean_u,
+            falling: mean_d,
+            rising_minus_falling: diff,
+            used,
+        });
+    }
+    let usable = points.iter().filter(|p| p.used).count();
+    if usable < MIN_HARMONICS {
+        return Err(ResponseError::TooFewHarmonics {
+            usable,
+            needed: MIN_HARMONICS,
+            min_snr: options.min_snr,
+            max_frequency_hz: max_f,
+            fundamental_snr: points.first().map(|p| p.snr).unwrap_or(0.0),
+        });
+    }
+
+    let linearity = linearity(&points, m);
+    Ok(BodeData {
+        points,
+        frequency_hz: f,
+        edge_frequency_hz,
+        sample_interval_s: dt,
+        samples_per_cycle: n_cycle,
+        cycles_per_segment: q,
+        segments: m,
+        max_frequency_hz: max_f,
+        min_snr: options.min_snr,
+        operating_point_a: coil_sum / m as f64,
+        coil_step_a: edges.high_a - edges.low_a,
+        duty_cycle: edges.duty_cycle(n_cycle).unwrap_or(f64::NAN),
+        linearity,
+    })
+}
+
+fn linearity(points: &[BodePoint], segments: usize) -> Linearity {
+    let (mut t2, mut chi2, mut dof) = (0.0, 0.0, 0usize);
+    let (mut max_gain, mut max_phase) = (0.0f64, 0.0f64);
+    let mut max_rel = 0.0f64;
+    let m = segments as f64;
+    let nu = m - 2.0;
+    for p in points.iter().filter(|p| p.used) {
+        let t = p
+            .rising_minus_falling
+            .mahalanobis2(p.rising_minus_falling.mean);
+        t2 += t;
+        // F(2, ν) survival in closed form; ln p_k directly (it may underflow as p).
+        let f = t * nu / (2.0 * (m - 1.0));
+        chi2 += nu * (2.0 * f / nu).ln_1p();
+        dof += 2;
+        let g = p.rising.norm() / p.falling.norm() - 1.0;
+        let ph = (p.rising / p.falling).arg();
+        max_gain = max_gain.max(g.abs());
+        max_phase = max_phase.max(ph.abs());
+        max_rel = max_rel.max((p.rising - p.falling).norm() / p.falling.norm());
+    }
+    let p_value = if segments >= 4 {
+        chi2_survival(chi2, dof)
+    } else {
+        f64::NAN
+    };
+    Linearity {
+        t2,
+        chi2,
+        dof,
+        p_value,
+        max_gain_difference_rel: max_gain,
+        max_phase_difference_rad: max_phase,
+        consistent: p_value.is_nan() || p_value >= 1e-3 || max_rel < 1e-4,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use echolock_physics::ApparatusResponse;
+
+    /// A slow, obvious reference: the DFT sum at one frequency.
+    fn dft(x: &[f64], k: usize) -> Complex64 {
+        let n = x.len() as f64;
+        x.iter()
+            .enumerate()
+            .map(|(i, v)| Complex64::from_polar(*v, -core::f64::consts::TAU * (k * i) as f64 / n))
+            .sum()
+    }
+
+    /// A periodic trace synthesised harmonic by harmonic from a known H: coil = the Fourier
+    /// series of a square wave truncated at fs/2, detector = H applied to each harmonic.
+    fn synthetic(h: &ApparatusResponse, fs: f64, f: f64, cycles: usize) -> Trace {
+        let n_cycle = (fs / f).round() as usize;
+        let n = n_cycle * cycles;
+        let t: Vec<f64> = (0..n).map(|i| i as f64 / fs).collect();
+        let mut coil = vec![0.3; n];
+        let mut det = vec![2.0; n];
+        for k in (1..n_cycle / 2).step_by(2) {
+            let fk = k as f64 * f;
+            let c = Complex64::new(0.0, -2.0 * 0.05 / (core::f64::consts::PI * k as f64));
+            let hk = h.eval(fk);
+            for i in 0..n {
+                let e = Complex64::from_polar(1.0, core::f64::consts::TAU * fk * t[i]);
+                coil[i] += (c * e).re;
+                det[i] += (hk * c * e).re;
+            }
+        }
+        Trace::new(t, coil, det).unwrap()
+    }
+
+    #[test]
+    fn realfft_agrees_with_the_naive_dft() {
+        let x: Vec<f64> = (0..120).map(|i| ((i * 37) % 11) as f64 - 5.0).collect();
+        let mut planner = RealFftPlanner::<f64>::new();
+        let fft = planner.plan_fft_forward(x.len());
+        let mut input = x.clone();
+        let mut out = fft.make_output_vec();
+        fft.process(&mut input, &mut out).unwrap();
+        for k in [1, 3, 7, 59] {
+            assert!((out[k] - dft(&x, k)).norm() < 1e-10);
+        }
+    }
+
+    #[test]
+    fn recovers_a_known_response_exactly() {
+        let h = ApparatusResponse {
+            dc_gain: -4.0,
+            f1_hz: 20.0,
+            f2_hz: 90.0,
+            tau_s: 3.1e-3,
+        };
+        let tr = synthetic(&h, 2000.0, 10.0, 6);
+        // The default fs/40 = 50 Hz leaves three harmonics, too few to fit.
+        let e = analyse(&tr, &AnalysisOptions::new(10.0)).unwrap_err();
+        assert!(
+            matches!(e, ResponseError::TooFewHarmonics { usable: 3, .. }),
+            "{e}"
+        );
+        let mut o = AnalysisOptions::new(10.0);
+        o.max_frequency_hz = Some(90.0);
+        let b = analyse(&tr, &o).unwrap();
+        assert_eq!(b.segments, 6);
+        assert_eq!(b.cycles_per_segment, 1);
+        assert_eq!(b.points.len(), 5);
+        for p in &b.points {
+            let r = h.eval(p.frequency_hz);
+            assert!(
+                (p.ratio.mean / r - 1.0).norm() < 1e-9,
+                "{} Hz",
+                p.frequency_hz
+            );
+            assert!(p.used);
+            assert!((p.rising / r - 1.0).norm() < 1e-9);
+            assert!((p.falling / r - 1.0).norm() < 1e-9);
+        }
+        assert!(b.linearity.consistent);
+        assert!((b.operating_point_a - 0.3).abs() < 1e-9);
+        assert!((b.duty_cycle - 0.5).abs() < 1e-3);
+        assert!((b.edge_frequency_hz - 10.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn fractional_cycles_use_longer_segments() {
+        let h = ApparatusResponse {
+            dc_gain: 1.0,
+            f1_hz: 30.0,
+            f2_hz: 200.0,
+            tau_s: 1e-3,
+        };
+        // 2000/3 samples per cycle: segments of 3 cycles (2000 samples).
+        let fs = 2000.0;
+        let f = 3.0;
+        let n = 12_000;
+        let t: Vec<f64> = (0..n).map(|i| i as f64 / fs).collect();
+        let mut coil = vec![0.0; n];
+        let mut det = vec![0.0; n];
+        for k in (1..300).step_by(2) {
+            let fk = k as f64 * f;
+            let c = Complex64::new(0.0, -0.1 / (core::f64::consts::PI * k as f64));
+            for i in 0..n {
+                let e = Complex64::from_polar(1.0, core::f64::consts::TAU * fk * t[i]);
+                coil[i] += (c * e).re;
+                det[i] += (h.eval(fk) * c * e).re;
+            }
+        }
+        let tr = Trace::new(t, coil, det).unwrap();
+        let mut o = AnalysisOptions::new(f);
+        o.max_frequency_hz = Some(60.0);
+        let b = analyse(&tr, &o).unwrap();
+        assert_eq!(b.cycles_per_segment, 3);
+        assert_eq!(b.segments, 6);
+        for p in &b.points {
+            assert!((p.ratio.mean / h.eval(p.frequency_hz) - 1.0).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn bad_traces_say_what_is_wrong() {
+        let h = ApparatusResponse {
+            dc_gain: 2.0,
+            f1_hz: 20.0,
+            f2_hz: 90.0,
+            tau_s: 3.1e-3,
+        };
+        let tr = synthetic(&h, 2000.0, 10.0, 6);
+        // A frequency that does not match.
+        for wrong in [5.0, 20.0, 10.5] {
+            let e = analyse(&tr, &AnalysisOptions::new(wrong)).unwrap_err();
+            assert!(
+                matches!(e, ResponseError::FrequencyMismatch { .. }),
+                "{wrong}: {e}"
+            );
+            assert!(e.to_string().contains("does not match"), "{e}");
+        }
+        // Fewer than two whole cycles.
+        let short = Trace::new(
+            tr.t_s()[..300].to_vec(),
+            tr.coil_a()[..300].to_vec(),
+            tr.detector()[..300].to_vec(),
+        )
+        .unwrap();
+        let e = analyse(&short, &AnalysisOptions::new(10.0)).unwrap_err();
+        assert!(matches!(e, ResponseError::TooFewCycles { .. }), "{e}");
+        assert!(e.to_string().contains("1.500 cycles"), "{e}");
+        // A coil current that never changes.
+        let flat = Trace::new(
+            tr.t_s().to_vec(),
+            vec![0.1; tr.len()],
+            tr.detector().to_vec(),
+        )
+        .unwrap();
+        let e = analyse(&flat, &AnalysisOptions::new(10.0)).unwrap_err();
+        assert!(matches!(e, ResponseError::ConstantCoil { .. }), "{e}");
+        assert!(e.to_string().contains("never changes"), "{e}");
+        // Options.
+        for (o, name) in [
+            (AnalysisOptions::new(f64::NAN), "--frequency-hz"),
+            (AnalysisOptions::new(400.0), "--frequency-hz"),
+            (
+                AnalysisOptions {
+                    max_frequency_hz: Some(5.0),
+                    ..AnalysisOptions::new(10.0)
+                },
+                "--max-frequency-hz",
+            ),
+            (
+                AnalysisOptions {
+                    min_snr: -1.0,
+                    ..AnalysisOptions::new(10.0)
+                },
+                "--min-snr",
+            ),
+        ] {
+            let e = analyse(&tr, &o).unwrap_err();
+            assert!(e.to_string().starts_with(name), "{e}");
+        }
+    }
+}

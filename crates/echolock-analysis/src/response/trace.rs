@@ -1,0 +1,167 @@
+//! A square-wave trace: uniformly sampled coil current and detector signal, checked once.
+
+use super::error::ResponseError;
+
+/// Fewest samples a trace may hold.
+pub const MIN_SAMPLES: usize = 16;
+
+/// Relative tolerance on the uniformity of the time steps.
+pub const UNIFORM_TOLERANCE: f64 = 0.01;
+
+/// A recorded or simulated square-wave measurement: `t_s` (s), the coil current `coil_a` (A)
+/// and the detector signal (any unit; G is then in that unit per A), sampled at the same
+/// instants, uniformly.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Trace {
+    t_s: Vec<f64>,
+    coil_a: Vec<f64>,
+    detector: Vec<f64>,
+    dt_s: f64,
+}
+
+impl Trace {
+    /// Check and hold the three columns: equal lengths, at least [`MIN_SAMPLES`] samples,
+    /// every value finite, time strictly increasing with uniform steps (within 1 % of the
+    /// mean step).
+    pub fn new(t_s: Vec<f64>, coil_a: Vec<f64>, detector: Vec<f64>) -> Result<Self, ResponseError> {
+        if t_s.len() != coil_a.len() || t_s.len() != detector.len() {
+            return Err(ResponseError::LengthMismatch {
+                t_s: t_s.len(),
+                coil_a: coil_a.len(),
+                detector: detector.len(),
+            });
+        }
+        let n = t_s.len();
+        if n < MIN_SAMPLES {
+            return Err(ResponseError::TooShort {
+                samples: n,
+                needed: MIN_SAMPLES,
+            });
+        }
+        for (column, values) in [("t_s", &t_s), ("coil_a", &coil_a), ("detector", &detector)] {
+            if let Some((row, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(ResponseError::NotFinite { column, row, value });
+            }
+        }
+        for (i, w) in t_s.windows(2).enumerate() {
+            if !(w[1] > w[0]) {
+                return Err(ResponseError::NotIncreasing {
+                    row: i + 1,
+                    t_s: w[1],
+                    previous_s: w[0],
+                });
+            }
+        }
+        let dt = (t_s[n - 1] - t_s[0]) / (n - 1) as f64;
+        for (i, w) in t_s.windows(2).enumerate() {
+            let step = w[1] - w[0];
+            if (step - dt).abs() > UNIFORM_TOLERANCE * dt {
+                return Err(ResponseError::NonUniform {
+                    row: i + 1,
+                    step_s: step,
+                    mean_step_s: dt,
+                });
+            }
+        }
+        Ok(Trace {
+            t_s,
+            coil_a,
+            detector,
+            dt_s: dt,
+        })
+    }
+
+    /// Sampling instants (s).
+    pub fn t_s(&self) -> &[f64] {
+        &self.t_s
+    }
+
+    /// Coil current (A).
+    pub fn coil_a(&self) -> &[f64] {
+        &self.coil_a
+    }
+
+    /// Detector signal.
+    pub fn detector(&self) -> &[f64] {
+        &self.detector
+    }
+
+    /// Mean sample interval `(t_last − t_first)/(n − 1)` (s).
+    pub fn sample_interval_s(&self) -> f64 {
+        self.dt_s
+    }
+
+    /// Samples.
+    pub fn len(&self) -> usize {
+        self.t_s.len()
+    }
+
+    /// Never true (a trace holds at least [`MIN_SAMPLES`] samples).
+    pub fn is_empty(&self) -> bool {
+        self.t_s.is_empty()
+    }
+
+    /// Duration `n Δt` (s).
+    pub fn duration_s(&self) -> f64 {
+        self.dt_s * self.t_s.len() as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(n: usize) -> Vec<f64> {
+        (0..n).map(|i| i as f64 * 1e-3).collect()
+    }
+
+    #[test]
+    fn refuses_what_cannot_be_analysed() {
+        let ok = Trace::new(ramp(100), vec![0.0; 100], vec![1.0; 100]).unwrap();
+        assert!((ok.sample_interval_s() - 1e-3).abs() < 1e-15);
+        assert!((ok.duration_s() - 0.1).abs() < 1e-12);
+
+        let e = Trace::new(ramp(100), vec![0.0; 99], vec![1.0; 100]).unwrap_err();
+        assert!(matches!(
+            e,
+            ResponseError::LengthMismatch { coil_a: 99, .. }
+        ));
+        let e = Trace::new(ramp(5), vec![0.0; 5], vec![1.0; 5]).unwrap_err();
+        assert!(matches!(e, ResponseError::TooShort { samples: 5, .. }));
+
+        let mut det = vec![1.0; 100];
+        det[42] = f64::NAN;
+        let e = Trace::new(ramp(100), vec![0.0; 100], det).unwrap_err();
+        assert!(matches!(
+            e,
+            ResponseError::NotFinite {
+                column: "detector",
+                row: 42,
+                ..
+            }
+        ));
+        assert!(
+            e.to_string().contains("`detector` is NaN in data row 43"),
+            "{e}"
+        );
+
+        let mut t = ramp(100);
+        t[50] = t[49];
+        let e = Trace::new(t, vec![0.0; 100], vec![1.0; 100]).unwrap_err();
+        assert!(
+            matches!(e, ResponseError::NotIncreasing { row: 50, .. }),
+            "{e}"
+        );
+
+        let mut t = ramp(100);
+        for v in t.iter_mut().skip(60) {
+            *v += 0.5e-3;
+        }
+        let e = Trace::new(t, vec![0.0; 100], vec![1.0; 100]).unwrap_err();
+        assert!(
+            matches!(e, ResponseError::NonUniform { row: 60, .. }),
+            "{e}"
+        );
+        assert!(e.to_string().contains("not uniformly sampled"), "{e}");
+    }
+}
