@@ -2,7 +2,9 @@
 //! transitions (to a fraction of a sample), hence its period and duty cycle.
 //!
 //! Levels are the 10th and 90th percentiles of the coil current (robust to the edges
-//! themselves, to spikes, and to the droop of an AC-coupled driver). A transition is counted
+//! themselves, to spikes, and to the droop of an AC-coupled driver), taken over at most
+//! 16 384 evenly spaced samples (every ⌈n/16384⌉-th; the levels only set the thresholds, and
+//! a square wave's levels hold for many samples). A transition is counted
 //! with hysteresis (it must cross from below 30 % to above 70 % of the way between the levels,
 //! or back), and timed where the linearly interpolated current crosses the middle.
 
@@ -68,27 +70,57 @@ fn circular_mean(times: &[f64], n: f64) -> Option<f64> {
     Some((s.atan2(c) / core::f64::consts::TAU * n).rem_euclid(n))
 }
 
-/// The `q`-quantile (0…1) of `x` (by selection, O(n)).
-fn quantile(x: &[f64], q: f64) -> f64 {
-    let mut v = x.to_vec();
-    let k = ((v.len() - 1) as f64 * q).round() as usize;
-    let (_, m, _) = v.select_nth_unstable_by(k, f64::total_cmp);
-    *m
+/// Smallest and largest of finite values (eight lanes, so that it vectorises).
+fn min_max(x: &[f64]) -> (f64, f64) {
+    let mut lo = [f64::INFINITY; 8];
+    let mut hi = [f64::NEG_INFINITY; 8];
+    let chunks = x.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            lo[i] = if c[i] < lo[i] { c[i] } else { lo[i] };
+            hi[i] = if c[i] > hi[i] { c[i] } else { hi[i] };
+        }
+    }
+    for &v in rest {
+        lo[0] = if v < lo[0] { v } else { lo[0] };
+        hi[0] = if v > hi[0] { v } else { hi[0] };
+    }
+    (
+        lo.iter().copied().fold(f64::INFINITY, f64::min),
+        hi.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    )
+}
+
+/// Most samples the levels are taken from.
+pub const LEVEL_SAMPLES: usize = 16_384;
+
+/// The 10th and 90th percentiles of every `⌈n/16384⌉`-th sample of `x` (by selection, O(n)):
+/// the samples of rank `round(0.1 (n' − 1))` and `round(0.9 (n' − 1))`.
+fn deciles(x: &[f64]) -> (f64, f64) {
+    let stride = x.len().div_ceil(LEVEL_SAMPLES).max(1);
+    let mut v: Vec<f64> = x.iter().step_by(stride).copied().collect();
+    let n = v.len();
+    let k1 = ((n - 1) as f64 * 0.1).round() as usize;
+    let k2 = ((n - 1) as f64 * 0.9).round() as usize;
+    let (_, lo, upper) = v.select_nth_unstable_by(k1, f64::total_cmp);
+    let lo = *lo;
+    let hi = if k2 > k1 {
+        *upper.select_nth_unstable_by(k2 - k1 - 1, f64::total_cmp).1
+    } else {
+        lo
+    };
+    (lo, hi)
 }
 
 /// Find the edges of the square wave in `coil_a` (finite values, at least two samples).
 pub fn find_edges(coil_a: &[f64]) -> Result<Edges, ResponseError> {
-    let (mut min, mut max) = (f64::INFINITY, f64::NEG_INFINITY);
-    for &x in coil_a {
-        min = min.min(x);
-        max = max.max(x);
-    }
+    let (min, max) = min_max(coil_a);
     let scale = min.abs().max(max.abs());
     if !(max - min > 1e-12 * scale) || max == min {
         return Err(ResponseError::ConstantCoil { value_a: coil_a[0] });
     }
-    let low = quantile(coil_a, 0.1);
-    let high = quantile(coil_a, 0.9);
+    let (low, high) = deciles(coil_a);
     let span = high - low;
     if !(span > 1e-6 * (max - min)) {
         return Err(ResponseError::NoSquareWave {

@@ -244,6 +244,7 @@ impl fmt::Display for ResponseError {
             ),
             FitFailed { detail } => write!(f, "the fit failed: {detail}"),
             BadFile { field, detail } => match field {
+                Some(k) if detail.starts_with('=') => write!(f, "`{k}` {detail}"),
                 Some(k) => write!(f, "`{k}`: {detail}"),
                 None => write!(f, "{detail}"),
             },

@@ -357,10 +357,11 @@ fn solve3(mut m: [[f64; 3]; 3], mut r: [f64; 3]) -> Option<[f64; 3]> {
         }
         m.swap(col, piv);
         r.swap(col, piv);
+        let pivot = m[col];
         for row in col + 1..3 {
-            let k = m[row][col] / m[col][col];
-            for c in col..3 {
-                m[row][c] -= k * m[col][c];
+            let k = m[row][col] / pivot[col];
+            for (x, p) in m[row].iter_mut().zip(pivot.iter()).skip(col) {
+                *x -= k * p;
             }
             r[row] -= k * r[col];
         }

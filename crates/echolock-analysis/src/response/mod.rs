@@ -50,6 +50,7 @@ pub mod edges;
 pub mod error;
 pub mod file;
 pub mod fit;
+pub mod segments;
 pub mod settling;
 pub mod spectrum;
 pub mod trace;

@@ -106,7 +106,7 @@ fn check(r: &ApparatusResponse, dwell_s: f64, bias_rel: f64) -> Result<(), Respo
     let bad = |field: &str, v: f64, allowed: &str| {
         Err(ResponseError::BadFile {
             field: Some(field.into()),
-            detail: format!("{v}: {allowed}"),
+            detail: format!("= {v}: {allowed}"),
         })
     };
     if !(r.f1_hz > 0.0) {

@@ -15,7 +15,14 @@
 //! **Which harmonics.** Odd harmonics up to `max_frequency_hz` (default `fs/40`, where a
 //! sharp square-wave edge sampled at fs biases the gain by at most ≈ (π/40)²/3 = 0.2 %; see
 //! the simulator's `square_wave` module), and of those the run from the fundamental upward
-//! whose signal-to-noise ratio `|R̄|/σ` is at least `min_snr` (default 5).
+//! whose signal-to-noise ratio is at least `min_snr` (default 5). The ratio used is
+//! `|H₀(f_k)|/σ_k`, with `H₀` the starting-value model fitted to the harmonics whose measured
+//! `|R̄|/σ` passes: selecting on each harmonic's own noisy gain would keep those that
+//! fluctuate up.
+//!
+//! **Uncertainties.** The covariance of the mean includes the lag-one autocovariance of the
+//! segments' ratios (see [`ComplexMean::of_series`]); with M segments the estimated
+//! uncertainties are themselves uncertain by ≈ `1/√M`, so record at least 20 cycles.
 //!
 //! **Linearity (rising against falling edges).** Each cycle is split into the half that
 //! starts just before a rising edge (1/16 of a cycle before it) and the half that starts just
@@ -36,9 +43,10 @@
 use super::chi2::chi2_survival;
 use super::edges::{Edges, find_edges};
 use super::error::ResponseError;
+use super::fit::starting_values;
+use super::segments::segment_spectra;
 use super::trace::Trace;
 use echolock_physics::Complex64;
-use realfft::RealFftPlanner;
 
 /// Default smallest signal-to-noise ratio of a harmonic used in the fit.
 pub const DEFAULT_MIN_SNR: f64 = 5.0;
@@ -123,6 +131,48 @@ impl ComplexMean {
             var_re,
             cov_re_im,
             var_im,
+        }
+    }
+
+    /// Mean of a series of per-segment values (at least three, in time order), with the
+    /// covariance of the mean including the lag-one autocovariance,
+    /// `(Γ0 + Γ1 + Γ1ᵀ)/(M − 1)`: a noise impulse near a segment boundary spreads its
+    /// detector response over both neighbours, which makes adjacent segments' ratios
+    /// anti-correlated (the response time is much shorter than a segment, so longer lags do
+    /// not matter). Falls back to `Γ0/(M − 1)` if the sum is not positive definite.
+    pub fn of_series(values: &[Complex64]) -> Self {
+        let plain = ComplexMean::of(values.iter().copied());
+        let n = values.len();
+        if n < 3 {
+            return plain;
+        }
+        let mean = plain.mean;
+        let (mut a, mut b, mut c) = (0.0, 0.0, 0.0);
+        for w in values.windows(2) {
+            let (d0, d1) = (w[0] - mean, w[1] - mean);
+            a += 2.0 * d0.re * d1.re;
+            b += d0.re * d1.im + d0.im * d1.re;
+            c += 2.0 * d0.im * d1.im;
+        }
+        let k = 1.0 / ((n - 1) as f64 * n as f64);
+        let var_re = plain.var_re + a * k;
+        let cov_re_im = plain.cov_re_im + b * k;
+        let var_im = plain.var_im + c * k;
+        if var_re > 0.0 && var_im > 0.0 && var_re * var_im > cov_re_im * cov_re_im {
+            let floor = (RELATIVE_NOISE_FLOOR * mean.norm()).powi(2);
+            let (mut var_re, mut var_im) = (var_re, var_im);
+            if var_re + var_im < floor {
+                var_re += 0.5 * floor;
+                var_im += 0.5 * floor;
+            }
+            ComplexMean {
+                mean,
+                var_re,
+                cov_re_im,
+                var_im,
+            }
+        } else {
+            plain
         }
     }
 
@@ -361,61 +411,27 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
     // Rising-edge half of each cycle (starts 1/16 cycle before the rising edge).
     let rise = edges.rising_phase_samples(n_cycle).unwrap_or(0.0);
     let start = rise - n_cycle / 16.0;
-    let half = 0.5 * n_cycle;
-    let mask: Vec<bool> = (0..seg_len)
-        .map(|o| (o as f64 - start).rem_euclid(n_cycle) < half)
-        .collect();
-
-    let mut planner = RealFftPlanner::<f64>::new();
-    let fft = planner.plan_fft_forward(seg_len);
-    let mut input = fft.make_input_vec();
-    let mut scratch = fft.make_scratch_vec();
-    let mut spec = [
-        fft.make_output_vec(),
-        fft.make_output_vec(),
-        fft.make_output_vec(),
-        fft.make_output_vec(),
-    ];
     let kh = harmonics.len();
+    let spectra = segment_spectra(coil, det, m, seg_len, q, &harmonics, start, n_cycle)?;
     let mut full = vec![Complex64::new(0.0, 0.0); m * kh];
     let mut up = full.clone();
     let mut down = full.clone();
     let mut coil_amp = vec![0.0; kh];
     let mut det_amp = vec![0.0; kh];
-    let mut coil_sum = 0.0;
-    let fft_err = |e: realfft::FftError| ResponseError::FitFailed {
-        detail: format!("FFT: {e}"),
-    };
+    let norm = 2.0 / seg_len as f64 / m as f64;
     for j in 0..m {
-        let range = j * seg_len..(j + 1) * seg_len;
-        for (c, signal) in [coil, det].into_iter().enumerate() {
-            let s = &signal[range.clone()];
-            let mean = s.iter().sum::<f64>() / seg_len as f64;
-            if c == 0 {
-                coil_sum += mean;
-            }
-            for (dst, &v) in input.iter_mut().zip(s) {
-                *dst = v - mean;
-            }
-            fft.process_with_scratch(&mut input, &mut spec[2 * c], &mut scratch)
-                .map_err(fft_err)?;
-            for ((dst, &v), &keep) in input.iter_mut().zip(s).zip(&mask) {
-                *dst = if keep { v - mean } else { 0.0 };
-            }
-            fft.process_with_scratch(&mut input, &mut spec[2 * c + 1], &mut scratch)
-                .map_err(fft_err)?;
-        }
-        for (i, &k) in harmonics.iter().enumerate() {
-            let b = k as usize * q;
-            let (x, xa) = (spec[0][b], spec[1][b]);
-            let (y, ya) = (spec[2][b], spec[3][b]);
-            full[j * kh + i] = y / x;
-            up[j * kh + i] = ya / xa;
-            down[j * kh + i] = (y - ya) / (x - xa);
-            coil_amp[i] += 2.0 * x.norm() / seg_len as f64 / m as f64;
-            det_amp[i] += 2.0 * y.norm() / seg_len as f64 / m as f64;
+        for i in 0..kh {
+            let at = j * kh + i;
+            let (x, xa) = (spectra.x[at], spectra.x_up[at]);
+            let (y, ya) = (spectra.y[at], spectra.y_up[at]);
+            full[at] = y / x;
+            up[at] = ya / xa;
+            down[at] = (y - ya) / (x - xa);
+            coil_amp[i] += norm * x.norm();
+            det_amp[i] += norm * y.norm();
         }
     }
+    let coil_sum = spectra.coil_mean_sum;
 
     let mut points = Vec::with_capacity(kh);
     let mut contiguous = true;
@@ -423,7 +439,7 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
         let column = |v: &[Complex64]| (0..m).map(move |j| v[j * kh + i]).collect::<Vec<_>>();
         let r = column(&full);
         let finite = r.iter().all(|z| z.re.is_finite() && z.im.is_finite());
-        let ratio = ComplexMean::of(r.iter().copied());
+        let ratio = ComplexMean::of_series(&r);
         let u = column(&up);
         let d = column(&down);
         let diff = ComplexMean::of(u.iter().zip(&d).map(|(a, b)| a - b));
@@ -464,8 +480,7 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
         });
     }
 
-    let linearity = linearity(&points, m);
-    Ok(BodeData {
+    let mut bode = BodeData {
         points,
         frequency_hz: f,
         edge_frequency_hz,
@@ -478,8 +493,40 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
         operating_point_a: coil_sum / m as f64,
         coil_step_a: edges.high_a - edges.low_a,
         duty_cycle: edges.duty_cycle(n_cycle).unwrap_or(f64::NAN),
-        linearity,
-    })
+        linearity: Linearity {
+            t2: 0.0,
+            chi2: 0.0,
+            dof: 0,
+            p_value: f64::NAN,
+            max_gain_difference_rel: 0.0,
+            max_phase_difference_rad: 0.0,
+            consistent: true,
+        },
+    };
+    // Second pass: select by the signal-to-noise ratio a smooth model predicts,
+    // |H_start(f_k)|/σ_k, not by each harmonic's own noisy |R̄_k| (which would keep the
+    // harmonics whose gain happens to fluctuate up, and bias the poles upward). For Gaussian
+    // noise σ_k is independent of R̄_k.
+    let model = starting_values(&bode);
+    let mut contiguous = true;
+    let mut usable = 0;
+    for p in bode.points.iter_mut() {
+        let predicted = model.gain(p.frequency_hz) / p.ratio.variance().sqrt();
+        p.used = contiguous && p.snr.is_finite() && p.snr > 0.0 && predicted >= options.min_snr;
+        contiguous = p.used;
+        usable += p.used as usize;
+    }
+    if usable < MIN_HARMONICS {
+        return Err(ResponseError::TooFewHarmonics {
+            usable,
+            needed: MIN_HARMONICS,
+            min_snr: options.min_snr,
+            max_frequency_hz: max_f,
+            fundamental_snr: bode.points.first().map(|p| p.snr).unwrap_or(0.0),
+        });
+    }
+    bode.linearity = linearity(&bode.points, m);
+    Ok(bode)
 }
 
 fn linearity(points: &[BodePoint], segments: usize) -> Linearity {
@@ -523,6 +570,7 @@ fn linearity(points: &[BodePoint], segments: usize) -> Linearity {
 mod tests {
     use super::*;
     use echolock_physics::ApparatusResponse;
+    use realfft::RealFftPlanner;
 
     /// A slow, obvious reference: the DFT sum at one frequency.
     fn dft(x: &[f64], k: usize) -> Complex64 {

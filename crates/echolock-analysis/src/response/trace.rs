@@ -8,6 +8,22 @@ pub const MIN_SAMPLES: usize = 16;
 /// Relative tolerance on the uniformity of the time steps.
 pub const UNIFORM_TOLERANCE: f64 = 0.01;
 
+/// Whether every value is finite (`v − v` is 0 for finite values and NaN otherwise; eight
+/// lanes, so that it vectorises).
+#[allow(clippy::eq_op)] // `v − v` is deliberate: NaN exactly when `v` is not finite.
+fn all_finite(x: &[f64]) -> bool {
+    let mut acc = [0.0f64; 8];
+    let chunks = x.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for i in 0..8 {
+            acc[i] += c[i] - c[i];
+        }
+    }
+    let tail: f64 = rest.iter().map(|v| v - v).sum();
+    (acc.iter().sum::<f64>() + tail) == 0.0
+}
+
 /// A recorded or simulated square-wave measurement: `t_s` (s), the coil current `coil_a` (A)
 /// and the detector signal (any unit; G is then in that unit per A), sampled at the same
 /// instants, uniformly.
@@ -38,28 +54,51 @@ impl Trace {
                 needed: MIN_SAMPLES,
             });
         }
-        for (column, values) in [("t_s", &t_s), ("coil_a", &coil_a), ("detector", &detector)] {
-            if let Some((row, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                return Err(ResponseError::NotFinite { column, row, value });
-            }
-        }
-        for (i, w) in t_s.windows(2).enumerate() {
-            if !(w[1] > w[0]) {
-                return Err(ResponseError::NotIncreasing {
-                    row: i + 1,
-                    t_s: w[1],
-                    previous_s: w[0],
+        for (column, values) in [("coil_a", &coil_a), ("detector", &detector)] {
+            if !all_finite(values) {
+                let row = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
+                return Err(ResponseError::NotFinite {
+                    column,
+                    row,
+                    value: values[row],
                 });
             }
         }
-        let dt = (t_s[n - 1] - t_s[0]) / (n - 1) as f64;
+        if !t_s[0].is_finite() {
+            return Err(ResponseError::NotFinite {
+                column: "t_s",
+                row: 0,
+                value: t_s[0],
+            });
+        }
+        // Finite, strictly increasing and uniform, in one pass; the mean step is known
+        // once the last time is known to be finite.
+        let last = t_s[n - 1];
+        let dt = (last - t_s[0]) / (n - 1) as f64;
+        let tol = UNIFORM_TOLERANCE * dt;
         for (i, w) in t_s.windows(2).enumerate() {
             let step = w[1] - w[0];
-            if (step - dt).abs() > UNIFORM_TOLERANCE * dt {
-                return Err(ResponseError::NonUniform {
-                    row: i + 1,
-                    step_s: step,
-                    mean_step_s: dt,
+            if !((step - dt).abs() <= tol) {
+                let row = i + 1;
+                return Err(if !w[1].is_finite() || !dt.is_finite() {
+                    let bad = t_s.iter().position(|v| !v.is_finite()).unwrap_or(row);
+                    ResponseError::NotFinite {
+                        column: "t_s",
+                        row: bad,
+                        value: t_s[bad],
+                    }
+                } else if !(step > 0.0) {
+                    ResponseError::NotIncreasing {
+                        row,
+                        t_s: w[1],
+                        previous_s: w[0],
+                    }
+                } else {
+                    ResponseError::NonUniform {
+                        row,
+                        step_s: step,
+                        mean_step_s: dt,
+                    }
                 });
             }
         }
