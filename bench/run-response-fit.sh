@@ -7,7 +7,7 @@
 #   bench/run-response-fit.sh [REPEATS_RUST] [REPEATS_PYTHON]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-out=out/bench
+out=bench/results
 mkdir -p "$out"
 trace="$out/response_trace.csv"
 cargo build --release -p echolock-bench --bin response_fit --quiet

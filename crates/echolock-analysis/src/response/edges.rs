@@ -135,37 +135,38 @@ pub fn find_edges(coil_a: &[f64]) -> Result<Edges, ResponseError> {
     let mid = 0.5 * (low + high);
     let mut rising = Vec::new();
     let mut falling = Vec::new();
-    // State: Some(true) high, Some(false) low, None not yet known.
-    let mut state: Option<bool> = None;
-    for (i, &x) in coil_a.iter().enumerate() {
-        let new = if x >= upper {
-            Some(true)
-        } else if x <= lower {
-            Some(false)
-        } else {
-            continue;
-        };
-        if let (Some(old), Some(now)) = (state, new) {
-            if old != now {
-                // Walk back to the crossing of the middle level.
-                let mut j = i;
-                while j > 0 && ((coil_a[j - 1] >= mid) == now) {
-                    j -= 1;
-                }
-                let t = if j == 0 {
-                    0.0
-                } else {
-                    let (a, b) = (coil_a[j - 1], coil_a[j]);
-                    (j - 1) as f64 + (mid - a) / (b - a)
-                };
-                if now {
-                    rising.push(t);
-                } else {
-                    falling.push(t);
-                }
+    // Alternate between scanning for the next sample beyond the opposite threshold (tight
+    // loops) and walking back to the crossing of the middle level.
+    if let Some(i0) = coil_a.iter().position(|&x| x >= upper || x <= lower) {
+        let mut high = coil_a[i0] >= upper;
+        let mut i = i0;
+        loop {
+            let rest = &coil_a[i..];
+            let next = if high {
+                rest.iter().position(|&x| x <= lower)
+            } else {
+                rest.iter().position(|&x| x >= upper)
+            };
+            let Some(d) = next else { break };
+            i += d;
+            let now = !high;
+            let mut j = i;
+            while j > 0 && ((coil_a[j - 1] >= mid) == now) {
+                j -= 1;
             }
+            let t = if j == 0 {
+                0.0
+            } else {
+                let (a, b) = (coil_a[j - 1], coil_a[j]);
+                (j - 1) as f64 + (mid - a) / (b - a)
+            };
+            if now {
+                rising.push(t);
+            } else {
+                falling.push(t);
+            }
+            high = now;
         }
-        state = new;
     }
     if rising.is_empty() && falling.is_empty() {
         return Err(ResponseError::NoSquareWave {

@@ -23,6 +23,7 @@
 //! Cambridge rate (1.7e-3 of C, the step being a fraction of C).
 
 use super::error::ResponseError;
+use super::file::ResponseFileContents;
 use super::fit::ResponseFit;
 use echolock_physics::ApparatusResponse;
 
@@ -176,26 +177,54 @@ pub fn four_point_settling_s(
     bias_rel: f64,
     k_sigma: f64,
 ) -> Result<f64, ResponseError> {
+    conservative_settling_s(
+        &fit.response,
+        Some((fit.tau_s_err, fit.f1_hz_err, fit.f2_hz_err)),
+        dwell_s,
+        bias_rel,
+        k_sigma,
+    )
+}
+
+/// The four-point settling time (s) from a response file (`echolock response fit --out`):
+/// as [`four_point_settling_s`], with the file's uncertainties if it gives them.
+pub fn settling_from_file_s(
+    contents: &ResponseFileContents,
+    dwell_s: f64,
+    bias_rel: f64,
+    k_sigma: f64,
+) -> Result<f64, ResponseError> {
+    conservative_settling_s(
+        &contents.response,
+        contents.errors,
+        dwell_s,
+        bias_rel,
+        k_sigma,
+    )
+}
+
+/// [`settling_time_s`] for `r` moved by `k_sigma` of `errors = (σ_τ, σ_f1, σ_f2)` towards a
+/// slower response (non-finite or missing uncertainties count as zero).
+pub fn conservative_settling_s(
+    r: &ApparatusResponse,
+    errors: Option<(f64, f64, f64)>,
+    dwell_s: f64,
+    bias_rel: f64,
+    k_sigma: f64,
+) -> Result<f64, ResponseError> {
     let k = if k_sigma.is_finite() {
         k_sigma.max(0.0)
     } else {
         0.0
     };
-    let lower = |f: f64, e: f64| {
-        let e = if e.is_finite() { e } else { 0.0 };
-        (f - k * e).max(0.5 * f)
-    };
-    let r = fit.response;
-    let tau_err = if fit.tau_s_err.is_finite() {
-        fit.tau_s_err
-    } else {
-        0.0
-    };
+    let clean = |e: f64| if e.is_finite() { e.max(0.0) } else { 0.0 };
+    let (et, e1, e2) = errors.unwrap_or((0.0, 0.0, 0.0));
+    let lower = |f: f64, e: f64| (f - k * clean(e)).max(0.5 * f);
     let slow = ApparatusResponse {
         dc_gain: r.dc_gain,
-        f1_hz: lower(r.f1_hz, fit.f1_hz_err),
-        f2_hz: lower(r.f2_hz, fit.f2_hz_err),
-        tau_s: r.tau_s + k * tau_err,
+        f1_hz: lower(r.f1_hz, e1),
+        f2_hz: lower(r.f2_hz, e2),
+        tau_s: r.tau_s + k * clean(et),
     };
     settling_time_s(&slow, dwell_s, bias_rel)
 }
@@ -260,6 +289,16 @@ mod tests {
         assert!(settling_time_s(&r, 1.0, 1e-4).unwrap() < t);
         assert!(settling_time_s(&r, 10.0, 1e-5).unwrap() < t);
         assert!(settling_time_s(&r, 0.0, 1e-5).is_err());
+        // From a response file, with and without its uncertainties.
+        let file = crate::response::file::parse(
+            r#"{"tau_s": 0.006328, "f1_hz": 14.61, "f2_hz": 84.6,
+                "tau_s_err": 5e-6, "f1_hz_err": 0.03, "f2_hz_err": 0.6}"#,
+        )
+        .unwrap();
+        let with = settling_from_file_s(&file, 1.0, 1e-5, 2.0).unwrap();
+        let without = settling_from_file_s(&file, 1.0, 1e-5, 0.0).unwrap();
+        assert!((without - t).abs() < 1e-8);
+        assert!(with > without && with < without + 1e-3, "{with} {without}");
         assert!(settling_time_s(&r, 1.0, 0.0).is_err());
         assert!(settling_time_s(&ApparatusResponse { f1_hz: -1.0, ..r }, 1.0, 1e-5).is_err());
     }

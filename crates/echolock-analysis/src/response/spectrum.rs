@@ -457,9 +457,12 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
             frequency_hz: k as f64 * f,
             ratio,
             gain: if gain > 0.0 { gain } else { norm },
-            gain_err: ratio.std_along(phase),
+            gain_err: ratio
+                .std_along(phase)
+                .max(RELATIVE_NOISE_FLOOR * norm * core::f64::consts::FRAC_1_SQRT_2),
             phase_rad: phase,
-            phase_err_rad: ratio.std_along(phase + core::f64::consts::FRAC_PI_2) / norm,
+            phase_err_rad: (ratio.std_along(phase + core::f64::consts::FRAC_PI_2) / norm)
+                .max(RELATIVE_NOISE_FLOOR * core::f64::consts::FRAC_1_SQRT_2),
             snr,
             coil_amplitude_a: coil_amp[i],
             detector_amplitude: det_amp[i],

@@ -24,6 +24,24 @@ fn all_finite(x: &[f64]) -> bool {
     (acc.iter().sum::<f64>() + tail) == 0.0
 }
 
+/// `max |t[i+1] − t[i] − dt|` over finite times (eight lanes, so that it vectorises).
+fn largest_step_deviation(t: &[f64], dt: f64) -> f64 {
+    let mut worst = [0.0f64; 8];
+    let steps = t.len() - 1;
+    let whole = steps / 8 * 8;
+    for base in (0..whole).step_by(8) {
+        for i in 0..8 {
+            let e = (t[base + i + 1] - t[base + i] - dt).abs();
+            worst[i] = if e > worst[i] { e } else { worst[i] };
+        }
+    }
+    let mut w = worst.iter().copied().fold(0.0, f64::max);
+    for i in whole..steps {
+        w = w.max((t[i + 1] - t[i] - dt).abs());
+    }
+    w
+}
+
 /// A recorded or simulated square-wave measurement: `t_s` (s), the coil current `coil_a` (A)
 /// and the detector signal (any unit; G is then in that unit per A), sampled at the same
 /// instants, uniformly.
@@ -64,43 +82,42 @@ impl Trace {
                 });
             }
         }
-        if !t_s[0].is_finite() {
+        if !all_finite(&t_s) {
+            let row = t_s.iter().position(|v| !v.is_finite()).unwrap_or(0);
             return Err(ResponseError::NotFinite {
                 column: "t_s",
-                row: 0,
-                value: t_s[0],
+                row,
+                value: t_s[row],
             });
         }
-        // Finite, strictly increasing and uniform, in one pass; the mean step is known
-        // once the last time is known to be finite.
-        let last = t_s[n - 1];
-        let dt = (last - t_s[0]) / (n - 1) as f64;
+        // Strictly increasing and uniform: a fast check of the largest deviation from the
+        // mean step, then, only if it fails, a search for the first offending step.
+        let dt = (t_s[n - 1] - t_s[0]) / (n - 1) as f64;
         let tol = UNIFORM_TOLERANCE * dt;
-        for (i, w) in t_s.windows(2).enumerate() {
-            let step = w[1] - w[0];
-            if !((step - dt).abs() <= tol) {
-                let row = i + 1;
-                return Err(if !w[1].is_finite() || !dt.is_finite() {
-                    let bad = t_s.iter().position(|v| !v.is_finite()).unwrap_or(row);
-                    ResponseError::NotFinite {
-                        column: "t_s",
-                        row: bad,
-                        value: t_s[bad],
-                    }
-                } else if !(step > 0.0) {
-                    ResponseError::NotIncreasing {
-                        row,
-                        t_s: w[1],
-                        previous_s: w[0],
-                    }
-                } else {
-                    ResponseError::NonUniform {
-                        row,
-                        step_s: step,
-                        mean_step_s: dt,
-                    }
-                });
-            }
+        if dt > 0.0 && largest_step_deviation(&t_s, dt) <= tol {
+            return Ok(Trace {
+                t_s,
+                coil_a,
+                detector,
+                dt_s: dt,
+            });
+        }
+        if let Some(i) = t_s.windows(2).position(|w| !(w[1] > w[0])) {
+            return Err(ResponseError::NotIncreasing {
+                row: i + 1,
+                t_s: t_s[i + 1],
+                previous_s: t_s[i],
+            });
+        }
+        if let Some(i) = t_s
+            .windows(2)
+            .position(|w| !((w[1] - w[0] - dt).abs() <= tol))
+        {
+            return Err(ResponseError::NonUniform {
+                row: i + 1,
+                step_s: t_s[i + 1] - t_s[i],
+                mean_step_s: dt,
+            });
         }
         Ok(Trace {
             t_s,
