@@ -164,8 +164,8 @@ fn paper_preset_gives_a_positive_slope_through_an_ac_coupled_driver() {
 /// Fifty noisy repeats (seeds 1 to 50): the standard deviation of each fitted parameter
 /// agrees with the mean reported uncertainty within 20 %, and the mean is within half a
 /// single measurement's uncertainty of the truth. (With 300 repeats the ratios are
-/// 0.98–1.08 and the largest bias is f2's, +0.12 % or 0.22 σ, of which 0.06 % is the
-/// deterministic `tan(πf/fs)/(πf/fs)` gain bias of the recording convention.)
+/// 0.96–1.10 and the largest bias is f2's, +0.11 % or 0.20 σ for the joint fit and +0.22 %
+/// or 0.25 σ for the paper's way; the recording convention alone gives +0.06 %.)
 #[test]
 fn reported_uncertainties_match_the_scatter_of_fifty_repeats() {
     let mut c = table1_config();

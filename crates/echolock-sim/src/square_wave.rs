@@ -15,7 +15,7 @@
 //!   the steps either side, `(ī[n−1] + ī[n])/2` — at an edge, half way. With this pairing the
 //!   ratio of the two spectra is `H(f) · tan(πf/fs)/(πf/fs)` exactly (up to the aliases of
 //!   the detector signal, below 1e-5): the phase, hence the delay τ, is exact, and the gain is
-//!   high by `(πf/fs)²/3` (0.02 % at fs/40, the highest frequency the analysis uses by
+//!   high by `(πf/fs)²/3` (0.2 % at fs/40, the highest frequency the analysis uses by
 //!   default). Pairing either neighbouring step alone would shift the delay by half a sample.
 //!
 //! # What the DC gain is

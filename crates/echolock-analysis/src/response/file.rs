@@ -121,6 +121,7 @@ pub fn to_json(
             "operating_point_a": bode.operating_point_a,
             "coil_step_a": bode.coil_step_a,
             "duty_cycle": bode.duty_cycle,
+            "segment_correlation": bode.segment_correlation,
         },
         "linearity": {
             "t2": l.t2,

@@ -681,6 +681,7 @@ mod tests {
             operating_point_a: 0.0,
             coil_step_a: 0.1,
             duty_cycle: 0.5,
+            segment_correlation: 0.0,
             linearity: Linearity {
                 t2: 0.0,
                 chi2: 0.0,

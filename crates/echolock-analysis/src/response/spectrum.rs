@@ -20,9 +20,13 @@
 //! `|R̄|/σ` passes: selecting on each harmonic's own noisy gain would keep those that
 //! fluctuate up.
 //!
-//! **Uncertainties.** The covariance of the mean includes the lag-one autocovariance of the
-//! segments' ratios (see [`ComplexMean::of_series`]); with M segments the estimated
-//! uncertainties are themselves uncertain by ≈ `1/√M`, so record at least 20 cycles.
+//! **Uncertainties.** The covariance of the mean is the segments' scatter over M, times
+//! `1 + 2ρ_k(1 − 1/M)` with ρ_k the lag-one autocorrelation of the segments' ratios at that
+//! harmonic, averaged with its neighbours (±1 harmonic) and with its estimator's bias
+//! (−1/M) removed: a noise impulse near a segment boundary spreads its detector response
+//! over both neighbours, which anti-correlates them (ρ from +0.03 at the fundamental to
+//! −0.1 above 100 Hz for the simulated instrument at 10 Hz). With M segments the uncertainties are themselves uncertain by ≈ `1/√M`, so record
+//! at least 20 cycles.
 //!
 //! **Linearity (rising against falling edges).** Each cycle is split into the half that
 //! starts just before a rising edge (1/16 of a cycle before it) and the half that starts just
@@ -134,45 +138,29 @@ impl ComplexMean {
         }
     }
 
-    /// Mean of a series of per-segment values (at least three, in time order), with the
-    /// covariance of the mean including the lag-one autocovariance,
-    /// `(Γ0 + Γ1 + Γ1ᵀ)/(M − 1)`: a noise impulse near a segment boundary spreads its
-    /// detector response over both neighbours, which makes adjacent segments' ratios
-    /// anti-correlated (the response time is much shorter than a segment, so longer lags do
-    /// not matter). Falls back to `Γ0/(M − 1)` if the sum is not positive definite.
-    pub fn of_series(values: &[Complex64]) -> Self {
-        let plain = ComplexMean::of(values.iter().copied());
-        let n = values.len();
-        if n < 3 {
-            return plain;
+    /// The lag-one autocorrelation of a complex series about `mean`,
+    /// `Re Σ d_j d̄_{j+1} / Σ |d_j|²` (0 with fewer than three values).
+    pub fn lag_one_correlation(values: &[Complex64], mean: Complex64) -> f64 {
+        if values.len() < 3 {
+            return 0.0;
         }
-        let mean = plain.mean;
-        let (mut a, mut b, mut c) = (0.0, 0.0, 0.0);
+        let (mut num, mut den) = (0.0, 0.0);
         for w in values.windows(2) {
-            let (d0, d1) = (w[0] - mean, w[1] - mean);
-            a += 2.0 * d0.re * d1.re;
-            b += d0.re * d1.im + d0.im * d1.re;
-            c += 2.0 * d0.im * d1.im;
+            num += ((w[0] - mean) * (w[1] - mean).conj()).re;
         }
-        let k = 1.0 / ((n - 1) as f64 * n as f64);
-        let var_re = plain.var_re + a * k;
-        let cov_re_im = plain.cov_re_im + b * k;
-        let var_im = plain.var_im + c * k;
-        if var_re > 0.0 && var_im > 0.0 && var_re * var_im > cov_re_im * cov_re_im {
-            let floor = (RELATIVE_NOISE_FLOOR * mean.norm()).powi(2);
-            let (mut var_re, mut var_im) = (var_re, var_im);
-            if var_re + var_im < floor {
-                var_re += 0.5 * floor;
-                var_im += 0.5 * floor;
-            }
-            ComplexMean {
-                mean,
-                var_re,
-                cov_re_im,
-                var_im,
-            }
-        } else {
-            plain
+        for v in values {
+            den += (v - mean).norm_sqr();
+        }
+        if den > 0.0 { num / den } else { 0.0 }
+    }
+
+    /// The covariance scaled by `factor`.
+    pub fn scaled(&self, factor: f64) -> Self {
+        ComplexMean {
+            mean: self.mean,
+            var_re: self.var_re * factor,
+            cov_re_im: self.cov_re_im * factor,
+            var_im: self.var_im * factor,
         }
     }
 
@@ -284,6 +272,8 @@ pub struct BodeData {
     pub coil_step_a: f64,
     /// Fraction of a cycle at the high level.
     pub duty_cycle: f64,
+    /// Lag-one autocorrelation of the segments' ratios, averaged over the harmonics.
+    pub segment_correlation: f64,
     /// Rising against falling edges.
     pub linearity: Linearity,
 }
@@ -433,13 +423,49 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
     }
     let coil_sum = spectra.coil_mean_sum;
 
+    let column = |v: &[Complex64], i: usize| (0..m).map(|j| v[j * kh + i]).collect::<Vec<_>>();
+    // Adjacent segments' ratios are correlated (a noise impulse near a boundary spreads its
+    // detector response over both); the lag-one autocorrelation ρ_k corrects the variance of
+    // the mean, Var = (γ0/M)(1 + 2ρ_k(1 − 1/M)). ρ_k varies slowly with the harmonic, so it
+    // is averaged with the neighbouring harmonics (±1) to tame its noise (≈ 1/√M each); its
+    // estimator's bias, −1/M for uncorrelated segments, is removed.
+    let raw_rho: Vec<Option<f64>> = (0..kh)
+        .map(|i| {
+            let r = column(&full, i);
+            (m >= 3 && r.iter().all(|z| z.re.is_finite() && z.im.is_finite())).then(|| {
+                let mean = r.iter().sum::<Complex64>() / m as f64;
+                ComplexMean::lag_one_correlation(&r, mean) + 1.0 / m as f64
+            })
+        })
+        .collect();
+    let rho: Vec<f64> = (0..kh)
+        .map(|i| {
+            let near: Vec<f64> = raw_rho[i.saturating_sub(1)..(i + 2).min(kh)]
+                .iter()
+                .flatten()
+                .copied()
+                .collect();
+            if near.is_empty() {
+                0.0
+            } else {
+                near.iter().sum::<f64>() / near.len() as f64
+            }
+        })
+        .collect();
+    let correlation_factor =
+        |i: usize| (1.0 + 2.0 * rho[i] * (1.0 - 1.0 / m as f64)).clamp(0.25, 4.0);
+    let segment_correlation = if kh > 0 {
+        rho.iter().sum::<f64>() / kh as f64
+    } else {
+        0.0
+    };
     let mut points = Vec::with_capacity(kh);
     let mut contiguous = true;
     for (i, &k) in harmonics.iter().enumerate() {
-        let column = |v: &[Complex64]| (0..m).map(move |j| v[j * kh + i]).collect::<Vec<_>>();
+        let column = |v: &[Complex64]| column(v, i);
         let r = column(&full);
         let finite = r.iter().all(|z| z.re.is_finite() && z.im.is_finite());
-        let ratio = ComplexMean::of_series(&r);
+        let ratio = ComplexMean::of(r.iter().copied()).scaled(correlation_factor(i));
         let u = column(&up);
         let d = column(&down);
         let diff = ComplexMean::of(u.iter().zip(&d).map(|(a, b)| a - b));
@@ -496,6 +522,7 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
         operating_point_a: coil_sum / m as f64,
         coil_step_a: edges.high_a - edges.low_a,
         duty_cycle: edges.duty_cycle(n_cycle).unwrap_or(f64::NAN),
+        segment_correlation,
         linearity: Linearity {
             t2: 0.0,
             chi2: 0.0,
