@@ -10,7 +10,7 @@ file excluded, as in the Rust benchmark) and the fitted parameters, so that the 
 (`bench/run-response-fit.sh`) can check that both implementations agree.
 
 Steps, as in Rust: check the time column; find the square wave's edges (10th/90th
-percentile levels of at most 16384 evenly spaced samples, hysteresis at 30 %/70 %, midpoint crossing by linear interpolation);
+percentile levels of at most 4096 evenly spaced samples, hysteresis at 30 %/70 %, midpoint crossing by linear interpolation);
 check the frequency; cut whole-cycle segments; rfft each segment of coil current and
 detector signal, and of the half-cycle after the rising edge; ratios at the odd harmonics;
 mean and covariance of the mean with the lag-one autocovariance; selection by predicted SNR
@@ -36,12 +36,16 @@ def wrap(x):
     return np.where(y > np.pi, y - TAU, y)
 
 
-def find_edges(x):
-    stride = max(1, -(-len(x) // 16384))
-    v = x[::stride]
+def deciles(v):
     k1 = int(np.floor(0.1 * (len(v) - 1) + 0.5))
     k2 = int(np.floor(0.9 * (len(v) - 1) + 0.5))
-    lo, hi = np.partition(v, [k1, k2])[[k1, k2]]
+    return np.partition(v, [k1, k2])[[k1, k2]]
+
+
+def find_edges(x):
+    lo, hi = deciles(x[:: max(1, -(-len(x) // 4096))])
+    if hi - lo < 0.5 * (x.max() - x.min()):
+        lo, hi = deciles(x)
     span = hi - lo
     lower, upper, mid = lo + 0.3 * span, lo + 0.7 * span, 0.5 * (lo + hi)
     state = np.full(x.shape, -1, dtype=np.int8)

@@ -3,8 +3,10 @@
 //!
 //! Levels are the 10th and 90th percentiles of the coil current (robust to the edges
 //! themselves, to spikes, and to the droop of an AC-coupled driver), taken over at most
-//! 16 384 evenly spaced samples (every ⌈n/16384⌉-th; the levels only set the thresholds, and
-//! a square wave's levels hold for many samples). A transition is counted
+//! 4096 evenly spaced samples (every ⌈n/4096⌉-th; the levels only set the thresholds, and a
+//! square wave's levels hold for many samples), or over all samples if that subsample does
+//! not span at least half the current's range (a stride in step with the square wave).
+//! A transition is counted
 //! with hysteresis (it must cross from below 30 % to above 70 % of the way between the levels,
 //! or back), and timed where the linearly interpolated current crosses the middle.
 
@@ -70,36 +72,43 @@ fn circular_mean(times: &[f64], n: f64) -> Option<f64> {
     Some((s.atan2(c) / core::f64::consts::TAU * n).rem_euclid(n))
 }
 
-/// Smallest and largest of finite values (eight lanes, so that it vectorises).
-fn min_max(x: &[f64]) -> (f64, f64) {
+/// Smallest and largest value, or None if any value is not finite (one pass, eight lanes,
+/// so that it vectorises; `v − v` is NaN exactly for non-finite `v`).
+#[allow(clippy::eq_op)] // `v − v` is deliberate.
+pub fn finite_min_max(x: &[f64]) -> Option<(f64, f64)> {
     let mut lo = [f64::INFINITY; 8];
     let mut hi = [f64::NEG_INFINITY; 8];
+    let mut nan = [0.0f64; 8];
     let chunks = x.chunks_exact(8);
     let rest = chunks.remainder();
     for c in chunks {
         for i in 0..8 {
             lo[i] = if c[i] < lo[i] { c[i] } else { lo[i] };
             hi[i] = if c[i] > hi[i] { c[i] } else { hi[i] };
+            nan[i] += c[i] - c[i];
         }
     }
+    let mut tail = 0.0;
     for &v in rest {
         lo[0] = if v < lo[0] { v } else { lo[0] };
         hi[0] = if v > hi[0] { v } else { hi[0] };
+        tail += v - v;
     }
-    (
-        lo.iter().copied().fold(f64::INFINITY, f64::min),
-        hi.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-    )
+    (nan.iter().sum::<f64>() + tail == 0.0).then(|| {
+        (
+            lo.iter().copied().fold(f64::INFINITY, f64::min),
+            hi.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        )
+    })
 }
 
 /// Most samples the levels are taken from.
-pub const LEVEL_SAMPLES: usize = 16_384;
+pub const LEVEL_SAMPLES: usize = 4096;
 
-/// The 10th and 90th percentiles of every `⌈n/16384⌉`-th sample of `x` (by selection, O(n)):
+/// The 10th and 90th percentiles of every `stride`-th sample of `x` (by selection, O(n)):
 /// the samples of rank `round(0.1 (n' − 1))` and `round(0.9 (n' − 1))`.
-fn deciles(x: &[f64]) -> (f64, f64) {
-    let stride = x.len().div_ceil(LEVEL_SAMPLES).max(1);
-    let mut v: Vec<f64> = x.iter().step_by(stride).copied().collect();
+fn deciles(x: &[f64], stride: usize) -> (f64, f64) {
+    let mut v: Vec<f64> = x.iter().step_by(stride.max(1)).copied().collect();
     let n = v.len();
     let k1 = ((n - 1) as f64 * 0.1).round() as usize;
     let k2 = ((n - 1) as f64 * 0.9).round() as usize;
@@ -115,12 +124,20 @@ fn deciles(x: &[f64]) -> (f64, f64) {
 
 /// Find the edges of the square wave in `coil_a` (finite values, at least two samples).
 pub fn find_edges(coil_a: &[f64]) -> Result<Edges, ResponseError> {
-    let (min, max) = min_max(coil_a);
+    let (min, max) = finite_min_max(coil_a).unwrap_or((f64::NAN, f64::NAN));
+    find_edges_in_range(coil_a, min, max)
+}
+
+/// [`find_edges`] with the current's range already known.
+pub fn find_edges_in_range(coil_a: &[f64], min: f64, max: f64) -> Result<Edges, ResponseError> {
     let scale = min.abs().max(max.abs());
     if !(max - min > 1e-12 * scale) || max == min {
         return Err(ResponseError::ConstantCoil { value_a: coil_a[0] });
     }
-    let (low, high) = deciles(coil_a);
+    let (mut low, mut high) = deciles(coil_a, coil_a.len().div_ceil(LEVEL_SAMPLES));
+    if high - low < 0.5 * (max - min) {
+        (low, high) = deciles(coil_a, 1);
+    }
     let span = high - low;
     if !(span > 1e-6 * (max - min)) {
         return Err(ResponseError::NoSquareWave {

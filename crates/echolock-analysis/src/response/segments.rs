@@ -155,9 +155,13 @@ pub fn half_cycles(
     let mut planner = rustfft::FftPlanner::<f64>::new();
     let fft = planner.plan_fft_forward(h);
     let mut scratch = vec![Complex64::new(0.0, 0.0); fft.get_inplace_scratch_len()];
-    let twiddle: Vec<Complex64> = (0..h)
-        .map(|u| Complex64::from_polar(1.0, -core::f64::consts::TAU * u as f64 / seg_len as f64))
-        .collect();
+    // e^{−2πiu/L} = c − i s, as two real tables (so that the modulation vectorises).
+    let (cos, sin): (Vec<f64>, Vec<f64>) = (0..h)
+        .map(|u| {
+            let a = core::f64::consts::TAU * u as f64 / seg_len as f64;
+            (a.cos(), a.sin())
+        })
+        .unzip();
     let mut rising = vec![Complex64::new(0.0, 0.0); h];
     let mut falling = rising.clone();
     let kh = harmonics.len();
@@ -182,10 +186,12 @@ pub fn half_cycles(
             let runs = [(0, from, first), (first, 0, h - first)];
             for (at, src, len) in runs {
                 let dst = &mut buf[at..at + len];
-                let tw = &twiddle[at..at + len];
+                let (c, sn) = (&cos[at..at + len], &sin[at..at + len]);
                 let (x, y) = (&xs[src..src + len], &ys[src..src + len]);
-                for (((d, w), &a), &b) in dst.iter_mut().zip(tw).zip(x).zip(y) {
-                    *d = Complex64::new(a - mx, b - my) * w;
+                for i in 0..len {
+                    let (a, b) = (x[i] - mx, y[i] - my);
+                    // (a + ib)(c − is)
+                    dst[i] = Complex64::new(a * c[i] + b * sn[i], b * c[i] - a * sn[i]);
                 }
             }
         };

@@ -45,7 +45,7 @@
 //! two-level.
 
 use super::chi2::chi2_survival;
-use super::edges::{Edges, find_edges};
+use super::edges::{Edges, find_edges_in_range};
 use super::error::ResponseError;
 use super::fit::starting_values;
 use super::segments::segment_spectra;
@@ -373,7 +373,8 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
     }
     let coil = trace.coil_a();
     let det = trace.detector();
-    let edges = find_edges(coil)?;
+    let (coil_min, coil_max) = trace.coil_range_a();
+    let edges = find_edges_in_range(coil, coil_min, coil_max)?;
     let edge_frequency_hz = check_frequency(&edges, n_cycle, fs, f, cycles)?;
     let (q, seg_len) = segment_length(n_cycle).ok_or(ResponseError::NotWholeSamples {
         samples_per_cycle: n_cycle,

@@ -1,5 +1,6 @@
 //! A square-wave trace: uniformly sampled coil current and detector signal, checked once.
 
+use super::edges::finite_min_max;
 use super::error::ResponseError;
 
 /// Fewest samples a trace may hold.
@@ -51,6 +52,7 @@ pub struct Trace {
     coil_a: Vec<f64>,
     detector: Vec<f64>,
     dt_s: f64,
+    coil_range: (f64, f64),
 }
 
 impl Trace {
@@ -72,15 +74,17 @@ impl Trace {
                 needed: MIN_SAMPLES,
             });
         }
-        for (column, values) in [("coil_a", &coil_a), ("detector", &detector)] {
-            if !all_finite(values) {
-                let row = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
-                return Err(ResponseError::NotFinite {
-                    column,
-                    row,
-                    value: values[row],
-                });
+        let not_finite = |column, values: &[f64]| {
+            let row = values.iter().position(|v| !v.is_finite()).unwrap_or(0);
+            ResponseError::NotFinite {
+                column,
+                row,
+                value: values[row],
             }
+        };
+        let coil_range = finite_min_max(&coil_a).ok_or_else(|| not_finite("coil_a", &coil_a))?;
+        if !all_finite(&detector) {
+            return Err(not_finite("detector", &detector));
         }
         if !all_finite(&t_s) {
             let row = t_s.iter().position(|v| !v.is_finite()).unwrap_or(0);
@@ -100,6 +104,7 @@ impl Trace {
                 coil_a,
                 detector,
                 dt_s: dt,
+                coil_range,
             });
         }
         if let Some(i) = t_s.windows(2).position(|w| !(w[1] > w[0])) {
@@ -124,6 +129,7 @@ impl Trace {
             coil_a,
             detector,
             dt_s: dt,
+            coil_range,
         })
     }
 
@@ -140,6 +146,11 @@ impl Trace {
     /// Detector signal.
     pub fn detector(&self) -> &[f64] {
         &self.detector
+    }
+
+    /// Smallest and largest coil current (A).
+    pub fn coil_range_a(&self) -> (f64, f64) {
+        self.coil_range
     }
 
     /// Mean sample interval `(t_last − t_first)/(n − 1)` (s).
