@@ -13,7 +13,7 @@ Steps, as in Rust: check the time column; find the square wave's edges (10th/90t
 percentile levels of at most 4096 evenly spaced samples, hysteresis at 30 %/70 %, midpoint crossing by linear interpolation);
 check the frequency; cut whole-cycle segments; rfft each segment of coil current and
 detector signal, and of the half-cycle after the rising edge; ratios at the odd harmonics;
-mean and covariance of the mean with the lag-one autocovariance; selection by predicted SNR
+mean and covariance of the mean corrected for the lag-one autocorrelation; selection by predicted SNR
 from the linear starting values; linearity (Hotelling T^2 per harmonic, Fisher combination);
 the paper's fit (gain with least_squares, then tau in closed form) and the joint complex fit
 (least_squares), both Levenberg-Marquardt (MINPACK) with analytic Jacobians.
@@ -71,25 +71,18 @@ def circular_mean(times, n):
 
 
 def complex_mean_series(r):
-    """r: (M, K) complex. Mean and covariance of the mean with the lag-one term."""
-    m = r.shape[0]
-    mean = r.mean(axis=0)
+    """r: (M, K) complex. Mean, and covariance of the mean scaled by 1 + 2 rho_k (1 - 1/M),
+    rho_k the lag-one autocorrelation (bias -1/M removed) averaged with the neighbouring
+    harmonics (+-1)."""
+    m, kh = r.shape
+    mean, a, b, c = complex_mean_plain(r)
     d = r - mean
-    k = 1.0 / ((m - 1) * m)
-    a = (d.real**2).sum(0) * k
-    b = (d.real * d.imag).sum(0) * k
-    c = (d.imag**2).sum(0) * k
-    d0, d1 = d[:-1], d[1:]
-    a1 = a + 2 * (d0.real * d1.real).sum(0) * k
-    b1 = b + (d0.real * d1.imag + d0.imag * d1.real).sum(0) * k
-    c1 = c + 2 * (d0.imag * d1.imag).sum(0) * k
-    ok = (a1 > 0) & (c1 > 0) & (a1 * c1 > b1 * b1)
-    a, b, c = np.where(ok, a1, a), np.where(ok, b1, b), np.where(ok, c1, c)
-    floor = (1e-9 * np.abs(mean)) ** 2
-    small = a + c < floor
-    a = np.where(small, a + 0.5 * floor, a)
-    c = np.where(small, c + 0.5 * floor, c)
-    return mean, a, b, c
+    num = (d[:-1] * np.conj(d[1:])).real.sum(0)
+    den = (np.abs(d) ** 2).sum(0)
+    raw = np.where(den > 0, num / np.where(den > 0, den, 1), 0.0) + 1.0 / m
+    rho = np.array([raw[max(i - 1, 0) : min(i + 2, kh)].mean() for i in range(kh)])
+    f = np.clip(1 + 2 * rho * (1 - 1 / m), 0.25, 4.0)
+    return mean, a * f, b * f, c * f
 
 
 def complex_mean_plain(r):

@@ -19,7 +19,7 @@ r, p = (json.load(open(f)) for f in sys.argv[1:3])
 print("apparatus response: analyse + fit %d samples (%d harmonics)" % (r["samples"], r["harmonics_used"]))
 print("  %-58s median %8.2f ms   min %8.2f ms" % (r["implementation"], 1e3 * r["median_s"], 1e3 * r["min_s"]))
 print("  %-58s median %8.2f ms   min %8.2f ms" % (p["implementation"], 1e3 * p["median_s"], 1e3 * p["min_s"]))
-print("  speed-up (median): %.1fx; under 50 ms: %s" % (p["median_s"] / r["median_s"], r["median_s"] < 0.05))
+print("  speed-up: %.1fx (medians), %.1fx (minima); rust under 50 ms: %s" % (p["median_s"] / r["median_s"], p["min_s"] / r["min_s"], r["median_s"] < 0.05))
 worst = 0.0
 for method in ("joint", "paper"):
     for k in ("dc_gain", "f1_hz", "f2_hz", "tau_s"):
@@ -27,4 +27,6 @@ for method in ("joint", "paper"):
         worst = max(worst, abs(a - b) / e)
         print("  %-5s %-7s rust %.10g  python %.10g  (difference %.1e sigma)" % (method, k, a, b, abs(a - b) / e))
 print("  largest difference between the implementations: %.1e sigma" % worst)
+if worst > 1e-3:
+    sys.exit("the two implementations disagree")
 EOF
