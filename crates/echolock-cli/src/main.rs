@@ -9,11 +9,14 @@ mod error;
 #[macro_use]
 mod out;
 mod figs;
+mod figs_response;
 mod figures;
 mod harmonics;
 mod link;
 mod logger;
 mod progress;
+mod response;
+mod response_file;
 mod simulate;
 
 use clap::{Args, Parser, Subcommand};
@@ -62,6 +65,8 @@ enum Command {
     Board(board::BoardArgs),
     /// Record a board's frames to a file (JSON lines), with a live status line.
     Log(logger::LogArgs),
+    /// The apparatus response function: square-wave measurement and fit of H(s).
+    Response(response::ResponseArgs),
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -85,6 +90,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Figures(a) => figures::run(a),
         Command::Board(a) => board::run(a),
         Command::Log(a) => logger::run(a),
+        Command::Response(a) => response::run(a),
         Command::Config {
             command: ConfigCommand::Show { config },
         } => {

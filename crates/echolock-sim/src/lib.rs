@@ -18,6 +18,7 @@ pub mod noise;
 pub mod open_loop;
 pub mod poisson;
 pub mod schedule;
+pub mod square_wave;
 
 pub use config::{Config, ConfigError};
 pub use instrument::{Instrument, Probe};
