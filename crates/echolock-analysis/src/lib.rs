@@ -4,3 +4,7 @@
 //!
 //! Conventions are those of `echolock-physics`: SI units with the unit in the name, angles in
 //! radians, `P = (A + iB) / (C − background)`, `δ = atan2(B, A)`, Fourier sign e^{−iωt}.
+
+pub mod assa;
+pub mod cambridge;
+pub mod fourpoint;

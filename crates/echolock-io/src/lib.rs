@@ -2,6 +2,10 @@
 //! time series and results (CSV, JSON).
 
 pub mod config_file;
+pub mod facility;
+pub mod facility_data;
+pub mod facility_mat;
+pub mod mat;
 pub mod table;
 
 pub use config_file::{ConfigFileError, load, parse};

@@ -1,0 +1,792 @@
+//! The N-point reduction (N = 4 by default): linear least squares for `(A, B, C)` in
+//!
+//! `n(I) = e^{−x²/2σ²} [A cos(Ω x) + B sin(Ω x)] + C`,  `x = I − I0`
+//!
+//! (paper eq. `phasecoil`, PHYSICS.md §3–4), from the detector readings `n_m` at N phase-coil
+//! currents `I_m`, with the rotation constant Ω, the envelope width σ and the phase
+//! reference I0 known. Then `P = (A + iB)/(C − background)` and `δ = atan2(B, A)`.
+//!
+//! The design matrix `X` (rows `[w_m cos Ωx_m, w_m sin Ωx_m, 1]`, `w_m = e^{−x_m²/2σ²}`)
+//! depends only on the currents, so it is factorised once ([`NPointDesign`], a QR
+//! factorisation by twice-iterated Gram–Schmidt, stable for any N ≥ 3) and applied to many
+//! sets of readings. The parameter covariance is `σ_n² (XᵀX)⁻¹ = σ_n² R⁻¹R⁻ᵀ`, with the
+//! noise level σ_n per reading either given or estimated from the residuals,
+//! `σ_n² = RSS/(N − 3)`. Uncertainties of `Re P`, `Im P`, `|P|` and `δ` follow by first-order
+//! propagation through the full covariance (the background is taken as exact).
+//!
+//! A design whose columns are (numerically) dependent — for example four equal currents,
+//! which make `cos Ωx` a multiple of the constant column — is refused, never solved.
+//!
+//! ```
+//! use echolock_analysis::fourpoint::{NPointDesign, NPointModel};
+//! let model = NPointModel { omega_rad_per_a: 1.5, envelope_width_a: f64::INFINITY, reference_a: 0.0 };
+//! let step = core::f64::consts::FRAC_PI_2 / 1.5;
+//! let currents: Vec<f64> = (0..4).map(|k| 0.1 + k as f64 * step).collect();
+//! let design = NPointDesign::new(&model, &currents).unwrap();
+//! // n = 0.3 cos(Ωx) − 0.1 sin(Ωx) + 2
+//! let n: Vec<f64> = currents.iter().map(|&i| 0.3 * (1.5 * i).cos() - 0.1 * (1.5 * i).sin() + 2.0).collect();
+//! let fit = design.fit(&n).unwrap();
+//! assert!((fit.a - 0.3).abs() < 1e-12 && (fit.b + 0.1).abs() < 1e-12 && (fit.c - 2.0).abs() < 1e-12);
+//! ```
+
+/// The known part of the signal model.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NPointModel {
+    /// Rotation constant Ω of the phase coil (rad/A).
+    pub omega_rad_per_a: f64,
+    /// Envelope width σ (A); `f64::INFINITY` for no envelope.
+    pub envelope_width_a: f64,
+    /// Phase reference I0 (A): the current about which the envelope is centred and from
+    /// which the phase is counted.
+    pub reference_a: f64,
+}
+
+/// Why a reduction was refused.
+#[derive(Clone, Debug, PartialEq)]
+pub enum FitError {
+    /// A model parameter is out of range.
+    Model {
+        /// Parameter name (`omega_rad_per_a`, `envelope_width_a`, `reference_a`).
+        field: &'static str,
+        /// Its value.
+        value: f64,
+        /// What is allowed.
+        allowed: &'static str,
+    },
+    /// Fewer than three currents.
+    TooFewPoints(usize),
+    /// The numbers of currents and readings differ.
+    LengthMismatch {
+        /// Currents.
+        currents: usize,
+        /// Readings.
+        readings: usize,
+    },
+    /// A current or a reading is NaN or infinite.
+    NonFinite {
+        /// `current` or `reading`.
+        what: &'static str,
+        /// 0-based index in the set.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+    /// The currents do not determine A, B and C (e.g. all equal, or spaced by whole periods).
+    Singular {
+        /// The smallest relative pivot of the factorisation.
+        relative_pivot: f64,
+    },
+    /// A noise estimate was asked from the residuals of a set with no residual degree of
+    /// freedom (N = 3).
+    NoResidualDof,
+    /// A given noise level is not finite and > 0.
+    BadNoise(f64),
+    /// `C − background` is zero or the result is not finite.
+    NoPolarisation {
+        /// `C − background` (A).
+        c_prime: f64,
+    },
+}
+
+impl std::fmt::Display for FitError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FitError::Model {
+                field,
+                value,
+                allowed,
+            } => write!(f, "`{field}` = {value}: {allowed}"),
+            FitError::TooFewPoints(n) => {
+                write!(f, "{n} currents: the N-point fit needs at least 3")
+            }
+            FitError::LengthMismatch { currents, readings } => write!(
+                f,
+                "{currents} currents but {readings} readings: need one reading per current"
+            ),
+            FitError::NonFinite { what, index, value } => {
+                write!(f, "{what} {} = {value}: must be a finite number", index + 1)
+            }
+            FitError::Singular { relative_pivot } => write!(
+                f,
+                "the currents do not determine A, B and C (singular fit, relative pivot {relative_pivot:.1e}): they must cover different phases of the oscillation, not be equal or whole periods apart"
+            ),
+            FitError::NoResidualDof => write!(
+                f,
+                "a noise estimate from the residuals needs at least 4 points (3 parameters are fitted)"
+            ),
+            FitError::BadNoise(s) => write!(f, "noise level {s} A: must be finite and > 0"),
+            FitError::NoPolarisation { c_prime } => write!(
+                f,
+                "C − background = {c_prime} A: the polarisation (A + iB)/(C − background) is undefined"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for FitError {}
+
+/// Relative pivot below which a design is refused as singular.
+pub const SINGULAR_PIVOT: f64 = 1e-9;
+
+/// The factorised design of one set of currents: applies to any readings at those currents.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NPointDesign {
+    /// Rows of X: `[w cos Ωx, w sin Ωx, 1]`.
+    rows: Vec<[f64; 3]>,
+    /// Rows of the pseudo-inverse transposed: β = Σ_m pinv[m] · n_m.
+    pinv: Vec<[f64; 3]>,
+    /// (XᵀX)⁻¹.
+    unit_cov: [[f64; 3]; 3],
+    model: NPointModel,
+}
+
+/// The least-squares solution for one set of readings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NPointFit {
+    /// Cosine amplitude A (detector units).
+    pub a: f64,
+    /// Sine amplitude B (detector units).
+    pub b: f64,
+    /// Offset C (detector units).
+    pub c: f64,
+    /// Residual sum of squares (detector units²).
+    pub rss: f64,
+    /// Residual degrees of freedom, N − 3.
+    pub dof: usize,
+    /// (XᵀX)⁻¹: the covariance of (A, B, C) per unit noise variance.
+    pub unit_cov: [[f64; 3]; 3],
+}
+
+/// Polarisation with uncertainties from one N-point fit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PolarisationEstimate {
+    /// A (detector units).
+    pub a: f64,
+    /// B (detector units).
+    pub b: f64,
+    /// C (detector units).
+    pub c: f64,
+    /// Covariance of (A, B, C).
+    pub cov_abc: [[f64; 3]; 3],
+    /// Standard uncertainty of A.
+    pub a_err: f64,
+    /// Standard uncertainty of B.
+    pub b_err: f64,
+    /// Standard uncertainty of C.
+    pub c_err: f64,
+    /// Re P = A/(C − background).
+    pub p_re: f64,
+    /// Im P = B/(C − background).
+    pub p_im: f64,
+    /// |P|.
+    pub p_mag: f64,
+    /// δ = atan2(B, A) (rad).
+    pub phase_rad: f64,
+    /// Covariance of (Re P, Im P).
+    pub cov_p: [[f64; 2]; 2],
+    /// Standard uncertainty of Re P.
+    pub p_re_err: f64,
+    /// Standard uncertainty of Im P.
+    pub p_im_err: f64,
+    /// Standard uncertainty of |P| (first order; at |P| = 0 the Rayleigh scale).
+    pub p_mag_err: f64,
+    /// Standard uncertainty of δ (rad), first order, capped at π (π when |A + iB| = 0).
+    pub phase_err_rad: f64,
+    /// The noise level per reading used (detector units).
+    pub noise: f64,
+}
+
+impl NPointDesign {
+    /// Factorise the design of `currents_a` under `model`. Refuses fewer than three
+    /// currents, non-finite values and singular designs.
+    pub fn new(model: &NPointModel, currents_a: &[f64]) -> Result<Self, FitError> {
+        if !(model.omega_rad_per_a.is_finite() && model.omega_rad_per_a != 0.0) {
+            return Err(FitError::Model {
+                field: "omega_rad_per_a",
+                value: model.omega_rad_per_a,
+                allowed: "must be finite and non-zero (rad/A)",
+            });
+        }
+        if !(model.envelope_width_a > 0.0) {
+            return Err(FitError::Model {
+                field: "envelope_width_a",
+                value: model.envelope_width_a,
+                allowed: "must be > 0 (A), or inf for no envelope",
+            });
+        }
+        if !model.reference_a.is_finite() {
+            return Err(FitError::Model {
+                field: "reference_a",
+                value: model.reference_a,
+                allowed: "must be finite (A)",
+            });
+        }
+        let n = currents_a.len();
+        if n < 3 {
+            return Err(FitError::TooFewPoints(n));
+        }
+        let inv_two_s2 = if model.envelope_width_a.is_infinite() {
+            0.0
+        } else {
+            0.5 / (model.envelope_width_a * model.envelope_width_a)
+        };
+        let mut rows = Vec::with_capacity(n);
+        for (index, &i) in currents_a.iter().enumerate() {
+            if !i.is_finite() {
+                return Err(FitError::NonFinite {
+                    what: "current",
+                    index,
+                    value: i,
+                });
+            }
+            let x = i - model.reference_a;
+            let w = (-x * x * inv_two_s2).exp();
+            let (s, c) = (model.omega_rad_per_a * x).sin_cos();
+            rows.push([w * c, w * s, 1.0]);
+        }
+        let (q, r, pivot) = qr3(&rows);
+        if !(pivot > SINGULAR_PIVOT) {
+            return Err(FitError::Singular {
+                relative_pivot: pivot,
+            });
+        }
+        let rinv = invert_upper(&r);
+        // pinv = R⁻¹ Qᵀ: row m of its transpose is R⁻¹ q_m.
+        let pinv = q
+            .iter()
+            .map(|qm| {
+                let mut p = [0.0; 3];
+                for (j, pj) in p.iter_mut().enumerate() {
+                    *pj = (j..3).map(|k| rinv[j][k] * qm[k]).sum();
+                }
+                p
+            })
+            .collect();
+        // (XᵀX)⁻¹ = R⁻¹ R⁻ᵀ.
+        let mut unit_cov = [[0.0; 3]; 3];
+        for (j, row) in unit_cov.iter_mut().enumerate() {
+            for (k, v) in row.iter_mut().enumerate() {
+                *v = (j.max(k)..3).map(|l| rinv[j][l] * rinv[k][l]).sum();
+            }
+        }
+        Ok(NPointDesign {
+            rows,
+            pinv,
+            unit_cov,
+            model: *model,
+        })
+    }
+
+    /// Number of currents.
+    pub fn points(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// The model this design was made for.
+    pub fn model(&self) -> &NPointModel {
+        &self.model
+    }
+
+    /// (XᵀX)⁻¹.
+    pub fn unit_covariance(&self) -> &[[f64; 3]; 3] {
+        &self.unit_cov
+    }
+
+    /// Row m of the design matrix, `[w cos Ωx, w sin Ωx, 1]`.
+    pub fn row(&self, m: usize) -> Option<&[f64; 3]> {
+        self.rows.get(m)
+    }
+
+    /// Least-squares `(A, B, C)` for the readings at this design's currents.
+    pub fn fit(&self, readings: &[f64]) -> Result<NPointFit, FitError> {
+        if readings.len() != self.rows.len() {
+            return Err(FitError::LengthMismatch {
+                currents: self.rows.len(),
+                readings: readings.len(),
+            });
+        }
+        let mut beta = [0.0f64; 3];
+        for (index, (p, &y)) in self.pinv.iter().zip(readings).enumerate() {
+            if !y.is_finite() {
+                return Err(FitError::NonFinite {
+                    what: "reading",
+                    index,
+                    value: y,
+                });
+            }
+            beta[0] += p[0] * y;
+            beta[1] += p[1] * y;
+            beta[2] += p[2] * y;
+        }
+        let rss = self
+            .rows
+            .iter()
+            .zip(readings)
+            .map(|(x, &y)| {
+                let r = y - (x[0] * beta[0] + x[1] * beta[1] + x[2] * beta[2]);
+                r * r
+            })
+            .sum();
+        Ok(NPointFit {
+            a: beta[0],
+            b: beta[1],
+            c: beta[2],
+            rss,
+            dof: self.rows.len() - 3,
+            unit_cov: self.unit_cov,
+        })
+    }
+
+    /// The model's prediction at current m for `(A, B, C)`.
+    pub fn predict(&self, m: usize, a: f64, b: f64, c: f64) -> Option<f64> {
+        self.rows.get(m).map(|x| x[0] * a + x[1] * b + x[2] * c)
+    }
+}
+
+impl NPointFit {
+    /// Noise level per reading estimated from the residuals, `√(RSS/(N − 3))`; `None` for
+    /// N = 3.
+    pub fn residual_sigma(&self) -> Option<f64> {
+        (self.dof > 0).then(|| (self.rss / self.dof as f64).sqrt())
+    }
+
+    /// Uncertainties for a noise level `noise` per reading (detector units) and the
+    /// polarisation with `background` subtracted from C.
+    pub fn with_noise(
+        &self,
+        noise: f64,
+        background: f64,
+    ) -> Result<PolarisationEstimate, FitError> {
+        if !(noise.is_finite() && noise > 0.0) {
+            return Err(FitError::BadNoise(noise));
+        }
+        let s2 = noise * noise;
+        let mut cov = self.unit_cov;
+        for row in cov.iter_mut() {
+            for v in row.iter_mut() {
+                *v *= s2;
+            }
+        }
+        polarisation(self.a, self.b, self.c, cov, background, noise)
+    }
+
+    /// Uncertainties with the noise level estimated from this set's own residuals.
+    pub fn with_residual_noise(&self, background: f64) -> Result<PolarisationEstimate, FitError> {
+        let s = self.residual_sigma().ok_or(FitError::NoResidualDof)?;
+        // A perfect fit (RSS = 0) leaves no noise estimate; report it as such.
+        if !(s > 0.0) {
+            return Err(FitError::BadNoise(s));
+        }
+        self.with_noise(s, background)
+    }
+}
+
+/// `P = (A + iB)/(C − background)` and `δ = atan2(B, A)` with first-order uncertainties from
+/// the covariance of `(A, B, C)`.
+pub fn polarisation(
+    a: f64,
+    b: f64,
+    c: f64,
+    cov_abc: [[f64; 3]; 3],
+    background: f64,
+    noise: f64,
+) -> Result<PolarisationEstimate, FitError> {
+    let cp = c - background;
+    let p_re = a / cp;
+    let p_im = b / cp;
+    if !(cp != 0.0 && p_re.is_finite() && p_im.is_finite()) {
+        return Err(FitError::NoPolarisation { c_prime: cp });
+    }
+    let p_mag = p_re.hypot(p_im);
+    // J = ∂(Re P, Im P)/∂(A, B, C).
+    let j = [
+        [1.0 / cp, 0.0, -a / (cp * cp)],
+        [0.0, 1.0 / cp, -b / (cp * cp)],
+    ];
+    let mut cov_p = [[0.0; 2]; 2];
+    for (r, row) in cov_p.iter_mut().enumerate() {
+        for (s, v) in row.iter_mut().enumerate() {
+            let mut acc = 0.0;
+            for k in 0..3 {
+                for l in 0..3 {
+                    acc += j[r][k] * cov_abc[k][l] * j[s][l];
+                }
+            }
+            *v = acc;
+        }
+    }
+    let p_mag_var = if p_mag > 0.0 {
+        let (g0, g1) = (p_re / p_mag, p_im / p_mag);
+        g0 * g0 * cov_p[0][0] + 2.0 * g0 * g1 * cov_p[0][1] + g1 * g1 * cov_p[1][1]
+    } else {
+        0.5 * (cov_p[0][0] + cov_p[1][1])
+    };
+    let r2 = a * a + b * b;
+    let phase_err_rad = if r2 > 0.0 {
+        let (h0, h1) = (-b / r2, a / r2);
+        let v = h0 * h0 * cov_abc[0][0] + 2.0 * h0 * h1 * cov_abc[0][1] + h1 * h1 * cov_abc[1][1];
+        v.max(0.0).sqrt().min(core::f64::consts::PI)
+    } else {
+        core::f64::consts::PI
+    };
+    Ok(PolarisationEstimate {
+        a,
+        b,
+        c,
+        cov_abc,
+        a_err: cov_abc[0][0].max(0.0).sqrt(),
+        b_err: cov_abc[1][1].max(0.0).sqrt(),
+        c_err: cov_abc[2][2].max(0.0).sqrt(),
+        p_re,
+        p_im,
+        p_mag,
+        phase_rad: b.atan2(a),
+        cov_p,
+        p_re_err: cov_p[0][0].max(0.0).sqrt(),
+        p_im_err: cov_p[1][1].max(0.0).sqrt(),
+        p_mag_err: p_mag_var.max(0.0).sqrt(),
+        phase_err_rad,
+        noise,
+    })
+}
+
+/// The currents of an evenly spaced N-point set over one period of rotation constant
+/// `omega_rad_per_a`, starting at `first_a`: `I_k = first + k·2π/(NΩ)` (PHYSICS.md §4).
+pub fn evenly_spaced_currents(first_a: f64, omega_rad_per_a: f64, points: usize) -> Vec<f64> {
+    let step = core::f64::consts::TAU / (points as f64 * omega_rad_per_a);
+    (0..points).map(|k| first_a + k as f64 * step).collect()
+}
+
+/// QR of an N×3 matrix by twice-iterated classical Gram–Schmidt. Returns the rows of Q
+/// (N×3, orthonormal columns), R (3×3 upper triangular) and the smallest relative pivot
+/// `|R_kk| / ‖x_k‖`.
+fn qr3(rows: &[[f64; 3]]) -> (Vec<[f64; 3]>, [[f64; 3]; 3], f64) {
+    let n = rows.len();
+    let mut q: Vec<[f64; 3]> = rows.to_vec();
+    let mut r = [[0.0f64; 3]; 3];
+    let mut pivot = f64::INFINITY;
+    for k in 0..3 {
+        let norm0 = (0..n).map(|m| rows[m][k] * rows[m][k]).sum::<f64>().sqrt();
+        for _pass in 0..2 {
+            for j in 0..k {
+                let d: f64 = (0..n).map(|m| q[m][j] * q[m][k]).sum();
+                r[j][k] += d;
+                for qm in q.iter_mut() {
+                    qm[k] -= d * qm[j];
+                }
+            }
+        }
+        let norm = (0..n).map(|m| q[m][k] * q[m][k]).sum::<f64>().sqrt();
+        let rel = if norm0 > 0.0 { norm / norm0 } else { 0.0 };
+        pivot = pivot.min(rel);
+        r[k][k] = norm;
+        if norm > 0.0 {
+            for qm in q.iter_mut() {
+                qm[k] /= norm;
+            }
+        }
+    }
+    (q, r, pivot)
+}
+
+/// Inverse of an upper-triangular 3×3 matrix with non-zero diagonal.
+// Indices mirror the back-substitution formula; the loop reads other rows of `inv`.
+#[allow(clippy::needless_range_loop)]
+fn invert_upper(r: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let mut inv = [[0.0f64; 3]; 3];
+    for j in (0..3).rev() {
+        inv[j][j] = 1.0 / r[j][j];
+        for k in (j + 1)..3 {
+            let s: f64 = ((j + 1)..=k).map(|l| r[j][l] * inv[l][k]).sum();
+            inv[j][k] = -s / r[j][j];
+        }
+    }
+    inv
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    use rand_xoshiro::Xoshiro256PlusPlus;
+
+    fn model() -> NPointModel {
+        NPointModel {
+            omega_rad_per_a: 1.557,
+            envelope_width_a: 57.0,
+            reference_a: 1.78,
+        }
+    }
+
+    /// Slow, obvious reference: normal equations solved by Cramer's rule.
+    fn normal_equations(rows: &[[f64; 3]], y: &[f64]) -> ([f64; 3], [[f64; 3]; 3]) {
+        let mut g = [[0.0; 3]; 3];
+        let mut h = [0.0; 3];
+        for (x, &yy) in rows.iter().zip(y) {
+            for j in 0..3 {
+                h[j] += x[j] * yy;
+                for k in 0..3 {
+                    g[j][k] += x[j] * x[k];
+                }
+            }
+        }
+        let det = |m: &[[f64; 3]; 3]| {
+            m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+        };
+        let d = det(&g);
+        let mut beta = [0.0; 3];
+        for (j, bj) in beta.iter_mut().enumerate() {
+            let mut m = g;
+            for k in 0..3 {
+                m[k][j] = h[k];
+            }
+            *bj = det(&m) / d;
+        }
+        // Inverse by cofactors.
+        let mut inv = [[0.0; 3]; 3];
+        for (j, row) in inv.iter_mut().enumerate() {
+            for (k, v) in row.iter_mut().enumerate() {
+                let (a0, a1) = ((k + 1) % 3, (k + 2) % 3);
+                let (b0, b1) = ((j + 1) % 3, (j + 2) % 3);
+                *v = (g[a0][b0] * g[a1][b1] - g[a0][b1] * g[a1][b0]) / d;
+            }
+        }
+        (beta, inv)
+    }
+
+    #[test]
+    fn matches_normal_equations_for_many_designs() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+        let u = rand_distr::Uniform::new(-3.0, 3.0).unwrap();
+        for n in 3..9 {
+            for _ in 0..20 {
+                let currents: Vec<f64> = (0..n).map(|_| u.sample(&mut rng)).collect();
+                let y: Vec<f64> = (0..n).map(|_| u.sample(&mut rng)).collect();
+                let d = NPointDesign::new(&model(), &currents).unwrap();
+                let fit = d.fit(&y).unwrap();
+                let (beta, inv) = normal_equations(&d.rows, &y);
+                let scale = beta.iter().map(|b| b.abs()).fold(1.0, f64::max);
+                assert!((fit.a - beta[0]).abs() < 1e-9 * scale, "{fit:?} {beta:?}");
+                assert!((fit.b - beta[1]).abs() < 1e-9 * scale);
+                assert!((fit.c - beta[2]).abs() < 1e-9 * scale);
+                for j in 0..3 {
+                    for k in 0..3 {
+                        let s = inv[j][j].abs().max(inv[k][k].abs());
+                        assert!((fit.unit_cov[j][k] - inv[j][k]).abs() < 1e-8 * s);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn four_quarter_period_points_have_the_textbook_covariance() {
+        // Without envelope, 4 points a quarter period apart: var(A) = var(B) = σ²/2,
+        // var(C) = σ²/4, no correlations (data README, "Noise").
+        let m = NPointModel {
+            envelope_width_a: f64::INFINITY,
+            ..model()
+        };
+        let currents = evenly_spaced_currents(0.1, m.omega_rad_per_a, 4);
+        let d = NPointDesign::new(&m, &currents).unwrap();
+        let c = d.unit_covariance();
+        assert!((c[0][0] - 0.5).abs() < 1e-14 && (c[1][1] - 0.5).abs() < 1e-14);
+        assert!((c[2][2] - 0.25).abs() < 1e-14);
+        assert!(c[0][1].abs() < 1e-14 && c[0][2].abs() < 1e-14 && c[1][2].abs() < 1e-14);
+    }
+
+    #[test]
+    fn singular_and_bad_input_is_refused() {
+        let m = model();
+        let e = NPointDesign::new(&m, &[0.5; 4]).unwrap_err();
+        assert!(matches!(e, FitError::Singular { .. }), "{e}");
+        assert!(e.to_string().contains("singular"));
+        // Whole periods apart: cos and sin columns constant up to the (tiny) envelope change.
+        let period = core::f64::consts::TAU / m.omega_rad_per_a;
+        let e = NPointDesign::new(
+            &NPointModel {
+                envelope_width_a: f64::INFINITY,
+                ..m
+            },
+            &[0.1, 0.1 + period, 0.1 + 2.0 * period, 0.1 + 3.0 * period],
+        )
+        .unwrap_err();
+        assert!(matches!(e, FitError::Singular { .. }), "{e}");
+        assert!(matches!(
+            NPointDesign::new(&m, &[0.1, 0.2]).unwrap_err(),
+            FitError::TooFewPoints(2)
+        ));
+        let e = NPointDesign::new(&m, &[0.1, f64::NAN, 0.3, 0.4]).unwrap_err();
+        assert!(matches!(
+            e,
+            FitError::NonFinite {
+                what: "current",
+                index: 1,
+                ..
+            }
+        ));
+        assert!(e.to_string().contains("current 2"));
+        for (field, mm) in [
+            (
+                "omega_rad_per_a",
+                NPointModel {
+                    omega_rad_per_a: f64::NAN,
+                    ..m
+                },
+            ),
+            (
+                "envelope_width_a",
+                NPointModel {
+                    envelope_width_a: 0.0,
+                    ..m
+                },
+            ),
+            (
+                "reference_a",
+                NPointModel {
+                    reference_a: f64::INFINITY,
+                    ..m
+                },
+            ),
+        ] {
+            match NPointDesign::new(&mm, &[0.1, 0.9, 1.9, 2.9]) {
+                Err(FitError::Model { field: f, .. }) => assert_eq!(f, field),
+                other => panic!("{other:?}"),
+            }
+        }
+        let d = NPointDesign::new(&m, &[0.1, 1.1, 2.1, 3.1]).unwrap();
+        assert!(matches!(
+            d.fit(&[1.0, 2.0, 3.0]).unwrap_err(),
+            FitError::LengthMismatch { .. }
+        ));
+        assert!(matches!(
+            d.fit(&[1.0, f64::NAN, 3.0, 4.0]).unwrap_err(),
+            FitError::NonFinite {
+                what: "reading",
+                ..
+            }
+        ));
+        let fit = d.fit(&[1.0, 2.0, 3.0, 4.0]).unwrap();
+        assert!(fit.with_noise(0.0, 0.0).is_err());
+        assert!(fit.with_noise(f64::NAN, 0.0).is_err());
+        assert!(matches!(
+            fit.with_noise(0.1, fit.c).unwrap_err(),
+            FitError::NoPolarisation { .. }
+        ));
+        let d3 = NPointDesign::new(&m, &[0.1, 1.1, 2.1]).unwrap();
+        let f3 = d3.fit(&[1.0, 2.0, 1.5]).unwrap();
+        assert_eq!(
+            f3.with_residual_noise(0.0).unwrap_err(),
+            FitError::NoResidualDof
+        );
+        assert!(f3.with_noise(0.1, 0.0).unwrap().p_mag.is_finite());
+    }
+
+    /// Monte Carlo: the reported uncertainties (given noise, and pooled residual noise)
+    /// match the observed scatter of every quantity within 10 %, for N = 4 and N = 6.
+    #[test]
+    fn reported_uncertainties_match_monte_carlo_scatter() {
+        let m = model();
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        for n in [4usize, 6] {
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(40 + n as u64);
+            let currents = evenly_spaced_currents(0.1, m.omega_rad_per_a, n);
+            let d = NPointDesign::new(&m, &currents).unwrap();
+            let (a, b, c, bkg, sigma) = (0.30, -0.12, 1.0, 0.01, 0.004);
+            let truth: Vec<f64> = (0..n).map(|k| d.predict(k, a, b, c).unwrap()).collect();
+            let trials = 20_000;
+            let mut est = Vec::with_capacity(trials);
+            let mut rss = 0.0;
+            let mut dof = 0;
+            for _ in 0..trials {
+                let y: Vec<f64> = truth
+                    .iter()
+                    .map(|t| t + sigma * normal.sample(&mut rng))
+                    .collect();
+                let fit = d.fit(&y).unwrap();
+                rss += fit.rss;
+                dof += fit.dof;
+                est.push(fit);
+            }
+            let pooled = (rss / dof as f64).sqrt();
+            assert!((pooled / sigma - 1.0).abs() < 0.03, "pooled {pooled}");
+            let reported = est[0].with_noise(sigma, bkg).unwrap();
+            let reported_pooled = est[0].with_noise(pooled, bkg).unwrap();
+            let values: Vec<PolarisationEstimate> = est
+                .iter()
+                .map(|f| f.with_noise(sigma, bkg).unwrap())
+                .collect();
+            let sd = |f: &dyn Fn(&PolarisationEstimate) -> f64| {
+                let xs: Vec<f64> = values.iter().map(f).collect();
+                let mu = xs.iter().sum::<f64>() / xs.len() as f64;
+                (xs.iter().map(|x| (x - mu).powi(2)).sum::<f64>() / (xs.len() - 1) as f64).sqrt()
+            };
+            let checks: [(&str, f64, f64, f64); 7] = [
+                ("A", sd(&|p| p.a), reported.a_err, reported_pooled.a_err),
+                ("B", sd(&|p| p.b), reported.b_err, reported_pooled.b_err),
+                ("C", sd(&|p| p.c), reported.c_err, reported_pooled.c_err),
+                (
+                    "Re P",
+                    sd(&|p| p.p_re),
+                    reported.p_re_err,
+                    reported_pooled.p_re_err,
+                ),
+                (
+                    "Im P",
+                    sd(&|p| p.p_im),
+                    reported.p_im_err,
+                    reported_pooled.p_im_err,
+                ),
+                (
+                    "|P|",
+                    sd(&|p| p.p_mag),
+                    reported.p_mag_err,
+                    reported_pooled.p_mag_err,
+                ),
+                (
+                    "δ",
+                    sd(&|p| p.phase_rad),
+                    reported.phase_err_rad,
+                    reported_pooled.phase_err_rad,
+                ),
+            ];
+            for (name, observed, given, pooled) in checks {
+                assert!(
+                    (given / observed - 1.0).abs() < 0.10,
+                    "N={n} {name}: reported {given} observed {observed}"
+                );
+                assert!(
+                    (pooled / observed - 1.0).abs() < 0.10,
+                    "N={n} {name}: pooled {pooled} observed {observed}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn exact_data_are_recovered_and_zero_polarisation_stays_finite() {
+        let m = model();
+        let currents = evenly_spaced_currents(0.1, m.omega_rad_per_a, 4);
+        let d = NPointDesign::new(&m, &currents).unwrap();
+        let y: Vec<f64> = (0..4)
+            .map(|k| d.predict(k, 0.3, 0.1, 1.0).unwrap())
+            .collect();
+        let fit = d.fit(&y).unwrap();
+        assert!(fit.rss < 1e-28);
+        let p = fit.with_noise(0.01, 0.0).unwrap();
+        assert!((p.p_mag - (0.3f64).hypot(0.1)).abs() < 1e-12);
+        assert!((p.phase_rad - 0.1f64.atan2(0.3)).abs() < 1e-12);
+        // At |P| = 0 the uncertainties stay finite: no NaN output.
+        let zero = NPointFit {
+            a: 0.0,
+            b: 0.0,
+            ..fit
+        }
+        .with_noise(0.01, 0.0)
+        .unwrap();
+        assert!(zero.p_mag_err.is_finite() && zero.phase_err_rad == core::f64::consts::PI);
+    }
+}
