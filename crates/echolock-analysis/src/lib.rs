@@ -6,5 +6,7 @@
 //! radians, `P = (A + iB) / (C − background)`, `δ = atan2(B, A)`, Fourier sign e^{−iωt}.
 
 pub mod assa;
+pub mod calibration;
 pub mod cambridge;
+pub mod cramer_rao;
 pub mod fourpoint;

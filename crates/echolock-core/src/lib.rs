@@ -32,6 +32,7 @@ pub mod coil;
 pub mod complex;
 pub mod drive;
 pub mod error_detector;
+pub mod four_point;
 pub mod guard;
 pub mod hold;
 pub mod integrator;
@@ -39,6 +40,7 @@ pub mod lockin;
 pub mod lowpass;
 pub mod period_average;
 pub mod polarimeter;
+pub mod pre_emphasis;
 pub mod response;
 pub mod sawtooth;
 pub mod settings;
@@ -47,6 +49,9 @@ pub mod trig;
 
 pub use complex::Cf32;
 pub use error_detector::ErrorDetectorKind;
+pub use four_point::{
+    FourPointConfig, FourPointResult, FourPointSequencer, FourPointSettings, FourPointState,
+};
 pub use settings::SettingError;
 pub use spin_rotator::{
     Averaging, Readout, SpinRotator, SpinRotatorConfig, SpinRotatorSettings, SpinRotatorState,

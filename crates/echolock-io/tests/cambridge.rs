@@ -251,3 +251,140 @@ fn mutated_real_mat_files_never_panic() {
     }
     assert!(errors > 100, "{errors}");
 }
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn at(v: &serde_json::Value, dotted: &str) -> f64 {
+    dotted
+        .split('.')
+        .fold(v, |v, k| &v[k])
+        .as_f64()
+        .unwrap_or_else(|| panic!("{dotted}"))
+}
+
+/// Acceptance: the calibration fits of the beam and phase-coil scans agree with the
+/// facility's stored ω (and σ) within 2σ of the fit's own uncertainty; and the fit is the
+/// same least-squares optimum scipy's `curve_fit` finds (the data README's refit), to a
+/// hundredth of its uncertainty, with the same uncertainties to 1 %.
+#[test]
+fn calibration_fits_agree_with_the_stored_values() {
+    use echolock_analysis::calibration::{Envelope, fit_scan};
+    let Some(dir) = data("calibration_fits_agree_with_the_stored_values") else {
+        return;
+    };
+    let calib = dir.join("calib");
+    // (scan, json, stored ω, stored σ, scipy ω, ±, scipy σ, ±, envelope)
+    let mut cases = Vec::new();
+    for stem in ["beam_2021-06-23T10-22-19", "beam_2021-10-22T09-26-17"] {
+        let j = json(&calib.join(format!("{stem}.json")));
+        cases.push((
+            format!("{stem}_scan.csv"),
+            at(&j, "stored.omega0_rad_per_A"),
+            Some(at(&j, "stored.sigma_A")),
+            (
+                at(&j, "refit_scipy_curve_fit.omega0"),
+                at(&j, "refit_scipy_curve_fit.omega0_err"),
+            ),
+            Some((
+                at(&j, "refit_scipy_curve_fit.sigma_A"),
+                at(&j, "refit_scipy_curve_fit.sigma_err"),
+            )),
+            Envelope::Gaussian,
+        ));
+    }
+    let pc = json(&calib.join("phasecoil.json"));
+    cases.push((
+        "phasecoil_smallpsu_scan.csv".to_string(),
+        at(&pc, "smallpsu.stored.smpsufreq_rad_per_A"),
+        Some(at(&pc, "smallpsu.stored.sigma_A")),
+        (
+            at(&pc, "smallpsu.refit_scipy_curve_fit.omega"),
+            at(&pc, "smallpsu.refit_scipy_curve_fit.omega_err"),
+        ),
+        Some((
+            at(&pc, "smallpsu.refit_scipy_curve_fit.sigma_A"),
+            at(&pc, "smallpsu.refit_scipy_curve_fit.sigma_err"),
+        )),
+        Envelope::Gaussian,
+    ));
+    cases.push((
+        "phasecoil_phase_scan.csv".to_string(),
+        at(&pc, "phase.stored.PCfreq_rad_per_A"),
+        None,
+        (
+            at(&pc, "phase.refit_plain_cos.omega"),
+            at(&pc, "phase.refit_plain_cos.omega_err"),
+        ),
+        None,
+        Envelope::None,
+    ));
+    cases.push((
+        "phasecoil_phase_scan.csv".to_string(),
+        at(&pc, "phase.stored.PCfreq_rad_per_A"),
+        None,
+        (
+            at(&pc, "phase.refit_gauss_envelope.omega"),
+            at(&pc, "phase.refit_gauss_envelope.omega_err"),
+        ),
+        Some((
+            at(&pc, "phase.refit_gauss_envelope.sigma_A"),
+            at(&pc, "phase.refit_gauss_envelope.sigma_err"),
+        )),
+        Envelope::Gaussian,
+    ));
+    for (scan, stored_w, stored_s, (sw, swe), scipy_s, env) in cases {
+        let s = facility::read_scan_csv(&calib.join(&scan)).unwrap();
+        let f = fit_scan(&s.currents_a, &s.detector_a, env).unwrap();
+        let w = f.omega0_rad_per_a;
+        let z = (stored_w - w.value) / w.err;
+        eprintln!(
+            "{scan} ({env:?}): ω = {:.4} ± {:.4} rad/A (scipy {sw:.4} ± {swe:.4}; stored {stored_w:.4}, z = {z:+.2}); σ = {:.5} ± {:.5} A",
+            w.value, w.err, f.sigma_a.value, f.sigma_a.err
+        );
+        assert!(z.abs() < 2.0, "{scan}: stored ω is {z:.2}σ away");
+        assert!(
+            (w.value - sw).abs() < 0.01 * swe,
+            "{scan}: {} vs scipy {sw}",
+            w.value
+        );
+        assert!(
+            (w.err / swe - 1.0).abs() < 0.01,
+            "{scan}: err {} vs {swe}",
+            w.err
+        );
+        if let Some((ss, sse)) = scipy_s {
+            assert!(
+                (f.sigma_a.value - ss).abs() < 0.01 * sse,
+                "{scan}: σ {} vs {ss}",
+                f.sigma_a.value
+            );
+            assert!((f.sigma_a.err / sse - 1.0).abs() < 0.01);
+        }
+        if let Some(st) = stored_s {
+            let zs = (st - f.sigma_a.value) / f.sigma_a.err;
+            eprintln!("    stored σ {st:.5}: z = {zs:+.2}");
+            assert!(zs.abs() < 2.0, "{scan}: stored σ is {zs:.2}σ away");
+        }
+    }
+    // E0 and FWHM of the first beam scan against the README's refit.
+    let j = json(&calib.join("beam_2021-06-23T10-22-19.json"));
+    let s = facility::read_scan_csv(&calib.join("beam_2021-06-23T10-22-19_scan.csv")).unwrap();
+    let f = fit_scan(&s.currents_a, &s.detector_a, Envelope::Gaussian).unwrap();
+    let e = f
+        .beam_energy(echolock_analysis::assa::BEFF1_T_M_PER_A)
+        .unwrap();
+    let (e0, e0e) = (
+        at(&j, "refit_scipy_curve_fit.E0_meV"),
+        at(&j, "refit_scipy_curve_fit.E0_err"),
+    );
+    let (fw, fwe) = (
+        at(&j, "refit_scipy_curve_fit.FWHM_meV"),
+        at(&j, "refit_scipy_curve_fit.FWHM_err"),
+    );
+    assert!((e.e0_mev.value - e0).abs() < 0.01 * e0e && (e.e0_mev.err / e0e - 1.0).abs() < 0.01);
+    assert!(
+        (e.fwhm_mev.value - fw).abs() < 0.01 * fwe && (e.fwhm_mev.err / fwe - 1.0).abs() < 0.02
+    );
+}

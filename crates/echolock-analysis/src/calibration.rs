@@ -1,0 +1,724 @@
+//! The calibration-scan fit (paper §"The 4-Point Measurement"; data README, "Calibration
+//! relations"): the detector signal while one coil's current I is scanned over many
+//! oscillations,
+//!
+//! `y(I) = C + A e^{−I²/2σ²} cos(ω I + φ)`,
+//!
+//! fitted by Levenberg–Marquardt (MINPACK's algorithm, crate `levenberg-marquardt`) with an
+//! analytic Jacobian, in the parametrisation `(C, a, b, ω, u)` with
+//! `y = C + e^{−uI²/2} [a cos ωI + b sin ωI]`, `u = 1/σ²` — linear in C, a, b, free of the
+//! phase wrap, and smooth through `u = 0` (no envelope). Then `A = √(a² + b²)`,
+//! `φ = atan2(−b, a)`. Internally I is scaled to `[−1, 1]` and y to unit spread.
+//!
+//! Starting values are found, not typed: ω from the peak of the zero-padded FFT of the
+//! mean-subtracted signal (a direct periodogram if the grid is not uniform), refined with
+//! σ on a small grid by solving the linear part exactly at each trial (variable
+//! projection); the linear parameters come from that solve.
+//!
+//! Uncertainties are those of `scipy.optimize.curve_fit` with `absolute_sigma = False`:
+//! `cov = (JᵀJ)⁻¹ · RSS/(n − p)`, propagated to A, φ and σ. The derived beam energy and
+//! energy spread use the facility's relations and constants ([`crate::assa`]):
+//! `E0 = ½ m3 (γB/ω)²/e`, `FWHM = 2√(2 ln 2)·2E0/(ωσ)`.
+
+use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
+use nalgebra::{DMatrix, DVector, Dyn, Owned};
+
+/// Which model to fit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Envelope {
+    /// `C + A e^{−I²/2σ²} cos(ωI + φ)` (default).
+    Gaussian,
+    /// `C + A cos(ωI + φ)`: σ is not fitted (reported as infinite).
+    None,
+}
+
+/// Why a calibration scan could not be fitted.
+#[derive(Clone, Debug, PartialEq)]
+pub enum CalibrationError {
+    /// Too few points for the model.
+    TooFewPoints {
+        /// Points given.
+        points: usize,
+        /// Points needed.
+        needed: usize,
+    },
+    /// Currents and readings differ in number.
+    LengthMismatch {
+        /// Currents.
+        currents: usize,
+        /// Readings.
+        readings: usize,
+    },
+    /// A current or reading is NaN or infinite.
+    NonFinite {
+        /// `current` or `reading`.
+        what: &'static str,
+        /// 0-based index.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+    /// All currents are equal, or all readings are.
+    Degenerate(&'static str),
+    /// No oscillation found (the spectrum peaks at zero frequency).
+    NoOscillation,
+    /// The fit did not converge.
+    NotConverged(String),
+    /// The fitted envelope grows with |I| (1/σ² < 0).
+    GrowingEnvelope {
+        /// Fitted 1/σ² (A⁻²).
+        inverse_sigma_sq_per_a2: f64,
+    },
+    /// The covariance matrix is singular (a parameter is not determined by the data).
+    Undetermined,
+    /// The field integral given for E0 is not usable.
+    BadFieldIntegral(f64),
+}
+
+impl std::fmt::Display for CalibrationError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CalibrationError::TooFewPoints { points, needed } => {
+                write!(f, "{points} points: the fit needs at least {needed}")
+            }
+            CalibrationError::LengthMismatch { currents, readings } => {
+                write!(f, "{currents} currents but {readings} readings")
+            }
+            CalibrationError::NonFinite { what, index, value } => {
+                write!(f, "{what} {} = {value}: must be finite", index + 1)
+            }
+            CalibrationError::Degenerate(what) => write!(f, "all {what} are equal: nothing to fit"),
+            CalibrationError::NoOscillation => write!(
+                f,
+                "no oscillation found: the spectrum of the scan peaks at zero frequency"
+            ),
+            CalibrationError::NotConverged(why) => write!(f, "the fit did not converge: {why}"),
+            CalibrationError::GrowingEnvelope {
+                inverse_sigma_sq_per_a2,
+            } => write!(
+                f,
+                "the fitted envelope grows with |I| (1/σ² = {inverse_sigma_sq_per_a2} A⁻²): fit without the envelope"
+            ),
+            CalibrationError::Undetermined => write!(
+                f,
+                "the scan does not determine every parameter (singular covariance)"
+            ),
+            CalibrationError::BadFieldIntegral(b) => {
+                write!(f, "field integral {b} T·m/A: must be finite and non-zero")
+            }
+        }
+    }
+}
+
+impl std::error::Error for CalibrationError {}
+
+/// A value with its standard uncertainty.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Measured {
+    /// Value.
+    pub value: f64,
+    /// Standard uncertainty (1σ).
+    pub err: f64,
+}
+
+/// The result of a calibration-scan fit.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CalibrationFit {
+    /// ω (rad/A).
+    pub omega0_rad_per_a: Measured,
+    /// σ (A); infinite for [`Envelope::None`].
+    pub sigma_a: Measured,
+    /// A (detector units).
+    pub amplitude: Measured,
+    /// C (detector units).
+    pub offset: Measured,
+    /// φ (rad), in (−π, π].
+    pub phase_rad: Measured,
+    /// Covariance of `(C, a, b, ω, u)` in physical units (u = 1/σ² in A⁻²).
+    pub covariance: Vec<Vec<f64>>,
+    /// Residual sum of squares.
+    pub rss: f64,
+    /// rms residual (detector units).
+    pub rms_residual: f64,
+    /// Points fitted.
+    pub points: usize,
+    /// Parameters fitted.
+    pub parameters: usize,
+    /// The model.
+    pub envelope: Envelope,
+    /// The automatic starting ω (FFT peak, then refined) (rad/A).
+    pub start_omega_rad_per_a: f64,
+    /// Residual evaluations used by the fit.
+    pub evaluations: usize,
+    // Linear parameters, for evaluation.
+    a: f64,
+    b: f64,
+    u: f64,
+}
+
+/// Beam energy and energy spread derived from a fit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BeamEnergy {
+    /// E0 (meV).
+    pub e0_mev: Measured,
+    /// FWHM of the energy distribution (meV).
+    pub fwhm_mev: Measured,
+}
+
+impl CalibrationFit {
+    /// The fitted model at current `i_a`.
+    pub fn model(&self, i_a: f64) -> f64 {
+        let (s, c) = (self.omega0_rad_per_a.value * i_a).sin_cos();
+        self.offset.value + (-0.5 * self.u * i_a * i_a).exp() * (self.a * c + self.b * s)
+    }
+
+    /// E0 and FWHM for a coil of field integral per amp `field_integral_t_m_per_a`
+    /// (the facility's `Beff1 = 7.26e-3 T·m/A` for its solenoid), with uncertainties from the
+    /// covariance of ω and σ. Without an envelope the FWHM is 0 ± ∞ (not determined).
+    pub fn beam_energy(
+        &self,
+        field_integral_t_m_per_a: f64,
+    ) -> Result<BeamEnergy, CalibrationError> {
+        let bf = field_integral_t_m_per_a;
+        if !(bf.is_finite() && bf != 0.0) {
+            return Err(CalibrationError::BadFieldIntegral(bf));
+        }
+        let w = self.omega0_rad_per_a;
+        let e0 = crate::assa::e0_mev(w.value, bf);
+        let e0_err = 2.0 * e0 * w.err / w.value.abs();
+        let fwhm = match self.envelope {
+            Envelope::None => Measured {
+                value: 0.0,
+                err: f64::INFINITY,
+            },
+            Envelope::Gaussian => {
+                let s = self.sigma_a;
+                let f = crate::assa::fwhm_mev(e0, w.value, s.value);
+                // ln F = −3 ln ω − ln σ + const and σ = u^{−1/2}, so
+                // d ln F = −3 dω/ω + ½ du/u.
+                let g = [-3.0 / w.value, 0.5 / self.u];
+                let c = &self.covariance;
+                let var =
+                    g[0] * g[0] * c[3][3] + 2.0 * g[0] * g[1] * c[3][4] + g[1] * g[1] * c[4][4];
+                Measured {
+                    value: f,
+                    err: f.abs() * var.max(0.0).sqrt(),
+                }
+            }
+        };
+        Ok(BeamEnergy {
+            e0_mev: Measured {
+                value: e0,
+                err: e0_err,
+            },
+            fwhm_mev: fwhm,
+        })
+    }
+}
+
+/// Scaled problem for Levenberg–Marquardt: x ∈ [−1, 1], y of unit spread.
+struct Problem<'d> {
+    x: &'d [f64],
+    y: &'d [f64],
+    p: DVector<f64>,
+    envelope: bool,
+}
+
+impl Problem<'_> {
+    fn eval(&self, k: usize) -> (f64, [f64; 5]) {
+        let x = self.x[k];
+        let (c0, a, b, w) = (self.p[0], self.p[1], self.p[2], self.p[3]);
+        let u = if self.envelope { self.p[4] } else { 0.0 };
+        let e = (-0.5 * u * x * x).exp();
+        let (s, c) = (w * x).sin_cos();
+        let osc = a * c + b * s;
+        let m = c0 + e * osc;
+        (
+            m,
+            [
+                1.0,
+                e * c,
+                e * s,
+                e * x * (b * c - a * s),
+                -0.5 * x * x * e * osc,
+            ],
+        )
+    }
+}
+
+impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_> {
+    type ResidualStorage = Owned<f64, Dyn>;
+    type JacobianStorage = Owned<f64, Dyn, Dyn>;
+    type ParameterStorage = Owned<f64, Dyn>;
+
+    fn set_params(&mut self, p: &DVector<f64>) {
+        self.p.copy_from(p);
+    }
+
+    fn params(&self) -> DVector<f64> {
+        self.p.clone()
+    }
+
+    fn residuals(&self) -> Option<DVector<f64>> {
+        let r = DVector::from_fn(self.x.len(), |k, _| self.eval(k).0 - self.y[k]);
+        r.iter().all(|v| v.is_finite()).then_some(r)
+    }
+
+    fn jacobian(&self) -> Option<DMatrix<f64>> {
+        let np = self.p.len();
+        let mut j = DMatrix::zeros(self.x.len(), np);
+        for k in 0..self.x.len() {
+            let (_, d) = self.eval(k);
+            for (q, v) in d.iter().take(np).enumerate() {
+                j[(k, q)] = *v;
+            }
+        }
+        j.iter().all(|v| v.is_finite()).then_some(j)
+    }
+}
+
+/// Linear least squares for (C, a, b) at fixed (ω, u) in scaled units; returns
+/// (C, a, b, RSS), or None if singular.
+fn linear_part(x: &[f64], y: &[f64], w: f64, u: f64) -> Option<(f64, f64, f64, f64)> {
+    let mut g = [[0.0f64; 3]; 3];
+    let mut h = [0.0f64; 3];
+    let mut yy = 0.0;
+    for (&xi, &yi) in x.iter().zip(y) {
+        let e = (-0.5 * u * xi * xi).exp();
+        let (s, c) = (w * xi).sin_cos();
+        let basis = [1.0, e * c, e * s];
+        for j in 0..3 {
+            h[j] += basis[j] * yi;
+            for k in j..3 {
+                g[j][k] += basis[j] * basis[k];
+            }
+        }
+        yy += yi * yi;
+    }
+    let gm = nalgebra::Matrix3::from_fn(|j, k| if k >= j { g[j][k] } else { g[k][j] });
+    let hv = nalgebra::Vector3::new(h[0], h[1], h[2]);
+    let chol = gm.cholesky()?;
+    let beta = chol.solve(&hv);
+    let l = chol.l();
+    let well_posed = (0..3).all(|j| l[(j, j)] * l[(j, j)] > 1e-12 * gm[(j, j)]);
+    if !well_posed || !beta.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    // RSS = yᵀy − hᵀβ for the least-squares solution.
+    let rss = (yy - hv.dot(&beta)).max(0.0);
+    Some((beta[0], beta[1], beta[2], rss))
+}
+
+/// Frequency (rad per unit x) of the largest spectral peak of `y` sampled at `x`.
+fn spectral_peak(x: &[f64], y: &[f64]) -> Option<f64> {
+    let n = x.len();
+    let mean = y.iter().sum::<f64>() / n as f64;
+    let span = x[n - 1] - x[0];
+    let step = span / (n - 1) as f64;
+    let uniform = step != 0.0
+        && x.iter()
+            .enumerate()
+            .all(|(k, &xi)| (xi - (x[0] + k as f64 * step)).abs() <= 1e-3 * step.abs());
+    if uniform {
+        let m = (8 * n).next_power_of_two().max(1024);
+        let mut planner = realfft::RealFftPlanner::<f64>::new();
+        let fft = planner.plan_fft_forward(m);
+        let mut input = fft.make_input_vec();
+        for (dst, &v) in input.iter_mut().zip(y) {
+            *dst = v - mean;
+        }
+        let mut spec = fft.make_output_vec();
+        fft.process(&mut input, &mut spec).ok()?;
+        let mag: Vec<f64> = spec.iter().map(|c| c.norm_sqr()).collect();
+        let (k, _) = mag
+            .iter()
+            .enumerate()
+            .skip(1)
+            .max_by(|a, b| a.1.total_cmp(b.1))?;
+        // Parabolic interpolation of the peak.
+        let frac = if k + 1 < mag.len() {
+            let (l, c, r) = (mag[k - 1].sqrt(), mag[k].sqrt(), mag[k + 1].sqrt());
+            let d = l - 2.0 * c + r;
+            if d < 0.0 {
+                (0.5 * (l - r) / d).clamp(-0.5, 0.5)
+            } else {
+                0.0
+            }
+        } else {
+            0.0
+        };
+        let kk = k as f64 + frac;
+        // A peak in the first bins with the DC removed is only a trend.
+        if kk * (n as f64) / (m as f64) < 0.25 {
+            return None;
+        }
+        Some(core::f64::consts::TAU * kk / (m as f64 * step.abs()))
+    } else {
+        // Direct periodogram on a fine grid up to the Nyquist rate of the mean spacing.
+        let span = x.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+            - x.iter().copied().fold(f64::INFINITY, f64::min);
+        let dw = core::f64::consts::PI / (4.0 * span);
+        let wmax = core::f64::consts::PI * (n - 1) as f64 / span;
+        let mut best = (0.0, 0.0);
+        let mut w = 0.25 * core::f64::consts::TAU / span;
+        while w <= wmax {
+            let (mut re, mut im) = (0.0, 0.0);
+            for (&xi, &yi) in x.iter().zip(y) {
+                let (s, c) = (w * xi).sin_cos();
+                re += (yi - mean) * c;
+                im += (yi - mean) * s;
+            }
+            let p = re * re + im * im;
+            if p > best.1 {
+                best = (w, p);
+            }
+            w += dw;
+        }
+        (best.1 > 0.0).then_some(best.0)
+    }
+}
+
+/// Fit a calibration scan. `currents_a` and `readings` pair up; any order of currents.
+pub fn fit_scan(
+    currents_a: &[f64],
+    readings: &[f64],
+    envelope: Envelope,
+) -> Result<CalibrationFit, CalibrationError> {
+    let n = currents_a.len();
+    let np = match envelope {
+        Envelope::Gaussian => 5,
+        Envelope::None => 4,
+    };
+    if readings.len() != n {
+        return Err(CalibrationError::LengthMismatch {
+            currents: n,
+            readings: readings.len(),
+        });
+    }
+    let needed = np + 4;
+    if n < needed {
+        return Err(CalibrationError::TooFewPoints { points: n, needed });
+    }
+    for (what, v) in [("current", currents_a), ("reading", readings)] {
+        if let Some((index, &value)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+            return Err(CalibrationError::NonFinite { what, index, value });
+        }
+    }
+    let xs = currents_a.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    let lo = currents_a.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = currents_a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !(hi > lo) {
+        return Err(CalibrationError::Degenerate("currents"));
+    }
+    let ym = readings.iter().sum::<f64>() / n as f64;
+    let ys = (readings.iter().map(|y| (y - ym).powi(2)).sum::<f64>() / n as f64).sqrt();
+    if !(ys > 1e-12 * ym.abs()) {
+        return Err(CalibrationError::Degenerate("readings"));
+    }
+    let x: Vec<f64> = currents_a.iter().map(|i| i / xs).collect();
+    let y: Vec<f64> = readings.iter().map(|v| (v - ym) / ys).collect();
+
+    // Starting values: spectral peak, then a small (ω, σ) grid with the linear part solved.
+    let w_peak = spectral_peak(&x, &y).ok_or(CalibrationError::NoOscillation)?;
+    let span = hi / xs - lo / xs;
+    let bin = core::f64::consts::TAU / span;
+    let u_grid: &[f64] = match envelope {
+        Envelope::Gaussian => &[0.0, 1.0 / 16.0, 0.25, 1.0, 4.0, 16.0],
+        Envelope::None => &[0.0],
+    };
+    let mut best: Option<(f64, f64, f64, f64, f64, f64)> = None;
+    let steps = 24;
+    for s in 0..=steps {
+        let w = w_peak + bin * (s as f64 / steps as f64 - 0.5);
+        if !(w > 0.0) {
+            continue;
+        }
+        for &u in u_grid {
+            if let Some((c, a, b, rss)) = linear_part(&x, &y, w, u) {
+                if best.is_none_or(|bb| rss < bb.5) {
+                    best = Some((c, a, b, w, u, rss));
+                }
+            }
+        }
+    }
+    let (c0, a0, b0, w0, u0, _) = best.ok_or(CalibrationError::NoOscillation)?;
+    let mut p0 = vec![c0, a0, b0, w0];
+    if envelope == Envelope::Gaussian {
+        p0.push(u0);
+    }
+    let problem = Problem {
+        x: &x,
+        y: &y,
+        p: DVector::from_vec(p0),
+        envelope: envelope == Envelope::Gaussian,
+    };
+    let (problem, report) = LevenbergMarquardt::new().minimize(problem);
+    if !report.termination.was_successful() {
+        return Err(CalibrationError::NotConverged(format!(
+            "{:?}",
+            report.termination
+        )));
+    }
+    let p = problem.p.clone();
+    let r = problem
+        .residuals()
+        .ok_or_else(|| CalibrationError::NotConverged("non-finite residuals".into()))?;
+    let j = problem
+        .jacobian()
+        .ok_or_else(|| CalibrationError::NotConverged("non-finite Jacobian".into()))?;
+    let rss_scaled = r.norm_squared();
+    let dof = (n - np) as f64;
+    let jtj = j.transpose() * &j;
+    let inv = jtj
+        .clone()
+        .cholesky()
+        .map(|c| c.inverse())
+        .ok_or(CalibrationError::Undetermined)?;
+    let s2 = rss_scaled / dof;
+    // Back to physical units: C = ym + ys C', a = ys a', b = ys b', ω = ω'/xs, u = u'/xs².
+    let scale = [ys, ys, ys, 1.0 / xs, 1.0 / (xs * xs)];
+    let mut cov = vec![vec![0.0; 5]; 5];
+    for q in 0..np {
+        for t in 0..np {
+            cov[q][t] = inv[(q, t)] * s2 * scale[q] * scale[t];
+        }
+    }
+    let c = ym + ys * p[0];
+    let (a, b, w) = (ys * p[1], ys * p[2], p[3] / xs);
+    let u = if envelope == Envelope::Gaussian {
+        p[4] / (xs * xs)
+    } else {
+        0.0
+    };
+    if envelope == Envelope::Gaussian && !(u > 0.0) {
+        return Err(CalibrationError::GrowingEnvelope {
+            inverse_sigma_sq_per_a2: u,
+        });
+    }
+    let amp = a.hypot(b);
+    // φ = atan2(−b, a); ∂φ/∂a = b/A², ∂φ/∂b = −a/A².
+    let phase = (-b).atan2(a);
+    let (da, db) = (a / amp, b / amp);
+    let amp_var = da * da * cov[1][1] + 2.0 * da * db * cov[1][2] + db * db * cov[2][2];
+    let (pa, pb) = (b / (amp * amp), -a / (amp * amp));
+    let phase_var = pa * pa * cov[1][1] + 2.0 * pa * pb * cov[1][2] + pb * pb * cov[2][2];
+    let (sigma, sigma_err) = if envelope == Envelope::Gaussian {
+        let sg = 1.0 / u.sqrt();
+        (sg, 0.5 * sg / u * cov[4][4].max(0.0).sqrt())
+    } else {
+        (f64::INFINITY, 0.0)
+    };
+    let rss = rss_scaled * ys * ys;
+    if w < 0.0 {
+        // ω → −ω with b → −b describes the same curve; report ω > 0.
+        return Err(CalibrationError::NotConverged(
+            "the frequency converged to a negative value".into(),
+        ));
+    }
+    Ok(CalibrationFit {
+        omega0_rad_per_a: Measured {
+            value: w,
+            err: cov[3][3].max(0.0).sqrt(),
+        },
+        sigma_a: Measured {
+            value: sigma,
+            err: sigma_err,
+        },
+        amplitude: Measured {
+            value: amp,
+            err: amp_var.max(0.0).sqrt(),
+        },
+        offset: Measured {
+            value: c,
+            err: cov[0][0].max(0.0).sqrt(),
+        },
+        phase_rad: Measured {
+            value: phase,
+            err: phase_var.max(0.0).sqrt(),
+        },
+        covariance: cov,
+        rss,
+        rms_residual: (rss / n as f64).sqrt(),
+        points: n,
+        parameters: np,
+        envelope,
+        start_omega_rad_per_a: w0 / xs,
+        evaluations: report.number_of_evaluations,
+        a,
+        b,
+        u,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    use rand_xoshiro::Xoshiro256PlusPlus;
+
+    fn synthetic(seed: u64, noise: f64) -> (Vec<f64>, Vec<f64>) {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+        let nd = Normal::new(0.0, noise).unwrap();
+        let i: Vec<f64> = (0..151).map(|k| -0.02 + k as f64 * 0.04 / 150.0).collect();
+        let y = i
+            .iter()
+            .map(|&x| {
+                7.38e-11
+                    + 4.47e-11
+                        * (-x * x / (2.0 * 0.0437f64.powi(2))).exp()
+                        * (2064.85 * x - 1e-4).cos()
+                    + nd.sample(&mut rng)
+            })
+            .collect();
+        (i, y)
+    }
+
+    #[test]
+    fn recovers_a_noiseless_scan_exactly() {
+        let (i, y) = synthetic(1, 0.0);
+        let f = fit_scan(&i, &y, Envelope::Gaussian).unwrap();
+        assert!((f.omega0_rad_per_a.value - 2064.85).abs() < 1e-8, "{f:?}");
+        assert!((f.sigma_a.value - 0.0437).abs() < 1e-12);
+        assert!((f.amplitude.value / 4.47e-11 - 1.0).abs() < 1e-12);
+        assert!((f.offset.value / 7.38e-11 - 1.0).abs() < 1e-12);
+        assert!((f.phase_rad.value + 1e-4).abs() < 1e-9);
+        // The FFT start is within a tenth of a bin of the truth.
+        assert!(
+            (f.start_omega_rad_per_a - 2064.85).abs() < 16.0,
+            "{}",
+            f.start_omega_rad_per_a
+        );
+        assert!((f.model(i[113]) - y[113]).abs() < 1e-22);
+    }
+
+    /// Monte Carlo: the reported uncertainties of ω, σ, A, C and φ match the scatter over
+    /// 400 noisy scans within 10 %, and the fits are unbiased.
+    #[test]
+    fn uncertainties_match_monte_carlo_scatter() {
+        let noise = 3.4e-13;
+        let mut vals: Vec<[f64; 5]> = Vec::new();
+        let mut errs = [0.0f64; 5];
+        let trials = 400;
+        for seed in 0..trials {
+            let (i, y) = synthetic(100 + seed, noise);
+            let f = fit_scan(&i, &y, Envelope::Gaussian).unwrap();
+            let v = [
+                f.omega0_rad_per_a,
+                f.sigma_a,
+                f.amplitude,
+                f.offset,
+                f.phase_rad,
+            ];
+            vals.push(v.map(|m| m.value));
+            for k in 0..5 {
+                errs[k] += v[k].err * v[k].err / trials as f64;
+            }
+        }
+        let truth = [2064.85, 0.0437, 4.47e-11, 7.38e-11, -1e-4];
+        for k in 0..5 {
+            let mu = vals.iter().map(|v| v[k]).sum::<f64>() / trials as f64;
+            let sd = (vals.iter().map(|v| (v[k] - mu).powi(2)).sum::<f64>() / (trials - 1) as f64)
+                .sqrt();
+            let reported = errs[k].sqrt();
+            assert!(
+                (reported / sd - 1.0).abs() < 0.10,
+                "param {k}: reported {reported} observed {sd}"
+            );
+            assert!(
+                (mu - truth[k]).abs() < 4.0 * sd / (trials as f64).sqrt() + 1e-3 * sd,
+                "param {k} biased: {mu}"
+            );
+        }
+    }
+
+    #[test]
+    fn no_envelope_model_and_non_uniform_grids() {
+        // The phase-coil scan kind: 2.5 periods, weak envelope.
+        let i: Vec<f64> = (0..122).map(|k| -6.0 + k as f64 * 10.0 / 121.0).collect();
+        let y: Vec<f64> = i
+            .iter()
+            .map(|&x| 1.0 + 0.58 * (1.549 * x + 0.23).cos())
+            .collect();
+        let f = fit_scan(&i, &y, Envelope::None).unwrap();
+        assert!((f.omega0_rad_per_a.value - 1.549).abs() < 1e-10);
+        assert!((f.phase_rad.value - 0.23).abs() < 1e-9);
+        assert!(f.sigma_a.value.is_infinite());
+        assert!(f.beam_energy(7.26e-3).unwrap().fwhm_mev.err.is_infinite());
+        // Shuffled and unevenly spaced currents: the periodogram path.
+        let mut i2: Vec<f64> = (0..151)
+            .map(|k| {
+                let t = k as f64 / 150.0;
+                -0.02 + 0.04 * (t + 0.1 * (7.0 * t).sin() / 7.0)
+            })
+            .collect();
+        i2.reverse();
+        let y2: Vec<f64> = i2
+            .iter()
+            .map(|&x| 2.0 + (-x * x / (2.0 * 0.04f64.powi(2))).exp() * (2055.0 * x + 0.5).cos())
+            .collect();
+        let f2 = fit_scan(&i2, &y2, Envelope::Gaussian).unwrap();
+        assert!((f2.omega0_rad_per_a.value - 2055.0).abs() < 1e-8, "{f2:?}");
+        assert!((f2.sigma_a.value - 0.04).abs() < 1e-10);
+    }
+
+    #[test]
+    fn bad_scans_are_refused() {
+        let (i, y) = synthetic(2, 1e-13);
+        assert!(matches!(
+            fit_scan(&i[..5], &y[..5], Envelope::Gaussian),
+            Err(CalibrationError::TooFewPoints { .. })
+        ));
+        assert!(matches!(
+            fit_scan(&i, &y[..100], Envelope::Gaussian),
+            Err(CalibrationError::LengthMismatch { .. })
+        ));
+        let mut bad = y.clone();
+        bad[7] = f64::NAN;
+        let e = fit_scan(&i, &bad, Envelope::Gaussian).unwrap_err();
+        assert_eq!(e.to_string(), "reading 8 = NaN: must be finite");
+        assert_eq!(
+            fit_scan(&vec![0.01; 151], &y, Envelope::Gaussian).unwrap_err(),
+            CalibrationError::Degenerate("currents")
+        );
+        assert_eq!(
+            fit_scan(&i, &vec![1e-10; 151], Envelope::Gaussian).unwrap_err(),
+            CalibrationError::Degenerate("readings")
+        );
+        // A straight line holds no oscillation.
+        let line: Vec<f64> = i.iter().map(|x| 1.0 + x).collect();
+        assert!(fit_scan(&i, &line, Envelope::Gaussian).is_err());
+    }
+
+    #[test]
+    fn derived_energy_uncertainty_is_propagated() {
+        let (i, y) = synthetic(3, 3.4e-13);
+        let f = fit_scan(&i, &y, Envelope::Gaussian).unwrap();
+        let e = f.beam_energy(crate::assa::BEFF1_T_M_PER_A).unwrap();
+        // E0 ∝ ω⁻²: relative error twice ω's.
+        let rel = e.e0_mev.err / e.e0_mev.value;
+        assert!(
+            (rel / (2.0 * f.omega0_rad_per_a.err / f.omega0_rad_per_a.value) - 1.0).abs() < 1e-12
+        );
+        // Numerical check of the FWHM propagation through the covariance.
+        let (w, s) = (f.omega0_rad_per_a.value, f.sigma_a.value);
+        let fw = |w: f64, u: f64| {
+            crate::assa::fwhm_mev(crate::assa::e0_mev(w, 7.26e-3), w, 1.0 / u.sqrt())
+        };
+        let u = 1.0 / (s * s);
+        let h = [1e-6 * w, 1e-6 * u];
+        let g = [
+            (fw(w + h[0], u) - fw(w - h[0], u)) / (2.0 * h[0]),
+            (fw(w, u + h[1]) - fw(w, u - h[1])) / (2.0 * h[1]),
+        ];
+        let c = &f.covariance;
+        let var = g[0] * g[0] * c[3][3] + 2.0 * g[0] * g[1] * c[3][4] + g[1] * g[1] * c[4][4];
+        assert!(
+            (e.fwhm_mev.err / var.sqrt() - 1.0).abs() < 1e-5,
+            "{} vs {}",
+            e.fwhm_mev.err,
+            var.sqrt()
+        );
+        assert!(f.beam_energy(0.0).is_err());
+    }
+}
