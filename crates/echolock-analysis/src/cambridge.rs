@@ -16,7 +16,9 @@
 //! Uncertainties are this crate's addition: white noise per reading, either pooled over the
 //! whole file from the fits' residuals (`σn² = ΣRSS/Σ(N − 3)`, default), per set, or given.
 
-use crate::fourpoint::{FitError, NPointDesign, NPointFit, NPointModel, PolarisationEstimate};
+use crate::fourpoint::{
+    FitError, NPointDesign, NPointFit, NPointModel, NoiseModel, PolarisationEstimate,
+};
 
 /// One dy measurement: the raw readings and the calibrations its reduction needs.
 #[derive(Clone, Debug, PartialEq)]
@@ -92,6 +94,9 @@ pub enum NoiseChoice {
     Pooled,
     /// Each set's own residuals (one degree of freedom for N = 4: a very noisy estimate).
     PerSet,
+    /// Counting noise, variance ∝ mean reading, its scale κ pooled over the file:
+    /// `κ = ΣRSS / Σ_sets Σ_m (1 − h_mm) μ̂_m` (see [`NoiseModel::Shot`]).
+    PooledShot,
     /// A given level (A).
     Given(f64),
 }
@@ -219,7 +224,7 @@ pub struct Reduction {
     pub sigmap_a: f64,
     /// I0 per point (A).
     pub reference_a: Vec<f64>,
-    /// Noise level per reading used (A); for `PerSet` the rms over sets.
+    /// Noise level per reading used (A); for `PerSet` and `PooledShot` the rms over sets.
     pub noise_a: f64,
     /// Per-loop results, loop-major.
     pub sets: Vec<SetResult>,
@@ -324,9 +329,10 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
     }
     // The design depends on the currents and on I0 (i.e. the point), not on the loop:
     // factorise once per point and reuse it while the currents are bit-for-bit the same.
-    let mut cache: Vec<Option<(Vec<f64>, NPointDesign)>> = vec![None; refs.len()];
-    let mut fits: Vec<(usize, usize, NPointFit)> = Vec::new();
-    let (mut rss, mut dof) = (0.0, 0usize);
+    let mut designs: Vec<(Vec<f64>, NPointDesign)> = Vec::new();
+    let mut cache: Vec<Option<usize>> = vec![None; refs.len()];
+    let mut fits: Vec<(usize, usize, usize, NPointFit)> = Vec::new();
+    let (mut rss, mut dof, mut shot_scale) = (0.0, 0usize, 0.0);
     for (k, lp) in m.loops.iter().enumerate() {
         if lp.sets.len() > refs.len() {
             return Err(ReductionError::TooManySets {
@@ -348,25 +354,28 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
                 point: j + 1,
                 error,
             };
-            let slot = &mut cache[j];
-            let reuse = matches!(slot, Some((c, _)) if same_bits(c, &set.currents_a));
-            if !reuse {
-                let model = NPointModel {
-                    omega_rad_per_a: omegap,
-                    envelope_width_a: sigmap,
-                    reference_a: refs[j],
-                };
-                let d = NPointDesign::new(&model, &set.currents_a).map_err(err)?;
-                *slot = Some((set.currents_a.clone(), d));
-            }
-            let design = match slot {
-                Some((_, d)) => d,
-                None => return Err(ReductionError::Empty("design")),
+            let index = match cache[j] {
+                Some(d) if same_bits(&designs[d].0, &set.currents_a) => d,
+                _ => {
+                    let model = NPointModel {
+                        omega_rad_per_a: omegap,
+                        envelope_width_a: sigmap,
+                        reference_a: refs[j],
+                    };
+                    let d = NPointDesign::new(&model, &set.currents_a).map_err(err)?;
+                    designs.push((set.currents_a.clone(), d));
+                    cache[j] = Some(designs.len() - 1);
+                    designs.len() - 1
+                }
             };
+            let design = &designs[index].1;
             let fit = design.fit(&set.readings_a).map_err(err)?;
             rss += fit.rss;
             dof += fit.dof;
-            fits.push((k, j, fit));
+            if noise == NoiseChoice::PooledShot {
+                shot_scale += design.shot_rss_scale(&fit);
+            }
+            fits.push((k, j, index, fit));
         }
     }
     let pooled = if dof > 0 {
@@ -374,9 +383,15 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
     } else {
         0.0
     };
+    let kappa = if shot_scale > 0.0 {
+        rss / shot_scale
+    } else {
+        0.0
+    };
     let mut sets = Vec::with_capacity(fits.len());
     let mut per_set_sq = 0.0;
-    for (k, j, fit) in fits {
+    let mut shot_sq = 0.0;
+    for (k, j, index, fit) in fits {
         let bkg = m.loops[k].background_a;
         let estimate = match noise {
             NoiseChoice::Given(s) => fit.with_noise(s, bkg),
@@ -385,6 +400,18 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
                     return Err(ReductionError::NoNoiseEstimate);
                 }
                 fit.with_noise(pooled, bkg)
+            }
+            NoiseChoice::PooledShot => {
+                if !(kappa > 0.0) {
+                    return Err(ReductionError::NoNoiseEstimate);
+                }
+                let e = designs[index]
+                    .1
+                    .estimate(&fit, NoiseModel::Shot(kappa), bkg);
+                if let Ok(e) = &e {
+                    shot_sq += e.noise * e.noise;
+                }
+                e
             }
             NoiseChoice::PerSet => {
                 let s = fit.residual_sigma().unwrap_or(0.0);
@@ -410,6 +437,7 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
         NoiseChoice::Given(s) => s,
         NoiseChoice::Pooled => pooled,
         NoiseChoice::PerSet => (per_set_sq / sets.len().max(1) as f64).sqrt(),
+        NoiseChoice::PooledShot => (shot_sq / sets.len().max(1) as f64).sqrt(),
     };
     let means = loop_means(&sets, &m.ibase_a);
     Ok(Reduction {

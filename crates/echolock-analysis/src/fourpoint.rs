@@ -343,6 +343,80 @@ impl NPointDesign {
     }
 }
 
+/// How the noise of the readings is modelled for the uncertainties.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum NoiseModel {
+    /// Every reading has the same standard deviation σ (detector units).
+    White(f64),
+    /// Counting (shot) noise: reading m has variance `κ·μ_m`, proportional to its mean
+    /// (taken as the fitted value); κ in detector units. For Poisson counts scaled to a
+    /// current, κ is the current per count rate (charge per count / dwell).
+    Shot(f64),
+}
+
+impl NPointDesign {
+    /// Leverages `h_mm = x_mᵀ (XᵀX)⁻¹ x_m` (the hat matrix's diagonal; they sum to 3).
+    pub fn leverages(&self) -> Vec<f64> {
+        self.rows
+            .iter()
+            .map(|x| {
+                let mut h = 0.0;
+                for j in 0..3 {
+                    for k in 0..3 {
+                        h += x[j] * self.unit_cov[j][k] * x[k];
+                    }
+                }
+                h
+            })
+            .collect()
+    }
+
+    /// `Σ_m (1 − h_mm) μ̂_m`: under shot noise `E[RSS] = κ ×` this, so that κ is estimated,
+    /// pooled over many sets, as `ΣRSS / Σ` this.
+    pub fn shot_rss_scale(&self, fit: &NPointFit) -> f64 {
+        self.leverages()
+            .iter()
+            .zip(&self.rows)
+            .map(|(h, x)| (1.0 - h) * (x[0] * fit.a + x[1] * fit.b + x[2] * fit.c))
+            .sum()
+    }
+
+    /// Uncertainties of `fit` under `noise`: `cov = X⁺ V X⁺ᵀ` with `V = diag(v_m)`.
+    pub fn estimate(
+        &self,
+        fit: &NPointFit,
+        noise: NoiseModel,
+        background: f64,
+    ) -> Result<PolarisationEstimate, FitError> {
+        match noise {
+            NoiseModel::White(s) => fit.with_noise(s, background),
+            NoiseModel::Shot(kappa) => {
+                if !(kappa.is_finite() && kappa > 0.0) {
+                    return Err(FitError::BadNoise(kappa));
+                }
+                let mut cov = [[0.0; 3]; 3];
+                let mut sum_v = 0.0;
+                for (p, x) in self.pinv.iter().zip(&self.rows) {
+                    let mu = x[0] * fit.a + x[1] * fit.b + x[2] * fit.c;
+                    if !(mu > 0.0) {
+                        // Counting noise needs positive mean readings.
+                        return Err(FitError::BadNoise(kappa * mu));
+                    }
+                    let v = kappa * mu;
+                    sum_v += v;
+                    for j in 0..3 {
+                        for k in 0..3 {
+                            cov[j][k] += p[j] * v * p[k];
+                        }
+                    }
+                }
+                let rms = (sum_v / self.rows.len() as f64).sqrt();
+                polarisation(fit.a, fit.b, fit.c, cov, background, rms)
+            }
+        }
+    }
+}
+
 impl NPointFit {
     /// Noise level per reading estimated from the residuals, `√(RSS/(N − 3))`; `None` for
     /// N = 3.

@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use echolock_analysis::cramer_rao::{ReadingNoise, SignalModel, bounds, poisson_even};
-use echolock_analysis::fourpoint::{NPointDesign, NPointModel, evenly_spaced_currents};
+use echolock_analysis::fourpoint::{NPointDesign, NPointModel, NoiseModel, evenly_spaced_currents};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Poisson};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -44,7 +44,7 @@ fn four_point_efficiency_against_cramer_rao() {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
     let trials = 20_000;
     let mut fits = Vec::with_capacity(trials);
-    let (mut rss, mut dof) = (0.0, 0);
+    let (mut rss, mut dof, mut shot_scale) = (0.0, 0, 0.0);
     for _ in 0..trials {
         let y: Vec<f64> = currents
             .iter()
@@ -53,6 +53,7 @@ fn four_point_efficiency_against_cramer_rao() {
         let f = design.fit(&y).unwrap();
         rss += f.rss;
         dof += f.dof;
+        shot_scale += design.shot_rss_scale(&f);
         fits.push(f);
     }
     let pooled = (rss / dof as f64).sqrt();
@@ -83,6 +84,21 @@ fn four_point_efficiency_against_cramer_rao() {
         "δ: reported {rep_d} observed {}",
         var_d.sqrt()
     );
+    // The counting-noise model (variance ∝ mean, κ pooled from the residuals) also gets the
+    // correlation of A and C right: within 3 %. Its κ is the true current per count rate.
+    let kappa = rss / shot_scale;
+    assert!((kappa * s - 1.0).abs() < 0.03, "κ s = {}", kappa * s);
+    let shot: Vec<_> = fits
+        .iter()
+        .map(|f| design.estimate(f, NoiseModel::Shot(kappa), bkg).unwrap())
+        .collect();
+    let shot_p = (shot.iter().map(|e| e.p_mag_err.powi(2)).sum::<f64>() / trials as f64).sqrt();
+    let shot_d = (shot.iter().map(|e| e.phase_err_rad.powi(2)).sum::<f64>() / trials as f64).sqrt();
+    eprintln!(
+        "  reported with the white model: |P| {rep_p:.3e}, δ {rep_d:.3e}; with the shot model: |P| {shot_p:.3e}, δ {shot_d:.3e}"
+    );
+    assert!((shot_p / var_p.sqrt() - 1.0).abs() < 0.03, "{shot_p}");
+    assert!((shot_d / var_d.sqrt() - 1.0).abs() < 0.03, "{shot_d}");
 
     // Bounds. The design's own (Poisson, these four currents, counting time only):
     let design_bound = bounds(

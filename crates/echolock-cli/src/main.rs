@@ -4,11 +4,15 @@
 //! one-line message naming what was wrong; 1 any other failure (e.g. a file that cannot be
 //! written).
 
+mod calibrate;
 mod error;
 mod figs;
+mod figs_fourpoint;
+mod fourpoint;
 mod harmonics;
 mod progress;
 mod simulate;
+mod simulate_four_point;
 
 use clap::{Args, Parser, Subcommand};
 use error::CliError;
@@ -49,6 +53,11 @@ enum Command {
     /// Sweep the sawtooth amplitude and report the 1f, 2f and 3f components of the detector
     /// signal (`fig:perfectampcomponents`).
     Harmonics(harmonics::HarmonicsArgs),
+    /// Reduce a facility four-point measurement (dy file: `.mat`, or CSV export with its
+    /// JSON sidecar) the facility's way, with uncertainties.
+    Fourpoint(fourpoint::FourpointArgs),
+    /// Fit a calibration scan: ω, σ, amplitude, offset, phase, beam energy and spread.
+    Calibrate(calibrate::CalibrateArgs),
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -69,6 +78,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Harmonics(a) => harmonics::run(a),
+        Command::Fourpoint(a) => fourpoint::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Config {
             command: ConfigCommand::Show { config },
         } => {

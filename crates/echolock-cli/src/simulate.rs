@@ -18,6 +18,10 @@ use std::time::Instant;
 pub struct SimulateArgs {
     #[command(flatten)]
     config: ConfigArgs,
+    /// Measurement method: `spin-rotator` (the closed loop) or `four-point` (a calibration
+    /// scan, then repeated four-point sets).
+    #[arg(long, value_enum, default_value = "spin-rotator")]
+    method: Method,
     /// Drive a fixed-amplitude sawtooth instead of closing the loop.
     #[arg(long)]
     open_loop: bool,
@@ -42,6 +46,15 @@ pub struct SimulateArgs {
     /// Do not draw figures.
     #[arg(long)]
     no_figures: bool,
+}
+
+/// Measurement method of `echolock simulate`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// The spin-rotator controller, closed loop.
+    SpinRotator,
+    /// Calibration scan, then four-point sets (`simulate_four_point.rs`).
+    FourPoint,
 }
 
 fn prepare_out(dir: &Path) -> Result<(), CliError> {
@@ -80,7 +93,14 @@ pub fn run(a: SimulateArgs) -> Result<(), CliError> {
     let resolved = a.out.join("config.toml");
     std::fs::write(&resolved, echolock_io::config_file::to_toml(&config))
         .map_err(|e| CliError::io(&resolved, e))?;
-    if a.open_loop {
+    if a.method == Method::FourPoint {
+        if a.open_loop || a.amplitude_a.is_some() {
+            return Err(CliError::input(
+                "--open-loop and --amplitude-a drive a sawtooth; they do not apply to --method four-point",
+            ));
+        }
+        crate::simulate_four_point::run(&config, &a.out, a.json, a.no_series, a.no_figures)
+    } else if a.open_loop {
         open_loop(&a, &config)
     } else {
         if a.amplitude_a.is_some() {

@@ -504,10 +504,14 @@ impl Default for ControllerConfig {
 pub struct FourPointConfig {
     /// Number of phase-coil currents per set (≥ 3). Default 4.
     pub points: u32,
-    /// First phase-coil current of a set (A). Default 0.
-    pub base_current_a: f64,
+    /// First phase-coil current of a set (A). Default: not given — the set is centred on
+    /// zero current, `−(N−1)/2 · 2π/(N Ω_p)`, which an AC-coupled driver needs (it cannot
+    /// hold a non-zero mean current).
+    pub base_current_a: Option<f64>,
     /// Wait after each current step before counting (s); −1 chooses it from the apparatus
-    /// response (time of flight plus five detector time constants). Default 0.05.
+    /// response (time of flight plus five time constants of each detector pole: 71 ms for
+    /// the paper's instrument at 8 meV). Default −1. (A 50 ms wait leaves a measurable bias:
+    /// −1.6e-4 in |P| and +4.6e-4 rad in δ over 3000 s of sets.)
     pub settle_s: f64,
     /// Counting time per point (s). Default 1.
     pub dwell_s: f64,
@@ -523,8 +527,8 @@ impl Default for FourPointConfig {
     fn default() -> Self {
         FourPointConfig {
             points: 4,
-            base_current_a: 0.0,
-            settle_s: 0.05,
+            base_current_a: None,
+            settle_s: -1.0,
             dwell_s: 1.0,
             calibration_duration_s: 1200.0,
             calibration_half_range_a: 0.02,
@@ -572,7 +576,7 @@ impl Config {
         c.detector.adc_full_scale_v = 3.3;
         c.controller.initial_amplitude_a = 1.5;
         c.controller.max_amplitude_a = 4.5;
-        c.four_point.base_current_a = 0.1;
+        c.four_point.base_current_a = Some(0.1);
         c
     }
 
@@ -881,7 +885,9 @@ impl Config {
 
         let f = &self.four_point;
         int_range("four_point.points", f.points, 3, 64)?;
-        finite("four_point.base_current_a", f.base_current_a)?;
+        if let Some(b) = f.base_current_a {
+            finite("four_point.base_current_a", b)?;
+        }
         if !(f.settle_s.is_finite() && (f.settle_s >= 0.0 || f.settle_s == -1.0)) {
             return Err(ConfigError::new(
                 "four_point.settle_s",

@@ -11,6 +11,7 @@ pub mod closed_loop;
 pub mod config;
 pub mod controller;
 pub mod detector;
+pub mod four_point_run;
 pub mod fourier;
 pub mod instrument;
 pub mod noise;

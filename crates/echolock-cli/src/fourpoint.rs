@@ -1,0 +1,290 @@
+//! `echolock fourpoint`: reduce a facility dy measurement the facility's way (from its CSV
+//! export with the JSON sidecar, or straight from the MATLAB `.mat` file), with
+//! uncertainties, and compare with the facility's own results when the file carries them.
+
+use crate::error::CliError;
+use clap::Args;
+use echolock_analysis::cambridge::{self, DyMeasurement, NoiseChoice, Reduction};
+use echolock_io::table::CsvStream;
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Options of `echolock fourpoint`.
+#[derive(Args, Debug)]
+pub struct FourpointArgs {
+    /// A dy file read directly: MATLAB v5 `.mat` (e.g. `../shared/data/cambridge/mat/dy019253.mat`).
+    #[arg(value_name = "FILE.mat")]
+    mat: Option<PathBuf>,
+    /// The raw readings of a CSV export (`dy/<name>_raw.csv`); needs `--meta`.
+    #[arg(long, value_name = "FILE_raw.csv")]
+    raw: Option<PathBuf>,
+    /// The export's JSON sidecar (`dy/<name>.json`).
+    #[arg(long, value_name = "FILE.json")]
+    meta: Option<PathBuf>,
+    /// Write one row per loop and point here (CSV); the loop means go beside it, to
+    /// `<stem>_mean.csv`.
+    #[arg(long, value_name = "RESULTS.csv")]
+    out: Option<PathBuf>,
+    /// Print a JSON summary (and nothing else).
+    #[arg(long)]
+    json: bool,
+    /// Noise per reading for the uncertainties: `pooled` (white, from the residuals of the
+    /// whole file), `pooled-shot` (variance ∝ mean reading, scale from the residuals),
+    /// `per-set` (each set's own residual: one degree of freedom) or a level in A.
+    #[arg(long, value_name = "MODEL", default_value = "pooled")]
+    noise: String,
+}
+
+fn noise_choice(s: &str) -> Result<NoiseChoice, CliError> {
+    match s {
+        "pooled" => Ok(NoiseChoice::Pooled),
+        "pooled-shot" => Ok(NoiseChoice::PooledShot),
+        "per-set" => Ok(NoiseChoice::PerSet),
+        other => match other.parse::<f64>() {
+            Ok(v) if v.is_finite() && v > 0.0 => Ok(NoiseChoice::Given(v)),
+            _ => Err(CliError::input(format!(
+                "--noise = {other:?}: must be pooled, pooled-shot, per-set or a noise level > 0 in A"
+            ))),
+        },
+    }
+}
+
+fn read(a: &FourpointArgs) -> Result<(DyMeasurement, PathBuf, &'static str), CliError> {
+    match (&a.mat, &a.raw, &a.meta) {
+        (Some(m), None, None) => {
+            let is_csv = m.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv"));
+            if is_csv {
+                return Err(CliError::input(format!(
+                    "{}: a CSV export is read with --raw FILE_raw.csv --meta FILE.json",
+                    m.display()
+                )));
+            }
+            let d = echolock_io::facility_mat::read_dy_mat(m).map_err(CliError::input)?;
+            Ok((d, m.clone(), "mat"))
+        }
+        (None, Some(r), Some(j)) => {
+            let d = echolock_io::facility::read_dy_export(r, j).map_err(CliError::input)?;
+            Ok((d, r.clone(), "csv"))
+        }
+        (None, Some(_), None) => Err(CliError::input(
+            "--raw needs --meta FILE.json (the export's sidecar with the calibrations)",
+        )),
+        (None, None, Some(_)) => Err(CliError::input(
+            "--meta needs --raw FILE_raw.csv (the export's readings)",
+        )),
+        (Some(_), _, _) => Err(CliError::input(
+            "give either a .mat file or --raw with --meta, not both",
+        )),
+        (None, None, None) => Err(CliError::input(
+            "nothing to reduce: give FILE.mat, or --raw FILE_raw.csv --meta FILE.json",
+        )),
+    }
+}
+
+fn mean_path(out: &Path) -> PathBuf {
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "results".into());
+    out.with_file_name(format!("{stem}_mean.csv"))
+}
+
+fn write_results(r: &Reduction, out: &Path) -> Result<Vec<PathBuf>, CliError> {
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| CliError::io(parent, e))?;
+    }
+    let header = [
+        "loop",
+        "point",
+        "A",
+        "B",
+        "C",
+        "Preal",
+        "Pimag",
+        "Pmag",
+        "A_err",
+        "B_err",
+        "C_err",
+        "Preal_err",
+        "Pimag_err",
+        "Pmag_err",
+        "deltaPhase_rad",
+        "deltaPhase_err_rad",
+        "I0_A",
+        "bkg_A",
+    ];
+    let mut c = CsvStream::create(out, &header).map_err(|e| CliError::io(out, e))?;
+    for s in &r.sets {
+        let e = &s.estimate;
+        c.row(&[
+            s.loop_number as f64,
+            s.point as f64,
+            e.a,
+            e.b,
+            e.c,
+            e.p_re,
+            e.p_im,
+            e.p_mag,
+            e.a_err,
+            e.b_err,
+            e.c_err,
+            e.p_re_err,
+            e.p_im_err,
+            e.p_mag_err,
+            e.phase_rad,
+            e.phase_err_rad,
+            s.reference_a,
+            s.background_a,
+        ])
+        .map_err(|e| CliError::io(out, e))?;
+    }
+    c.finish().map_err(|e| CliError::io(out, e))?;
+    let mp = mean_path(out);
+    let scatter = r.means.iter().all(|m| m.scatter_err.is_some());
+    let mut header: Vec<&str> = vec![
+        "point",
+        "ibase_A",
+        "loops",
+        "A",
+        "B",
+        "C",
+        "Preal",
+        "Pimag",
+        "Pmag",
+        "A_err",
+        "B_err",
+        "C_err",
+        "Preal_err",
+        "Pimag_err",
+        "Pmag_err",
+    ];
+    if scatter {
+        header.extend(["Preal_scatter_err", "Pimag_scatter_err"]);
+    }
+    let mut c = CsvStream::create(&mp, &header).map_err(|e| CliError::io(&mp, e))?;
+    for m in &r.means {
+        let mut row = vec![
+            m.point as f64,
+            m.ibase_a,
+            m.loops as f64,
+            m.a,
+            m.b,
+            m.c,
+            m.preal,
+            m.pimag,
+            m.pmag,
+        ];
+        row.extend(m.err);
+        if let (true, Some(s)) = (scatter, m.scatter_err) {
+            row.extend(s);
+        }
+        c.row(&row).map_err(|e| CliError::io(&mp, e))?;
+    }
+    c.finish().map_err(|e| CliError::io(&mp, e))?;
+    Ok(vec![out.to_path_buf(), mp])
+}
+
+/// Run `echolock fourpoint`.
+pub fn run(a: FourpointArgs) -> Result<(), CliError> {
+    let noise = noise_choice(&a.noise)?;
+    let started = Instant::now();
+    let (m, file, source) = read(&a)?;
+    let r = cambridge::reduce(&m, noise)
+        .map_err(|e| CliError::input(format!("{}: {e}", file.display())))?;
+    let agreement = match &m.facility {
+        Some(f) => Some(
+            cambridge::compare(&r, f)
+                .map_err(|e| CliError::input(format!("{}: {e}", file.display())))?,
+        ),
+        None => None,
+    };
+    let written = match &a.out {
+        Some(out) => write_results(&r, out)?,
+        None => Vec::new(),
+    };
+    let wall = started.elapsed().as_secs_f64();
+    let sets = r.sets.len();
+    let mean_pmag = r.sets.iter().map(|s| s.estimate.p_mag).sum::<f64>() / sets.max(1) as f64;
+    // Loop-to-loop scatter against the white-noise prediction, per loop (rms over points).
+    let (mut obs, mut pred, mut n) = ([0.0f64; 2], [0.0f64; 2], 0usize);
+    for mean in &r.means {
+        if let Some(sem) = mean.scatter_err {
+            let k = mean.loops as f64;
+            for q in 0..2 {
+                obs[q] += sem[q] * sem[q] * k;
+                pred[q] += mean.err[3 + q] * mean.err[3 + q] * k;
+            }
+            n += 1;
+        }
+    }
+    let scatter = (n > 0).then(|| {
+        let f = |x: f64| (x / n as f64).sqrt();
+        json!({
+            "preal_sd_obs": f(obs[0]),
+            "preal_sd_pred": f(pred[0]),
+            "pimag_sd_obs": f(obs[1]),
+            "pimag_sd_pred": f(pred[1]),
+        })
+    });
+    let v = json!({
+        "file": file.display().to_string(),
+        "source": source,
+        "name": m.name,
+        "psu": m.psu,
+        "tilt_deg": m.tilt_deg,
+        "loops": m.loops.len(),
+        "points": m.ibase_a.len(),
+        "sets": sets,
+        "points_per_set": m.loops.first().and_then(|l| l.sets.first()).map(|s| s.currents_a.len()),
+        "omegap_rad_per_a": r.omegap_rad_per_a,
+        "sigmap_a": r.sigmap_a,
+        "noise": a.noise,
+        "noise_a": r.noise_a,
+        "mean_pmag": mean_pmag,
+        "loop_scatter": scatter,
+        "facility_agreement": agreement.map(|g| json!({
+            "compared": g.compared,
+            "A": g.a.value, "B": g.b.value, "C": g.c.value,
+            "Preal": g.preal.value, "Pimag": g.pimag.value, "Pmag": g.pmag.value,
+            "max": g.max(),
+            "normalisation": "A, B by the facility's |A+iB|; C by |C|; Preal, Pimag, Pmag by the facility's Pmag",
+        })),
+        "wrote": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "wall_seconds": wall,
+    });
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    } else {
+        println!(
+            "{} ({}, tilt {}°): {} loops × {} points = {} sets; Ωp = {:.6} rad/A, σp = {:.3} A; σn = {:.3e} A ({}); mean |P| = {:.4}",
+            file.display(),
+            m.psu,
+            m.tilt_deg,
+            m.loops.len(),
+            m.ibase_a.len(),
+            sets,
+            r.omegap_rad_per_a,
+            r.sigmap_a,
+            r.noise_a,
+            a.noise,
+            mean_pmag
+        );
+        if let Some(g) = agreement {
+            println!(
+                "  agreement with the facility's results ({} sets, max normalised difference): A {:.1e}, B {:.1e}, C {:.1e}, Preal {:.1e}, Pimag {:.1e}, Pmag {:.1e}",
+                g.compared,
+                g.a.value,
+                g.b.value,
+                g.c.value,
+                g.preal.value,
+                g.pimag.value,
+                g.pmag.value
+            );
+        }
+        for p in &written {
+            println!("  wrote {}", p.display());
+        }
+    }
+    Ok(())
+}
