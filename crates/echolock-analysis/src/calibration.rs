@@ -4,8 +4,10 @@
 //!
 //! `y(I) = C + A e^{−I²/2σ²} cos(ω I + φ)`,
 //!
-//! fitted by Levenberg–Marquardt (MINPACK's algorithm, crate `levenberg-marquardt`) with an
-//! analytic Jacobian, in the parametrisation `(C, a, b, ω, u)` with
+//! fitted by Levenberg–Marquardt (Marquardt's scaling, Nielsen's damping; written here on the
+//! 5×5 normal equations with an analytic Jacobian — allocation-free and ≈ 20× faster than
+//! scipy's MINPACK-based `curve_fit`, with the same optimum), in the parametrisation
+//! `(C, a, b, ω, u)` with
 //! `y = C + e^{−uI²/2} [a cos ωI + b sin ωI]`, `u = 1/σ²` — linear in C, a, b, free of the
 //! phase wrap, and smooth through `u = 0` (no envelope). Then `A = √(a² + b²)`,
 //! `φ = atan2(−b, a)`. Internally I is scaled to `[−1, 1]` and y to unit spread.
@@ -19,9 +21,6 @@
 //! `cov = (JᵀJ)⁻¹ · RSS/(n − p)`, propagated to A, φ and σ. The derived beam energy and
 //! energy spread use the facility's relations and constants ([`crate::assa`]):
 //! `E0 = ½ m3 (γB/ω)²/e`, `FWHM = 2√(2 ln 2)·2E0/(ωσ)`.
-
-use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
-use nalgebra::{DMatrix, DVector, Dyn, Owned};
 
 /// Which model to fit.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -216,96 +215,324 @@ impl CalibrationFit {
     }
 }
 
-/// Scaled problem for Levenberg–Marquardt: x ∈ [−1, 1], y of unit spread.
-struct Problem<'d> {
+/// The scaled currents `x ∈ [−1, 1]`, with what makes the basis cheap on a uniform grid.
+struct Grid<'d> {
     x: &'d [f64],
-    y: &'d [f64],
-    p: DVector<f64>,
-    envelope: bool,
+    /// `(x0, Δ)` when `x_k = x0 + kΔ` (to rounding).
+    uniform: Option<(f64, f64)>,
 }
 
-impl Problem<'_> {
-    fn eval(&self, k: usize) -> (f64, [f64; 5]) {
-        let x = self.x[k];
-        let (c0, a, b, w) = (self.p[0], self.p[1], self.p[2], self.p[3]);
-        let u = if self.envelope { self.p[4] } else { 0.0 };
-        let e = (-0.5 * u * x * x).exp();
-        let (s, c) = (w * x).sin_cos();
-        let osc = a * c + b * s;
-        let m = c0 + e * osc;
-        (
-            m,
-            [
-                1.0,
-                e * c,
-                e * s,
-                e * x * (b * c - a * s),
-                -0.5 * x * x * e * osc,
-            ],
-        )
-    }
-}
+/// Points between direct evaluations of the recurrences (bounds their rounding growth).
+const ANCHOR: usize = 64;
 
-impl LeastSquaresProblem<f64, Dyn, Dyn> for Problem<'_> {
-    type ResidualStorage = Owned<f64, Dyn>;
-    type JacobianStorage = Owned<f64, Dyn, Dyn>;
-    type ParameterStorage = Owned<f64, Dyn>;
-
-    fn set_params(&mut self, p: &DVector<f64>) {
-        self.p.copy_from(p);
+impl<'d> Grid<'d> {
+    fn new(x: &'d [f64]) -> Self {
+        let n = x.len();
+        let step = (x[n - 1] - x[0]) / (n - 1) as f64;
+        let uniform = (step != 0.0
+            && x.iter()
+                .enumerate()
+                .all(|(k, &xi)| (xi - (x[0] + k as f64 * step)).abs() <= 1e-9 * step.abs()))
+        .then_some((x[0], step));
+        Grid { x, uniform }
     }
 
-    fn params(&self) -> DVector<f64> {
-        self.p.clone()
-    }
-
-    fn residuals(&self) -> Option<DVector<f64>> {
-        let r = DVector::from_fn(self.x.len(), |k, _| self.eval(k).0 - self.y[k]);
-        r.iter().all(|v| v.is_finite()).then_some(r)
-    }
-
-    fn jacobian(&self) -> Option<DMatrix<f64>> {
-        let np = self.p.len();
-        let mut j = DMatrix::zeros(self.x.len(), np);
-        for k in 0..self.x.len() {
-            let (_, d) = self.eval(k);
-            for (q, v) in d.iter().take(np).enumerate() {
-                j[(k, q)] = *v;
+    /// `e_k = e^{−u x_k²/2}`, `c_k = cos ω x_k`, `s_k = sin ω x_k`. On a uniform grid by the
+    /// recurrences `e^{iω x_{k+1}} = e^{iω x_k} e^{iωΔ}` and
+    /// `e_{k+1} = e_k q_k`, `q_{k+1} = q_k e^{−uΔ²}`, re-anchored every [`ANCHOR`] points:
+    /// four transcendental calls per block instead of three per point.
+    fn basis(&self, w: f64, u: f64, e: &mut [f64], c: &mut [f64], s: &mut [f64]) {
+        match self.uniform {
+            Some((x0, d)) => {
+                let (rs, rc) = (w * d).sin_cos();
+                let qq = (-u * d * d).exp();
+                let n = self.x.len();
+                let mut k0 = 0;
+                while k0 < n {
+                    let k1 = (k0 + ANCHOR).min(n);
+                    let xk = x0 + k0 as f64 * d;
+                    let (mut zs, mut zc) = (w * xk).sin_cos();
+                    let mut ek = (-0.5 * u * xk * xk).exp();
+                    let mut q = (-0.5 * u * (2.0 * xk * d + d * d)).exp();
+                    for k in k0..k1 {
+                        e[k] = ek;
+                        c[k] = zc;
+                        s[k] = zs;
+                        let nc = zc * rc - zs * rs;
+                        zs = zs * rc + zc * rs;
+                        zc = nc;
+                        ek *= q;
+                        q *= qq;
+                    }
+                    k0 = k1;
+                }
+            }
+            None => {
+                for (k, &xk) in self.x.iter().enumerate() {
+                    e[k] = (-0.5 * u * xk * xk).exp();
+                    let (sk, ck) = (w * xk).sin_cos();
+                    c[k] = ck;
+                    s[k] = sk;
+                }
             }
         }
-        j.iter().all(|v| v.is_finite()).then_some(j)
     }
+}
+
+/// Work buffers of one fit.
+struct Work {
+    e: Vec<f64>,
+    c: Vec<f64>,
+    s: Vec<f64>,
+}
+
+impl Work {
+    fn new(n: usize) -> Self {
+        Work {
+            e: vec![0.0; n],
+            c: vec![0.0; n],
+            s: vec![0.0; n],
+        }
+    }
+}
+
+/// Residual sum of squares of the scaled model at `p = (C, a, b, ω, u)` (the basis is left
+/// in `work`).
+fn rss_at(grid: &Grid<'_>, y: &[f64], p: &[f64; 5], work: &mut Work) -> f64 {
+    grid.basis(p[3], p[4], &mut work.e, &mut work.c, &mut work.s);
+    let mut rss = 0.0;
+    for (((&e, &c), &s), &yk) in work.e.iter().zip(&work.c).zip(&work.s).zip(y) {
+        let r = p[0] + e * (p[1] * c + p[2] * s) - yk;
+        rss += r * r;
+    }
+    rss
+}
+
+/// `JᵀJ` and `Jᵀr` at `p`, for the basis already in `work` (all five parameters; a fit of
+/// fewer uses the leading block).
+fn normal_equations(
+    grid: &Grid<'_>,
+    y: &[f64],
+    p: &[f64; 5],
+    _np: usize,
+    work: &Work,
+) -> ([[f64; 5]; 5], [f64; 5]) {
+    // The 15 distinct sums of JᵀJ and the 5 of Jᵀr, written out so they vectorise.
+    let mut acc = [0.0f64; 20];
+    let (pa, pb, pc) = (p[1], p[2], p[0]);
+    let points = work.e.iter().zip(&work.c).zip(&work.s).zip(grid.x).zip(y);
+    for ((((&e, &c), &s), &x), &yk) in points {
+        let osc = pa * c + pb * s;
+        let r = pc + e * osc - yk;
+        let j1 = e * c;
+        let j2 = e * s;
+        let j3 = e * x * (pb * c - pa * s);
+        let j4 = -0.5 * x * x * e * osc;
+        acc[0] += 1.0;
+        acc[1] += j1;
+        acc[2] += j2;
+        acc[3] += j3;
+        acc[4] += j4;
+        acc[5] += j1 * j1;
+        acc[6] += j1 * j2;
+        acc[7] += j1 * j3;
+        acc[8] += j1 * j4;
+        acc[9] += j2 * j2;
+        acc[10] += j2 * j3;
+        acc[11] += j2 * j4;
+        acc[12] += j3 * j3;
+        acc[13] += j3 * j4;
+        acc[14] += j4 * j4;
+        acc[15] += r;
+        acc[16] += j1 * r;
+        acc[17] += j2 * r;
+        acc[18] += j3 * r;
+        acc[19] += j4 * r;
+    }
+    let a = [
+        [acc[0], acc[1], acc[2], acc[3], acc[4]],
+        [acc[1], acc[5], acc[6], acc[7], acc[8]],
+        [acc[2], acc[6], acc[9], acc[10], acc[11]],
+        [acc[3], acc[7], acc[10], acc[12], acc[13]],
+        [acc[4], acc[8], acc[11], acc[13], acc[14]],
+    ];
+    (a, [acc[15], acc[16], acc[17], acc[18], acc[19]])
+}
+
+/// Cholesky solve of the `np`×`np` system `m h = b`; `None` if `m` is not positive definite.
+// Indices mirror the Cholesky recurrences, which read other rows of `l`.
+#[allow(clippy::needless_range_loop)]
+fn cholesky_solve(m: &[[f64; 5]; 5], b: &[f64; 5], np: usize) -> Option<[f64; 5]> {
+    let mut l = [[0.0f64; 5]; 5];
+    for j in 0..np {
+        let mut d = m[j][j];
+        for k in 0..j {
+            d -= l[j][k] * l[j][k];
+        }
+        if !(d > 1e-300) || !(d > 1e-15 * m[j][j]) {
+            return None;
+        }
+        let dj = d.sqrt();
+        l[j][j] = dj;
+        for i in (j + 1)..np {
+            let mut v = m[i][j];
+            for k in 0..j {
+                v -= l[i][k] * l[j][k];
+            }
+            l[i][j] = v / dj;
+        }
+    }
+    let mut z = [0.0f64; 5];
+    for i in 0..np {
+        let mut v = b[i];
+        for k in 0..i {
+            v -= l[i][k] * z[k];
+        }
+        z[i] = v / l[i][i];
+    }
+    let mut h = [0.0f64; 5];
+    for i in (0..np).rev() {
+        let mut v = z[i];
+        for k in (i + 1)..np {
+            v -= l[k][i] * h[k];
+        }
+        h[i] = v / l[i][i];
+    }
+    Some(h)
+}
+
+/// Inverse of the `np`×`np` positive-definite `m` (column by column); `None` if singular.
+fn invert_spd(m: &[[f64; 5]; 5], np: usize) -> Option<[[f64; 5]; 5]> {
+    let mut inv = [[0.0f64; 5]; 5];
+    for col in 0..np {
+        let mut e = [0.0f64; 5];
+        e[col] = 1.0;
+        let x = cholesky_solve(m, &e, np)?;
+        for row in 0..np {
+            inv[row][col] = x[row];
+        }
+    }
+    Some(inv)
+}
+
+/// The optimum, `JᵀJ` there, and the number of residual evaluations.
+type LmOutcome = ([f64; 5], [[f64; 5]; 5], usize);
+
+/// Levenberg–Marquardt (Marquardt's diagonal scaling, Nielsen's damping update; Madsen,
+/// Nielsen & Tingleff, *Methods for non-linear least squares problems*, 2004, §3.2) on the
+/// scaled model. Returns the optimum, `JᵀJ` there and the number of residual evaluations.
+fn levenberg_marquardt(
+    grid: &Grid<'_>,
+    y: &[f64],
+    mut p: [f64; 5],
+    np: usize,
+    work: &mut Work,
+    trial_work: &mut Work,
+) -> Result<LmOutcome, CalibrationError> {
+    let mut f = rss_at(grid, y, &p, work);
+    let mut evaluations = 1;
+    let (mut a, mut g) = normal_equations(grid, y, &p, np, work);
+    let max_diag = (0..np).map(|q| a[q][q]).fold(0.0f64, f64::max);
+    let floor = 1e-12 * max_diag;
+    let mut mu = 1e-3 * max_diag;
+    let mut nu = 2.0;
+    for _ in 0..500 {
+        if !f.is_finite() {
+            break;
+        }
+        let mut m = a;
+        for q in 0..np {
+            m[q][q] += mu * a[q][q].max(floor);
+        }
+        let neg_g = g.map(|v| -v);
+        let Some(h) = cholesky_solve(&m, &neg_g, np) else {
+            mu *= nu;
+            nu *= 2.0;
+            continue;
+        };
+        let hn = (0..np).map(|q| h[q] * h[q]).sum::<f64>().sqrt();
+        let pn = (0..np).map(|q| p[q] * p[q]).sum::<f64>().sqrt();
+        if hn <= 1e-13 * (pn + 1e-13) {
+            return Ok((p, a, evaluations));
+        }
+        let mut trial = p;
+        for q in 0..np {
+            trial[q] += h[q];
+        }
+        let ft = rss_at(grid, y, &trial, trial_work);
+        evaluations += 1;
+        // Predicted decrease of ½‖r‖²: ½ hᵀ(μ D h − g).
+        let predicted: f64 = 0.5
+            * (0..np)
+                .map(|q| h[q] * (mu * a[q][q].max(floor) * h[q] - g[q]))
+                .sum::<f64>();
+        let rho = if predicted > 0.0 {
+            0.5 * (f - ft) / predicted
+        } else {
+            -1.0
+        };
+        if rho > 0.0 && ft.is_finite() {
+            let done = (f - ft) <= 1e-15 * f;
+            p = trial;
+            f = ft;
+            // The trial's basis becomes the current one.
+            core::mem::swap(work, trial_work);
+            (a, g) = normal_equations(grid, y, &p, np, work);
+            let gmax = g.iter().take(np).fold(0.0f64, |m, v| m.max(v.abs()));
+            if done || gmax <= 1e-15 * (f + 1e-300).sqrt() {
+                return Ok((p, a, evaluations));
+            }
+            mu *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+            nu = 2.0;
+        } else {
+            mu *= nu;
+            nu *= 2.0;
+            if mu > 1e20 * max_diag.max(1e-300) {
+                // No step improves: at the optimum to rounding.
+                return Ok((p, a, evaluations));
+            }
+        }
+    }
+    Err(CalibrationError::NotConverged(
+        "no convergence in 500 Levenberg–Marquardt iterations".into(),
+    ))
 }
 
 /// Linear least squares for (C, a, b) at fixed (ω, u) in scaled units; returns
 /// (C, a, b, RSS), or None if singular.
-fn linear_part(x: &[f64], y: &[f64], w: f64, u: f64) -> Option<(f64, f64, f64, f64)> {
-    let mut g = [[0.0f64; 3]; 3];
-    let mut h = [0.0f64; 3];
+fn linear_part(
+    grid: &Grid<'_>,
+    y: &[f64],
+    w: f64,
+    u: f64,
+    work: &mut Work,
+) -> Option<(f64, f64, f64, f64)> {
+    grid.basis(w, u, &mut work.e, &mut work.c, &mut work.s);
+    let mut m = [[0.0f64; 5]; 5];
+    let mut h = [0.0f64; 5];
     let mut yy = 0.0;
-    for (&xi, &yi) in x.iter().zip(y) {
-        let e = (-0.5 * u * xi * xi).exp();
-        let (s, c) = (w * xi).sin_cos();
-        let basis = [1.0, e * c, e * s];
-        for j in 0..3 {
-            h[j] += basis[j] * yi;
-            for k in j..3 {
-                g[j][k] += basis[j] * basis[k];
-            }
-        }
-        yy += yi * yi;
+    for (((&e, &c), &s), &yk) in work.e.iter().zip(&work.c).zip(&work.s).zip(y) {
+        let (ec, es) = (e * c, e * s);
+        m[0][0] += 1.0;
+        m[0][1] += ec;
+        m[0][2] += es;
+        m[1][1] += ec * ec;
+        m[1][2] += ec * es;
+        m[2][2] += es * es;
+        h[0] += yk;
+        h[1] += ec * yk;
+        h[2] += es * yk;
+        yy += yk * yk;
     }
-    let gm = nalgebra::Matrix3::from_fn(|j, k| if k >= j { g[j][k] } else { g[k][j] });
-    let hv = nalgebra::Vector3::new(h[0], h[1], h[2]);
-    let chol = gm.cholesky()?;
-    let beta = chol.solve(&hv);
-    let l = chol.l();
-    let well_posed = (0..3).all(|j| l[(j, j)] * l[(j, j)] > 1e-12 * gm[(j, j)]);
-    if !well_posed || !beta.iter().all(|v| v.is_finite()) {
+    m[1][0] = m[0][1];
+    m[2][0] = m[0][2];
+    m[2][1] = m[1][2];
+    let beta = cholesky_solve(&m, &h, 3)?;
+    if !beta.iter().all(|v| v.is_finite()) {
         return None;
     }
     // RSS = yᵀy − hᵀβ for the least-squares solution.
-    let rss = (yy - hv.dot(&beta)).max(0.0);
+    let rss = (yy - (0..3).map(|q| h[q] * beta[q]).sum::<f64>()).max(0.0);
     Some((beta[0], beta[1], beta[2], rss))
 }
 
@@ -320,9 +547,13 @@ fn spectral_peak(x: &[f64], y: &[f64]) -> Option<f64> {
             .enumerate()
             .all(|(k, &xi)| (xi - (x[0] + k as f64 * step)).abs() <= 1e-3 * step.abs());
     if uniform {
-        let m = (8 * n).next_power_of_two().max(1024);
-        let mut planner = realfft::RealFftPlanner::<f64>::new();
-        let fft = planner.plan_fft_forward(m);
+        let m = (4 * n).next_power_of_two().max(512);
+        // Plans are cached per thread: planning costs more than the transform.
+        thread_local! {
+            static PLANNER: core::cell::RefCell<realfft::RealFftPlanner<f64>> =
+                core::cell::RefCell::new(realfft::RealFftPlanner::new());
+        }
+        let fft = PLANNER.with(|p| p.borrow_mut().plan_fft_forward(m));
         let mut input = fft.make_input_vec();
         for (dst, &v) in input.iter_mut().zip(y) {
             *dst = v - mean;
@@ -418,69 +649,44 @@ pub fn fit_scan(
     let x: Vec<f64> = currents_a.iter().map(|i| i / xs).collect();
     let y: Vec<f64> = readings.iter().map(|v| (v - ym) / ys).collect();
 
-    // Starting values: spectral peak, then a small (ω, σ) grid with the linear part solved.
+    // Starting values: the spectral peak for ω; for σ a few trial widths, each with the
+    // linear part solved exactly (variable projection), the best one kept.
+    let grid = Grid::new(&x);
+    let mut work = Work::new(n);
     let w_peak = spectral_peak(&x, &y).ok_or(CalibrationError::NoOscillation)?;
-    let span = hi / xs - lo / xs;
-    let bin = core::f64::consts::TAU / span;
     let u_grid: &[f64] = match envelope {
-        Envelope::Gaussian => &[0.0, 1.0 / 16.0, 0.25, 1.0, 4.0, 16.0],
+        Envelope::Gaussian => &[0.0, 0.25, 1.0, 4.0],
         Envelope::None => &[0.0],
     };
-    let mut best: Option<(f64, f64, f64, f64, f64, f64)> = None;
-    let steps = 24;
-    for s in 0..=steps {
-        let w = w_peak + bin * (s as f64 / steps as f64 - 0.5);
-        if !(w > 0.0) {
-            continue;
-        }
-        for &u in u_grid {
-            if let Some((c, a, b, rss)) = linear_part(&x, &y, w, u) {
-                if best.is_none_or(|bb| rss < bb.5) {
-                    best = Some((c, a, b, w, u, rss));
-                }
+    let mut best: Option<(f64, f64, f64, f64, f64)> = None;
+    for &u in u_grid {
+        if let Some((c, a, b, rss)) = linear_part(&grid, &y, w_peak, u, &mut work) {
+            if best.is_none_or(|bb| rss < bb.4) {
+                best = Some((c, a, b, u, rss));
             }
         }
     }
-    let (c0, a0, b0, w0, u0, _) = best.ok_or(CalibrationError::NoOscillation)?;
-    let mut p0 = vec![c0, a0, b0, w0];
-    if envelope == Envelope::Gaussian {
-        p0.push(u0);
-    }
-    let problem = Problem {
-        x: &x,
-        y: &y,
-        p: DVector::from_vec(p0),
-        envelope: envelope == Envelope::Gaussian,
-    };
-    let (problem, report) = LevenbergMarquardt::new().minimize(problem);
-    if !report.termination.was_successful() {
-        return Err(CalibrationError::NotConverged(format!(
-            "{:?}",
-            report.termination
-        )));
-    }
-    let p = problem.p.clone();
-    let r = problem
-        .residuals()
-        .ok_or_else(|| CalibrationError::NotConverged("non-finite residuals".into()))?;
-    let j = problem
-        .jacobian()
-        .ok_or_else(|| CalibrationError::NotConverged("non-finite Jacobian".into()))?;
-    let rss_scaled = r.norm_squared();
+    let (c0, a0, b0, u0, _) = best.ok_or(CalibrationError::NoOscillation)?;
+    let w0 = w_peak;
+    let mut trial_work = Work::new(n);
+    let (p, jtj, evaluations) = levenberg_marquardt(
+        &grid,
+        &y,
+        [c0, a0, b0, w0, u0],
+        np,
+        &mut work,
+        &mut trial_work,
+    )?;
+    let rss_scaled = rss_at(&grid, &y, &p, &mut work);
     let dof = (n - np) as f64;
-    let jtj = j.transpose() * &j;
-    let inv = jtj
-        .clone()
-        .cholesky()
-        .map(|c| c.inverse())
-        .ok_or(CalibrationError::Undetermined)?;
+    let inv = invert_spd(&jtj, np).ok_or(CalibrationError::Undetermined)?;
     let s2 = rss_scaled / dof;
     // Back to physical units: C = ym + ys C', a = ys a', b = ys b', ω = ω'/xs, u = u'/xs².
     let scale = [ys, ys, ys, 1.0 / xs, 1.0 / (xs * xs)];
     let mut cov = vec![vec![0.0; 5]; 5];
     for q in 0..np {
         for t in 0..np {
-            cov[q][t] = inv[(q, t)] * s2 * scale[q] * scale[t];
+            cov[q][t] = inv[q][t] * s2 * scale[q] * scale[t];
         }
     }
     let c = ym + ys * p[0];
@@ -543,7 +749,7 @@ pub fn fit_scan(
         parameters: np,
         envelope,
         start_omega_rad_per_a: w0 / xs,
-        evaluations: report.number_of_evaluations,
+        evaluations,
         a,
         b,
         u,

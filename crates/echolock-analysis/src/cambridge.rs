@@ -329,9 +329,19 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
     }
     // The design depends on the currents and on I0 (i.e. the point), not on the loop:
     // factorise once per point and reuse it while the currents are bit-for-bit the same.
-    let mut designs: Vec<(Vec<f64>, NPointDesign)> = Vec::new();
+    // Sets that share the first set's currents (every set, in the facility's files) get
+    // their phases by angle addition from one table of cos ΩI, sin ΩI.
+    let common = m.loops.first().and_then(|l| l.sets.first()).map(|s| {
+        (
+            s.currents_a.clone(),
+            NPointDesign::phase_factors(omegap, &s.currents_a),
+        )
+    });
+    // Each design remembers the (loop, point) whose currents made it.
+    let mut designs: Vec<((usize, usize), NPointDesign)> = Vec::with_capacity(refs.len());
     let mut cache: Vec<Option<usize>> = vec![None; refs.len()];
-    let mut fits: Vec<(usize, usize, usize, NPointFit)> = Vec::new();
+    let total: usize = m.loops.iter().map(|l| l.sets.len()).sum();
+    let mut fits: Vec<(u32, u32, u32, NPointFit)> = Vec::with_capacity(total);
     let (mut rss, mut dof, mut shot_scale) = (0.0, 0usize, 0.0);
     for (k, lp) in m.loops.iter().enumerate() {
         if lp.sets.len() > refs.len() {
@@ -355,15 +365,28 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
                 error,
             };
             let index = match cache[j] {
-                Some(d) if same_bits(&designs[d].0, &set.currents_a) => d,
+                Some(d)
+                    if same_bits(
+                        &m.loops[designs[d].0.0].sets[designs[d].0.1].currents_a,
+                        &set.currents_a,
+                    ) =>
+                {
+                    d
+                }
                 _ => {
                     let model = NPointModel {
                         omega_rad_per_a: omegap,
                         envelope_width_a: sigmap,
                         reference_a: refs[j],
                     };
-                    let d = NPointDesign::new(&model, &set.currents_a).map_err(err)?;
-                    designs.push((set.currents_a.clone(), d));
+                    let d = match &common {
+                        Some((c, f)) if same_bits(c, &set.currents_a) => {
+                            NPointDesign::with_phase_factors(&model, &set.currents_a, f)
+                        }
+                        _ => NPointDesign::new(&model, &set.currents_a),
+                    }
+                    .map_err(err)?;
+                    designs.push(((k, j), d));
                     cache[j] = Some(designs.len() - 1);
                     designs.len() - 1
                 }
@@ -375,7 +398,7 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
             if noise == NoiseChoice::PooledShot {
                 shot_scale += design.shot_rss_scale(&fit);
             }
-            fits.push((k, j, index, fit));
+            fits.push((k as u32, j as u32, index as u32, fit));
         }
     }
     let pooled = if dof > 0 {
@@ -388,42 +411,33 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
     } else {
         0.0
     };
+    if matches!(noise, NoiseChoice::Pooled) && !(pooled > 0.0)
+        || matches!(noise, NoiseChoice::PooledShot) && !(kappa > 0.0)
+    {
+        return Err(ReductionError::NoNoiseEstimate);
+    }
+    let design_of = |index: u32| &designs[index as usize].1;
+    let mut acc = vec![MeanAccumulator::default(); refs.len()];
     let mut sets = Vec::with_capacity(fits.len());
-    let mut per_set_sq = 0.0;
-    let mut shot_sq = 0.0;
+    let mut noise_sq = 0.0;
     for (k, j, index, fit) in fits {
+        let (k, j) = (k as usize, j as usize);
         let bkg = m.loops[k].background_a;
         let estimate = match noise {
-            NoiseChoice::Given(s) => fit.with_noise(s, bkg),
-            NoiseChoice::Pooled => {
-                if !(pooled > 0.0) {
-                    return Err(ReductionError::NoNoiseEstimate);
-                }
-                fit.with_noise(pooled, bkg)
-            }
+            NoiseChoice::Given(s) => design_of(index).estimate(&fit, NoiseModel::White(s), bkg),
+            NoiseChoice::Pooled => design_of(index).estimate(&fit, NoiseModel::White(pooled), bkg),
             NoiseChoice::PooledShot => {
-                if !(kappa > 0.0) {
-                    return Err(ReductionError::NoNoiseEstimate);
-                }
-                let e = designs[index]
-                    .1
-                    .estimate(&fit, NoiseModel::Shot(kappa), bkg);
-                if let Ok(e) = &e {
-                    shot_sq += e.noise * e.noise;
-                }
-                e
+                design_of(index).estimate(&fit, NoiseModel::Shot(kappa), bkg)
             }
-            NoiseChoice::PerSet => {
-                let s = fit.residual_sigma().unwrap_or(0.0);
-                per_set_sq += s * s;
-                fit.with_residual_noise(bkg)
-            }
+            NoiseChoice::PerSet => design_of(index).estimate_with_residual_noise(&fit, bkg),
         }
         .map_err(|error| ReductionError::Set {
             loop_number: k + 1,
             point: j + 1,
             error,
         })?;
+        noise_sq += estimate.noise * estimate.noise;
+        acc[j].add(&estimate);
         sets.push(SetResult {
             loop_number: k + 1,
             point: j + 1,
@@ -436,10 +450,16 @@ pub fn reduce(m: &DyMeasurement, noise: NoiseChoice) -> Result<Reduction, Reduct
     let noise_a = match noise {
         NoiseChoice::Given(s) => s,
         NoiseChoice::Pooled => pooled,
-        NoiseChoice::PerSet => (per_set_sq / sets.len().max(1) as f64).sqrt(),
-        NoiseChoice::PooledShot => (shot_sq / sets.len().max(1) as f64).sqrt(),
+        NoiseChoice::PerSet | NoiseChoice::PooledShot => {
+            (noise_sq / sets.len().max(1) as f64).sqrt()
+        }
     };
-    let means = loop_means(&sets, &m.ibase_a);
+    let means = acc
+        .iter()
+        .zip(&m.ibase_a)
+        .enumerate()
+        .filter_map(|(j, (a, &ib))| a.finish(j + 1, ib))
+        .collect();
     Ok(Reduction {
         omegap_rad_per_a: omegap,
         sigmap_a: sigmap,
@@ -454,77 +474,96 @@ fn same_bits(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
+/// Running sums for the loop average at one point.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct MeanAccumulator {
+    n: usize,
+    /// Σ A, B, C, Re P, Im P.
+    sum: [f64; 5],
+    /// Σ variances of A, B, C, Re P, Im P.
+    var: [f64; 5],
+    /// Σ cov_p (00, 01, 11).
+    cov_p: [f64; 3],
+    /// Σ Re P², Σ Im P².
+    sq: [f64; 2],
+}
+
+impl MeanAccumulator {
+    #[inline]
+    fn add(&mut self, e: &PolarisationEstimate) {
+        self.n += 1;
+        let v = [e.a, e.b, e.c, e.p_re, e.p_im];
+        let w = [
+            e.cov_abc[0][0],
+            e.cov_abc[1][1],
+            e.cov_abc[2][2],
+            e.cov_p[0][0],
+            e.cov_p[1][1],
+        ];
+        for q in 0..5 {
+            self.sum[q] += v[q];
+            self.var[q] += w[q];
+        }
+        self.cov_p[0] += e.cov_p[0][0];
+        self.cov_p[1] += e.cov_p[0][1];
+        self.cov_p[2] += e.cov_p[1][1];
+        self.sq[0] += e.p_re * e.p_re;
+        self.sq[1] += e.p_im * e.p_im;
+    }
+
+    fn finish(&self, point: usize, ibase_a: f64) -> Option<MeanResult> {
+        if self.n == 0 {
+            return None;
+        }
+        let k = self.n as f64;
+        let mean = self.sum.map(|x| x / k);
+        let (preal, pimag) = (mean[3], mean[4]);
+        let pmag = (preal * preal + pimag * pimag).sqrt();
+        let k2 = k * k;
+        let (c00, c01, c11) = (self.cov_p[0] / k2, self.cov_p[1] / k2, self.cov_p[2] / k2);
+        let pmag_err = if pmag > 0.0 {
+            ((preal * preal * c00 + 2.0 * preal * pimag * c01 + pimag * pimag * c11)
+                / (pmag * pmag))
+                .max(0.0)
+                .sqrt()
+        } else {
+            (0.5 * (c00 + c11)).max(0.0).sqrt()
+        };
+        let e = self.var.map(|x| x.max(0.0).sqrt() / k);
+        // Standard error of the mean from the scatter: √(Σ(x − x̄)²/(k − 1)/k), with
+        // Σ(x − x̄)² = Σx² − k x̄² (clamped at 0 against rounding).
+        let scatter_err = (self.n >= 2).then(|| {
+            let sem = |sq: f64, mu: f64| ((sq - k * mu * mu).max(0.0) / (k - 1.0) / k).sqrt();
+            [sem(self.sq[0], preal), sem(self.sq[1], pimag)]
+        });
+        Some(MeanResult {
+            point,
+            ibase_a,
+            loops: self.n,
+            a: mean[0],
+            b: mean[1],
+            c: mean[2],
+            preal,
+            pimag,
+            pmag,
+            err: [e[0], e[1], e[2], e[3], e[4], pmag_err],
+            scatter_err,
+        })
+    }
+}
+
 /// Loop averages per point (see [`MeanResult`]).
 pub fn loop_means(sets: &[SetResult], ibase_a: &[f64]) -> Vec<MeanResult> {
-    let mut by_point: Vec<Vec<&SetResult>> = vec![Vec::new(); ibase_a.len()];
+    let mut acc = vec![MeanAccumulator::default(); ibase_a.len()];
     for s in sets {
-        if let Some(v) = by_point.get_mut(s.point - 1) {
-            v.push(s);
+        if let Some(a) = s.point.checked_sub(1).and_then(|j| acc.get_mut(j)) {
+            a.add(&s.estimate);
         }
     }
-    by_point
-        .iter()
+    acc.iter()
+        .zip(ibase_a)
         .enumerate()
-        .filter(|(_, v)| !v.is_empty())
-        .map(|(j, v)| {
-            let k = v.len() as f64;
-            let mean = |f: &dyn Fn(&PolarisationEstimate) -> f64| {
-                v.iter().map(|s| f(&s.estimate)).sum::<f64>() / k
-            };
-            let (a, b, c) = (mean(&|e| e.a), mean(&|e| e.b), mean(&|e| e.c));
-            let (preal, pimag) = (mean(&|e| e.p_re), mean(&|e| e.p_im));
-            let pmag = preal.hypot(pimag);
-            let rms = |f: &dyn Fn(&PolarisationEstimate) -> f64| {
-                (v.iter().map(|s| f(&s.estimate).powi(2)).sum::<f64>()).sqrt() / k
-            };
-            let cov_p = {
-                let mut cp = [[0.0; 2]; 2];
-                for s in v.iter() {
-                    for (r, row) in cp.iter_mut().enumerate() {
-                        for (q, x) in row.iter_mut().enumerate() {
-                            *x += s.estimate.cov_p[r][q] / (k * k);
-                        }
-                    }
-                }
-                cp
-            };
-            let pmag_err = if pmag > 0.0 {
-                let (g0, g1) = (preal / pmag, pimag / pmag);
-                (g0 * g0 * cov_p[0][0] + 2.0 * g0 * g1 * cov_p[0][1] + g1 * g1 * cov_p[1][1])
-                    .max(0.0)
-                    .sqrt()
-            } else {
-                (0.5 * (cov_p[0][0] + cov_p[1][1])).max(0.0).sqrt()
-            };
-            let scatter_err = (v.len() >= 2).then(|| {
-                let sem = |f: &dyn Fn(&PolarisationEstimate) -> f64, mu: f64| {
-                    let var =
-                        v.iter().map(|s| (f(&s.estimate) - mu).powi(2)).sum::<f64>() / (k - 1.0);
-                    (var / k).sqrt()
-                };
-                [sem(&|e| e.p_re, preal), sem(&|e| e.p_im, pimag)]
-            });
-            MeanResult {
-                point: j + 1,
-                ibase_a: ibase_a[j],
-                loops: v.len(),
-                a,
-                b,
-                c,
-                preal,
-                pimag,
-                pmag,
-                err: [
-                    rms(&|e| e.a_err),
-                    rms(&|e| e.b_err),
-                    rms(&|e| e.c_err),
-                    rms(&|e| e.p_re_err),
-                    rms(&|e| e.p_im_err),
-                    pmag_err,
-                ],
-                scatter_err,
-            }
-        })
+        .filter_map(|(j, (a, &ib))| a.finish(j + 1, ib))
         .collect()
 }
 

@@ -81,6 +81,8 @@ pub enum FitError {
     NoResidualDof,
     /// A given noise level is not finite and > 0.
     BadNoise(f64),
+    /// A noise estimate was asked from the residuals of a set that fits exactly.
+    ExactFit,
     /// `C − background` is zero or the result is not finite.
     NoPolarisation {
         /// `C − background` (A).
@@ -115,6 +117,10 @@ impl std::fmt::Display for FitError {
                 "a noise estimate from the residuals needs at least 4 points (3 parameters are fitted)"
             ),
             FitError::BadNoise(s) => write!(f, "noise level {s} A: must be finite and > 0"),
+            FitError::ExactFit => write!(
+                f,
+                "the set fits exactly (zero residual): it gives no noise estimate of its own; pool the noise over the file or give a level"
+            ),
             FitError::NoPolarisation { c_prime } => write!(
                 f,
                 "C − background = {c_prime} A: the polarisation (A + iB)/(C − background) is undefined"
@@ -131,10 +137,9 @@ pub const SINGULAR_PIVOT: f64 = 1e-9;
 /// The factorised design of one set of currents: applies to any readings at those currents.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NPointDesign {
-    /// Rows of X: `[w cos Ωx, w sin Ωx, 1]`.
-    rows: Vec<[f64; 3]>,
-    /// Rows of the pseudo-inverse transposed: β = Σ_m pinv[m] · n_m.
-    pinv: Vec<[f64; 3]>,
+    /// N rows of X, `[w cos Ωx, w sin Ωx, 1]`, then N rows of the pseudo-inverse
+    /// transposed (β = Σ_m pinv[m] · n_m): one allocation per design.
+    data: Vec<[f64; 3]>,
     /// (XᵀX)⁻¹.
     unit_cov: [[f64; 3]; 3],
     model: NPointModel,
@@ -153,8 +158,6 @@ pub struct NPointFit {
     pub rss: f64,
     /// Residual degrees of freedom, N − 3.
     pub dof: usize,
-    /// (XᵀX)⁻¹: the covariance of (A, B, C) per unit noise variance.
-    pub unit_cov: [[f64; 3]; 3],
 }
 
 /// Polarisation with uncertainties from one N-point fit.
@@ -200,6 +203,44 @@ impl NPointDesign {
     /// Factorise the design of `currents_a` under `model`. Refuses fewer than three
     /// currents, non-finite values and singular designs.
     pub fn new(model: &NPointModel, currents_a: &[f64]) -> Result<Self, FitError> {
+        Self::build(model, currents_a, None)
+    }
+
+    /// The same design, with `cos ΩI_m` and `sin ΩI_m` of the currents given
+    /// (`phase_factors[m] = (cos ΩI_m, sin ΩI_m)`): the phases about I0 then follow by the
+    /// angle-addition formulas, `cos Ω(I − I0) = cos ΩI cos ΩI0 + sin ΩI sin ΩI0`, …, with
+    /// one sine and cosine per design instead of N — for many designs that share their
+    /// currents and differ in I0 (a facility file: one I0 per point).
+    pub fn with_phase_factors(
+        model: &NPointModel,
+        currents_a: &[f64],
+        phase_factors: &[(f64, f64)],
+    ) -> Result<Self, FitError> {
+        if phase_factors.len() != currents_a.len() {
+            return Err(FitError::LengthMismatch {
+                currents: currents_a.len(),
+                readings: phase_factors.len(),
+            });
+        }
+        Self::build(model, currents_a, Some(phase_factors))
+    }
+
+    /// `(cos ΩI_m, sin ΩI_m)` for [`Self::with_phase_factors`].
+    pub fn phase_factors(omega_rad_per_a: f64, currents_a: &[f64]) -> Vec<(f64, f64)> {
+        currents_a
+            .iter()
+            .map(|&i| {
+                let (s, c) = (omega_rad_per_a * i).sin_cos();
+                (c, s)
+            })
+            .collect()
+    }
+
+    fn build(
+        model: &NPointModel,
+        currents_a: &[f64],
+        phase_factors: Option<&[(f64, f64)]>,
+    ) -> Result<Self, FitError> {
         if !(model.omega_rad_per_a.is_finite() && model.omega_rad_per_a != 0.0) {
             return Err(FitError::Model {
                 field: "omega_rad_per_a",
@@ -230,7 +271,8 @@ impl NPointDesign {
         } else {
             0.5 / (model.envelope_width_a * model.envelope_width_a)
         };
-        let mut rows = Vec::with_capacity(n);
+        let (s0, c0) = (model.omega_rad_per_a * model.reference_a).sin_cos();
+        let mut data = vec![[0.0f64; 3]; 2 * n];
         for (index, &i) in currents_a.iter().enumerate() {
             if !i.is_finite() {
                 return Err(FitError::NonFinite {
@@ -240,46 +282,83 @@ impl NPointDesign {
                 });
             }
             let x = i - model.reference_a;
-            let w = (-x * x * inv_two_s2).exp();
-            let (s, c) = (model.omega_rad_per_a * x).sin_cos();
-            rows.push([w * c, w * s, 1.0]);
-        }
-        let (q, r, pivot) = qr3(&rows);
-        if !(pivot > SINGULAR_PIVOT) {
-            return Err(FitError::Singular {
-                relative_pivot: pivot,
-            });
-        }
-        let rinv = invert_upper(&r);
-        // pinv = R⁻¹ Qᵀ: row m of its transpose is R⁻¹ q_m.
-        let pinv = q
-            .iter()
-            .map(|qm| {
-                let mut p = [0.0; 3];
-                for (j, pj) in p.iter_mut().enumerate() {
-                    *pj = (j..3).map(|k| rinv[j][k] * qm[k]).sum();
+            let w = if inv_two_s2 > 0.0 {
+                (-x * x * inv_two_s2).exp()
+            } else {
+                1.0
+            };
+            let (s, c) = match phase_factors {
+                Some(f) => {
+                    let (ci, si) = f[index];
+                    (si * c0 - ci * s0, ci * c0 + si * s0)
                 }
-                p
-            })
-            .collect();
-        // (XᵀX)⁻¹ = R⁻¹ R⁻ᵀ.
-        let mut unit_cov = [[0.0; 3]; 3];
-        for (j, row) in unit_cov.iter_mut().enumerate() {
-            for (k, v) in row.iter_mut().enumerate() {
-                *v = (j.max(k)..3).map(|l| rinv[j][l] * rinv[k][l]).sum();
-            }
+                None => (model.omega_rad_per_a * x).sin_cos(),
+            };
+            data[index] = [w * c, w * s, 1.0];
         }
+        let (rows, q) = data.split_at_mut(n);
+        // Well-conditioned designs (every four-point set over one period) are solved by the
+        // normal equations, (XᵀX)⁻¹ by cofactors: exact to a few ulps when cond(X) is small,
+        // and cheap. Poorer ones go through a QR factorisation, which keeps full accuracy
+        // down to the singularity threshold.
+        let unit_cov = match normal_equations_inverse(rows) {
+            Some(inv) => {
+                for (qm, x) in q.iter_mut().zip(rows.iter()) {
+                    *qm = [
+                        inv[0][0] * x[0] + inv[0][1] * x[1] + inv[0][2] * x[2],
+                        inv[1][0] * x[0] + inv[1][1] * x[1] + inv[1][2] * x[2],
+                        inv[2][0] * x[0] + inv[2][1] * x[1] + inv[2][2] * x[2],
+                    ];
+                }
+                inv
+            }
+            None => {
+                q.copy_from_slice(rows);
+                let (r, pivot) = qr3_in_place(rows, q);
+                if !(pivot > SINGULAR_PIVOT) {
+                    return Err(FitError::Singular {
+                        relative_pivot: pivot,
+                    });
+                }
+                let rinv = invert_upper(&r);
+                // pinv = R⁻¹ Qᵀ: row m of its transpose is R⁻¹ q_m (computed in place).
+                for qm in q.iter_mut() {
+                    let v = *qm;
+                    *qm = [
+                        rinv[0][0] * v[0] + rinv[0][1] * v[1] + rinv[0][2] * v[2],
+                        rinv[1][1] * v[1] + rinv[1][2] * v[2],
+                        rinv[2][2] * v[2],
+                    ];
+                }
+                // (XᵀX)⁻¹ = R⁻¹ R⁻ᵀ.
+                let g = &rinv;
+                let c00 = g[0][0] * g[0][0] + g[0][1] * g[0][1] + g[0][2] * g[0][2];
+                let c01 = g[0][1] * g[1][1] + g[0][2] * g[1][2];
+                let c02 = g[0][2] * g[2][2];
+                let c11 = g[1][1] * g[1][1] + g[1][2] * g[1][2];
+                let c12 = g[1][2] * g[2][2];
+                let c22 = g[2][2] * g[2][2];
+                [[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]
+            }
+        };
         Ok(NPointDesign {
-            rows,
-            pinv,
+            data,
             unit_cov,
             model: *model,
         })
     }
 
+    fn rows(&self) -> &[[f64; 3]] {
+        &self.data[..self.data.len() / 2]
+    }
+
+    fn pinv(&self) -> &[[f64; 3]] {
+        &self.data[self.data.len() / 2..]
+    }
+
     /// Number of currents.
     pub fn points(&self) -> usize {
-        self.rows.len()
+        self.rows().len()
     }
 
     /// The model this design was made for.
@@ -294,19 +373,20 @@ impl NPointDesign {
 
     /// Row m of the design matrix, `[w cos Ωx, w sin Ωx, 1]`.
     pub fn row(&self, m: usize) -> Option<&[f64; 3]> {
-        self.rows.get(m)
+        self.rows().get(m)
     }
 
     /// Least-squares `(A, B, C)` for the readings at this design's currents.
+    #[inline]
     pub fn fit(&self, readings: &[f64]) -> Result<NPointFit, FitError> {
-        if readings.len() != self.rows.len() {
+        if readings.len() != self.rows().len() {
             return Err(FitError::LengthMismatch {
-                currents: self.rows.len(),
+                currents: self.rows().len(),
                 readings: readings.len(),
             });
         }
         let mut beta = [0.0f64; 3];
-        for (index, (p, &y)) in self.pinv.iter().zip(readings).enumerate() {
+        for (index, (p, &y)) in self.pinv().iter().zip(readings).enumerate() {
             if !y.is_finite() {
                 return Err(FitError::NonFinite {
                     what: "reading",
@@ -319,7 +399,7 @@ impl NPointDesign {
             beta[2] += p[2] * y;
         }
         let rss = self
-            .rows
+            .rows()
             .iter()
             .zip(readings)
             .map(|(x, &y)| {
@@ -332,14 +412,13 @@ impl NPointDesign {
             b: beta[1],
             c: beta[2],
             rss,
-            dof: self.rows.len() - 3,
-            unit_cov: self.unit_cov,
+            dof: self.rows().len() - 3,
         })
     }
 
     /// The model's prediction at current m for `(A, B, C)`.
     pub fn predict(&self, m: usize, a: f64, b: f64, c: f64) -> Option<f64> {
-        self.rows.get(m).map(|x| x[0] * a + x[1] * b + x[2] * c)
+        self.rows().get(m).map(|x| x[0] * a + x[1] * b + x[2] * c)
     }
 }
 
@@ -357,7 +436,7 @@ pub enum NoiseModel {
 impl NPointDesign {
     /// Leverages `h_mm = x_mᵀ (XᵀX)⁻¹ x_m` (the hat matrix's diagonal; they sum to 3).
     pub fn leverages(&self) -> Vec<f64> {
-        self.rows
+        self.rows()
             .iter()
             .map(|x| {
                 let mut h = 0.0;
@@ -376,12 +455,13 @@ impl NPointDesign {
     pub fn shot_rss_scale(&self, fit: &NPointFit) -> f64 {
         self.leverages()
             .iter()
-            .zip(&self.rows)
+            .zip(self.rows())
             .map(|(h, x)| (1.0 - h) * (x[0] * fit.a + x[1] * fit.b + x[2] * fit.c))
             .sum()
     }
 
     /// Uncertainties of `fit` under `noise`: `cov = X⁺ V X⁺ᵀ` with `V = diag(v_m)`.
+    #[inline]
     pub fn estimate(
         &self,
         fit: &NPointFit,
@@ -389,14 +469,21 @@ impl NPointDesign {
         background: f64,
     ) -> Result<PolarisationEstimate, FitError> {
         match noise {
-            NoiseModel::White(s) => fit.with_noise(s, background),
+            NoiseModel::White(s) => {
+                if !(s.is_finite() && s > 0.0) {
+                    return Err(FitError::BadNoise(s));
+                }
+                let s2 = s * s;
+                let cov = self.unit_cov.map(|row| row.map(|v| v * s2));
+                polarisation(fit.a, fit.b, fit.c, cov, background, s)
+            }
             NoiseModel::Shot(kappa) => {
                 if !(kappa.is_finite() && kappa > 0.0) {
                     return Err(FitError::BadNoise(kappa));
                 }
                 let mut cov = [[0.0; 3]; 3];
                 let mut sum_v = 0.0;
-                for (p, x) in self.pinv.iter().zip(&self.rows) {
+                for (p, x) in self.pinv().iter().zip(self.rows()) {
                     let mu = x[0] * fit.a + x[1] * fit.b + x[2] * fit.c;
                     if !(mu > 0.0) {
                         // Counting noise needs positive mean readings.
@@ -410,10 +497,27 @@ impl NPointDesign {
                         }
                     }
                 }
-                let rms = (sum_v / self.rows.len() as f64).sqrt();
+                let rms = (sum_v / self.rows().len() as f64).sqrt();
                 polarisation(fit.a, fit.b, fit.c, cov, background, rms)
             }
         }
+    }
+}
+
+impl NPointDesign {
+    /// Uncertainties with the noise level estimated from the set's own residuals,
+    /// `σ = √(RSS/(N − 3))` (one degree of freedom for N = 4: a very noisy estimate).
+    pub fn estimate_with_residual_noise(
+        &self,
+        fit: &NPointFit,
+        background: f64,
+    ) -> Result<PolarisationEstimate, FitError> {
+        let s = fit.residual_sigma().ok_or(FitError::NoResidualDof)?;
+        // A perfect fit (RSS = 0) leaves no noise estimate; report it as such.
+        if !(s > 0.0) {
+            return Err(FitError::ExactFit);
+        }
+        self.estimate(fit, NoiseModel::White(s), background)
     }
 }
 
@@ -423,40 +527,11 @@ impl NPointFit {
     pub fn residual_sigma(&self) -> Option<f64> {
         (self.dof > 0).then(|| (self.rss / self.dof as f64).sqrt())
     }
-
-    /// Uncertainties for a noise level `noise` per reading (detector units) and the
-    /// polarisation with `background` subtracted from C.
-    pub fn with_noise(
-        &self,
-        noise: f64,
-        background: f64,
-    ) -> Result<PolarisationEstimate, FitError> {
-        if !(noise.is_finite() && noise > 0.0) {
-            return Err(FitError::BadNoise(noise));
-        }
-        let s2 = noise * noise;
-        let mut cov = self.unit_cov;
-        for row in cov.iter_mut() {
-            for v in row.iter_mut() {
-                *v *= s2;
-            }
-        }
-        polarisation(self.a, self.b, self.c, cov, background, noise)
-    }
-
-    /// Uncertainties with the noise level estimated from this set's own residuals.
-    pub fn with_residual_noise(&self, background: f64) -> Result<PolarisationEstimate, FitError> {
-        let s = self.residual_sigma().ok_or(FitError::NoResidualDof)?;
-        // A perfect fit (RSS = 0) leaves no noise estimate; report it as such.
-        if !(s > 0.0) {
-            return Err(FitError::BadNoise(s));
-        }
-        self.with_noise(s, background)
-    }
 }
 
 /// `P = (A + iB)/(C − background)` and `δ = atan2(B, A)` with first-order uncertainties from
 /// the covariance of `(A, B, C)`.
+#[inline]
 pub fn polarisation(
     a: f64,
     b: f64,
@@ -471,34 +546,28 @@ pub fn polarisation(
     if !(cp != 0.0 && p_re.is_finite() && p_im.is_finite()) {
         return Err(FitError::NoPolarisation { c_prime: cp });
     }
-    let p_mag = p_re.hypot(p_im);
-    // J = ∂(Re P, Im P)/∂(A, B, C).
-    let j = [
-        [1.0 / cp, 0.0, -a / (cp * cp)],
-        [0.0, 1.0 / cp, -b / (cp * cp)],
-    ];
-    let mut cov_p = [[0.0; 2]; 2];
-    for (r, row) in cov_p.iter_mut().enumerate() {
-        for (s, v) in row.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for k in 0..3 {
-                for l in 0..3 {
-                    acc += j[r][k] * cov_abc[k][l] * j[s][l];
-                }
-            }
-            *v = acc;
-        }
-    }
-    let p_mag_var = if p_mag > 0.0 {
-        let (g0, g1) = (p_re / p_mag, p_im / p_mag);
-        g0 * g0 * cov_p[0][0] + 2.0 * g0 * g1 * cov_p[0][1] + g1 * g1 * cov_p[1][1]
+    // Written without hypot (which is slow): |P| ≪ 1e150, so nothing overflows.
+    let p_mag = match (p_re * p_re + p_im * p_im).sqrt() {
+        m if m.is_finite() => m,
+        _ => p_re.hypot(p_im),
+    };
+    // J = ∂(Re P, Im P)/∂(A, B, C) = (1/C′)[[1, 0, −Re P], [0, 1, −Im P]]; cov_p = J Σ Jᵀ.
+    let i2 = 1.0 / (cp * cp);
+    let s = &cov_abc;
+    let c00 = i2 * (s[0][0] - 2.0 * p_re * s[0][2] + p_re * p_re * s[2][2]);
+    let c11 = i2 * (s[1][1] - 2.0 * p_im * s[1][2] + p_im * p_im * s[2][2]);
+    let c01 = i2 * (s[0][1] - p_im * s[0][2] - p_re * s[1][2] + p_re * p_im * s[2][2]);
+    let cov_p = [[c00, c01], [c01, c11]];
+    // var|P| = gᵀ cov_p g with g = P/|P|; var δ = hᵀ Σ h with h = (−B, A)/(A² + B²).
+    let p2 = p_mag * p_mag;
+    let p_mag_var = if p2 > 0.0 {
+        (p_re * p_re * c00 + 2.0 * p_re * p_im * c01 + p_im * p_im * c11) / p2
     } else {
         0.5 * (cov_p[0][0] + cov_p[1][1])
     };
     let r2 = a * a + b * b;
     let phase_err_rad = if r2 > 0.0 {
-        let (h0, h1) = (-b / r2, a / r2);
-        let v = h0 * h0 * cov_abc[0][0] + 2.0 * h0 * h1 * cov_abc[0][1] + h1 * h1 * cov_abc[1][1];
+        let v = (b * b * s[0][0] - 2.0 * a * b * s[0][1] + a * a * s[1][1]) / (r2 * r2);
         v.max(0.0).sqrt().min(core::f64::consts::PI)
     } else {
         core::f64::consts::PI
@@ -531,36 +600,73 @@ pub fn evenly_spaced_currents(first_a: f64, omega_rad_per_a: f64, points: usize)
     (0..points).map(|k| first_a + k as f64 * step).collect()
 }
 
-/// QR of an N×3 matrix by twice-iterated classical Gram–Schmidt. Returns the rows of Q
-/// (N×3, orthonormal columns), R (3×3 upper triangular) and the smallest relative pivot
-/// `|R_kk| / ‖x_k‖`.
-fn qr3(rows: &[[f64; 3]]) -> (Vec<[f64; 3]>, [[f64; 3]; 3], f64) {
-    let n = rows.len();
-    let mut q: Vec<[f64; 3]> = rows.to_vec();
+/// `(XᵀX)⁻¹` by cofactors if X is well conditioned: the product of the squared relative
+/// pivots, `det(XᵀX)/Π_k (XᵀX)_kk`, must exceed 1e-3 (cond(X) ≲ 10², so the normal
+/// equations lose at most ~4 of the 16 digits); `None` otherwise.
+fn normal_equations_inverse(rows: &[[f64; 3]]) -> Option<[[f64; 3]; 3]> {
+    let mut g = [0.0f64; 6]; // 00 01 02 11 12 22
+    for x in rows {
+        g[0] += x[0] * x[0];
+        g[1] += x[0] * x[1];
+        g[2] += x[0] * x[2];
+        g[3] += x[1] * x[1];
+        g[4] += x[1] * x[2];
+        g[5] += x[2] * x[2];
+    }
+    let [g00, g01, g02, g11, g12, g22] = g;
+    let c00 = g11 * g22 - g12 * g12;
+    let c01 = g02 * g12 - g01 * g22;
+    let c02 = g01 * g12 - g02 * g11;
+    let det = g00 * c00 + g01 * c01 + g02 * c02;
+    let scale = g00 * g11 * g22;
+    if !(det > 1e-3 * scale) || !det.is_finite() {
+        return None;
+    }
+    let c11 = g00 * g22 - g02 * g02;
+    let c12 = g01 * g02 - g00 * g12;
+    let c22 = g00 * g11 - g01 * g01;
+    let inv = 1.0 / det;
+    Some([
+        [c00 * inv, c01 * inv, c02 * inv],
+        [c01 * inv, c11 * inv, c12 * inv],
+        [c02 * inv, c12 * inv, c22 * inv],
+    ])
+}
+
+/// QR of the N×3 matrix `rows` by modified Gram–Schmidt with selective
+/// reorthogonalisation ("twice is enough": a column that lost more than half its norm is
+/// orthogonalised a second time), Q written into `q` (a copy of `rows` on entry). Returns R
+/// (3×3 upper triangular) and the smallest relative pivot `|R_kk| / ‖x_k‖`.
+fn qr3_in_place(rows: &[[f64; 3]], q: &mut [[f64; 3]]) -> ([[f64; 3]; 3], f64) {
     let mut r = [[0.0f64; 3]; 3];
     let mut pivot = f64::INFINITY;
     for k in 0..3 {
-        let norm0 = (0..n).map(|m| rows[m][k] * rows[m][k]).sum::<f64>().sqrt();
-        for _pass in 0..2 {
+        let norm0 = rows.iter().map(|x| x[k] * x[k]).sum::<f64>().sqrt();
+        let mut norm = norm0;
+        for pass in 0..2 {
+            if k == 0 || (pass == 1 && !(norm < 0.5 * norm0)) {
+                break;
+            }
             for j in 0..k {
-                let d: f64 = (0..n).map(|m| q[m][j] * q[m][k]).sum();
+                let d: f64 = q.iter().map(|qm| qm[j] * qm[k]).sum();
                 r[j][k] += d;
                 for qm in q.iter_mut() {
                     qm[k] -= d * qm[j];
                 }
             }
+            norm = q.iter().map(|qm| qm[k] * qm[k]).sum::<f64>().sqrt();
         }
-        let norm = (0..n).map(|m| q[m][k] * q[m][k]).sum::<f64>().sqrt();
         let rel = if norm0 > 0.0 { norm / norm0 } else { 0.0 };
         pivot = pivot.min(rel);
         r[k][k] = norm;
         if norm > 0.0 {
+            let inv = 1.0 / norm;
             for qm in q.iter_mut() {
-                qm[k] /= norm;
+                qm[k] *= inv;
             }
         }
     }
-    (q, r, pivot)
+    (r, pivot)
 }
 
 /// Inverse of an upper-triangular 3×3 matrix with non-zero diagonal.
@@ -641,7 +747,7 @@ mod tests {
                 let y: Vec<f64> = (0..n).map(|_| u.sample(&mut rng)).collect();
                 let d = NPointDesign::new(&model(), &currents).unwrap();
                 let fit = d.fit(&y).unwrap();
-                let (beta, inv) = normal_equations(&d.rows, &y);
+                let (beta, inv) = normal_equations(d.rows(), &y);
                 let scale = beta.iter().map(|b| b.abs()).fold(1.0, f64::max);
                 assert!((fit.a - beta[0]).abs() < 1e-9 * scale, "{fit:?} {beta:?}");
                 assert!((fit.b - beta[1]).abs() < 1e-9 * scale);
@@ -649,7 +755,7 @@ mod tests {
                 for j in 0..3 {
                     for k in 0..3 {
                         let s = inv[j][j].abs().max(inv[k][k].abs());
-                        assert!((fit.unit_cov[j][k] - inv[j][k]).abs() < 1e-8 * s);
+                        assert!((d.unit_covariance()[j][k] - inv[j][k]).abs() < 1e-8 * s);
                     }
                 }
             }
@@ -744,19 +850,24 @@ mod tests {
             }
         ));
         let fit = d.fit(&[1.0, 2.0, 3.0, 4.0]).unwrap();
-        assert!(fit.with_noise(0.0, 0.0).is_err());
-        assert!(fit.with_noise(f64::NAN, 0.0).is_err());
+        assert!(d.estimate(&fit, NoiseModel::White(0.0), 0.0).is_err());
+        assert!(d.estimate(&fit, NoiseModel::White(f64::NAN), 0.0).is_err());
         assert!(matches!(
-            fit.with_noise(0.1, fit.c).unwrap_err(),
+            d.estimate(&fit, NoiseModel::White(0.1), fit.c).unwrap_err(),
             FitError::NoPolarisation { .. }
         ));
         let d3 = NPointDesign::new(&m, &[0.1, 1.1, 2.1]).unwrap();
         let f3 = d3.fit(&[1.0, 2.0, 1.5]).unwrap();
         assert_eq!(
-            f3.with_residual_noise(0.0).unwrap_err(),
+            d3.estimate_with_residual_noise(&f3, 0.0).unwrap_err(),
             FitError::NoResidualDof
         );
-        assert!(f3.with_noise(0.1, 0.0).unwrap().p_mag.is_finite());
+        assert!(
+            d3.estimate(&f3, NoiseModel::White(0.1), 0.0)
+                .unwrap()
+                .p_mag
+                .is_finite()
+        );
     }
 
     /// Monte Carlo: the reported uncertainties (given noise, and pooled residual noise)
@@ -787,11 +898,11 @@ mod tests {
             }
             let pooled = (rss / dof as f64).sqrt();
             assert!((pooled / sigma - 1.0).abs() < 0.03, "pooled {pooled}");
-            let reported = est[0].with_noise(sigma, bkg).unwrap();
-            let reported_pooled = est[0].with_noise(pooled, bkg).unwrap();
+            let reported = d.estimate(&est[0], NoiseModel::White(sigma), bkg).unwrap();
+            let reported_pooled = d.estimate(&est[0], NoiseModel::White(pooled), bkg).unwrap();
             let values: Vec<PolarisationEstimate> = est
                 .iter()
-                .map(|f| f.with_noise(sigma, bkg).unwrap())
+                .map(|f| d.estimate(f, NoiseModel::White(sigma), bkg).unwrap())
                 .collect();
             let sd = |f: &dyn Fn(&PolarisationEstimate) -> f64| {
                 let xs: Vec<f64> = values.iter().map(f).collect();
@@ -850,17 +961,21 @@ mod tests {
             .collect();
         let fit = d.fit(&y).unwrap();
         assert!(fit.rss < 1e-28);
-        let p = fit.with_noise(0.01, 0.0).unwrap();
+        let p = d.estimate(&fit, NoiseModel::White(0.01), 0.0).unwrap();
         assert!((p.p_mag - (0.3f64).hypot(0.1)).abs() < 1e-12);
         assert!((p.phase_rad - 0.1f64.atan2(0.3)).abs() < 1e-12);
         // At |P| = 0 the uncertainties stay finite: no NaN output.
-        let zero = NPointFit {
-            a: 0.0,
-            b: 0.0,
-            ..fit
-        }
-        .with_noise(0.01, 0.0)
-        .unwrap();
+        let zero = d
+            .estimate(
+                &NPointFit {
+                    a: 0.0,
+                    b: 0.0,
+                    ..fit
+                },
+                NoiseModel::White(0.01),
+                0.0,
+            )
+            .unwrap();
         assert!(zero.p_mag_err.is_finite() && zero.phase_err_rad == core::f64::consts::PI);
     }
 }

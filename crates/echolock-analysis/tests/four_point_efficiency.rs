@@ -59,7 +59,7 @@ fn four_point_efficiency_against_cramer_rao() {
     let pooled = (rss / dof as f64).sqrt();
     let est: Vec<_> = fits
         .iter()
-        .map(|f| f.with_noise(pooled, bkg).unwrap())
+        .map(|f| design.estimate(f, NoiseModel::White(pooled), bkg).unwrap())
         .collect();
     let stat = |f: &dyn Fn(&echolock_analysis::fourpoint::PolarisationEstimate) -> f64| {
         let xs: Vec<f64> = est.iter().map(f).collect();

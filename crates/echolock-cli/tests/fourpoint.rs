@@ -191,9 +191,12 @@ fn synthetic_export(dir: &Path, currents: [f64; 4], npoints_meta: usize) -> (Pat
                 .map(|&i| {
                     let xx = i - i0;
                     let w = (-xx * xx / (2.0 * sp * sp)).exp();
+                    // A little deterministic "noise" so that no set fits exactly.
+                    let wiggle = 2e-14 * ((lp * 7 + pt * 3) as f64 + 10.0 * i).sin();
                     let v = w * (2e-11 * (wp * xx).cos() + 3e-12 * (wp * xx).sin())
                         + 4.8e-11
-                        + 1e-14 * pt as f64;
+                        + 1e-14 * pt as f64
+                        + wiggle;
                     format!("{v:e}")
                 })
                 .collect();

@@ -90,17 +90,18 @@ pub struct Scan {
     pub detector_a: Vec<f64>,
 }
 
-/// Rows of a CSV file with their 1-based line numbers, the header checked against
-/// `expected` (a function of the header's column count may decide).
-struct Table {
+/// Rows of a CSV file (cells borrowed from the text) with their 1-based line numbers.
+struct Table<'t> {
     header: Vec<String>,
-    rows: Vec<(u64, Vec<String>)>,
+    rows: Vec<(u64, Vec<&'t str>)>,
 }
 
-fn read_table(path: &Path) -> Result<Table, FacilityError> {
-    let text = std::fs::read(path).map_err(|e| FacilityError::new(path, e))?;
-    let text = String::from_utf8(text)
-        .map_err(|e| FacilityError::new(path, format!("not UTF-8 text ({e})")))?;
+fn read_text(path: &Path) -> Result<String, FacilityError> {
+    let bytes = std::fs::read(path).map_err(|e| FacilityError::new(path, e))?;
+    String::from_utf8(bytes).map_err(|e| FacilityError::new(path, format!("not UTF-8 text ({e})")))
+}
+
+fn split_table<'t>(path: &Path, text: &'t str) -> Result<Table<'t>, FacilityError> {
     let mut lines = text
         .lines()
         .enumerate()
@@ -119,12 +120,7 @@ fn read_table(path: &Path) -> Result<Table, FacilityError> {
         }
     };
     let rows = lines
-        .map(|(i, l)| {
-            (
-                i as u64 + 1,
-                l.split(',').map(|s| s.trim().to_string()).collect(),
-            )
-        })
+        .map(|(i, l)| (i as u64 + 1, l.split(',').map(str::trim).collect()))
         .collect();
     Ok(Table { header, rows })
 }
@@ -233,7 +229,8 @@ pub struct RawFile {
 
 /// Read `dy/<name>_raw.csv`.
 pub fn read_raw_csv(path: &Path) -> Result<RawFile, FacilityError> {
-    let t = read_table(path)?;
+    let text = read_text(path)?;
+    let t = split_table(path, &text)?;
     let ncols = t.header.len();
     if ncols < 4 + 2 * 3 + 1 || (ncols - 5) % 2 != 0 {
         return Err(FacilityError::new(
@@ -257,10 +254,10 @@ pub fn read_raw_csv(path: &Path) -> Result<RawFile, FacilityError> {
     let mut setime: Vec<f64> = Vec::new();
     for (line, r) in &t.rows {
         let line = *line;
-        let lp = index(path, line, "loop", &r[0])?;
-        let pt = index(path, line, "point", &r[1])?;
-        let ib = finite(path, line, "ibase_A", &r[2], "the base current")?;
-        let se = number(path, line, "setime_ps", &r[3])?;
+        let lp = index(path, line, "loop", r[0])?;
+        let pt = index(path, line, "point", r[1])?;
+        let ib = finite(path, line, "ibase_A", r[2], "the base current")?;
+        let se = number(path, line, "setime_ps", r[3])?;
         let mut currents = Vec::with_capacity(n);
         let mut readings = Vec::with_capacity(n);
         for k in 0..n {
@@ -268,7 +265,7 @@ pub fn read_raw_csv(path: &Path) -> Result<RawFile, FacilityError> {
                 path,
                 line,
                 &expected[4 + k],
-                &r[4 + k],
+                r[4 + k],
                 "phase-coil currents",
             )?);
         }
@@ -277,11 +274,11 @@ pub fn read_raw_csv(path: &Path) -> Result<RawFile, FacilityError> {
                 path,
                 line,
                 &expected[4 + n + k],
-                &r[4 + n + k],
+                r[4 + n + k],
                 "detector readings",
             )?);
         }
-        let bkg = finite(path, line, "bkg_A", &r[4 + 2 * n], "the background")?;
+        let bkg = finite(path, line, "bkg_A", r[4 + 2 * n], "the background")?;
         // Loops in order 1, 2, …; points in order 1, 2, … within each loop.
         if lp == loops.len() + 1 {
             if pt != 1 {
@@ -378,16 +375,17 @@ pub fn read_raw_csv(path: &Path) -> Result<RawFile, FacilityError> {
 
 /// Read `dy/<name>_facility.csv`: the facility's values per loop and point.
 pub fn read_facility_csv(path: &Path) -> Result<Vec<Vec<FacilityValues>>, FacilityError> {
-    let t = read_table(path)?;
+    let text = read_text(path)?;
+    let t = split_table(path, &text)?;
     let cols = ["loop", "point", "A", "B", "C", "Preal", "Pimag", "Pmag"];
     check_columns(path, &t, |h| expect_header(h, &cols))?;
     let mut out: Vec<Vec<FacilityValues>> = Vec::new();
     for (line, r) in &t.rows {
-        let lp = index(path, *line, "loop", &r[0])?;
-        let pt = index(path, *line, "point", &r[1])?;
+        let lp = index(path, *line, "loop", r[0])?;
+        let pt = index(path, *line, "point", r[1])?;
         let mut v = [0.0; 6];
         for k in 0..6 {
-            v[k] = number(path, *line, cols[2 + k], &r[2 + k])?;
+            v[k] = number(path, *line, cols[2 + k], r[2 + k])?;
         }
         if lp == out.len() + 1 {
             out.push(Vec::new());
@@ -427,17 +425,18 @@ pub struct FacilityMean {
 
 /// Read `dy/<name>_facility_mean.csv`.
 pub fn read_facility_mean_csv(path: &Path) -> Result<Vec<FacilityMean>, FacilityError> {
-    let t = read_table(path)?;
+    let text = read_text(path)?;
+    let t = split_table(path, &text)?;
     let cols = ["point", "ibase_A", "A", "B", "C", "Preal", "Pimag", "Pmag"];
     check_columns(path, &t, |h| expect_header(h, &cols))?;
     t.rows
         .iter()
         .map(|(line, r)| {
-            let point = index(path, *line, "point", &r[0])?;
-            let ibase_a = number(path, *line, "ibase_A", &r[1])?;
+            let point = index(path, *line, "point", r[0])?;
+            let ibase_a = number(path, *line, "ibase_A", r[1])?;
             let mut v = [0.0; 6];
             for k in 0..6 {
-                v[k] = number(path, *line, cols[2 + k], &r[2 + k])?;
+                v[k] = number(path, *line, cols[2 + k], r[2 + k])?;
             }
             Ok(FacilityMean {
                 point,
@@ -457,7 +456,8 @@ pub fn read_facility_mean_csv(path: &Path) -> Result<Vec<FacilityMean>, Facility
 
 /// Read a calibration scan `I_A,detector_A` (the data folder's `calib/*_scan.csv`).
 pub fn read_scan_csv(path: &Path) -> Result<Scan, FacilityError> {
-    let t = read_table(path)?;
+    let text = read_text(path)?;
+    let t = split_table(path, &text)?;
     check_columns(path, &t, |h| expect_header(h, &["I_A", "detector_A"]))?;
     let mut s = Scan {
         currents_a: Vec::with_capacity(t.rows.len()),
@@ -465,12 +465,12 @@ pub fn read_scan_csv(path: &Path) -> Result<Scan, FacilityError> {
     };
     for (line, r) in &t.rows {
         s.currents_a
-            .push(finite(path, *line, "I_A", &r[0], "currents")?);
+            .push(finite(path, *line, "I_A", r[0], "currents")?);
         s.detector_a.push(finite(
             path,
             *line,
             "detector_A",
-            &r[1],
+            r[1],
             "detector readings",
         )?);
     }

@@ -475,8 +475,8 @@ pub fn run_four_point<O: FourPointObserver>(
             // On line, the set's own residual noise (replaced by the pooled level at the end);
             // an exact fit (a noiseless run) gets a negligible floor instead of a zero.
             let own = fit.residual_sigma().unwrap_or(0.0).max(1e-30);
-            let estimate = fit
-                .with_noise(own, bkg)
+            let estimate = design
+                .estimate(&fit, NoiseModel::White(own), bkg)
                 .map_err(|e| ConfigError::new("four_point.points", points, e))?;
             let t_mid = 0.5 * (set_start + t_end);
             let e_mid = inst.energy_mev_at(t_mid);
