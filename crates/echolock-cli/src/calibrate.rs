@@ -3,6 +3,7 @@
 
 use crate::error::CliError;
 use crate::figs_fourpoint;
+use crate::fourpoint::sayln;
 use clap::Args;
 use echolock_analysis::assa::BEFF1_T_M_PER_A;
 use echolock_analysis::calibration::{Envelope, Measured, fit_scan};
@@ -124,7 +125,7 @@ pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
         )?);
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        sayln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         let pm = |m: Measured| {
             if m.value.is_finite() {
@@ -133,23 +134,23 @@ pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
                 "not determined".to_string()
             }
         };
-        println!(
+        sayln!(
             "{} ({} points, rms residual {:.3e}):",
             a.scan.display(),
             fit.points,
             fit.rms_residual
         );
-        println!("  omega0_rad_per_a  {}", pm(fit.omega0_rad_per_a));
-        println!("  sigma_a           {}", pm(fit.sigma_a));
-        println!("  amplitude         {}", pm(fit.amplitude));
-        println!("  offset            {}", pm(fit.offset));
-        println!("  phase_rad         {}", pm(fit.phase_rad));
-        println!("  e0_mev            {}", pm(beam.e0_mev));
+        sayln!("  omega0_rad_per_a  {}", pm(fit.omega0_rad_per_a));
+        sayln!("  sigma_a           {}", pm(fit.sigma_a));
+        sayln!("  amplitude         {}", pm(fit.amplitude));
+        sayln!("  offset            {}", pm(fit.offset));
+        sayln!("  phase_rad         {}", pm(fit.phase_rad));
+        sayln!("  e0_mev            {}", pm(beam.e0_mev));
         if envelope == Envelope::Gaussian {
-            println!("  fwhm_mev          {}", pm(beam.fwhm_mev));
+            sayln!("  fwhm_mev          {}", pm(beam.fwhm_mev));
         }
         for p in &written {
-            println!("  wrote {}", p.display());
+            sayln!("  wrote {}", p.display());
         }
     }
     Ok(())

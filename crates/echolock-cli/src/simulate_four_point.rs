@@ -4,6 +4,7 @@
 
 use crate::error::CliError;
 use crate::figs_fourpoint;
+use crate::fourpoint::sayln;
 use crate::progress::Progress;
 use crate::simulate::num;
 use echolock_analysis::fourpoint::NoiseModel;
@@ -125,7 +126,7 @@ pub fn run(
         }
     }
     if json_out {
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        sayln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         let cal = s
             .calibration
@@ -141,7 +142,7 @@ pub fn run(
                 )
             })
             .unwrap_or_default();
-        println!(
+        sayln!(
             "four-point: {cal}{} sets · |P| = {:.4} ± {:.4} (true {:.4}, bias {:+.4}) · δ = {:.4} ± {:.4} rad (true {:.4}) · efficiency vs the §7 limit {:.2} (counting) / {:.2} (incl. settling) · {} samples, {:.0} s simulated in {:.3} s",
             s.sets.len(),
             s.polarisation,
@@ -158,7 +159,7 @@ pub fn run(
             wall
         );
         for p in &written {
-            println!("  wrote {}", p.display());
+            sayln!("  wrote {}", p.display());
         }
     }
     Ok(())

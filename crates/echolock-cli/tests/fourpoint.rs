@@ -407,6 +407,19 @@ fn bad_input_is_refused_clearly() {
         ],
         &["--field-integral-t-m-per-a"],
     );
+    // A set the AC-coupled driver cannot hold (refused before the calibration scan).
+    check(
+        &[
+            "simulate",
+            "--method",
+            "four-point",
+            "--preset",
+            "cambridge-2021",
+            "--out",
+            s(&d.join("sim2")),
+        ],
+        &["`[four_point] base_current_a` = 0.1", "ac_corner_hz = 0"],
+    );
     // Simulation flags that do not apply.
     check(
         &[

@@ -245,7 +245,53 @@ fn setting_error(e: echolock_core::SettingError) -> ConfigError {
     if let Some(l) = e.limit {
         allowed.push_str(&format!(" (limit {l})"));
     }
+    if e.setting == "base_current_a" && e.allowed.contains("AC-coupled") {
+        allowed.push_str(
+            "; omit `[four_point] base_current_a` for a centred set, or make the driver DC-coupled with `[coil_driver] ac_corner_hz = 0`",
+        );
+    }
     ConfigError::new(&key, e.value, allowed)
+}
+
+/// The sequencer's settings for a configuration and the phase coil's Ω_p and σ_p.
+fn sequencer_settings(
+    config: &Config,
+    omega_p: f64,
+    sigma_p: f64,
+) -> Result<FourPointSettings, ConfigError> {
+    let fp = &config.four_point;
+    let (dac, adc) = converters(config).map_err(setting_error)?;
+    let points = fp.points;
+    let base = match fp.base_current_a {
+        Some(b) => b as f32,
+        None => FourPointSettings::centred_base_current_a(points, omega_p as f32),
+    };
+    let max_command = dac
+        .max_current_a()
+        .min(config.coil_driver.current_limit_a as f32);
+    Ok(FourPointSettings {
+        sample_rate_hz: config.run.sample_rate_hz as f32,
+        points,
+        base_current_a: base,
+        omega_rad_per_a: omega_p as f32,
+        envelope_width_a: sigma_p as f32,
+        settle_s: if fp.settle_s == -1.0 {
+            echolock_core::four_point::SETTLE_FROM_RESPONSE
+        } else {
+            fp.settle_s as f32
+        },
+        dwell_s: fp.dwell_s as f32,
+        response: Some(configured_response(config)),
+        background: (config.detector.background_a * config.detector.electrometer_v_per_a) as f32,
+        input_min: adc.min_volts(),
+        input_max: adc.max_volts(),
+        ac_corner_hz: if config.controller.ac_compensation {
+            config.coil_driver.ac_corner_hz as f32
+        } else {
+            0.0
+        },
+        max_command_a: max_command,
+    })
 }
 
 /// Run the calibration (if asked) and then four-point sets for `config.run.duration_s`.
@@ -262,11 +308,6 @@ pub fn run_four_point<O: FourPointObserver>(
     let dt = 1.0 / fs;
     let volts_per_a = config.detector.electrometer_v_per_a;
     let response = configured_response(config);
-    let settle_s = if fp.settle_s == -1.0 {
-        echolock_core::four_point::SETTLE_FROM_RESPONSE
-    } else {
-        fp.settle_s as f32
-    };
     let b_in = config.solenoids.incoming_field_integral_t_m_per_a;
     let b_p = config.phase_coil.field_integral_t_m_per_a;
     let (incoming0, outgoing0) = (
@@ -282,6 +323,15 @@ pub fn run_four_point<O: FourPointObserver>(
     let progress_every = (total / 100).max(1);
     let mut done = 0u64;
     let mut code_in = inst.adc_code(inst.probe().detector_a);
+
+    // Settings that cannot work are refused before the (long) calibration scan, with the
+    // nominal Ω_p and σ_p of the configured instrument.
+    {
+        let e0 = config.beam.energy_mev;
+        let w = echolock_physics::precession_constant_rad_per_a(b_p, e0);
+        let s = echolock_physics::envelope_width_a(w, config.beam.wavelength_spread_rel.max(1e-6));
+        FourPointSequencer::new(&sequencer_settings(config, w, s)?).map_err(setting_error)?;
+    }
 
     // 1. Calibration scan.
     let (omega_p, sigma_p, cal) = match calibration {
@@ -338,7 +388,7 @@ pub fn run_four_point<O: FourPointObserver>(
                     let p = *inst.probe();
                     observer.sample(&FourPointSample {
                         phase: Phase::Calibration,
-                        t_s: p.t_s - dt,
+                        t_s: inst.time_s() - dt,
                         command_a: dac.current_a(zero) as f64,
                         dac_code: zero,
                         coil_a: p.coil_current_a,
@@ -396,33 +446,8 @@ pub fn run_four_point<O: FourPointObserver>(
     };
 
     // 2. The sequencer, configured with the calibration.
+    let settings = sequencer_settings(config, omega_p, sigma_p)?;
     let points = fp.points;
-    let base = match fp.base_current_a {
-        Some(b) => b as f32,
-        None => FourPointSettings::centred_base_current_a(points, omega_p as f32),
-    };
-    let max_command = dac
-        .max_current_a()
-        .min(config.coil_driver.current_limit_a as f32);
-    let settings = FourPointSettings {
-        sample_rate_hz: fs as f32,
-        points,
-        base_current_a: base,
-        omega_rad_per_a: omega_p as f32,
-        envelope_width_a: sigma_p as f32,
-        settle_s,
-        dwell_s: fp.dwell_s as f32,
-        response: Some(response),
-        background: (config.detector.background_a * volts_per_a) as f32,
-        input_min: adc.min_volts(),
-        input_max: adc.max_volts(),
-        ac_corner_hz: if config.controller.ac_compensation {
-            config.coil_driver.ac_corner_hz as f32
-        } else {
-            0.0
-        },
-        max_command_a: max_command,
-    };
     let mut seq = FourPointSequencer::new(&settings).map_err(setting_error)?;
     let currents: Vec<f64> = seq.config.currents_a().iter().map(|&c| c as f64).collect();
     let design = NPointDesign::new(
@@ -452,7 +477,7 @@ pub fn run_four_point<O: FourPointObserver>(
         let p = *inst.probe();
         observer.sample(&FourPointSample {
             phase: Phase::Measurement,
-            t_s: p.t_s - dt,
+            t_s: inst.time_s() - dt,
             command_a: dac.current_a(code) as f64,
             dac_code: code,
             coil_a: p.coil_current_a,
@@ -464,7 +489,7 @@ pub fn run_four_point<O: FourPointObserver>(
             last_sets = seq.completed_sets();
             let r = *seq.latest();
             // The set ends with the interval just commanded (its last read is this one).
-            let t_end = p.t_s - dt;
+            let t_end = inst.time_s() - dt;
             let means: Vec<f64> = r.means[..points as usize]
                 .iter()
                 .map(|&v| v as f64 / volts_per_a)
