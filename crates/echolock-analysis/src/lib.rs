@@ -5,4 +5,9 @@
 //! Conventions are those of `echolock-physics`: SI units with the unit in the name, angles in
 //! radians, `P = (A + iB) / (C − background)`, `δ = atan2(B, A)`, Fourier sign e^{−iωt}.
 
+pub mod assa;
+pub mod calibration;
+pub mod cambridge;
+pub mod cramer_rao;
+pub mod fourpoint;
 pub mod response;

@@ -5,12 +5,15 @@
 //! written).
 
 mod board;
+mod calibrate;
 mod error;
 #[macro_use]
 mod out;
 mod figs;
+mod figs_fourpoint;
 mod figs_response;
 mod figures;
+mod fourpoint;
 mod harmonics;
 mod link;
 mod logger;
@@ -18,6 +21,7 @@ mod progress;
 mod response;
 mod response_file;
 mod simulate;
+mod simulate_four_point;
 
 use clap::{Args, Parser, Subcommand};
 use error::CliError;
@@ -67,6 +71,11 @@ enum Command {
     Log(logger::LogArgs),
     /// The apparatus response function: square-wave measurement and fit of H(s).
     Response(response::ResponseArgs),
+    /// Reduce a facility four-point measurement (dy file: `.mat`, or CSV export with its
+    /// JSON sidecar) the facility's way, with uncertainties.
+    Fourpoint(fourpoint::FourpointArgs),
+    /// Fit a calibration scan: ω, σ, amplitude, offset, phase, beam energy and spread.
+    Calibrate(calibrate::CalibrateArgs),
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -91,6 +100,8 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Board(a) => board::run(a),
         Command::Log(a) => logger::run(a),
         Command::Response(a) => response::run(a),
+        Command::Fourpoint(a) => fourpoint::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Config {
             command: ConfigCommand::Show { config },
         } => {

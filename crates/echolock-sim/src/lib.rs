@@ -12,6 +12,7 @@ pub mod config;
 pub mod controller;
 pub mod detector;
 pub mod fastmath;
+pub mod four_point_run;
 pub mod fourier;
 pub mod instrument;
 pub mod noise;
