@@ -3,7 +3,6 @@
 
 use crate::error::CliError;
 use crate::figs_fourpoint;
-use crate::fourpoint::sayln;
 use clap::Args;
 use echolock_analysis::assa::BEFF1_T_M_PER_A;
 use echolock_analysis::calibration::{Envelope, Measured, fit_scan};
@@ -125,7 +124,7 @@ pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
         )?);
     }
     if a.json {
-        sayln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         let pm = |m: Measured| {
             if m.value.is_finite() {
@@ -134,23 +133,23 @@ pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
                 "not determined".to_string()
             }
         };
-        sayln!(
+        say!(
             "{} ({} points, rms residual {:.3e}):",
             a.scan.display(),
             fit.points,
             fit.rms_residual
         );
-        sayln!("  omega0_rad_per_a  {}", pm(fit.omega0_rad_per_a));
-        sayln!("  sigma_a           {}", pm(fit.sigma_a));
-        sayln!("  amplitude         {}", pm(fit.amplitude));
-        sayln!("  offset            {}", pm(fit.offset));
-        sayln!("  phase_rad         {}", pm(fit.phase_rad));
-        sayln!("  e0_mev            {}", pm(beam.e0_mev));
+        say!("  omega0_rad_per_a  {}", pm(fit.omega0_rad_per_a));
+        say!("  sigma_a           {}", pm(fit.sigma_a));
+        say!("  amplitude         {}", pm(fit.amplitude));
+        say!("  offset            {}", pm(fit.offset));
+        say!("  phase_rad         {}", pm(fit.phase_rad));
+        say!("  e0_mev            {}", pm(beam.e0_mev));
         if envelope == Envelope::Gaussian {
-            sayln!("  fwhm_mev          {}", pm(beam.fwhm_mev));
+            say!("  fwhm_mev          {}", pm(beam.fwhm_mev));
         }
         for p in &written {
-            sayln!("  wrote {}", p.display());
+            say!("  wrote {}", p.display());
         }
     }
     Ok(())

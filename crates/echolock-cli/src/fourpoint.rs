@@ -185,26 +185,6 @@ fn write_results(r: &Reduction, out: &Path) -> Result<Vec<PathBuf>, CliError> {
     Ok(vec![out.to_path_buf(), mp])
 }
 
-/// Print a line to standard output without ever panicking (`println!` panics when the reader
-/// has gone away, as in `echolock fourpoint … --json | head`): a closed pipe ends quietly.
-pub(crate) fn say_line(text: &str) {
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    if let Err(e) = writeln!(out, "{text}").and_then(|_| out.flush()) {
-        if e.kind() == std::io::ErrorKind::BrokenPipe {
-            std::process::exit(0);
-        }
-        eprintln!("echolock: cannot write to standard output: {e}");
-        std::process::exit(1);
-    }
-}
-
-/// `println!` that never panics (see [`say_line`]).
-macro_rules! sayln {
-    ($($arg:tt)*) => { $crate::fourpoint::say_line(&format!($($arg)*)) };
-}
-pub(crate) use sayln;
-
 /// Run `echolock fourpoint`.
 pub fn run(a: FourpointArgs) -> Result<(), CliError> {
     let noise = noise_choice(&a.noise)?;
@@ -274,9 +254,9 @@ pub fn run(a: FourpointArgs) -> Result<(), CliError> {
         "wall_seconds": wall,
     });
     if a.json {
-        sayln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
-        sayln!(
+        say!(
             "{} ({}, tilt {}°): {} loops × {} points = {} sets; Ωp = {:.6} rad/A, σp = {:.3} A; σn = {:.3e} A ({}); mean |P| = {:.4}",
             file.display(),
             m.psu,
@@ -291,7 +271,7 @@ pub fn run(a: FourpointArgs) -> Result<(), CliError> {
             mean_pmag
         );
         if let Some(g) = agreement {
-            sayln!(
+            say!(
                 "  agreement with the facility's results ({} sets, max normalised difference): A {:.1e}, B {:.1e}, C {:.1e}, Preal {:.1e}, Pimag {:.1e}, Pmag {:.1e}",
                 g.compared,
                 g.a.value,
@@ -303,7 +283,7 @@ pub fn run(a: FourpointArgs) -> Result<(), CliError> {
             );
         }
         for p in &written {
-            sayln!("  wrote {}", p.display());
+            say!("  wrote {}", p.display());
         }
     }
     Ok(())

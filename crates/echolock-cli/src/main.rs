@@ -4,11 +4,11 @@
 //! one-line message naming what was wrong; 1 any other failure (e.g. a file that cannot be
 //! written).
 
+#[macro_use]
+mod out;
 mod board;
 mod calibrate;
 mod error;
-#[macro_use]
-mod out;
 mod figs;
 mod figs_fourpoint;
 mod figs_response;

@@ -46,8 +46,9 @@ pub struct SimulateArgs {
     /// Do not draw figures.
     #[arg(long)]
     no_figures: bool,
-    /// Apparatus response file (JSON, from `echolock response fit --out DIR`): its τ, f1 and
-    /// f2 replace the configured response in the spin-rotator's lag compensation and
+    /// Apparatus response file (JSON, from `echolock response fit --out DIR`). The
+    /// four-point method takes its settling time from it; for the spin-rotator its τ, f1 and
+    /// f2 replace the configured response in the lag compensation and
     /// read-out correction.
     #[arg(long, value_name = "FILE.json")]
     response: Option<PathBuf>,
@@ -113,6 +114,12 @@ pub fn run(a: SimulateArgs) -> Result<(), CliError> {
             return Err(CliError::input(
                 "--open-loop and --amplitude-a drive a sawtooth; they do not apply to --method four-point",
             ));
+        }
+        let mut config = config;
+        if let Some(path) = a.response.as_deref() {
+            // The sequencer waits out the measured response after each current step.
+            config.four_point.settle_s =
+                crate::response_file::four_point_settle_s(path, config.four_point.dwell_s)?;
         }
         crate::simulate_four_point::run(&config, &a.out, a.json, a.no_series, a.no_figures)
     } else if a.open_loop {

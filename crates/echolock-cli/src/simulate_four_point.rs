@@ -4,7 +4,6 @@
 
 use crate::error::CliError;
 use crate::figs_fourpoint;
-use crate::fourpoint::sayln;
 use crate::progress::Progress;
 use crate::simulate::num;
 use echolock_analysis::fourpoint::NoiseModel;
@@ -126,7 +125,7 @@ pub fn run(
         }
     }
     if json_out {
-        sayln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         let cal = s
             .calibration
@@ -142,7 +141,7 @@ pub fn run(
                 )
             })
             .unwrap_or_default();
-        sayln!(
+        say!(
             "four-point: {cal}{} sets · |P| = {:.4} ± {:.4} (true {:.4}, bias {:+.4}) · δ = {:.4} ± {:.4} rad (true {:.4}) · efficiency vs the §7 limit {:.2} (counting) / {:.2} (incl. settling) · {} samples, {:.0} s simulated in {:.3} s",
             s.sets.len(),
             s.polarisation,
@@ -159,7 +158,7 @@ pub fn run(
             wall
         );
         for p in &written {
-            sayln!("  wrote {}", p.display());
+            say!("  wrote {}", p.display());
         }
     }
     Ok(())

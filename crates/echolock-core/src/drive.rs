@@ -3,6 +3,7 @@
 //! [`crate::spin_rotator`]). The spin-rotator uses it; open-loop measurements (harmonic
 //! sweeps, `fig:figure3`) use it alone.
 
+use crate::pre_emphasis::{PreEmphasis, PreEmphasisState};
 use crate::sawtooth::{Sawtooth, SawtoothState, SawtoothTick};
 use crate::settings::SettingError;
 
@@ -11,8 +12,7 @@ use crate::settings::SettingError;
 pub struct SawtoothDrive {
     /// The sawtooth generator.
     pub sawtooth: Sawtooth,
-    ac_gain: f32,
-    ac_scale: f32,
+    pre_emphasis: PreEmphasis,
 }
 
 /// Drive state.
@@ -20,7 +20,7 @@ pub struct SawtoothDrive {
 pub struct SawtoothDriveState {
     /// Sawtooth phase.
     pub sawtooth: SawtoothState,
-    ac_state: f32,
+    pre_emphasis: PreEmphasisState,
 }
 
 impl SawtoothDrive {
@@ -49,26 +49,15 @@ impl SawtoothDrive {
             )
             .with_limit(0.1 * frequency_hz));
         }
-        // For a held input u over an interval, the high-pass output averages
-        // (u − z)(1 − e^{−w})/w and its internal state moves by (u − z)(1 − e^{−w}), with
-        // w = 2π f_c Δt. Choosing u = z + d·w/(1 − e^{−w}) makes the average exactly d and
-        // moves z by d·w.
-        let (ac_gain, ac_scale) = if ac_corner_hz > 0.0 {
-            let w = core::f64::consts::TAU * ac_corner_hz as f64 / sample_rate_hz as f64;
-            (w as f32, (w / -libm::expm1(-w)) as f32)
-        } else {
-            (0.0, 1.0)
-        };
         Ok(SawtoothDrive {
             sawtooth,
-            ac_gain,
-            ac_scale,
+            pre_emphasis: PreEmphasis::new(ac_corner_hz, sample_rate_hz)?,
         })
     }
 
     /// Pre-emphasis gain per sample (0 without AC compensation).
     pub fn ac_gain(&self) -> f32 {
-        self.ac_gain
+        self.pre_emphasis.gain()
     }
 
     /// Next sample: the tick and the coil command for amplitude `amplitude_a`. The caller
@@ -87,10 +76,8 @@ impl SawtoothDrive {
         tick: &SawtoothTick,
         amplitude_a: f32,
     ) -> f32 {
-        let d = amplitude_a * tick.ramp;
-        let out = state.ac_state + d * self.ac_scale;
-        state.ac_state += self.ac_gain * d;
-        out
+        self.pre_emphasis
+            .command(&mut state.pre_emphasis, amplitude_a * tick.ramp)
     }
 }
 
