@@ -93,7 +93,7 @@ pub fn run(a: BoardArgs) -> Result<(), CliError> {
             let answer = ask(&p, Command::GetSettings)?;
             match answer {
                 Outcome::Settings(s) => {
-                    println!("{}", settings_json(&s));
+                    say!("{}", settings_json(&s));
                     Ok(())
                 }
                 other => Err(CliError::failure(format!(
@@ -134,7 +134,7 @@ fn report(outcome: Outcome) -> Result<(), CliError> {
             )))
         }
         other => {
-            println!("{}", outcome_json(&other));
+            say!("{}", outcome_json(&other));
             Ok(())
         }
     }

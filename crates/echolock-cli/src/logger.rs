@@ -157,9 +157,9 @@ pub fn run(a: LogArgs) -> Result<(), CliError> {
             "ended_by": ended_by,
             "out": a.out.display().to_string(),
         });
-        println!("{v}");
+        say!("{v}");
     } else {
-        println!(
+        say!(
             "{} frames in {duration_s:.1} s to {} ({ended_by}); crc errors {}, gaps {} ({} frames missing)",
             stats.frames,
             a.out.display(),

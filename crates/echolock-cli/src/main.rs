@@ -8,6 +8,7 @@
 mod out;
 mod board;
 mod calibrate;
+mod compare;
 mod error;
 mod figs;
 mod figs_fourpoint;
@@ -64,6 +65,9 @@ enum Command {
     Harmonics(harmonics::HarmonicsArgs),
     /// Regenerate the paper's figures (and new ones) from simulation, with an index.
     Figures(figures::FiguresArgs),
+    /// Four-point method against spin-rotator at equal beam time (Monte Carlo), against the
+    /// Cramér–Rao limit.
+    Compare(compare::CompareArgs),
     /// Boards: a virtual board on a pseudo-terminal (`virtual`), and commands to a board
     /// (`set`, `get`, `reset`).
     Board(board::BoardArgs),
@@ -97,6 +101,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Simulate(a) => simulate::run(a),
         Command::Harmonics(a) => harmonics::run(a),
         Command::Figures(a) => figures::run(a),
+        Command::Compare(a) => compare::run(a),
         Command::Board(a) => board::run(a),
         Command::Log(a) => logger::run(a),
         Command::Response(a) => response::run(a),

@@ -195,10 +195,10 @@ fn measure(a: MeasureArgs) -> Result<(), CliError> {
     )
     .map_err(|e| CliError::io(&sidecar, e))?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         let e = &summary.expected;
-        println!(
+        say!(
             "square wave {} … {} A at {} Hz, {} cycles, {} samples at {} Hz ({:.3} s wall)",
             summary.low_current_a,
             summary.high_current_a,
@@ -208,7 +208,7 @@ fn measure(a: MeasureArgs) -> Result<(), CliError> {
             summary.sample_rate_hz,
             wall
         );
-        println!(
+        say!(
             "  configured: G = {:.5} V/A (slope at {} A × electrometer gain; secant over the step {:.5} V/A), f1 = {} Hz, f2 = {} Hz, τ = {:.6} ms",
             e.dc_gain,
             summary.operating_point_a,
@@ -217,8 +217,8 @@ fn measure(a: MeasureArgs) -> Result<(), CliError> {
             e.f2_hz,
             e.tau_s * 1e3
         );
-        println!("  wrote {}", a.out.display());
-        println!("  wrote {}", sidecar.display());
+        say!("  wrote {}", a.out.display());
+        say!("  wrote {}", sidecar.display());
     }
     Ok(())
 }
@@ -278,11 +278,11 @@ fn fit_trace(a: FitArgs) -> Result<(), CliError> {
         }
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         print_summary(&main, other.as_ref(), &bode, &cols.detector_unit);
         for p in written {
-            println!("  wrote {}", p.display());
+            say!("  wrote {}", p.display());
         }
     }
     Ok(())
@@ -314,7 +314,7 @@ fn print_summary(main: &ResponseFit, other: Option<&ResponseFit>, b: &BodeData, 
     } else {
         format!("{unit}/A")
     };
-    println!(
+    say!(
         "{} segments of {} cycle(s), {} odd harmonics used ({} … {} Hz, SNR ≥ {})",
         b.segments,
         b.cycles_per_segment,
@@ -325,7 +325,7 @@ fn print_summary(main: &ResponseFit, other: Option<&ResponseFit>, b: &BodeData, 
     );
     for f in std::iter::once(main).chain(other) {
         let r = &f.response;
-        println!(
+        say!(
             "  {:5}: G = {} {unit}, f1 = {} Hz, f2 = {} Hz, τ = {} ms, χ²/dof = {:.3} (p = {:.3})",
             f.method.name(),
             pm(r.dc_gain, f.dc_gain_err),
@@ -337,7 +337,7 @@ fn print_summary(main: &ResponseFit, other: Option<&ResponseFit>, b: &BodeData, 
         );
     }
     let l = &b.linearity;
-    println!(
+    say!(
         "  linearity (rising against falling edges): Fisher χ² = {:.1} for {} dof (p = {:.3}), gain differs by ≤ {:.2} %, phase by ≤ {:.4} rad: {}",
         l.chi2,
         l.dof,

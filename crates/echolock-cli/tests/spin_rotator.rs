@@ -231,12 +231,12 @@ fn steady_state_readout() {
 
 fn scenario(name: &str) -> Config {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../scenarios")
+        .join("../../configs")
         .join(name);
     echolock_io::load(Some(&path), None).unwrap()
 }
 
-/// Tracking the nozzle ramp of `scenarios/nozzle-ramp.toml` (36 K → 44.1 K from 150 s over
+/// Tracking the nozzle ramp of `configs/nozzle-ramp.toml` (36 K → 44.1 K from 150 s over
 /// 300 s): the amplitude stays within 0.5 % of the instantaneous a0 throughout (from 30 s,
 /// once the acquisition has settled, to the end: before, during and after the ramp), and its
 /// 10-second means within 0.2 %; the read-out stays unbiased because the time of flight is
@@ -274,7 +274,7 @@ fn tracks_the_nozzle_ramp() {
     assert!((s.polarisation / s.true_polarisation - 1.0).abs() < 0.005);
 }
 
-/// Hold (`scenarios/hold.toml`): while the polarisation is gone (30 s) the amplitude drifts
+/// Hold (`configs/hold.toml`): while the polarisation is gone (30 s) the amplitude drifts
 /// by less than 0.5 %, and when it returns the loop relocks within the lock time.
 #[test]
 fn holds_while_the_polarisation_is_gone() {
