@@ -52,6 +52,7 @@ pub fn board_settings(settings: &SpinRotatorSettings) -> BoardSettings {
         ac_corner_hz: s.ac_corner_hz,
         response_reference_amplitude_a: s.response_reference_amplitude_a,
         response_fixed_delay_s: s.response_fixed_delay_s,
+        coil_time_constant_s: s.coil_time_constant_s,
         telemetry_every_samples: DEFAULT_TELEMETRY_EVERY_SAMPLES,
     }
 }
@@ -99,6 +100,7 @@ pub fn spin_rotator_settings(b: &BoardSettings, hw: &Hardware) -> SpinRotatorSet
         response_fixed_delay_s: b.response_fixed_delay_s,
         wavelength_spread_rel: b.wavelength_spread_rel,
         ac_corner_hz: b.ac_corner_hz,
+        coil_time_constant_s: b.coil_time_constant_s,
     }
 }
 
@@ -182,6 +184,7 @@ pub fn needs_restart(old: &BoardSettings, new: &BoardSettings) -> bool {
         || (new.averaging == AveragingKind::Lowpass
             && old.lowpass_time_constant_s != new.lowpass_time_constant_s)
         || old.ac_corner_hz != new.ac_corner_hz
+        || old.coil_time_constant_s != new.coil_time_constant_s
         || old.min_amplitude_a != new.min_amplitude_a
         || old.max_amplitude_a != new.max_amplitude_a
 }

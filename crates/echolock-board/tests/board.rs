@@ -371,6 +371,7 @@ fn any_change() -> impl Strategy<Value = Setting> {
             ac_corner_hz: x,
             response_reference_amplitude_a: x,
             response_fixed_delay_s: x,
+            coil_time_constant_s: x,
             telemetry_every_samples: n % 4,
             ..s
         };

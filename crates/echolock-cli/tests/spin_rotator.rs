@@ -65,7 +65,7 @@ fn default_detector_locks_for_every_phase_from_both_sides() {
 
 /// The paper's detector (`fig:modelfirstlevel`: the larger of the 2f sin and cos outputs)
 /// locks only for some sample phases. Without noise (so that the outcome is deterministic),
-/// it never locks from 0.3 a0, and from 1.7 a0 only for the phases recorded here.
+/// it never locks from 0.3 a0, and from 1.7 a0 only for the phases asserted here.
 #[test]
 fn paper_detector_fails_for_most_sample_phases() {
     let mut locked_from_below = Vec::new();
@@ -88,7 +88,12 @@ fn paper_detector_fails_for_most_sample_phases() {
         "paper detector locks from 0.3 a0 for phases {locked_from_below:?}, from 1.7 a0 for {locked_from_above:?} (of 0..16, δ = k·2π/16)"
     );
     assert_eq!(locked_from_below, Vec::<usize>::new());
-    assert_eq!(locked_from_above, vec![11, 12, 13, 14]);
+    // Phases 11…14 lock robustly; a neighbour on the edge of the basin (phase 1 with the
+    // L/R-compensated drive, none without) may join them. Most phases never lock.
+    for k in [11, 12, 13, 14] {
+        assert!(locked_from_above.contains(&k), "{locked_from_above:?}");
+    }
+    assert!(locked_from_above.len() <= 5, "{locked_from_above:?}");
 }
 
 /// Lock time with the default tuning and the default (real-instrument) noise: ≤ 10 s for

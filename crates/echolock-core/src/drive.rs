@@ -1,8 +1,10 @@
 //! Open-loop sawtooth drive of the phase coil: the sawtooth generator times an amplitude,
-//! with the optional pre-compensation of an AC-coupled driver (see
-//! [`crate::spin_rotator`]). The spin-rotator uses it; open-loop measurements (harmonic
+//! with the optional pre-compensation of the coil's L/R lag ([`crate::coil_lag`]) and of an
+//! AC-coupled driver ([`crate::pre_emphasis`]), applied in the reverse of the physical order
+//! (DAC → AC coupling → coil): the wanted staircase is first un-lagged, then pre-emphasised. The spin-rotator uses it; open-loop measurements (harmonic
 //! sweeps, `fig:figure3`) use it alone.
 
+use crate::coil_lag::{CoilLag, CoilLagState};
 use crate::pre_emphasis::{PreEmphasis, PreEmphasisState};
 use crate::sawtooth::{Sawtooth, SawtoothState, SawtoothTick};
 use crate::settings::SettingError;
@@ -13,6 +15,7 @@ pub struct SawtoothDrive {
     /// The sawtooth generator.
     pub sawtooth: Sawtooth,
     pre_emphasis: PreEmphasis,
+    coil_lag: CoilLag,
 }
 
 /// Drive state.
@@ -21,6 +24,7 @@ pub struct SawtoothDriveState {
     /// Sawtooth phase.
     pub sawtooth: SawtoothState,
     pre_emphasis: PreEmphasisState,
+    coil_lag: CoilLagState,
 }
 
 impl SawtoothDrive {
@@ -52,7 +56,26 @@ impl SawtoothDrive {
         Ok(SawtoothDrive {
             sawtooth,
             pre_emphasis: PreEmphasis::new(ac_corner_hz, sample_rate_hz)?,
+            coil_lag: CoilLag::new(0.0, sample_rate_hz)?,
         })
+    }
+
+    /// The same drive, compensating a coil of L/R time constant `coil_time_constant_s`
+    /// (0: none); `sample_rate_hz` as given to [`Self::new`].
+    pub fn with_coil_lag(
+        self,
+        coil_time_constant_s: f32,
+        sample_rate_hz: f32,
+    ) -> Result<Self, SettingError> {
+        Ok(SawtoothDrive {
+            coil_lag: CoilLag::new(coil_time_constant_s, sample_rate_hz)?,
+            ..self
+        })
+    }
+
+    /// Largest |command| per ampere of amplitude from the L/R compensation (1 without).
+    pub fn lag_headroom(&self) -> f32 {
+        self.coil_lag.headroom()
     }
 
     /// Pre-emphasis gain per sample (0 without AC compensation).
@@ -76,8 +99,10 @@ impl SawtoothDrive {
         tick: &SawtoothTick,
         amplitude_a: f32,
     ) -> f32 {
-        self.pre_emphasis
-            .command(&mut state.pre_emphasis, amplitude_a * tick.ramp)
+        let wanted = self
+            .coil_lag
+            .command(&mut state.coil_lag, amplitude_a * tick.ramp);
+        self.pre_emphasis.command(&mut state.pre_emphasis, wanted)
     }
 }
 

@@ -29,6 +29,7 @@
 #![no_std]
 
 pub mod coil;
+pub mod coil_lag;
 pub mod complex;
 pub mod drive;
 pub mod error_detector;

@@ -38,6 +38,13 @@
 //! rotate unevenly within a period. With `ac_corner_hz > 0` the command is pre-emphasised,
 //! `u = d + z`, `z ← z + (1 − e^{−2π f_c Δt}) d`, so that the high-pass output is exactly the
 //! staircase `d` (any initial mismatch decays with the high-pass time constant).
+//!
+//! # The coil's L/R
+//!
+//! The coil current lags the command with the coil's L/R time constant; at the flyback that
+//! smears a full reversal over ~L/R, which biases the harmonics (|P| by +0.1 %, δ by
+//! −0.5 mrad for the default 20 µs coil at 1 kHz). With `coil_time_constant_s > 0` the drive
+//! inverts the lag exactly at the sample level ([`crate::coil_lag`]).
 
 use crate::coil::CoilDac;
 use crate::complex::Cf32;
@@ -121,6 +128,11 @@ pub struct SpinRotatorSettings {
     pub wavelength_spread_rel: f32,
     /// Corner of the coil driver's AC coupling to pre-compensate (Hz; 0: none).
     pub ac_corner_hz: f32,
+    /// L/R time constant of the phase coil to pre-compensate (s; 0: none). The `response`
+    /// is taken as measured from the command to the detector, so it includes the coil's lag,
+    /// which acts at f as a delay of L/R; with the compensation on, the controller removes
+    /// that delay from `response.tau_s` (and from `response_fixed_delay_s`).
+    pub coil_time_constant_s: f32,
 }
 
 impl Default for SpinRotatorSettings {
@@ -153,6 +165,7 @@ impl Default for SpinRotatorSettings {
             response_fixed_delay_s: 0.0,
             wavelength_spread_rel: 0.0105,
             ac_corner_hz: 0.0,
+            coil_time_constant_s: 0.0,
         }
     }
 }
@@ -182,7 +195,10 @@ pub struct SpinRotatorConfig {
     lock_tolerance: f32,
     lock_periods: u32,
     period_s: f32,
+    /// The response the drive leaves (the coil's compensated lag removed) and its part that
+    /// does not scale with the time of flight.
     response: Option<ResponseModel>,
+    fixed_delay_s: f32,
     /// cos and sin of the reference's phase step per sample.
     ref_cos: f32,
     ref_sin: f32,
@@ -260,7 +276,8 @@ impl SpinRotatorConfig {
             s.sample_rate_hz,
             boxcar,
             s.ac_corner_hz,
-        )?;
+        )?
+        .with_coil_lag(s.coil_time_constant_s, s.sample_rate_hz)?;
         let averaging = match s.averaging {
             Averaging::Boxcar => AveragingConfig::Boxcar(PeriodAverage::new(
                 drive.sawtooth.whole_samples_per_period().unwrap_or(1),
@@ -322,11 +339,28 @@ impl SpinRotatorConfig {
         )?;
 
         let f = s.sawtooth_frequency_hz;
-        let (h1, h2) = match s.response {
+        // The response the compensated drive leaves: without the coil's lag.
+        let lag_s = s.coil_time_constant_s;
+        let response = match s.response {
             Some(r) => {
                 r.validate()?;
-                (r.eval(f), r.eval(2.0 * f))
+                if lag_s > r.tau_s {
+                    return Err(SettingError::new(
+                        "coil_time_constant_s",
+                        lag_s,
+                        "must not exceed response.tau_s, which includes the coil's lag (s)",
+                    )
+                    .with_limit(r.tau_s));
+                }
+                Some(ResponseModel {
+                    tau_s: r.tau_s - lag_s,
+                    ..r
+                })
             }
+            None => None,
+        };
+        let (h1, h2) = match response {
+            Some(r) => (r.eval(f), r.eval(2.0 * f)),
             None => (Cf32::ONE, Cf32::ONE),
         };
         if !(s.response_reference_amplitude_a.is_finite()
@@ -418,7 +452,8 @@ impl SpinRotatorConfig {
             lock_tolerance: s.lock_tolerance,
             lock_periods: s.lock_periods,
             period_s: 1.0 / f,
-            response: s.response,
+            response,
+            fixed_delay_s: (s.response_fixed_delay_s - lag_s).max(0.0),
             ref_cos: libm::cos(core::f64::consts::TAU * drive.sawtooth.step_turns()) as f32,
             ref_sin: libm::sin(core::f64::consts::TAU * drive.sawtooth.step_turns()) as f32,
             settings: *s,
@@ -448,7 +483,11 @@ impl SpinRotatorConfig {
     /// Largest amplitude that, with the AC pre-compensation, keeps the command within the
     /// DAC's range (A).
     pub fn dac_limited_max_amplitude_a(&self, dac: &CoilDac) -> f32 {
-        let margin = 1.0 + self.drive.ac_gain() * self.samples_per_period() * 0.25;
+        // The ramp's extreme values are ±(1 − 1/N) of the amplitude; the L/R compensation
+        // overshoots them at the flyback, the AC pre-emphasis adds its integral (at most a
+        // quarter period's worth, a conservative sum of the two).
+        let n = self.samples_per_period();
+        let margin = (1.0 - 1.0 / n) * self.drive.lag_headroom() + self.drive.ac_gain() * n * 0.25;
         dac.max_current_a() / margin
     }
 }
@@ -731,7 +770,7 @@ impl SpinRotatorConfig {
             return;
         }
         st.response_amplitude_a = st.amplitude_a;
-        let fixed = self.settings.response_fixed_delay_s;
+        let fixed = self.fixed_delay_s;
         let scaled = ResponseModel {
             tau_s: fixed + (model.tau_s - fixed) * reference / st.amplitude_a,
             ..model

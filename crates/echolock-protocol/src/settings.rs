@@ -100,6 +100,8 @@ pub struct BoardSettings {
     pub response_reference_amplitude_a: f32,
     /// Part of `response_tau_s` that does not scale with the time of flight (s).
     pub response_fixed_delay_s: f32,
+    /// L/R time constant of the phase coil to pre-compensate (s; 0: none).
+    pub coil_time_constant_s: f32,
     /// One telemetry frame every this many samples.
     pub telemetry_every_samples: u32,
 }
@@ -133,11 +135,12 @@ pub enum Setting {
     AcCornerHz(f32),
     ResponseReferenceAmplitudeA(f32),
     ResponseFixedDelayS(f32),
+    CoilTimeConstantS(f32),
     TelemetryEverySamples(u32),
 }
 
 /// The keys, in the order of [`BoardSettings`]'s fields, with what each takes.
-pub const KEYS: [(&str, &str); 26] = [
+pub const KEYS: [(&str, &str); 27] = [
     ("method", "spin-rotator | four-point"),
     ("sample_rate_hz", "Hz"),
     ("sawtooth_frequency_hz", "Hz"),
@@ -163,6 +166,7 @@ pub const KEYS: [(&str, &str); 26] = [
     ("ac_corner_hz", "Hz"),
     ("response_reference_amplitude_a", "A (0: fixed response)"),
     ("response_fixed_delay_s", "s"),
+    ("coil_time_constant_s", "s (0: no L/R compensation)"),
     ("telemetry_every_samples", "samples (integer ≥ 1)"),
 ];
 
@@ -238,6 +242,7 @@ impl Setting {
             "ac_corner_hz" => S::AcCornerHz(parse_f32(v)?),
             "response_reference_amplitude_a" => S::ResponseReferenceAmplitudeA(parse_f32(v)?),
             "response_fixed_delay_s" => S::ResponseFixedDelayS(parse_f32(v)?),
+            "coil_time_constant_s" => S::CoilTimeConstantS(parse_f32(v)?),
             "telemetry_every_samples" => S::TelemetryEverySamples(parse_u32(v)?),
             _ => return Err(ParseSettingError::UnknownKey),
         })
@@ -276,7 +281,8 @@ impl Setting {
             S::AcCornerHz(_) => 22,
             S::ResponseReferenceAmplitudeA(_) => 23,
             S::ResponseFixedDelayS(_) => 24,
-            S::TelemetryEverySamples(_) => 25,
+            S::CoilTimeConstantS(_) => 25,
+            S::TelemetryEverySamples(_) => 26,
         }
     }
 }
@@ -310,7 +316,8 @@ impl fmt::Display for Setting {
             | S::WavelengthSpreadRel(x)
             | S::AcCornerHz(x)
             | S::ResponseReferenceAmplitudeA(x)
-            | S::ResponseFixedDelayS(x) => write!(f, "{x}"),
+            | S::ResponseFixedDelayS(x)
+            | S::CoilTimeConstantS(x) => write!(f, "{x}"),
         }
     }
 }
@@ -346,13 +353,14 @@ impl BoardSettings {
             S::AcCornerHz(v) => s.ac_corner_hz = v,
             S::ResponseReferenceAmplitudeA(v) => s.response_reference_amplitude_a = v,
             S::ResponseFixedDelayS(v) => s.response_fixed_delay_s = v,
+            S::CoilTimeConstantS(v) => s.coil_time_constant_s = v,
             S::TelemetryEverySamples(v) => s.telemetry_every_samples = v,
         }
         s
     }
 
     /// Every setting as a [`Setting`], in the order of [`KEYS`].
-    pub fn entries(&self) -> [Setting; 26] {
+    pub fn entries(&self) -> [Setting; 27] {
         use Setting as S;
         [
             S::Method(self.method),
@@ -380,6 +388,7 @@ impl BoardSettings {
             S::AcCornerHz(self.ac_corner_hz),
             S::ResponseReferenceAmplitudeA(self.response_reference_amplitude_a),
             S::ResponseFixedDelayS(self.response_fixed_delay_s),
+            S::CoilTimeConstantS(self.coil_time_constant_s),
             S::TelemetryEverySamples(self.telemetry_every_samples),
         ]
     }
@@ -416,6 +425,7 @@ mod tests {
             "0.0105",
             "0.1",
             "0.735",
+            "2e-5",
             "2e-5",
             "10",
         ];

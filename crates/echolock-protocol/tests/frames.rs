@@ -54,6 +54,7 @@ fn any_setting() -> impl Strategy<Value = Setting> {
             ac_corner_hz: x,
             response_reference_amplitude_a: x,
             response_fixed_delay_s: x,
+            coil_time_constant_s: x,
             telemetry_every_samples: n,
         };
         base.entries()[k]
@@ -88,6 +89,7 @@ fn any_settings() -> impl Strategy<Value = BoardSettings> {
             ac_corner_hz: 0.0,
             response_reference_amplitude_a: 0.0,
             response_fixed_delay_s: 0.0,
+            coil_time_constant_s: 0.0,
             telemetry_every_samples: 10,
         };
         for c in &changes {

@@ -491,6 +491,10 @@ pub struct ControllerConfig {
     pub follow_time_of_flight: bool,
     /// Pre-compensate the driver's AC coupling (`coil_driver.ac_corner_hz`). Default true.
     pub ac_compensation: bool,
+    /// Pre-compensate the phase coil's L/R lag (`phase_coil.time_constant_s`), so that the
+    /// mean coil current over each sample interval is the wanted staircase even across the
+    /// flyback. Default true.
+    pub coil_lag_compensation: bool,
     /// Correct the read-out for the Gaussian envelope (`beam.wavelength_spread_rel`).
     /// Default true.
     pub envelope_correction: bool,
@@ -516,6 +520,7 @@ impl Default for ControllerConfig {
             correct_readout: true,
             follow_time_of_flight: true,
             ac_compensation: true,
+            coil_lag_compensation: true,
             envelope_correction: true,
         }
     }
@@ -753,6 +758,18 @@ impl Config {
             0.1,
             "must be in [0, 0.1] s",
         )?;
+        if self.controller.coil_lag_compensation
+            && pc.time_constant_s > 0.25 / self.run.sample_rate_hz
+        {
+            return Err(ConfigError::new(
+                "phase_coil.time_constant_s",
+                pc.time_constant_s,
+                format!(
+                    "must be at most a quarter of the sample interval ({} s) for the L/R pre-compensation; set `[controller] coil_lag_compensation = false` for a slower coil",
+                    0.25 / self.run.sample_rate_hz
+                ),
+            ));
+        }
 
         let so = &self.solenoids;
         finite(

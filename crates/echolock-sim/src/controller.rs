@@ -111,5 +111,10 @@ pub fn spin_rotator_settings(
         } else {
             0.0
         },
+        coil_time_constant_s: if c.coil_lag_compensation {
+            config.phase_coil.time_constant_s as f32
+        } else {
+            0.0
+        },
     })
 }

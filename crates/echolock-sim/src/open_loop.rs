@@ -48,12 +48,18 @@ fn drive_for(config: &Config) -> Result<SawtoothDrive, ConfigError> {
     } else {
         0.0
     };
+    let lag = if c.coil_lag_compensation {
+        config.phase_coil.time_constant_s as f32
+    } else {
+        0.0
+    };
     SawtoothDrive::new(
         c.sawtooth_frequency_hz as f32,
         config.run.sample_rate_hz as f32,
         true,
         ac,
     )
+    .and_then(|d| d.with_coil_lag(lag, config.run.sample_rate_hz as f32))
     .map_err(|e| ConfigError::from_setting("controller", e))
 }
 
