@@ -222,6 +222,82 @@ pub fn poisson_even(n_total: f64, polarisation: f64) -> [f64; 2] {
     [var_p, var_d]
 }
 
+/// Poisson counts from a sawtooth drive (the spin-rotator's measurement): `N_tot` expected
+/// counts at rate `∝ 1 + P cos(θ(1 + x) − δ)`, `θ` uniform over `(−π, π)` (one ramp), at
+/// `x = 0`. With `rotation_known` the rotation per period is exactly 2π (Ω0 known, the
+/// bound of PHYSICS.md §7, [`poisson_even`]); without, the relative amplitude error `x` is a
+/// fourth unknown estimated from the same counts, as a calibration-free method must: the
+/// spin-rotator finds Ω0 from the data it measures |P| with, and `x` is correlated with
+/// |P| (a mismatched rotation changes the 1f amplitude and the mean count rate to first
+/// order in `x`). Returns `(var P, var δ)` (rad²), from the Fisher information computed by
+/// midpoint quadrature (4096 points; relative error < 1e-6).
+pub fn poisson_sawtooth(
+    n_total: f64,
+    polarisation: f64,
+    phase_rad: f64,
+    rotation_known: bool,
+) -> [f64; 2] {
+    let (p, d) = (polarisation, phase_rad);
+    let m = 4096;
+    let dim = if rotation_known { 3 } else { 4 };
+    let mut f = [[0.0f64; 4]; 4];
+    for k in 0..m {
+        let th = core::f64::consts::PI * (2.0 * (k as f64 + 0.5) / m as f64 - 1.0);
+        let (sn, cs) = (th - d).sin_cos();
+        let lam = 1.0 + p * cs;
+        // ∂λ/∂(C, P, δ, x) at C = 1, x = 0.
+        let g = [lam, cs, p * sn, -p * th * sn];
+        for i in 0..dim {
+            for j in 0..dim {
+                f[i][j] += g[i] * g[j] / lam;
+            }
+        }
+    }
+    let scale = n_total / m as f64;
+    let mut a = [[0.0f64; 4]; 4];
+    for i in 0..dim {
+        for j in 0..dim {
+            a[i][j] = f[i][j] * scale;
+        }
+    }
+    match invert(&a, dim) {
+        Some(inv) => [inv[1][1], inv[2][2]],
+        None => [f64::INFINITY, f64::INFINITY],
+    }
+}
+
+/// Inverse of the leading `dim × dim` block of `a` (Gauss–Jordan, partial pivoting).
+fn invert(a: &[[f64; 4]; 4], dim: usize) -> Option<[[f64; 4]; 4]> {
+    let mut m = *a;
+    let mut inv = [[0.0f64; 4]; 4];
+    for (i, row) in inv.iter_mut().enumerate().take(dim) {
+        row[i] = 1.0;
+    }
+    for col in 0..dim {
+        let piv = (col..dim).max_by(|&r, &s| m[r][col].abs().total_cmp(&m[s][col].abs()))?;
+        if !(m[piv][col].abs() > 0.0) {
+            return None;
+        }
+        m.swap(col, piv);
+        inv.swap(col, piv);
+        let p = m[col][col];
+        for j in 0..dim {
+            m[col][j] /= p;
+            inv[col][j] /= p;
+        }
+        for r in 0..dim {
+            if r != col {
+                let fct = m[r][col];
+                for j in 0..dim {
+                    m[r][j] -= fct * m[col][j];
+                    inv[r][j] -= fct * inv[col][j];
+                }
+            }
+        }
+    }
+    Some(inv)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -455,5 +531,65 @@ mod tests {
         }];
         assert!(bounds(&m, &[0.2, 0.2, 0.2, 0.2], &n).is_none());
         assert!(bounds(&m, &[], &n).is_none());
+    }
+
+    /// The sawtooth bound against brute force: the Fisher information as −∂² of the expected
+    /// Poisson log-likelihood `Σ λ0 ln λ − λ` over 2000 samples of a ramp, by central finite
+    /// differences (no analytic gradient); with the rotation known it is also the closed form
+    /// of §7.
+    #[test]
+    fn sawtooth_bound_matches_brute_force() {
+        let (p0, d0, n_tot) = (0.3582, 0.4, 1.0e8);
+        let samples = 2000;
+        let rate = |t: &[f64; 4], k: usize| {
+            let th = core::f64::consts::PI * (2.0 * (k as f64 + 0.5) / samples as f64 - 1.0);
+            t[0] * (1.0 + t[1] * (th * (1.0 + t[3]) - t[2]).cos()) * n_tot / samples as f64
+        };
+        let t0 = [1.0, p0, d0, 0.0];
+        let ell = |t: &[f64; 4]| {
+            (0..samples)
+                .map(|k| {
+                    let (l0, l) = (rate(&t0, k), rate(t, k));
+                    l0 * l.ln() - l
+                })
+                .sum::<f64>()
+        };
+        for known in [true, false] {
+            let dim = if known { 3 } else { 4 };
+            let h = 1e-4;
+            let mut f = [[0.0f64; 4]; 4];
+            for j in 0..dim {
+                for k in 0..dim {
+                    let at = |sj: f64, sk: f64| {
+                        let mut t = t0;
+                        t[j] += sj * h;
+                        t[k] += sk * h;
+                        ell(&t)
+                    };
+                    f[j][k] = -(at(1.0, 1.0) - at(1.0, -1.0) - at(-1.0, 1.0) + at(-1.0, -1.0))
+                        / (4.0 * h * h);
+                }
+            }
+            let inv = invert(&f, dim).unwrap();
+            let [vp, vd] = poisson_sawtooth(n_tot, p0, d0, known);
+            assert!(
+                (vp / inv[1][1] - 1.0).abs() < 2e-3,
+                "{known}: {vp} vs {}",
+                inv[1][1]
+            );
+            assert!(
+                (vd / inv[2][2] - 1.0).abs() < 2e-3,
+                "{known}: {vd} vs {}",
+                inv[2][2]
+            );
+            if known {
+                let [cp, cd] = poisson_even(n_tot, p0);
+                assert!((vp / cp - 1.0).abs() < 1e-5 && (vd / cd - 1.0).abs() < 1e-5);
+            } else {
+                // Ω0 unknown costs |P| precision: 2.22/N against 1.81/N.
+                let [cp, _] = poisson_even(n_tot, p0);
+                assert!(vp / cp > 1.15 && vp / cp < 1.35, "{}", vp / cp);
+            }
+        }
     }
 }

@@ -53,6 +53,7 @@ pub fn board_settings(settings: &SpinRotatorSettings) -> BoardSettings {
         response_reference_amplitude_a: s.response_reference_amplitude_a,
         response_fixed_delay_s: s.response_fixed_delay_s,
         coil_time_constant_s: s.coil_time_constant_s,
+        amplitude_correction: s.amplitude_correction,
         telemetry_every_samples: DEFAULT_TELEMETRY_EVERY_SAMPLES,
     }
 }
@@ -101,6 +102,7 @@ pub fn spin_rotator_settings(b: &BoardSettings, hw: &Hardware) -> SpinRotatorSet
         wavelength_spread_rel: b.wavelength_spread_rel,
         ac_corner_hz: b.ac_corner_hz,
         coil_time_constant_s: b.coil_time_constant_s,
+        amplitude_correction: b.amplitude_correction,
     }
 }
 
@@ -185,6 +187,7 @@ pub fn needs_restart(old: &BoardSettings, new: &BoardSettings) -> bool {
             && old.lowpass_time_constant_s != new.lowpass_time_constant_s)
         || old.ac_corner_hz != new.ac_corner_hz
         || old.coil_time_constant_s != new.coil_time_constant_s
+        || old.amplitude_correction != new.amplitude_correction
         || old.min_amplitude_a != new.min_amplitude_a
         || old.max_amplitude_a != new.max_amplitude_a
 }

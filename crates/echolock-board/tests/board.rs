@@ -372,6 +372,7 @@ fn any_change() -> impl Strategy<Value = Setting> {
             response_reference_amplitude_a: x,
             response_fixed_delay_s: x,
             coil_time_constant_s: x,
+            amplitude_correction: flag,
             telemetry_every_samples: n % 4,
             ..s
         };

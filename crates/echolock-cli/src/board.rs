@@ -238,6 +238,96 @@ impl SettingsStore for Store {
     }
 }
 
+/// A board (the firmware's logic) with the defaults the configuration gives it, for the
+/// virtual hardware of the configuration.
+fn start_board<S: SettingsStore>(
+    config: &echolock_sim::Config,
+    store: &mut S,
+) -> Result<Board, CliError> {
+    let key = |prefix: &str, e: echolock_core::SettingError| {
+        CliError::input(format!(
+            "`[{prefix}] {}` = {}: {}",
+            e.setting, e.value, e.allowed
+        ))
+    };
+    let (dac, adc) = converters(config).map_err(|e| key("coil_driver", e))?;
+    let controller = spin_rotator_settings(config, None).map_err(|e| key("controller", e))?;
+    let hw = Hardware {
+        dac,
+        adc,
+        name: "virtual",
+        max_sample_rate_hz: 100_000.0,
+    };
+    let defaults = board_settings(&controller);
+    Board::start(hw, store, &defaults).map_err(|r| {
+        CliError::input(format!(
+            "the configuration gives the board settings it refuses: {}",
+            r.reason
+        ))
+    })
+}
+
+/// A virtual board run in this process, as fast as it goes, for `duration_s` of board
+/// time: the firmware's logic against the simulator through the raw codes, its output
+/// bytes decoded as a host would. Returns every telemetry frame, in order; a lost or
+/// damaged frame is an error (nothing is in between to lose it).
+pub fn run_in_process(
+    config: &echolock_sim::Config,
+    duration_s: f64,
+) -> Result<Vec<echolock_protocol::Telemetry>, CliError> {
+    use echolock_protocol::{FrameDecoder, Message};
+    let mut config = config.clone();
+    config.validate()?;
+    let mut store = MemoryStore::default();
+    let mut board = start_board(&config, &mut store)?;
+    let fs_hz = board.settings().sample_rate_hz as f64;
+    config.run.sample_rate_hz = fs_hz;
+    let mut inst = Instrument::new(&config)?;
+    let mut code_in = inst.adc_code(inst.probe().detector_a);
+    let mut decoder = FrameDecoder::synchronised();
+    let mut chunk = [0u8; 4096];
+    let mut out = Vec::new();
+    let mut last_seq: Option<u32> = None;
+    let total = (duration_s * fs_hz).round() as u64;
+    for k in 0..total {
+        let code_out = board.sample(Some(code_in));
+        code_in = inst.step_raw(code_out);
+        if k % 64 == 63 || k + 1 == total {
+            loop {
+                let n = board.poll_output(&mut chunk);
+                if n == 0 {
+                    break;
+                }
+                for &b in &chunk[..n] {
+                    match decoder.push(b) {
+                        None => {}
+                        Some(Ok(frame)) => {
+                            if let Some(prev) = last_seq
+                                && frame.seq != prev.wrapping_add(1)
+                            {
+                                return Err(CliError::failure(format!(
+                                    "virtual board: frame {} follows frame {prev}",
+                                    frame.seq
+                                )));
+                            }
+                            last_seq = Some(frame.seq);
+                            if let Message::Telemetry(t) = frame.message {
+                                out.push(t);
+                            }
+                        }
+                        Some(Err(e)) => {
+                            return Err(CliError::failure(format!(
+                                "virtual board: undecodable frame: {e:?}"
+                            )));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Largest `--speed`.
 const MAX_SPEED: f64 = 10_000.0;
 
@@ -257,31 +347,11 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
     }
     let mut config = a.config.load()?;
     config.validate()?;
-    let key = |prefix: &str, e: echolock_core::SettingError| {
-        CliError::input(format!(
-            "`[{prefix}] {}` = {}: {}",
-            e.setting, e.value, e.allowed
-        ))
-    };
-    let (dac, adc) = converters(&config).map_err(|e| key("coil_driver", e))?;
-    let controller = spin_rotator_settings(&config, None).map_err(|e| key("controller", e))?;
-    let hw = Hardware {
-        dac,
-        adc,
-        name: "virtual",
-        max_sample_rate_hz: 100_000.0,
-    };
-    let defaults = board_settings(&controller);
     let mut store = match &a.flash {
         Some(p) => Store::File(FileStore { path: p.clone() }),
         None => Store::Memory(Box::default()),
     };
-    let mut board: Board = Board::start(hw, &mut store, &defaults).map_err(|r| {
-        CliError::input(format!(
-            "the configuration gives the board settings it refuses: {}",
-            r.reason
-        ))
-    })?;
+    let mut board = start_board(&config, &mut store)?;
     let mut fs_hz = board.settings().sample_rate_hz as f64;
     config.run.sample_rate_hz = fs_hz;
     let mut inst = Instrument::new(&config)?;

@@ -11,7 +11,7 @@ use crate::ConfigArgs;
 use crate::error::CliError;
 use crate::progress::Progress;
 use clap::Args;
-use echolock_analysis::cramer_rao::poisson_even;
+use echolock_analysis::cramer_rao::{poisson_even, poisson_sawtooth};
 use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
 use echolock_sim::closed_loop::{LoopPeriod, Observer, Welford, run_closed_loop, wrap_rad};
 use echolock_sim::config::{Config, ScheduleKind};
@@ -48,12 +48,19 @@ pub struct CompareArgs {
     /// Write a markdown table, the JSON and a figure here.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// Only this method (repeatable; default: both).
+    #[arg(long = "method", value_enum, value_name = "METHOD")]
+    methods: Vec<Method>,
+    /// Only this case (repeatable; default: all three).
+    #[arg(long = "case", value_enum, value_name = "CASE")]
+    cases: Vec<Case>,
 }
 
 /// The three conditions.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Case {
     /// Counting and electronic noise only.
+    #[value(name = "white-noise")]
     White,
     /// Plus a slow beam-intensity drift (1 % rms, 60 s correlation).
     IntensityDrift,
@@ -98,7 +105,7 @@ impl Case {
 }
 
 /// The two methods.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Method {
     /// Calibration scan, then repeated four-point sets.
     FourPoint,
@@ -127,6 +134,9 @@ pub struct RunEstimate {
     pub true_polarisation: f64,
     /// The truth (rad).
     pub true_phase_rad: f64,
+    /// Beam time the estimate is made from (s): the averaged periods of the spin-rotator,
+    /// the counting (dwell) time of the four-point sets.
+    pub measurement_s: f64,
 }
 
 /// Mean |P| and δ over the valid, locked, non-holding periods of a spin-rotator run.
@@ -166,6 +176,7 @@ pub fn run_once(config: &Config, method: Method, budget_s: f64) -> Result<RunEst
                 phase_rad: wrap_rad(o.d.mean()),
                 true_polarisation: s.true_polarisation,
                 true_phase_rad: s.true_phase_rad,
+                measurement_s: o.p.count() as f64 / c.controller.sawtooth_frequency_hz,
             })
         }
         Method::FourPoint => {
@@ -185,6 +196,7 @@ pub fn run_once(config: &Config, method: Method, budget_s: f64) -> Result<RunEst
                 phase_rad: s.phase_rad,
                 true_polarisation: s.true_polarisation,
                 true_phase_rad: s.true_phase_rad,
+                measurement_s: s.sets.len() as f64 * s.currents_a.len() as f64 * s.dwell_s,
             })
         }
     }
@@ -219,6 +231,15 @@ pub struct Row {
     pub polarisation_efficiency: f64,
     /// Bound variance / observed variance, δ.
     pub phase_efficiency: f64,
+    /// Mean beam time the estimates are made from (s).
+    pub measurement_s: f64,
+    /// Steady-state efficiency of |P|: the bound for `measurement_s` (the method's own
+    /// measuring time, without lock-in, calibration or settling) / observed variance; for the
+    /// spin-rotator the bound with Ω0 found from the same counts
+    /// ([`poisson_sawtooth`] with the rotation unknown).
+    pub polarisation_steady_efficiency: f64,
+    /// Steady-state efficiency of δ.
+    pub phase_steady_efficiency: f64,
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
@@ -233,8 +254,15 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 }
 
 /// The statistics of a set of run estimates, against the Cramér–Rao bound of `n_total`
-/// expected counts.
-pub fn row(method: Method, case: Case, est: &[RunEstimate], n_total: f64) -> Row {
+/// expected counts (the whole beam time) and of the counts in the measuring time, at
+/// `count_rate_per_s`.
+pub fn row(
+    method: Method,
+    case: Case,
+    est: &[RunEstimate],
+    n_total: f64,
+    count_rate_per_s: f64,
+) -> Row {
     let p: Vec<f64> = est.iter().map(|e| e.polarisation).collect();
     let reference = est.first().map(|e| e.true_phase_rad).unwrap_or(0.0);
     let d: Vec<f64> = est
@@ -245,6 +273,15 @@ pub fn row(method: Method, case: Case, est: &[RunEstimate], n_total: f64) -> Row
     let (dm, ds) = mean_std(&d);
     let truth_p = est.first().map(|e| e.true_polarisation).unwrap_or(f64::NAN);
     let [var_p, var_d] = poisson_even(n_total, truth_p);
+    let (measurement_s, _) = mean_std(&est.iter().map(|e| e.measurement_s).collect::<Vec<_>>());
+    // Steady state: the bound for the measuring time. The spin-rotator finds Ω0 from the
+    // same counts (the rotation is a fourth unknown); the four-point method has it from its
+    // calibration scan, which the measuring time already leaves out.
+    let n_meas = count_rate_per_s * measurement_s;
+    let [steady_p, steady_d] = match method {
+        Method::SpinRotator => poisson_sawtooth(n_meas, truth_p, reference, false),
+        Method::FourPoint => poisson_even(n_meas, truth_p),
+    };
     Row {
         method,
         case,
@@ -259,22 +296,29 @@ pub fn row(method: Method, case: Case, est: &[RunEstimate], n_total: f64) -> Row
         phase_bound_std_rad: var_d.sqrt(),
         polarisation_efficiency: var_p / (ps * ps),
         phase_efficiency: var_d / (ds * ds),
+        measurement_s,
+        polarisation_steady_efficiency: steady_p / (ps * ps),
+        phase_steady_efficiency: steady_d / (ds * ds),
     }
 }
 
-/// Run the whole comparison; `progress` gets the fraction done.
+/// Run the comparison of `methods` under `cases`; `progress` gets the fraction done. Run
+/// `k` of every cell has the seed `base.run.seed + 1000 k + 17`, so that the cells of one
+/// run number see the same random numbers where they can.
 pub fn compare(
     base: &Config,
     budget_s: f64,
     runs: usize,
+    methods: &[Method],
+    cases: &[Case],
     progress: &(dyn Fn(f64) + Sync),
 ) -> Result<Vec<Row>, CliError> {
-    let jobs: Vec<(Case, Method, u64)> = Case::ALL
+    let jobs: Vec<(Case, Method, u64)> = cases
         .iter()
         .flat_map(|&case| {
-            [Method::FourPoint, Method::SpinRotator]
-                .into_iter()
-                .flat_map(move |m| (0..runs as u64).map(move |k| (case, m, k)))
+            methods
+                .iter()
+                .flat_map(move |&m| (0..runs as u64).map(move |k| (case, m, k)))
         })
         .collect();
     let done = AtomicUsize::new(0);
@@ -294,16 +338,17 @@ pub fn compare(
     for r in results {
         all.push(r?);
     }
-    let n_total = base.noise.count_rate_per_s * budget_s;
+    let rate = base.noise.count_rate_per_s;
+    let n_total = rate * budget_s;
     let mut rows = Vec::new();
-    for case in Case::ALL {
-        for method in [Method::FourPoint, Method::SpinRotator] {
+    for &case in cases {
+        for &method in methods {
             let est: Vec<RunEstimate> = all
                 .iter()
                 .filter(|(c, m, _)| *c == case && *m == method)
                 .map(|(_, _, e)| *e)
                 .collect();
-            rows.push(row(method, case, &est, n_total));
+            rows.push(row(method, case, &est, n_total, rate));
         }
     }
     Ok(rows)
@@ -325,18 +370,21 @@ fn row_json(r: &Row) -> serde_json::Value {
         "phase_bound_std_rad": num(r.phase_bound_std_rad),
         "polarisation_efficiency": num(r.polarisation_efficiency),
         "phase_efficiency": num(r.phase_efficiency),
+        "measurement_s": num(r.measurement_s),
+        "polarisation_steady_efficiency": num(r.polarisation_steady_efficiency),
+        "phase_steady_efficiency": num(r.phase_steady_efficiency),
     })
 }
 
 /// The markdown table.
 pub fn table(rows: &[Row], budget_s: f64, runs: usize, calibration_s: f64) -> String {
     let mut t = format!(
-        "Equal beam time per run: {budget_s} s ({runs} runs per cell). The four-point method spends {calibration_s} s of it on its calibration scan; the spin-rotator's includes its lock-in. Efficiency = Cramér–Rao variance for the whole beam time / observed variance (± ≈ {:.0} % from the number of runs).\n\n| case | method | \\|P\\| spread | \\|P\\| bias | δ spread (rad) | δ bias (rad) | \\|P\\| efficiency | δ efficiency |\n|---|---|---|---|---|---|---|---|\n",
+        "Equal beam time per run: {budget_s} s ({runs} runs per cell). The four-point method spends {calibration_s} s of it on its calibration scan; the spin-rotator's includes its lock-in. Efficiency = Cramér–Rao variance for the whole beam time / observed variance; steady-state efficiency = the same for the beam time the estimate is made from (the spin-rotator's locked periods, with Ω0 an unknown found from the same counts; the four-point sets' dwell time, with Ω0 from the calibration); both ± ≈ {:.0} % from the number of runs.\n\n| case | method | \\|P\\| spread | \\|P\\| bias | δ spread (rad) | δ bias (rad) | \\|P\\| efficiency | δ efficiency | measuring time (s) | \\|P\\| steady-state eff. | δ steady-state eff. |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
         100.0 * (2.0 / (runs.max(2) as f64 - 1.0)).sqrt()
     );
     for r in rows {
         t.push_str(&format!(
-            "| {} | {} | {:.2e} | {:+.2e} | {:.2e} | {:+.2e} | {:.3} | {:.3} |\n",
+            "| {} | {} | {:.2e} | {:+.2e} | {:.2e} | {:+.2e} | {:.3} | {:.3} | {:.0} | {:.3} | {:.3} |\n",
             r.case.name(),
             r.method.name(),
             r.polarisation_std,
@@ -344,7 +392,10 @@ pub fn table(rows: &[Row], budget_s: f64, runs: usize, calibration_s: f64) -> St
             r.phase_std_rad,
             r.phase_bias_rad,
             r.polarisation_efficiency,
-            r.phase_efficiency
+            r.phase_efficiency,
+            r.measurement_s,
+            r.polarisation_steady_efficiency,
+            r.phase_steady_efficiency
         ));
     }
     if let Some(r) = rows.first() {
@@ -371,8 +422,18 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
             a.runs
         )));
     }
+    let methods = if a.methods.is_empty() {
+        vec![Method::FourPoint, Method::SpinRotator]
+    } else {
+        dedup(&a.methods)
+    };
+    let cases = if a.cases.is_empty() {
+        Case::ALL.to_vec()
+    } else {
+        dedup(&a.cases)
+    };
     let cal = base.four_point.calibration_duration_s;
-    if !(a.budget_s > cal + 30.0) {
+    if methods.contains(&Method::FourPoint) && !(a.budget_s > cal + 30.0) {
         return Err(CliError::input(format!(
             "--budget-s = {}: must exceed the four-point calibration scan (`[four_point] calibration_duration_s` = {cal} s) by at least 30 s",
             a.budget_s
@@ -391,7 +452,11 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         .map_err(CliError::failure)?;
     let progress = Progress::new("compare");
     let started = Instant::now();
-    let rows = pool.install(|| compare(&base, a.budget_s, a.runs, &|f| progress.set(f)))?;
+    let rows = pool.install(|| {
+        compare(&base, a.budget_s, a.runs, &methods, &cases, &|f| {
+            progress.set(f)
+        })
+    })?;
     progress.finish();
     let wall = started.elapsed().as_secs_f64();
     let v = json!({
@@ -420,17 +485,33 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         crate::out::text(&md);
-        say!("({} runs in {wall:.1} s on {threads} threads)", 6 * a.runs);
+        say!(
+            "({} runs in {wall:.1} s on {threads} threads)",
+            rows.len() * a.runs
+        );
     }
     Ok(())
+}
+
+/// `v` without repeats, in first-seen order.
+fn dedup<T: Copy + PartialEq>(v: &[T]) -> Vec<T> {
+    let mut out = Vec::new();
+    for &x in v {
+        if !out.contains(&x) {
+            out.push(x);
+        }
+    }
+    out
 }
 
 fn figure(rows: &[Row], dir: &std::path::Path) -> Result<Vec<PathBuf>, CliError> {
     let pick = |m: Method, f: &dyn Fn(&Row) -> f64| -> Vec<(f64, f64)> {
         rows.iter()
             .filter(|r| r.method == m)
-            .enumerate()
-            .map(|(i, r)| (i as f64 + 1.0, f(r)))
+            .map(|r| {
+                let i = Case::ALL.iter().position(|&c| c == r.case).unwrap_or(0);
+                (i as f64 + 1.0, f(r))
+            })
             .collect()
     };
     let bound_p = rows

@@ -122,6 +122,7 @@ pub fn closed_loop_figures(
     window: &[LoopSample],
     summary: &LoopSummary,
     config: &echolock_sim::Config,
+    board: Option<&[(f64, f64)]>,
     dir: &Path,
 ) -> Result<Vec<PathBuf>, CliError> {
     let mut out = Vec::new();
@@ -137,6 +138,13 @@ pub fn closed_loop_figures(
         series: vec![Series::line("amplitude (simulated model)", amp.clone(), 0)],
         ..Default::default()
     };
+    if let Some(b) = board {
+        panel.series.push(Series::line(
+            "amplitude (virtual board: firmware logic, telemetry frames)",
+            b.to_vec(),
+            3,
+        ));
+    }
     if constant {
         panel.hlines.push(Reference {
             value: summary.perfect_amplitude_a,

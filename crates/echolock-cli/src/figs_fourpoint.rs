@@ -4,7 +4,7 @@
 use crate::error::CliError;
 use echolock_analysis::calibration::CalibrationFit;
 use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
-use echolock_sim::four_point_run::FourPointSummary;
+use echolock_sim::four_point_run::{FourPointSummary, SetRecord};
 use std::path::{Path, PathBuf};
 
 /// `calibration`: the scan, the fitted `C + A e^{−I²/2σ²} cos(ωI + φ)` and the residuals.
@@ -153,4 +153,70 @@ pub fn sets(s: &FourPointSummary, dir: &Path) -> Result<Vec<PathBuf>, CliError> 
         panels,
     );
     Ok(save(&fig, dir, "fourpointsets")?)
+}
+
+/// `FourPoint` (paper `fig:FourPoint`): the settled means of one set at its phase-coil
+/// currents on the noiseless echo curve of `inst` (detector current against coil current),
+/// with the set's fitted `e^{−I²/2σ²}[A cos ΩI + B sin ΩI] + C`.
+pub fn echo_points(
+    inst: &echolock_sim::Instrument,
+    set: &SetRecord,
+    s: &FourPointSummary,
+    dir: &Path,
+) -> Result<Vec<PathBuf>, CliError> {
+    let n = set.onboard.points as usize;
+    let volts_per_a = inst.electrometer_v_per_a();
+    let pts: Vec<(f64, f64)> = set.onboard.currents_a[..n]
+        .iter()
+        .zip(&set.onboard.means[..n])
+        .map(|(&i, &v)| (i as f64, v as f64 / volts_per_a * 1e9))
+        .collect();
+    let lo = pts.iter().map(|p| p.0).fold(f64::INFINITY, f64::min);
+    let hi = pts.iter().map(|p| p.0).fold(f64::NEG_INFINITY, f64::max);
+    let period = core::f64::consts::TAU / s.omega_p_rad_per_a.abs();
+    let (a, b) = (lo - 0.75 * period, hi + 0.75 * period);
+    let m = 1000;
+    let grid: Vec<f64> = (0..=m).map(|k| a + (b - a) * k as f64 / m as f64).collect();
+    let truth: Vec<(f64, f64)> = grid
+        .iter()
+        .map(|&i| (i, inst.noiseless_intensity_a(i) * 1e9))
+        .collect();
+    let (w, f) = (s.omega_p_rad_per_a, &set.fit);
+    let sigma = s.sigma_p_a;
+    let fitted: Vec<(f64, f64)> = grid
+        .iter()
+        .map(|&i| {
+            let env = if sigma.is_finite() {
+                (-0.5 * (i / sigma).powi(2)).exp()
+            } else {
+                1.0
+            };
+            (
+                i,
+                (env * (f.a * (w * i).cos() + f.b * (w * i).sin()) + f.c) * 1e9,
+            )
+        })
+        .collect();
+    let fig = Figure::new(
+        &format!(
+            "Four-point method: one set of {n} points a quarter period apart (Ω_p = {:.4} rad/A)",
+            s.omega_p_rad_per_a
+        ),
+        vec![Panel {
+            x_label: "phase-coil current (A)".into(),
+            y_label: "detector current (nA)".into(),
+            series: vec![
+                Series::line("echo curve (noiseless model)", truth, 0),
+                Series {
+                    label: "the set's fitted sinusoid".into(),
+                    points: fitted,
+                    mark: Mark::Dashed,
+                    color: 1,
+                },
+                Series::points("settled means of the set", pts, 3),
+            ],
+            ..Default::default()
+        }],
+    );
+    Ok(save(&fig, dir, "FourPoint")?)
 }

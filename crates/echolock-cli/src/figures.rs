@@ -6,13 +6,170 @@ use crate::ConfigArgs;
 use crate::error::CliError;
 use crate::figs;
 use crate::progress::Progress;
+use crate::{figs_fourpoint, figs_response};
 use clap::Args;
+use echolock_analysis::cramer_rao::{poisson_even, poisson_sawtooth};
+use echolock_analysis::response::{AnalysisOptions, FitMethod, Trace, analyse, fit};
 use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
 use echolock_sim::Config;
+use echolock_sim::closed_loop::wrap_rad;
 use echolock_sim::closed_loop::{Discard, LoopPeriod, LoopSample, Observer, run_closed_loop};
 use echolock_sim::config::{DetectorKind, ScheduleKind};
+use echolock_sim::four_point_run::{
+    Calibration, Discard as FpDiscard, FourPointObserver, SetRecord, run_four_point,
+};
 use echolock_sim::open_loop::{harmonic_sweep, run_open_loop};
+use echolock_sim::square_wave::run_square_wave;
 use std::path::{Path, PathBuf};
+
+/// The response measurement that reproduces the paper's Table I.
+const TABLE1: &str = include_str!("../../../configs/response-table1.toml");
+
+/// Keeps the last completed four-point set.
+struct LastSet(Option<SetRecord>);
+
+impl FourPointObserver for LastSet {
+    fn set(&mut self, set: &SetRecord) {
+        self.0 = Some(*set);
+    }
+}
+
+/// Standard deviation of the means of consecutive windows of `window_s` over `(t, value)`
+/// pairs; `None` with fewer than 3 whole windows.
+fn window_spread(points: &[(f64, f64)], window_s: f64) -> Option<f64> {
+    let t0 = points.first()?.0;
+    let mut means = Vec::new();
+    let (mut k, mut sum, mut n) = (0u64, 0.0, 0usize);
+    for &(t, v) in points {
+        let w = ((t - t0) / window_s).floor() as u64;
+        if w != k {
+            if n > 0 {
+                means.push(sum / n as f64);
+            }
+            k = w;
+            sum = 0.0;
+            n = 0;
+        }
+        sum += v;
+        n += 1;
+    }
+    // The last window is partial: left out.
+    if means.len() < 3 {
+        return None;
+    }
+    let m = means.iter().sum::<f64>() / means.len() as f64;
+    let var = means.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (means.len() - 1) as f64;
+    Some(var.sqrt())
+}
+
+/// `precision`: spread of window means of |P| and δ against the window length, for a
+/// spin-rotator run and a four-point run of `config.run.duration_s` each, with the bounds.
+fn precision_against_time(config: &Config, dir: &Path) -> Result<Vec<PathBuf>, CliError> {
+    // Spin-rotator: the periods after lock.
+    let (s, k) = closed(config)?;
+    let lock = s.lock_time_s.unwrap_or(f64::INFINITY);
+    let sr: Vec<&LoopPeriod> = k
+        .periods
+        .iter()
+        .filter(|p| p.valid && p.locked && !p.holding && p.t_s > lock)
+        .collect();
+    let sr_p: Vec<(f64, f64)> = sr.iter().map(|p| (p.t_s, p.polarisation)).collect();
+    let sr_d: Vec<(f64, f64)> = sr
+        .iter()
+        .map(|p| {
+            (
+                p.t_s,
+                s.true_phase_rad + wrap_rad(p.phase_rad - s.true_phase_rad),
+            )
+        })
+        .collect();
+    // Four-point: its sets, with Ω_p known (the calibration is not part of this figure).
+    let omega = echolock_sim::Instrument::new(config)?.omega_p_rad_per_a();
+    let fp = run_four_point(
+        config,
+        Calibration::Known {
+            omega_p_rad_per_a: omega,
+            sigma_p_a: echolock_physics::envelope_width_a(omega, config.beam.wavelength_spread_rel),
+        },
+        &mut FpDiscard,
+    )?;
+    let mid = |r: &SetRecord| 0.5 * (r.t_start_s + r.t_end_s);
+    let fp_p: Vec<(f64, f64)> = fp.sets.iter().map(|r| (mid(r), r.estimate.p_mag)).collect();
+    let fp_d: Vec<(f64, f64)> = fp
+        .sets
+        .iter()
+        .map(|r| {
+            (
+                mid(r),
+                fp.true_phase_rad + wrap_rad(r.estimate.phase_rad - fp.true_phase_rad),
+            )
+        })
+        .collect();
+    let windows: Vec<f64> = [1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0]
+        .into_iter()
+        .filter(|&w| w * 4.0 <= config.run.duration_s)
+        .collect();
+    let curve = |pts: &[(f64, f64)], min_w: f64| -> Vec<(f64, f64)> {
+        windows
+            .iter()
+            .filter(|&&w| w >= min_w)
+            .filter_map(|&w| window_spread(pts, w).map(|sd| (w, sd)))
+            .collect()
+    };
+    let rate = config.noise.count_rate_per_s;
+    let (p_true, d_true) = (s.true_polarisation, s.true_phase_rad);
+    let bound = |j: usize, known: bool| -> Vec<(f64, f64)> {
+        let (lo, hi) = (0.5f64, 1000.0f64);
+        (0..=40)
+            .map(|i| {
+                let t = lo * (hi / lo).powf(i as f64 / 40.0);
+                let v = if known {
+                    poisson_even(rate * t, p_true)[j]
+                } else {
+                    poisson_sawtooth(rate * t, p_true, d_true, false)[j]
+                };
+                (t, v.sqrt())
+            })
+            .collect()
+    };
+    let set_s = fp.set_duration_s;
+    let panel = |y: &str, sr_pts: &[(f64, f64)], fp_pts: &[(f64, f64)], j: usize| Panel {
+        x_label: "averaging time T (s)".into(),
+        y_label: y.into(),
+        series: vec![
+            Series {
+                label: "spin-rotator".into(),
+                points: curve(sr_pts, 1.0),
+                mark: Mark::Points,
+                color: 0,
+            },
+            Series {
+                label: "four-point (Ω0 known, no calibration)".into(),
+                points: curve(fp_pts, 2.0 * set_s),
+                mark: Mark::Points,
+                color: 1,
+            },
+            Series::line("Cramér–Rao, Ω0 known", bound(j, true), 2),
+            Series {
+                label: "Cramér–Rao, Ω0 from the same counts".into(),
+                points: bound(j, false),
+                mark: Mark::Dashed,
+                color: 2,
+            },
+        ],
+        log_x: true,
+        log_y: true,
+        ..Default::default()
+    };
+    let fig = Figure::new(
+        "Precision against measurement time (default noise, count rate at C)",
+        vec![
+            panel("spread of |P| over T", &sr_p, &fp_p, 0),
+            panel("spread of δ over T (rad)", &sr_d, &fp_d, 1),
+        ],
+    );
+    Ok(save(&fig, dir, "precision")?)
+}
 
 /// Options of `echolock figures`.
 #[derive(Args, Debug)]
@@ -86,7 +243,7 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
     std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
     let progress = Progress::new("figures");
     let mut entries: Vec<Entry> = Vec::new();
-    let steps = 5.0;
+    let steps = 8.0;
     let mut done = 0.0;
     let mut tick = |progress: &Progress| {
         done += 1.0;
@@ -144,7 +301,17 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
         c.controller.initial_amplitude_a = (0.3 * a0).max(c.controller.min_amplitude_a);
         c.run.duration_s = c.run.duration_s.max(60.0);
         let (s, k) = closed(&c)?;
-        let written = figs::closed_loop_figures(&k.periods, &k.last, &s, &c, dir)?;
+        // The same measurement on the virtual board (the firmware's logic, its telemetry
+        // decoded from the wire bytes), another run (seed) of the same instrument: what the
+        // paper shows as its real instrument beside the model.
+        let mut cb = c.clone();
+        cb.run.seed = c.run.seed.wrapping_add(1);
+        let fs = cb.run.sample_rate_hz;
+        let board: Vec<(f64, f64)> = crate::board::run_in_process(&cb, cb.run.duration_s)?
+            .iter()
+            .map(|t| (t.sample_index as f64 / fs, t.amplitude_a as f64))
+            .collect();
+        let written = figs::closed_loop_figures(&k.periods, &k.last, &s, &c, Some(&board), dir)?;
         for p in written
             .iter()
             .filter(|p| p.extension().is_some_and(|e| e == "png"))
@@ -155,7 +322,7 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
                 .unwrap_or_default();
             let caption = match stem.as_str() {
                 "imperfectresponse" => format!(
-                    "Closed-loop response of the realistic model from 0.3 a0: the sawtooth amplitude against time, with the perfect amplitude; within 1 % after {} s.",
+                    "Closed-loop response of the realistic model from 0.3 a0: the sawtooth amplitude against time, with the perfect amplitude, beside the same measurement on the virtual board (the firmware's logic, another seed); the model is within 1 % after {} s.",
                     s.lock_time_s.map(|t| format!("{t:.1}")).unwrap_or_else(|| "—".into())
                 ),
                 "polandphasereal" => format!(
@@ -183,7 +350,7 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
         c.controller.initial_amplitude_a = (0.6 * a0).max(c.controller.min_amplitude_a);
         let sub = dir.join(".changepol");
         let (s, k) = closed(&c)?;
-        let written = figs::closed_loop_figures(&k.periods, &k.last, &s, &c, &sub)?;
+        let written = figs::closed_loop_figures(&k.periods, &k.last, &s, &c, None, &sub)?;
         for p in written {
             let name = p
                 .file_name()
@@ -277,6 +444,86 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
                 32 - fail(2),
                 32 - fail(3)
             ),
+        });
+        tick(&progress);
+    }
+
+    // fig:bodeplot — the square-wave response measurement of Table I, analysed and fitted.
+    {
+        let c = echolock_io::parse(TABLE1, "configs/response-table1.toml", "paper")
+            .map_err(CliError::input)?;
+        let mut t = Vec::new();
+        let mut coil = Vec::new();
+        let mut det = Vec::new();
+        let sw = run_square_wave(
+            &c,
+            |s| {
+                t.push(s.t_s);
+                coil.push(s.coil_a);
+                det.push(s.detector_v);
+            },
+            |_| {},
+        )?;
+        let trace = Trace::new(t, coil, det).map_err(CliError::failure)?;
+        let bode =
+            analyse(&trace, &AnalysisOptions::new(sw.frequency_hz)).map_err(CliError::failure)?;
+        let f = fit(&bode, FitMethod::Joint).map_err(CliError::failure)?;
+        let p = figs_response::bode_plot(&bode, &f, "V", dir)?;
+        let r = &f.response;
+        entries.push(Entry {
+            stem: stem_of(&p),
+            caption: format!(
+                "Apparatus response from a 10 Hz square wave (configs/response-table1.toml, {} odd harmonics): fitted G = {} V/A, f1 = {} Hz, f2 = {} Hz, τ = {} ms (paper's Table I: −11.66 V/A, 14.61 Hz, 84.6 Hz, 6.328 ms).",
+                bode.used_count(),
+                crate::response::pm(r.dc_gain, f.dc_gain_err),
+                crate::response::pm(r.f1_hz, f.f1_hz_err),
+                crate::response::pm(r.f2_hz, f.f2_hz_err),
+                crate::response::pm(r.tau_s * 1e3, f.tau_s_err * 1e3),
+            ),
+        });
+        tick(&progress);
+    }
+
+    // fig:FourPoint — the four points of a set on the echo curve.
+    {
+        let c = {
+            let mut c = base.clone();
+            c.run.duration_s = 10.0;
+            c
+        };
+        let omega = echolock_sim::Instrument::new(&c)?.omega_p_rad_per_a();
+        let mut last = LastSet(None);
+        let s = run_four_point(
+            &c,
+            Calibration::Known {
+                omega_p_rad_per_a: omega,
+                sigma_p_a: echolock_physics::envelope_width_a(omega, c.beam.wavelength_spread_rel),
+            },
+            &mut last,
+        )?;
+        let set = last
+            .0
+            .ok_or_else(|| CliError::failure("the four-point run completed no set"))?;
+        let inst = echolock_sim::Instrument::new(&c)?;
+        let p = figs_fourpoint::echo_points(&inst, &set, &s, dir)?;
+        entries.push(Entry {
+            stem: stem_of(&p),
+            caption: format!(
+                "The four points of one set (phase-coil currents a quarter period apart, settled means) on the noiseless echo curve, with the set's least-squares sinusoid: |P| = {:.4}, δ = {:.4} rad (true {:.4}, {:.4}).",
+                set.estimate.p_mag, set.estimate.phase_rad, s.true_polarisation, s.true_phase_rad
+            ),
+        });
+        tick(&progress);
+    }
+
+    // New: precision against measurement time, both methods, with the Cramér–Rao bounds.
+    {
+        let mut c = base.clone();
+        c.run.duration_s = 1800.0;
+        let p = precision_against_time(&c, dir)?;
+        entries.push(Entry {
+            stem: stem_of(&p),
+            caption: "Spread of |P| and δ averaged over a window of length T, against T (one 1800-s run of each method, default noise), with the Cramér–Rao bounds for the beam time T: Ω0 known (PHYSICS.md §7) and Ω0 found from the same counts.".into(),
         });
         tick(&progress);
     }

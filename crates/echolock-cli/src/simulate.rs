@@ -449,6 +449,7 @@ fn closed_loop(
             &window,
             &summary,
             config,
+            None,
             &a.out,
         )?);
     }

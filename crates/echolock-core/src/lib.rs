@@ -28,6 +28,7 @@
 
 #![no_std]
 
+pub mod amplitude_fit;
 pub mod coil;
 pub mod coil_lag;
 pub mod complex;

@@ -1,6 +1,19 @@
 //! The apparatus response `h(f) = e^{−2πifτ} / ((1 + if/f1)(1 + if/f2))` normalised to unit DC
 //! gain (paper eq. `transferfunction` divided by G), used to correct the 1f read-out and to
 //! compensate the 1f → 2f lag in the phase-referenced error detector.
+//!
+//! # What the controller sees: the sampled response
+//!
+//! The controller does not see `h(f)` itself. It commands a staircase (one level per sample
+//! interval, the ramp's value at the middle of the interval), the detector filters the
+//! resulting intensity staircase, and the controller reads the detector at the end of each
+//! interval and pairs it with the reference phase of that instant. For a slow detector this
+//! is `h(f)` (times `sinc(πf/fs)`); for a detector whose bandwidth approaches the sample rate
+//! the staircase's images alias back and the response differs by up to half a sample of
+//! delay (an instantaneous detector reads the interval just ended: `e^{−iπf/fs}`, 16 mrad at
+//! 5 Hz and 1 kHz). [`ResponseModel::eval_sampled`] is the exact response of that chain: the
+//! ZOH ("step-invariant") discretisation of the delayed two-pole system, evaluated on the
+//! unit circle, with the half-sample offset of the mid-interval levels.
 
 use crate::complex::Cf32;
 use crate::settings::{SettingError, positive};
@@ -58,9 +71,167 @@ impl ResponseModel {
     }
 }
 
+/// One unit-DC first-order section `ω/(s + ω)` behind a delay `τ = (d + θ/h) h`, driven by a
+/// staircase of step `h` and sampled at the steps: the transfer function
+/// `z^{−d} [(1 − e^{−ω(h−θ)}) + (e^{−ω(h−θ)} − e^{−ωh}) z^{−1}] / (z − e^{−ωh})` at
+/// `z = e^{iφ}` (`φ = 2πf h`), in f64. `ω = ∞` is the delay alone (the value held over the
+/// interval just ended).
+fn section_zoh(omega: f64, h: f64, d: f64, theta: f64, phi: f64) -> (f64, f64) {
+    let (zr, zi) = (libm::cos(phi), libm::sin(phi));
+    let (a0, a1, p) = if omega.is_finite() {
+        let e_h = libm::exp(-omega * h);
+        let e_r = libm::exp(-omega * (h - theta));
+        (1.0 - e_r, e_r - e_h, e_h)
+    } else if theta > 0.0 {
+        (1.0, 0.0, 0.0)
+    } else {
+        // τ a whole number of samples: the last level before the delayed boundary.
+        (1.0, 0.0, 0.0)
+    };
+    // numerator a0 + a1 z^{−1} = a0 + a1 (zr − i zi)
+    let (nr, ni) = (a0 + a1 * zr, -a1 * zi);
+    // denominator z − p
+    let (dr, di) = (zr - p, zi);
+    let dd = dr * dr + di * di;
+    let (qr, qi) = ((nr * dr + ni * di) / dd, (ni * dr - nr * di) / dd);
+    // z^{−d}
+    let (cr, ci) = (libm::cos(-d * phi), libm::sin(-d * phi));
+    (qr * cr - qi * ci, qr * ci + qi * cr)
+}
+
+impl ResponseModel {
+    /// The response the controller sees at `f_hz` when it samples at `sample_rate_hz`: see
+    /// the module documentation. Equals [`Self::eval`] up to `O((f_pole/fs)²)` aliasing and
+    /// the `sinc(πf/fs)` of the staircase for slow detectors.
+    pub fn eval_sampled(&self, f_hz: f32, sample_rate_hz: f32) -> Cf32 {
+        let h = 1.0 / sample_rate_hz as f64;
+        let tau = self.tau_s as f64;
+        let d = libm::floor(tau / h);
+        let theta = tau - d * h;
+        let phi = core::f64::consts::TAU * f_hz as f64 * h;
+        let w1 = core::f64::consts::TAU * self.f1_hz as f64;
+        let mut w2 = core::f64::consts::TAU * self.f2_hz as f64;
+        let (re, im) = match (w1.is_finite(), w2.is_finite()) {
+            (true, true) => {
+                // Partial fractions: ω1ω2/((s+ω1)(s+ω2)) = (ω2 F1 − ω1 F2)/(ω2 − ω1), with
+                // F_i = ω_i/(s + ω_i); equal poles are split by 1e-6 (exact to ~1e-6).
+                if (w2 - w1).abs() < 1e-6 * w1 {
+                    w2 = w1 * (1.0 + 1e-6);
+                }
+                let g1 = section_zoh(w1, h, d, theta, phi);
+                let g2 = section_zoh(w2, h, d, theta, phi);
+                let k = 1.0 / (w2 - w1);
+                ((w2 * g1.0 - w1 * g2.0) * k, (w2 * g1.1 - w1 * g2.1) * k)
+            }
+            // One finite pole (and the delay): that section alone.
+            (true, false) => section_zoh(w1, h, d, theta, phi),
+            (false, true) => section_zoh(w2, h, d, theta, phi),
+            (false, false) => section_zoh(f64::INFINITY, h, d, theta, phi),
+        };
+        // The levels stand for the middle of their interval: half a sample earlier than the
+        // boundary the reference is taken at.
+        let (cr, ci) = (libm::cos(0.5 * phi), libm::sin(0.5 * phi));
+        Cf32::new((re * cr - im * ci) as f32, (re * ci + im * cr) as f32)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Brute force: a sampled sinusoid as a staircase of mid-interval values through the
+    /// delayed two-pole system (64 sub-steps per sample, the delay on the sub-step grid),
+    /// read at the interval ends and correlated with the reference there.
+    fn brute_force(r: &ResponseModel, f: f64, fs: f64) -> (f64, f64) {
+        let sub = 64usize;
+        let h = 1.0 / fs;
+        let dt = h / sub as f64;
+        let delay_steps = libm::round(r.tau_s as f64 / dt) as usize;
+        let (w1, w2) = (
+            core::f64::consts::TAU * r.f1_hz as f64,
+            core::f64::consts::TAU * r.f2_hz as f64,
+        );
+        let (e1, e2) = (libm::exp(-w1 * dt), libm::exp(-w2 * dt));
+        let periods = 40.0;
+        let n = libm::round(periods * fs / f) as usize;
+        let settle = n / 4;
+        assert!(delay_steps < 1024);
+        let mut store = [0.0f64; 1024];
+        let buf = &mut store[..delay_steps + 1];
+        let (mut x1, mut x2) = (0.0f64, 0.0f64);
+        let (mut sr, mut si, mut cnt) = (0.0, 0.0, 0usize);
+        let mut pos = 0usize;
+        for k in 0..n {
+            let u = libm::cos(core::f64::consts::TAU * f * (k as f64 + 0.5) * h);
+            for _ in 0..sub {
+                buf[pos] = u;
+                pos = (pos + 1) % buf.len();
+                let ud = buf[pos];
+                // Exact for the input held over the sub-step; the second section sees the
+                // first's mean over it (second-order accurate).
+                let x1_old = x1;
+                x1 = ud + (x1 - ud) * e1;
+                let xm = 0.5 * (x1_old + x1);
+                x2 = xm + (x2 - xm) * e2;
+            }
+            if k >= settle {
+                let t = (k + 1) as f64 * h;
+                let ph = core::f64::consts::TAU * f * t;
+                sr += 2.0 * x2 * libm::cos(ph);
+                si += 2.0 * x2 * libm::sin(ph);
+                cnt += 1;
+            }
+        }
+        // y ≈ Re(H e^{iωt}) = |H| cos(ωt + arg H): X + iY = 2⟨y e^{iωt}⟩ → conj(H).
+        (sr / cnt as f64, -si / cnt as f64)
+    }
+
+    #[test]
+    fn sampled_response_matches_brute_force() {
+        let fs = 1000.0;
+        for r in [
+            ResponseModel {
+                tau_s: 6.328e-3,
+                f1_hz: 14.61,
+                f2_hz: 84.6,
+            },
+            ResponseModel {
+                tau_s: 0.25e-3,
+                f1_hz: 1000.0,
+                f2_hz: 2000.0,
+            },
+            ResponseModel {
+                tau_s: 1.0e-3,
+                f1_hz: 300.0,
+                f2_hz: 300.0,
+            },
+        ] {
+            for f in [5.0, 10.0, 20.0] {
+                let (br, bi) = brute_force(&r, f, fs);
+                let h = r.eval_sampled(f as f32, fs as f32);
+                let tol = 5e-5;
+                assert!(
+                    (h.re as f64 - br).abs() < tol && (h.im as f64 - bi).abs() < tol,
+                    "{r:?} at {f} Hz: {h:?} vs ({br}, {bi})"
+                );
+            }
+        }
+        // Slow detector: the continuous response (to the staircase's sinc and aliasing).
+        let r = ResponseModel {
+            tau_s: 6.328e-3,
+            f1_hz: 14.61,
+            f2_hz: 84.6,
+        };
+        let (a, b) = (r.eval_sampled(5.0, 1000.0), r.eval(5.0));
+        assert!((a - b).norm() < 1e-4, "{a:?} vs {b:?}");
+        // Instantaneous detector: the interval just ended, half a sample late.
+        let h = ResponseModel::IDENTITY.eval_sampled(5.0, 1000.0);
+        assert!(
+            (h.arg() + core::f32::consts::PI * 5.0 / 1000.0).abs() < 1e-6,
+            "{h:?}"
+        );
+        assert!((h.norm() - 1.0).abs() < 1e-6);
+    }
 
     #[test]
     fn table_one_at_five_hz() {

@@ -46,6 +46,7 @@
 //! −0.5 mrad for the default 20 µs coil at 1 kHz). With `coil_time_constant_s > 0` the drive
 //! inverts the lag exactly at the sample level ([`crate::coil_lag`]).
 
+use crate::amplitude_fit::AmplitudeFit;
 use crate::coil::CoilDac;
 use crate::complex::Cf32;
 use crate::drive::{SawtoothDrive, SawtoothDriveState};
@@ -111,7 +112,8 @@ pub struct SpinRotatorSettings {
     /// Samples at or above this are saturated (detector units).
     pub input_max: f32,
     /// Apparatus response (delay and poles) for the 2f lag compensation and, with
-    /// `correct_readout`, the 1f read-out. `None`: no compensation.
+    /// `correct_readout`, the 1f read-out, evaluated as the controller samples it
+    /// ([`ResponseModel::eval_sampled`]). `None`: no compensation.
     pub response: Option<ResponseModel>,
     /// Correct |P| and δ for the apparatus response at f.
     pub correct_readout: bool,
@@ -133,6 +135,10 @@ pub struct SpinRotatorSettings {
     /// which acts at f as a delay of L/R; with the compensation on, the controller removes
     /// that delay from `response.tau_s` (and from `response_fixed_delay_s`).
     pub coil_time_constant_s: f32,
+    /// Correct the read-out for the loop's residual amplitude error, estimated afresh each
+    /// period from the 2f, 3f and 4f harmonics ([`crate::amplitude_fit`]); applied while
+    /// locked. Adds two lock-ins (3f, 4f).
+    pub amplitude_correction: bool,
 }
 
 impl Default for SpinRotatorSettings {
@@ -166,6 +172,7 @@ impl Default for SpinRotatorSettings {
             wavelength_spread_rel: 0.0105,
             ac_corner_hz: 0.0,
             coil_time_constant_s: 0.0,
+            amplitude_correction: true,
         }
     }
 }
@@ -199,6 +206,9 @@ pub struct SpinRotatorConfig {
     /// does not scale with the time of flight.
     response: Option<ResponseModel>,
     fixed_delay_s: f32,
+    /// The read-out's amplitude correction and its response corrections at 2f, 3f, 4f.
+    amplitude_fit: Option<AmplitudeFit>,
+    harmonic_correction: [Cf32; 3],
     /// cos and sin of the reference's phase step per sample.
     ref_cos: f32,
     ref_sin: f32,
@@ -220,6 +230,11 @@ pub struct Readout {
     pub offset: f32,
     /// `A1 + iA2` of the last valid period (detector units, corrected).
     pub a: Cf32,
+    /// The amplitude error `x = a/a0 − 1` estimated from the 2f–4f harmonics of the last
+    /// valid period (0 without the amplitude correction).
+    pub amplitude_error_fit: f32,
+    /// The read-out of the last valid period was corrected for it.
+    pub amplitude_corrected: bool,
     /// The loop is locked (tracking gains).
     pub locked: bool,
     /// The loop is frozen because |P| is below the hold threshold.
@@ -242,8 +257,11 @@ pub struct SpinRotatorState {
     /// Lock-ins at 1f and 2f (the outputs of the last period or sample).
     lockin1: LockinState,
     lockin2: LockinState,
-    /// Low-pass mode: per-period sums of the low-pass outputs C, X1, Y1, X2, Y2.
-    lp_sums: [f32; 5],
+    /// Lock-ins at 3f and 4f (amplitude correction only).
+    lockin3: LockinState,
+    lockin4: LockinState,
+    /// Low-pass mode: per-period sums of the low-pass outputs C, X1, Y1, … X4, Y4.
+    lp_sums: [f32; 9],
     amplitude_a: f32,
     period_amplitude_a: f32,
     rate: f32,
@@ -257,6 +275,10 @@ pub struct SpinRotatorState {
     /// Current lag compensation and response correction (follow the beam energy).
     lag_compensation: Cf32,
     response_correction: Cf32,
+    harmonic_correction: [Cf32; 3],
+    /// Smoothed 1f value for the amplitude correction, and periods it has averaged.
+    w_smooth: Cf32,
+    w_smooth_n: u32,
     response_amplitude_a: f32,
     /// Running mean of |P| while locked.
     polarisation_mean: f32,
@@ -339,6 +361,7 @@ impl SpinRotatorConfig {
         )?;
 
         let f = s.sawtooth_frequency_hz;
+        let fs = s.sample_rate_hz;
         // The response the compensated drive leaves: without the coil's lag.
         let lag_s = s.coil_time_constant_s;
         let response = match s.response {
@@ -360,7 +383,7 @@ impl SpinRotatorConfig {
             None => None,
         };
         let (h1, h2) = match response {
-            Some(r) => (r.eval(f), r.eval(2.0 * f)),
+            Some(r) => (r.eval_sampled(f, fs), r.eval_sampled(2.0 * f, fs)),
             None => (Cf32::ONE, Cf32::ONE),
         };
         if !(s.response_reference_amplitude_a.is_finite()
@@ -389,6 +412,10 @@ impl SpinRotatorConfig {
             normalise_slope: s.normalise_slope,
         };
         let (k_cos, k_sin, k_dc) = Polarimeter::envelope_factors(s.wavelength_spread_rel);
+        let harmonic_correction = match response {
+            Some(r) => [2.0, 3.0, 4.0].map(|n| Cf32::ONE / r.eval_sampled(n * f, fs).conj()),
+            None => [Cf32::ONE; 3],
+        };
         let response_correction = if s.correct_readout {
             Cf32::ONE / h1.conj()
         } else {
@@ -454,6 +481,10 @@ impl SpinRotatorConfig {
             period_s: 1.0 / f,
             response,
             fixed_delay_s: (s.response_fixed_delay_s - lag_s).max(0.0),
+            amplitude_fit: s
+                .amplitude_correction
+                .then(|| AmplitudeFit::new(s.wavelength_spread_rel)),
+            harmonic_correction,
             ref_cos: libm::cos(core::f64::consts::TAU * drive.sawtooth.step_turns()) as f32,
             ref_sin: libm::sin(core::f64::consts::TAU * drive.sawtooth.step_turns()) as f32,
             settings: *s,
@@ -531,6 +562,7 @@ impl SpinRotator {
         let st = &mut self.state;
         st.lag_compensation = config.detector.lag_compensation;
         st.response_correction = config.polarimeter.response_correction;
+        st.harmonic_correction = config.harmonic_correction;
         st.response_amplitude_a = config.settings.response_reference_amplitude_a;
         if st.readout.locked {
             config.follow_time_of_flight(st);
@@ -546,6 +578,7 @@ impl SpinRotatorState {
             period_amplitude_a: config.initial_amplitude_a,
             lag_compensation: config.detector.lag_compensation,
             response_correction: config.polarimeter.response_correction,
+            harmonic_correction: config.harmonic_correction,
             response_amplitude_a: config.settings.response_reference_amplitude_a,
             ..Default::default()
         };
@@ -607,6 +640,18 @@ impl SpinRotatorConfig {
         let o2 = self
             .lockin
             .process(&mut st.lockin2, d, (s2, c2), tick.period_end);
+        let (o3, o4) = if self.amplitude_fit.is_some() {
+            let (s3, c3) = (s2 * c1 + c2 * s1, c2 * c1 - s2 * s1);
+            let (s4, c4) = (2.0 * s2 * c2, c2 * c2 - s2 * s2);
+            (
+                self.lockin
+                    .process(&mut st.lockin3, d, (s3, c3), tick.period_end),
+                self.lockin
+                    .process(&mut st.lockin4, d, (s4, c4), tick.period_end),
+            )
+        } else {
+            (None, None)
+        };
         match self.averaging {
             AveragingConfig::Boxcar(pa) => pa.accumulate(&mut st.dc, d),
             AveragingConfig::Lowpass(lp) => {
@@ -621,6 +666,12 @@ impl SpinRotatorConfig {
                     st.lp_sums[3] += x2.re;
                     st.lp_sums[4] += x2.im;
                 }
+                if let (Some(x3), Some(x4)) = (o3, o4) {
+                    st.lp_sums[5] += x3.re;
+                    st.lp_sums[6] += x3.im;
+                    st.lp_sums[7] += x4.re;
+                    st.lp_sums[8] += x4.im;
+                }
             }
         }
         if tick.period_end {
@@ -633,17 +684,24 @@ impl SpinRotatorConfig {
     /// Once per period: read-outs, error, loop update.
     fn end_period(&self, st: &mut SpinRotatorState) {
         let n = self.inv_n;
-        let (c, x1, x2) = match self.averaging {
+        let (c, x1, x2, x3, x4) = match self.averaging {
             AveragingConfig::Boxcar(pa) => {
                 let c = st.dc_estimate + pa.dump(&mut st.dc);
-                (c, st.lockin1.output, st.lockin2.output)
+                (
+                    c,
+                    st.lockin1.output,
+                    st.lockin2.output,
+                    st.lockin3.output,
+                    st.lockin4.output,
+                )
             }
             AveragingConfig::Lowpass(_) => {
-                let c = st.dc_estimate + st.lp_sums[0] * n;
-                let x1 = Cf32::new(st.lp_sums[1] * n, st.lp_sums[2] * n);
-                let x2 = Cf32::new(st.lp_sums[3] * n, st.lp_sums[4] * n);
-                st.lp_sums = [0.0; 5];
-                (c, x1, x2)
+                let l = &st.lp_sums;
+                let c = st.dc_estimate + l[0] * n;
+                let z = |k: usize| Cf32::new(l[k] * n, l[k + 1] * n);
+                let out = (c, z(1), z(3), z(5), z(7));
+                st.lp_sums = [0.0; 9];
+                out
             }
         };
         let r = &mut st.readout;
@@ -662,7 +720,54 @@ impl SpinRotatorConfig {
         }
         st.dc_estimate = c;
 
-        let pol: Polarisation = self.polarimeter.compute_with(c, x1, st.response_correction);
+        let mut pol: Polarisation = self.polarimeter.compute_with(c, x1, st.response_correction);
+        // A running mean of the 1f value over ~16 periods once locked (the period's own value
+        // before that): the direction |P| is projected on, and the reference of the
+        // amplitude correction.
+        if r.locked {
+            st.w_smooth_n = st.w_smooth_n.saturating_add(1);
+            let k = 1.0 / (st.w_smooth_n.min(16) as f32);
+            st.w_smooth = st.w_smooth + (pol.a - st.w_smooth).scale(k);
+        } else {
+            st.w_smooth = pol.a;
+            st.w_smooth_n = 0;
+        }
+        r.amplitude_corrected = false;
+        if let Some(fit) = &self.amplitude_fit {
+            // The harmonics in the same convention as the 1f value: Z_n = X_n + iY_n divided
+            // by conj(h(n f)). The sensitivities, the envelope template and the correction
+            // terms use the running mean: with the period's own noisy value, the products of
+            // its noise with the harmonics' (correlated under Poisson statistics) would bias
+            // x̂ and the correction.
+            let hc = &st.harmonic_correction;
+            let z = [x2 * hc[0], x3 * hc[1], x4 * hc[2]];
+            if let Some(x) = fit.estimate(st.w_smooth, &z) {
+                r.amplitude_error_fit = x;
+                if r.locked && x.abs() < crate::amplitude_fit::MAX_CORRECTED {
+                    let (a, c_prime) =
+                        AmplitudeFit::correct_with(pol.a, pol.c_prime, st.w_smooth, x);
+                    pol = Polarisation {
+                        magnitude: pol.magnitude,
+                        phase_rad: a.arg(),
+                        a,
+                        c_prime,
+                    };
+                    r.amplitude_corrected = true;
+                }
+            }
+        }
+        // |P| once locked: the projection of the 1f value on the running mean's direction.
+        // The magnitude of a noisy vector is biased by σ²/(2|A|) (Rice), +4e-5 in |P| per
+        // period at the default count rate, which averaging over periods does not remove;
+        // the projection is linear in the noise and has no such bias.
+        let wn = st.w_smooth.norm();
+        pol.magnitude = if !(pol.c_prime > 0.0) {
+            0.0
+        } else if r.locked && wn > 0.0 {
+            (pol.a.re * st.w_smooth.re + pol.a.im * st.w_smooth.im) / (wn * pol.c_prime)
+        } else {
+            pol.a.norm() / pol.c_prime
+        };
         r.polarisation = pol.magnitude;
         r.phase_rad = pol.phase_rad;
         r.a = pol.a;
@@ -776,9 +881,12 @@ impl SpinRotatorConfig {
             ..model
         };
         let f = self.settings.sawtooth_frequency_hz;
-        let h1 = scaled.eval(f);
-        let h2 = scaled.eval(2.0 * f);
+        let fs = self.settings.sample_rate_hz;
+        let h1 = scaled.eval_sampled(f, fs);
+        let h2 = scaled.eval_sampled(2.0 * f, fs);
         st.lag_compensation = h1 / h2;
+        st.harmonic_correction =
+            [2.0, 3.0, 4.0].map(|n| Cf32::ONE / scaled.eval_sampled(n * f, fs).conj());
         if self.settings.correct_readout {
             st.response_correction = Cf32::ONE / h1.conj();
         }

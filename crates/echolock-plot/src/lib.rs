@@ -354,6 +354,35 @@ fn range_of(values: impl Iterator<Item = f64>, pad: bool, log: bool) -> (f64, f6
     }
 }
 
+/// Log-axis tick: only 1, 2 and 5 × 10ⁿ are labelled (the others keep their grid line), in
+/// the shortest form (`0.002`, `5e-5`).
+fn log_tick_label(v: f64) -> String {
+    if !(v > 0.0 && v.is_finite()) {
+        return String::new();
+    }
+    let e = v.log10().floor();
+    let m = v / 10f64.powf(e);
+    let m_round = m.round();
+    if (m - m_round).abs() > 1e-6 * m || ![1.0, 2.0, 5.0].contains(&m_round) {
+        // Also catches a mantissa of 10 from rounding just below a decade.
+        if (m - 10.0).abs() > 1e-6 {
+            return String::new();
+        }
+    }
+    let v = if (m - 10.0).abs() <= 1e-6 {
+        10f64.powf(e + 1.0)
+    } else {
+        m_round * 10f64.powf(e)
+    };
+    if (1e-3..1e5).contains(&v) {
+        let s = format!("{v:.6}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        let e = v.log10().floor();
+        format!("{}e{}", (v / 10f64.powf(e)).round(), e as i32)
+    }
+}
+
 fn tick_label(v: f64, span: f64) -> String {
     if v.abs() < 1e-9 * span {
         return "0".into();
@@ -393,8 +422,21 @@ where
         .build_cartesian_2d(xs, ys)
         .map_err(err)?;
     let (sx, sy) = ((xr.1 - xr.0).abs(), (yr.1 - yr.0).abs());
-    let fx = move |v: &f64| tick_label(*v, sx);
-    let fy = move |v: &f64| tick_label(*v, sy);
+    let (lx, ly) = (p.log_x, p.log_y);
+    let fx = move |v: &f64| {
+        if lx {
+            log_tick_label(*v)
+        } else {
+            tick_label(*v, sx)
+        }
+    };
+    let fy = move |v: &f64| {
+        if ly {
+            log_tick_label(*v)
+        } else {
+            tick_label(*v, sy)
+        }
+    };
     chart
         .configure_mesh()
         .x_desc(&p.x_label)

@@ -102,6 +102,8 @@ pub struct BoardSettings {
     pub response_fixed_delay_s: f32,
     /// L/R time constant of the phase coil to pre-compensate (s; 0: none).
     pub coil_time_constant_s: f32,
+    /// Correct the read-out for the residual amplitude error (2f–4f fit).
+    pub amplitude_correction: bool,
     /// One telemetry frame every this many samples.
     pub telemetry_every_samples: u32,
 }
@@ -136,11 +138,12 @@ pub enum Setting {
     ResponseReferenceAmplitudeA(f32),
     ResponseFixedDelayS(f32),
     CoilTimeConstantS(f32),
+    AmplitudeCorrection(bool),
     TelemetryEverySamples(u32),
 }
 
 /// The keys, in the order of [`BoardSettings`]'s fields, with what each takes.
-pub const KEYS: [(&str, &str); 27] = [
+pub const KEYS: [(&str, &str); 28] = [
     ("method", "spin-rotator | four-point"),
     ("sample_rate_hz", "Hz"),
     ("sawtooth_frequency_hz", "Hz"),
@@ -167,6 +170,7 @@ pub const KEYS: [(&str, &str); 27] = [
     ("response_reference_amplitude_a", "A (0: fixed response)"),
     ("response_fixed_delay_s", "s"),
     ("coil_time_constant_s", "s (0: no L/R compensation)"),
+    ("amplitude_correction", "true | false"),
     ("telemetry_every_samples", "samples (integer ≥ 1)"),
 ];
 
@@ -243,6 +247,7 @@ impl Setting {
             "response_reference_amplitude_a" => S::ResponseReferenceAmplitudeA(parse_f32(v)?),
             "response_fixed_delay_s" => S::ResponseFixedDelayS(parse_f32(v)?),
             "coil_time_constant_s" => S::CoilTimeConstantS(parse_f32(v)?),
+            "amplitude_correction" => S::AmplitudeCorrection(parse_bool(v)?),
             "telemetry_every_samples" => S::TelemetryEverySamples(parse_u32(v)?),
             _ => return Err(ParseSettingError::UnknownKey),
         })
@@ -282,7 +287,8 @@ impl Setting {
             S::ResponseReferenceAmplitudeA(_) => 23,
             S::ResponseFixedDelayS(_) => 24,
             S::CoilTimeConstantS(_) => 25,
-            S::TelemetryEverySamples(_) => 26,
+            S::AmplitudeCorrection(_) => 26,
+            S::TelemetryEverySamples(_) => 27,
         }
     }
 }
@@ -297,7 +303,10 @@ impl fmt::Display for Setting {
             S::Averaging(AveragingKind::Lowpass) => f.write_str("lowpass"),
             S::ErrorDetector(DetectorKind::Paper) => f.write_str("paper"),
             S::ErrorDetector(DetectorKind::PhaseReferenced) => f.write_str("phase-referenced"),
-            S::NormaliseSlope(b) | S::Response(b) | S::CorrectReadout(b) => write!(f, "{b}"),
+            S::NormaliseSlope(b)
+            | S::Response(b)
+            | S::CorrectReadout(b)
+            | S::AmplitudeCorrection(b) => write!(f, "{b}"),
             S::LockPeriods(n) | S::TelemetryEverySamples(n) => write!(f, "{n}"),
             S::SampleRateHz(x)
             | S::SawtoothFrequencyHz(x)
@@ -354,13 +363,14 @@ impl BoardSettings {
             S::ResponseReferenceAmplitudeA(v) => s.response_reference_amplitude_a = v,
             S::ResponseFixedDelayS(v) => s.response_fixed_delay_s = v,
             S::CoilTimeConstantS(v) => s.coil_time_constant_s = v,
+            S::AmplitudeCorrection(v) => s.amplitude_correction = v,
             S::TelemetryEverySamples(v) => s.telemetry_every_samples = v,
         }
         s
     }
 
     /// Every setting as a [`Setting`], in the order of [`KEYS`].
-    pub fn entries(&self) -> [Setting; 27] {
+    pub fn entries(&self) -> [Setting; 28] {
         use Setting as S;
         [
             S::Method(self.method),
@@ -389,6 +399,7 @@ impl BoardSettings {
             S::ResponseReferenceAmplitudeA(self.response_reference_amplitude_a),
             S::ResponseFixedDelayS(self.response_fixed_delay_s),
             S::CoilTimeConstantS(self.coil_time_constant_s),
+            S::AmplitudeCorrection(self.amplitude_correction),
             S::TelemetryEverySamples(self.telemetry_every_samples),
         ]
     }
@@ -427,6 +438,7 @@ mod tests {
             "0.735",
             "2e-5",
             "2e-5",
+            "true",
             "10",
         ];
         for ((key, _), v) in KEYS.iter().zip(examples) {

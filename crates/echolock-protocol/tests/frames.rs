@@ -55,6 +55,7 @@ fn any_setting() -> impl Strategy<Value = Setting> {
             response_reference_amplitude_a: x,
             response_fixed_delay_s: x,
             coil_time_constant_s: x,
+            amplitude_correction: b,
             telemetry_every_samples: n,
         };
         base.entries()[k]
@@ -90,6 +91,7 @@ fn any_settings() -> impl Strategy<Value = BoardSettings> {
             response_reference_amplitude_a: 0.0,
             response_fixed_delay_s: 0.0,
             coil_time_constant_s: 0.0,
+            amplitude_correction: true,
             telemetry_every_samples: 10,
         };
         for c in &changes {

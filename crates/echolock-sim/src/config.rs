@@ -495,6 +495,9 @@ pub struct ControllerConfig {
     /// mean coil current over each sample interval is the wanted staircase even across the
     /// flyback. Default true.
     pub coil_lag_compensation: bool,
+    /// Correct the read-out for the loop's residual amplitude error, estimated each period
+    /// from the 2f, 3f and 4f harmonics (two more lock-ins). Default true.
+    pub amplitude_correction: bool,
     /// Correct the read-out for the Gaussian envelope (`beam.wavelength_spread_rel`).
     /// Default true.
     pub envelope_correction: bool,
@@ -521,6 +524,7 @@ impl Default for ControllerConfig {
             follow_time_of_flight: true,
             ac_compensation: true,
             coil_lag_compensation: true,
+            amplitude_correction: true,
             envelope_correction: true,
         }
     }

@@ -116,5 +116,6 @@ pub fn spin_rotator_settings(
         } else {
             0.0
         },
+        amplitude_correction: c.amplitude_correction,
     })
 }
