@@ -35,10 +35,20 @@ pub const HARMONICS: [u32; 3] = [2, 3, 4];
 /// Largest `|x̂|` for which the first-order correction is applied.
 pub const MAX_CORRECTED: f32 = 0.05;
 
-/// The envelope's harmonic content `ε_k = ⟨e(ψ) cos kψ⟩`, `k = 0 … 5`.
+/// Coefficients: for each harmonic `n`, `g_n = (p_n Re W, q_n Im W)` with
+/// `p_n = (−1)^n (1/(n−1) − 1/(n+1))`, `q_n = (−1)^n (1/(n−1) + 1/(n+1))`, and the envelope
+/// template `(t_n Re W, u_n Im W)` with `t_n = ε_{n+1} + ε_{n−1}`, `u_n = ε_{n−1} − ε_{n+1}`
+/// (`ε_k = ⟨e(ψ) cos kψ⟩`); precomputed so that a period costs a few dozen multiplications.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AmplitudeFit {
     eps: [f32; 6],
+    p: [f32; 3],
+    q: [f32; 3],
+    t: [f32; 3],
+    u: [f32; 3],
+    /// `Σ p_n²`, `Σ q_n²`.
+    pp: f32,
+    qq: f32,
 }
 
 impl AmplitudeFit {
@@ -52,33 +62,60 @@ impl AmplitudeFit {
         for k in 0..n {
             let psi = core::f64::consts::PI * (2.0 * (k as f64 + 0.5) / n as f64 - 1.0);
             let e = libm::exp(-q * psi * psi / (core::f64::consts::PI * core::f64::consts::PI));
-            for (j, v) in eps.iter_mut().enumerate() {
-                *v += e * libm::cos(j as f64 * psi);
+            // cos jψ by the Chebyshev recurrence (one cosine per point: this runs on the
+            // microcontroller when settings change).
+            let c1 = libm::cos(psi);
+            let (mut prev, mut cur) = (1.0f64, c1);
+            eps[0] += e;
+            for v in eps.iter_mut().skip(1) {
+                *v += e * cur;
+                let next = 2.0 * c1 * cur - prev;
+                prev = cur;
+                cur = next;
             }
         }
         let mut out = [0.0f32; 6];
         for (o, v) in out.iter_mut().zip(eps) {
-            // The sum of cos kψ over the grid is exactly 0 for k ≠ 0 without envelope.
             *o = (v / n as f64) as f32;
         }
-        AmplitudeFit { eps: out }
+        let mut f = AmplitudeFit {
+            eps: out,
+            p: [0.0; 3],
+            q: [0.0; 3],
+            t: [0.0; 3],
+            u: [0.0; 3],
+            pp: 0.0,
+            qq: 0.0,
+        };
+        for (j, &h) in HARMONICS.iter().enumerate() {
+            let hf = h as f32;
+            let sign = if h % 2 == 0 { 1.0 } else { -1.0 };
+            let (a, b) = (1.0 / (hf - 1.0), 1.0 / (hf + 1.0));
+            f.p[j] = sign * (a - b);
+            f.q[j] = sign * (a + b);
+            let k = h as usize;
+            f.t[j] = out[k + 1] + out[k - 1];
+            f.u[j] = out[k - 1] - out[k + 1];
+            f.pp += f.p[j] * f.p[j];
+            f.qq += f.q[j] * f.q[j];
+        }
+        f
     }
 
     /// `x̂` from the (envelope-corrected) 1f value `w = A e^{iδ}` and the response-corrected
     /// `Z_2, Z_3, Z_4`; `None` when `w` is zero.
     #[inline]
     pub fn estimate(&self, w: Cf32, z: &[Cf32; 3]) -> Option<f32> {
-        let wb = w.conj();
-        let (mut num, mut den) = (0.0f32, 0.0f32);
-        for (zn, &n) in z.iter().zip(HARMONICS.iter()) {
-            let nf = n as f32;
-            let sign = if n % 2 == 0 { 1.0 } else { -1.0 };
-            let g = (w.scale(1.0 / (nf - 1.0)) - wb.scale(1.0 / (nf + 1.0))).scale(sign);
-            let k = n as usize;
-            let r = *zn - (wb.scale(self.eps[k + 1]) + w.scale(self.eps[k - 1]));
-            num += g.re * r.re + g.im * r.im;
-            den += g.norm_sqr();
+        // g_n = (−1)^n [W/(n−1) − W̄/(n+1)] = (p_n Re W, q_n Im W); the template
+        // W̄ ε_{n+1} + W ε_{n−1} = (t_n Re W, u_n Im W).
+        let (wr, wi) = (w.re, w.im);
+        let mut num = 0.0f32;
+        for (j, zj) in z.iter().enumerate() {
+            let rr = zj.re - self.t[j] * wr;
+            let ri = zj.im - self.u[j] * wi;
+            num += self.p[j] * wr * rr + self.q[j] * wi * ri;
         }
+        let den = self.pp * wr * wr + self.qq * wi * wi;
         if den > 0.0 { Some(num / den) } else { None }
     }
 

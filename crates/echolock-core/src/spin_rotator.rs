@@ -209,6 +209,8 @@ pub struct SpinRotatorConfig {
     /// The read-out's amplitude correction and its response corrections at 2f, 3f, 4f.
     amplitude_fit: Option<AmplitudeFit>,
     harmonic_correction: [Cf32; 3],
+    /// The sampled response at f, 2f, 3f, 4f for the configured delay.
+    sampled_response: [Cf32; 4],
     /// cos and sin of the reference's phase step per sample.
     ref_cos: f32,
     ref_sin: f32,
@@ -412,10 +414,15 @@ impl SpinRotatorConfig {
             normalise_slope: s.normalise_slope,
         };
         let (k_cos, k_sin, k_dc) = Polarimeter::envelope_factors(s.wavelength_spread_rel);
-        let harmonic_correction = match response {
-            Some(r) => [2.0, 3.0, 4.0].map(|n| Cf32::ONE / r.eval_sampled(n * f, fs).conj()),
-            None => [Cf32::ONE; 3],
+        let sampled_response = match response {
+            Some(r) => [1.0, 2.0, 3.0, 4.0].map(|n| r.eval_sampled(n * f, fs)),
+            None => [Cf32::ONE; 4],
         };
+        let harmonic_correction = [
+            Cf32::ONE / sampled_response[1].conj(),
+            Cf32::ONE / sampled_response[2].conj(),
+            Cf32::ONE / sampled_response[3].conj(),
+        ];
         let response_correction = if s.correct_readout {
             Cf32::ONE / h1.conj()
         } else {
@@ -485,6 +492,7 @@ impl SpinRotatorConfig {
                 .amplitude_correction
                 .then(|| AmplitudeFit::new(s.wavelength_spread_rel)),
             harmonic_correction,
+            sampled_response,
             ref_cos: libm::cos(core::f64::consts::TAU * drive.sawtooth.step_turns()) as f32,
             ref_sin: libm::sin(core::f64::consts::TAU * drive.sawtooth.step_turns()) as f32,
             settings: *s,
@@ -876,19 +884,25 @@ impl SpinRotatorConfig {
         }
         st.response_amplitude_a = st.amplitude_a;
         let fixed = self.fixed_delay_s;
-        let scaled = ResponseModel {
-            tau_s: fixed + (model.tau_s - fixed) * reference / st.amplitude_a,
-            ..model
-        };
+        // The sampled responses at the configured delay, turned by the change of delay: a
+        // few polynomial sines, cheap enough for the sample interrupt of a microcontroller
+        // without FPU (exact for the continuous response; for the sampled one the change of
+        // the aliased terms with the delay is of second order and below 1e-6 here).
+        let tau = fixed + (model.tau_s - fixed) * reference / st.amplitude_a;
+        let dtau = tau - model.tau_s;
         let f = self.settings.sawtooth_frequency_hz;
-        let fs = self.settings.sample_rate_hz;
-        let h1 = scaled.eval_sampled(f, fs);
-        let h2 = scaled.eval_sampled(2.0 * f, fs);
-        st.lag_compensation = h1 / h2;
-        st.harmonic_correction =
-            [2.0, 3.0, 4.0].map(|n| Cf32::ONE / scaled.eval_sampled(n * f, fs).conj());
+        let h: [Cf32; 4] = core::array::from_fn(|k| {
+            let (sn, cs) = sin_cos_turns(-(k as f32 + 1.0) * f * dtau);
+            self.sampled_response[k] * Cf32::new(cs, sn)
+        });
+        st.lag_compensation = h[0] / h[1];
+        st.harmonic_correction = [
+            Cf32::ONE / h[1].conj(),
+            Cf32::ONE / h[2].conj(),
+            Cf32::ONE / h[3].conj(),
+        ];
         if self.settings.correct_readout {
-            st.response_correction = Cf32::ONE / h1.conj();
+            st.response_correction = Cf32::ONE / h[0].conj();
         }
     }
 }

@@ -24,12 +24,14 @@ pub const AMPS_PER_VOLT: f32 = 0.428;
 pub const ADC_BITS: u32 = 12;
 /// ADC reference (V).
 pub const ADC_FULL_SCALE_V: f32 = 3.3;
-/// Highest sample rate accepted (Hz). The emulator counts ≈ 6 800 instructions for a mean
-/// sample and ≈ 20 000 for the worst (a period's end with a telemetry frame); at 1.55 cycles
-/// per instruction (`tools/cycle-estimate.py`) and 125 MHz that is 84 µs and 250 µs, plus
-/// 73 µs of blocking I²C and ≈ 3 µs of ADC and interrupt entry: 0.16 ms mean, 0.33 ms worst.
-/// At 2 kHz (0.5 ms) the worst sample leaves a third of its interval to the USB main loop.
-pub const MAX_SAMPLE_RATE_HZ: f32 = 2_000.0;
+/// Highest sample rate accepted (Hz). The emulator counts ≈ 7 650 instructions for a mean
+/// sample and ≈ 38 600 for the worst (a period's end, with the read-out's amplitude
+/// correction, and a telemetry frame); at 1.55 cycles per instruction
+/// (`tools/cycle-estimate.py`) and 125 MHz that is 95 µs and 480 µs, plus 73 µs of blocking
+/// I²C and ≈ 3 µs of ADC and interrupt entry: 0.17 ms mean, 0.56 ms worst. At 1 kHz (1 ms,
+/// the paper's rate) the worst sample leaves 44 % of its interval to the USB main loop.
+/// (Without the amplitude correction the worst is ≈ 26 300 instructions, 0.40 ms.)
+pub const MAX_SAMPLE_RATE_HZ: f32 = 1_000.0;
 
 /// The board's converters and limits.
 pub fn hardware() -> Result<Hardware, SettingError> {
