@@ -237,3 +237,44 @@ fn bad_input_names_the_key_and_exits_2() {
     let o = run(&["simulate", "--config", "/nonexistent/x.toml"]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// `echolock figures`: every figure the paper's data can make plus the new ones, as PNG and
+/// SVG, each listed in the index with a caption; the captions carry the measured numbers.
+#[test]
+fn figures_writes_every_figure_and_an_index() {
+    let d = tmp("figures");
+    let out = d.join("figs");
+    let o = run(&["figures", "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let index = std::fs::read_to_string(out.join("index.md")).unwrap();
+    for stem in [
+        "figure3",
+        "perfectampcomponents",
+        "bodeplot",
+        "imperfectresponse",
+        "inputoutputreal",
+        "polandphasereal",
+        "changepol",
+        "FourPoint",
+        "lockvsphase",
+        "precision",
+    ] {
+        for ext in ["png", "svg"] {
+            let p = out.join(format!("{stem}.{ext}"));
+            let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            assert!(bytes.len() > 5_000, "{} is {} bytes", p.display(), bytes.len());
+            if ext == "png" {
+                assert_eq!(&bytes[1..4], b"PNG", "{}", p.display());
+            } else {
+                assert!(String::from_utf8_lossy(&bytes).contains("<svg"));
+            }
+        }
+        assert!(index.contains(&format!("[{stem}]({stem}.png)")), "{stem} not in the index");
+    }
+    // The Bode fit reproduces Table I within its uncertainties' reach.
+    let line = index.lines().find(|l| l.contains("[bodeplot]")).unwrap();
+    assert!(line.contains("f1 = 14.6") && line.contains("τ = 6.32"), "{line}");
+    // The phase-referenced detector locks for every sample phase.
+    let line = index.lines().find(|l| l.contains("[lockvsphase]")).unwrap();
+    assert!(line.contains("from 0.3 a0 for 32 and from 1.3 a0 for 32 of 32"), "{line}");
+}
