@@ -153,20 +153,7 @@ fn open_loop(a: &SimulateArgs, config: &echolock_sim::Config) -> Result<(), CliE
     let mut csv = if a.no_series {
         None
     } else {
-        Some(
-            CsvStream::create(
-                &series_path,
-                &[
-                    "t_s",
-                    "coil_a",
-                    "detector_a",
-                    "command_a",
-                    "dac_code",
-                    "adc_code",
-                ],
-            )
-            .map_err(|e| CliError::io(&series_path, e))?,
-        )
+        Some(crate::simulate::series_csv(&series_path)?)
     };
     let keep = (5.0 * config.run.sample_rate_hz / config.controller.sawtooth_frequency_hz) as usize;
     let mut window: Vec<(f64, f64, f64)> = Vec::with_capacity(keep);
@@ -365,20 +352,7 @@ fn closed_loop(
     let series = if a.no_series {
         None
     } else {
-        Some(
-            CsvStream::create(
-                &series_path,
-                &[
-                    "t_s",
-                    "coil_a",
-                    "detector_a",
-                    "command_a",
-                    "dac_code",
-                    "adc_code",
-                ],
-            )
-            .map_err(|e| CliError::io(&series_path, e))?,
-        )
+        Some(crate::simulate::series_csv(&series_path)?)
     };
     let periods_csv = CsvStream::create(
         &periods_path,
@@ -510,4 +484,21 @@ pub fn summary_json(
         "wall_seconds": wall_seconds,
         "seed": config.run.seed,
     })
+}
+
+/// The per-sample time series of a simulated run, `timeseries.csv`: one row per sample,
+/// streamed.
+pub fn series_csv(path: &std::path::Path) -> Result<CsvStream, CliError> {
+    CsvStream::create(
+        path,
+        &[
+            "t_s",
+            "coil_a",
+            "detector_a",
+            "command_a",
+            "dac_code",
+            "adc_code",
+        ],
+    )
+    .map_err(|e| CliError::io(path, e))
 }

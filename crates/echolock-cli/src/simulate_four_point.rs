@@ -68,20 +68,7 @@ pub fn run(
     let series = if no_series {
         None
     } else {
-        Some(
-            CsvStream::create(
-                &series_path,
-                &[
-                    "t_s",
-                    "coil_a",
-                    "detector_a",
-                    "command_a",
-                    "dac_code",
-                    "adc_code",
-                ],
-            )
-            .map_err(|e| CliError::io(&series_path, e))?,
-        )
+        Some(crate::simulate::series_csv(&series_path)?)
     };
     let mut rec = Recorder {
         series,

@@ -262,19 +262,33 @@ fn figures_writes_every_figure_and_an_index() {
         for ext in ["png", "svg"] {
             let p = out.join(format!("{stem}.{ext}"));
             let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-            assert!(bytes.len() > 5_000, "{} is {} bytes", p.display(), bytes.len());
+            assert!(
+                bytes.len() > 5_000,
+                "{} is {} bytes",
+                p.display(),
+                bytes.len()
+            );
             if ext == "png" {
                 assert_eq!(&bytes[1..4], b"PNG", "{}", p.display());
             } else {
                 assert!(String::from_utf8_lossy(&bytes).contains("<svg"));
             }
         }
-        assert!(index.contains(&format!("[{stem}]({stem}.png)")), "{stem} not in the index");
+        assert!(
+            index.contains(&format!("[{stem}]({stem}.png)")),
+            "{stem} not in the index"
+        );
     }
     // The Bode fit reproduces Table I within its uncertainties' reach.
     let line = index.lines().find(|l| l.contains("[bodeplot]")).unwrap();
-    assert!(line.contains("f1 = 14.6") && line.contains("τ = 6.32"), "{line}");
+    assert!(
+        line.contains("f1 = 14.6") && line.contains("τ = 6.32"),
+        "{line}"
+    );
     // The phase-referenced detector locks for every sample phase.
     let line = index.lines().find(|l| l.contains("[lockvsphase]")).unwrap();
-    assert!(line.contains("from 0.3 a0 for 32 and from 1.3 a0 for 32 of 32"), "{line}");
+    assert!(
+        line.contains("from 0.3 a0 for 32 and from 1.3 a0 for 32 of 32"),
+        "{line}"
+    );
 }
