@@ -3,22 +3,30 @@
 # (default 10⁷), Rust simulator (bench/src/bin/openloop.rs) against the vectorised
 # numpy/scipy baseline (bench/openloop_numpy.py), side by side, one core each.
 # Also checks that the simulator's memory does not grow with N.
+#
+# The machine's speed wanders (a shared virtual machine), so the two run alternately for
+# ROUNDS rounds (default 5) and the median of the per-round ratios is reported.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n="${1:-1e7}"
+rounds="${ROUNDS:-5}"
 python3 -c "import numpy, scipy" 2>/dev/null || pip install --quiet numpy scipy
 cargo build --release --quiet -p echolock-bench --bin openloop
 bin="${CARGO_TARGET_DIR:-target}/release/openloop"
-rust=$(taskset -c 0 "$bin" "$n")
-py=$(taskset -c 0 python3 bench/openloop_numpy.py "$n")
+results=()
+for _ in $(seq "$rounds"); do
+    results+=("$(taskset -c 0 "$bin" "$n")" "$(taskset -c 0 python3 bench/openloop_numpy.py "$n")")
+done
 small=$(taskset -c 0 "$bin" 1e5)
-echo "rust : $rust"
-echo "numpy: $py"
-python3 - "$rust" "$py" "$small" <<'PY'
-import json, sys
-r, p, s = (json.loads(a) for a in sys.argv[1:4])
-print(f"samples {r['samples']:.0f}: rust {r['seconds']:.3f} s ({r['ns_per_sample']:.1f} ns/sample), "
-      f"numpy {p['seconds']:.3f} s ({p['seconds'] / p['samples'] * 1e9:.1f} ns/sample): "
-      f"rust is {p['seconds'] / r['seconds'] * r['samples'] / p['samples']:.2f}x faster (target >= 5x)")
-print(f"peak RSS: {s['peak_rss_kib']} KiB at 1e5 samples, {r['peak_rss_kib']} KiB at {r['samples']:.0e}")
+python3 - "$small" "${results[@]}" <<'PY'
+import json, statistics, sys
+s = json.loads(sys.argv[1])
+runs = [json.loads(a) for a in sys.argv[2:]]
+r_ns = [r["seconds"] / r["samples"] * 1e9 for r in runs[0::2]]
+p_ns = [p["seconds"] / p["samples"] * 1e9 for p in runs[1::2]]
+ratios = [p / r for r, p in zip(r_ns, p_ns)]
+print("rounds (rust / numpy, ns per sample): " + ", ".join(f"{r:.1f}/{p:.1f}" for r, p in zip(r_ns, p_ns)))
+print(f"samples {runs[0]['samples']:.0f}: rust {statistics.median(r_ns):.1f} ns/sample, numpy {statistics.median(p_ns):.1f} ns/sample (medians): "
+      f"rust is {statistics.median(ratios):.2f}x faster (range {min(ratios):.2f}-{max(ratios):.2f}; target >= 5x)")
+print(f"peak RSS: {s['peak_rss_kib']} KiB at 1e5 samples, {runs[0]['peak_rss_kib']} KiB at {runs[0]['samples']:.0e}")
 PY

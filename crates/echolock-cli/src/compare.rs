@@ -147,6 +147,9 @@ struct Averages {
 }
 
 impl Observer for Averages {
+    fn wants_samples(&self) -> bool {
+        false
+    }
     fn period(&mut self, q: &LoopPeriod) {
         if q.valid && q.locked && !q.holding {
             self.p.push(q.polarisation);

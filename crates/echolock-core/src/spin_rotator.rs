@@ -58,6 +58,7 @@ use crate::lowpass::{Lowpass, LowpassState};
 use crate::period_average::{PeriodAverage, PeriodAverageState};
 use crate::polarimeter::{Polarimeter, Polarisation};
 use crate::response::ResponseModel;
+use crate::sawtooth::SawtoothTick;
 use crate::settings::{SettingError, in_range, positive};
 use crate::trig::sin_cos_turns;
 
@@ -557,6 +558,22 @@ impl SpinRotator {
         self.config.process(&mut self.state, detector_sample)
     }
 
+    /// Block processing, for a host that runs the instrument a period at a time (the
+    /// simulator): the commands of the coming samples up to and including the end of the
+    /// current period (at most `commands.len()`), with their ticks; returns how many. Within
+    /// a period the commands do not depend on the detector (the amplitude is latched at the
+    /// period's start), so `plan` then [`Self::absorb`] of the samples read at those ticks is
+    /// bit for bit the same as [`Self::step`] sample by sample. The sample read at tick `k`
+    /// is the detector at the end of interval `k − 1`.
+    pub fn plan(&mut self, ticks: &mut [SawtoothTick], commands: &mut [f32]) -> usize {
+        self.config.plan(&mut self.state, ticks, commands)
+    }
+
+    /// The detector samples read at the ticks of the last [`Self::plan`].
+    pub fn absorb(&mut self, ticks: &[SawtoothTick], samples: &[f32]) {
+        self.config.absorb(&mut self.state, ticks, samples)
+    }
+
     /// Latest read-outs.
     pub fn readout(&self) -> &Readout {
         &self.state.readout
@@ -604,11 +621,55 @@ impl SpinRotatorConfig {
     /// One sample: see [`SpinRotator::step`].
     #[inline]
     pub fn process(&self, st: &mut SpinRotatorState, y: f32) -> f32 {
+        let tick = self.next_tick(st);
+        self.analyse(st, &tick, y);
+        self.drive
+            .command(&mut st.drive, &tick, st.period_amplitude_a)
+    }
+
+    /// The drive's next tick, latching the amplitude at the start of a period.
+    #[inline]
+    fn next_tick(&self, st: &mut SpinRotatorState) -> SawtoothTick {
         let tick = self.drive.tick(&mut st.drive);
         if tick.period_start {
             st.period_amplitude_a = st.amplitude_a;
             st.readout.amplitude_a = st.amplitude_a;
         }
+        tick
+    }
+
+    /// See [`SpinRotator::plan`].
+    pub fn plan(
+        &self,
+        st: &mut SpinRotatorState,
+        ticks: &mut [SawtoothTick],
+        commands: &mut [f32],
+    ) -> usize {
+        let n = ticks.len().min(commands.len());
+        for i in 0..n {
+            let tick = self.next_tick(st);
+            commands[i] = self
+                .drive
+                .command(&mut st.drive, &tick, st.period_amplitude_a);
+            ticks[i] = tick;
+            if tick.period_end {
+                return i + 1;
+            }
+        }
+        n
+    }
+
+    /// See [`SpinRotator::absorb`].
+    pub fn absorb(&self, st: &mut SpinRotatorState, ticks: &[SawtoothTick], samples: &[f32]) {
+        for (tick, &y) in ticks.iter().zip(samples) {
+            self.analyse(st, tick, y);
+        }
+    }
+
+    /// The analysis of one detector sample read at `tick`: guard, lock-ins, and at the end
+    /// of a period the read-out and the loop update.
+    #[inline]
+    fn analyse(&self, st: &mut SpinRotatorState, tick: &SawtoothTick, y: f32) {
         if !st.initialised {
             // First sample ever: take it as the DC estimate if it is usable.
             if self.guard.is_valid(y) {
@@ -685,8 +746,6 @@ impl SpinRotatorConfig {
         if tick.period_end {
             self.end_period(st);
         }
-        self.drive
-            .command(&mut st.drive, &tick, st.period_amplitude_a)
     }
 
     /// Once per period: read-outs, error, loop update.
@@ -946,6 +1005,53 @@ mod tests {
             y = ideal_sample(&sr, i, omega, 0.36, delta);
         }
         *sr.readout()
+    }
+
+    /// `plan` + `absorb` a period at a time is `step` sample by sample, bit for bit, through
+    /// acquisition, lock and tracking (an instrument with one sample of memory and a
+    /// deterministic "noise" so that every branch is exercised).
+    #[test]
+    fn block_processing_is_step_bit_for_bit() {
+        let s = SpinRotatorSettings {
+            initial_amplitude_a: 0.3,
+            ..Default::default()
+        };
+        let omega = core::f32::consts::PI / 0.7;
+        let instrument = |cmd: f32, k: u32| {
+            let jitter = ((k.wrapping_mul(2_654_435_761) >> 16) as f32 / 65_536.0 - 0.5) * 0.02;
+            1.0 + 0.36 * libm::cosf(omega * cmd - 0.4) + jitter
+        };
+        let mut a = SpinRotator::new(&s).unwrap();
+        let mut b = a;
+        let mut y_a = 1.0f32;
+        let mut cmds_a = [0.0f32; 20_000];
+        for (k, c) in cmds_a.iter_mut().enumerate() {
+            *c = a.step(y_a);
+            y_a = instrument(*c, k as u32);
+        }
+        let mut ticks = [SawtoothTick {
+            turns: 0.0,
+            ramp: 0.0,
+            period_start: false,
+            period_end: false,
+        }; 77];
+        let mut cmds = [0.0f32; 77];
+        let mut ys = [0.0f32; 77];
+        let mut y_b = 1.0f32;
+        let mut k = 0u32;
+        while k < 20_000 {
+            let room = (20_000 - k).min(77) as usize;
+            let n = b.plan(&mut ticks[..room], &mut cmds[..room]);
+            for i in 0..n {
+                assert_eq!(cmds[i].to_bits(), cmds_a[k as usize + i].to_bits());
+                ys[i] = y_b;
+                y_b = instrument(cmds[i], k + i as u32);
+            }
+            b.absorb(&ticks[..n], &ys[..n]);
+            k += n as u32;
+        }
+        assert_eq!(a.state, b.state);
+        assert!(a.readout().locked);
     }
 
     #[test]

@@ -65,11 +65,20 @@ pub trait Observer {
     fn period(&mut self, _period: &LoopPeriod) {}
     /// Fraction of the run done (called about a hundred times per run).
     fn progress(&mut self, _fraction: f64) {}
+    /// Whether [`Self::sample`] is wanted. An observer of periods only returns false, and
+    /// the run then steps the instrument a period at a time (faster, the same numbers).
+    fn wants_samples(&self) -> bool {
+        true
+    }
 }
 
 /// An observer that keeps nothing.
 pub struct Discard;
-impl Observer for Discard {}
+impl Observer for Discard {
+    fn wants_samples(&self) -> bool {
+        false
+    }
+}
 
 /// Summary of a closed-loop run (the `--json` output of `echolock simulate`).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -170,120 +179,252 @@ pub fn run_closed_loop<O: Observer>(
     let fs = config.run.sample_rate_hz;
     let dt = 1.0 / fs;
     let samples = (config.run.duration_s * fs).round() as u64;
-    let quarter_from_s = 0.75 * samples as f64 * dt;
     let period_s = 1.0 / config.controller.sawtooth_frequency_hz;
-
-    let mut code_in = inst.adc_code(inst.probe().detector_a);
-    let mut last_periods = 0u32;
-    let mut period_start_s = 0.0;
-    let mut amp_stats = Welford::default();
-    let mut pol_stats = Welford::default();
-    let mut phase_stats = Welford::default();
-    let mut phase_ref: Option<f64> = None;
-    let mut last_out_of_band_s: Option<f64> = Some(0.0);
-    let mut last_unlocked_s: Option<f64> = Some(0.0);
-    let mut max_err_since = 0.0f64;
-    let mut last_amplitude = settings.initial_amplitude_a as f64;
+    let mut book = Book {
+        quarter_from_s: 0.75 * samples as f64 * dt,
+        last_periods: 0,
+        period_start_s: 0.0,
+        amp_stats: Welford::default(),
+        pol_stats: Welford::default(),
+        phase_stats: Welford::default(),
+        phase_ref: None,
+        last_out_of_band_s: Some(0.0),
+        last_unlocked_s: Some(0.0),
+        max_err_since: 0.0,
+        periods: 0,
+    };
     let progress_every = (samples / 100).max(1);
-    let mut periods = 0u64;
+    let mut code_in = inst.adc_code(inst.probe().detector_a);
 
-    for j in 0..samples {
-        let y = adc.volts(code_in);
-        let cmd = sr.step(y);
-        let code = dac.code(cmd);
-        code_in = inst.step_raw(code);
-        let p = *inst.probe();
-        let t_start = j as f64 * dt;
-        observer.sample(&LoopSample {
-            t_s: t_start,
-            command_a: dac.current_a(code) as f64,
-            dac_code: code,
-            coil_a: p.coil_current_a,
-            detector_a: p.detector_a,
-            adc_code: code_in,
-        });
-        let r: Readout = *sr.readout();
-        if r.periods != last_periods {
-            last_periods = r.periods;
-            periods += 1;
-            // The period that just ended ran from period_start_s to the start of this sample
-            // plus one interval.
-            let t_end = t_start + dt;
-            let t_mid = 0.5 * (period_start_s + t_end);
-            let e_mid = inst.energy_mev_at(t_mid);
-            let omega = echolock_physics::precession_constant_rad_per_a(
-                config.phase_coil.field_integral_t_m_per_a,
-                e_mid,
-            );
-            let a0 = echolock_physics::perfect_amplitude_a(omega);
-            let rel = last_amplitude / a0 - 1.0;
-            let period = LoopPeriod {
-                t_s: t_end,
-                amplitude_a: last_amplitude,
-                perfect_amplitude_a: a0,
-                error: r.error as f64,
-                polarisation: r.polarisation as f64,
-                phase_rad: r.phase_rad as f64,
-                offset_v: r.offset as f64,
-                locked: r.locked,
-                holding: r.holding,
-                valid: r.valid,
-                energy_mev: e_mid,
-                nozzle_k: echolock_physics::nozzle_k_from_energy_mev(e_mid),
-            };
-            observer.period(&period);
-            if rel.abs() > 0.01 {
-                last_out_of_band_s = Some(t_end);
-                max_err_since = 0.0;
-            } else {
-                max_err_since = max_err_since.max(rel.abs());
+    if observer.wants_samples() {
+        let mut last_amplitude = settings.initial_amplitude_a as f64;
+        for j in 0..samples {
+            let y = adc.volts(code_in);
+            let cmd = sr.step(y);
+            let code = dac.code(cmd);
+            code_in = inst.step_raw(code);
+            let p = *inst.probe();
+            let t_start = j as f64 * dt;
+            observer.sample(&LoopSample {
+                t_s: t_start,
+                command_a: dac.current_a(code) as f64,
+                dac_code: code,
+                coil_a: p.coil_current_a,
+                detector_a: p.detector_a,
+                adc_code: code_in,
+            });
+            let r = sr.readout();
+            if r.periods != book.last_periods {
+                // The period that just ended ran from period_start_s to the start of this
+                // sample plus one interval.
+                book.period(
+                    r,
+                    last_amplitude,
+                    (j + 1) as f64 * dt,
+                    &inst,
+                    config,
+                    observer,
+                );
             }
-            if !r.locked {
-                last_unlocked_s = Some(t_end);
+            // The amplitude the controller will use for the next period.
+            last_amplitude = r.amplitude_a as f64;
+            if j % progress_every == 0 {
+                observer.progress(j as f64 / samples as f64);
             }
-            if period_start_s >= quarter_from_s - 1e-12 {
-                amp_stats.push(rel);
-                if r.valid && !r.holding {
-                    pol_stats.push(r.polarisation as f64);
-                    let ph = r.phase_rad as f64;
-                    let reference = *phase_ref.get_or_insert(ph);
-                    phase_stats.push(reference + wrap_rad(ph - reference));
-                }
-            }
-            period_start_s = t_end;
         }
-        // The amplitude the controller will use for the next period.
-        last_amplitude = r.amplitude_a as f64;
-        if j % progress_every == 0 {
-            observer.progress(j as f64 / samples as f64);
+    } else {
+        // A period at a time: the controller plans the period's commands (they do not
+        // depend on the detector within it), the instrument runs them as a block, and the
+        // controller absorbs the samples; bit for bit the same run as above.
+        const BLOCK: usize = 4096;
+        let tick0 = echolock_core::sawtooth::SawtoothTick {
+            turns: 0.0,
+            ramp: 0.0,
+            period_start: false,
+            period_end: false,
+        };
+        let mut ticks = vec![tick0; BLOCK];
+        let mut cmds = vec![0.0f32; BLOCK];
+        let mut physical = vec![0.0f64; BLOCK];
+        let mut out = vec![0.0f64; BLOCK];
+        let mut ys = vec![0.0f32; BLOCK];
+        let mut j = 0u64;
+        let mut next_progress = 0u64;
+        while j < samples {
+            let room = ((samples - j) as usize).min(BLOCK);
+            let n = sr.plan(&mut ticks[..room], &mut cmds[..room]);
+            let amplitude = sr.readout().amplitude_a as f64;
+            for i in 0..n {
+                physical[i] = inst.command_of_code(dac.code(cmds[i]));
+            }
+            inst.run_block_physical(&physical[..n], &mut out[..n]);
+            for i in 0..n {
+                ys[i] = adc.volts(code_in);
+                code_in = inst.adc_code(out[i]);
+            }
+            sr.absorb(&ticks[..n], &ys[..n]);
+            j += n as u64;
+            let r = sr.readout();
+            if r.periods != book.last_periods {
+                book.period(r, amplitude, j as f64 * dt, &inst, config, observer);
+            }
+            if j >= next_progress {
+                observer.progress(j as f64 / samples as f64);
+                next_progress += progress_every;
+            }
         }
     }
     observer.progress(1.0);
     let truth = inst.true_polarisation();
     let end_s = samples as f64 * dt;
     // "Locked until the end" needs at least one period in band after the last excursion.
-    let lock_time_s = last_out_of_band_s.and_then(|t| (t + period_s <= end_s + 1e-9).then_some(t));
-    let controller_lock_time_s =
-        last_unlocked_s.and_then(|t| (t + period_s <= end_s + 1e-9).then_some(t));
+    let lock_time_s = book
+        .last_out_of_band_s
+        .and_then(|t| (t + period_s <= end_s + 1e-9).then_some(t));
+    let controller_lock_time_s = book
+        .last_unlocked_s
+        .and_then(|t| (t + period_s <= end_s + 1e-9).then_some(t));
     let r = *sr.readout();
     Ok(LoopSummary {
         perfect_amplitude_a: inst.perfect_amplitude_a(),
         final_amplitude_a: r.amplitude_a as f64,
         lock_time_s,
         controller_lock_time_s,
-        amplitude_jitter: amp_stats.std(),
-        amplitude_bias: amp_stats.mean(),
-        max_amplitude_error: max_err_since,
-        polarisation: pol_stats.mean(),
-        polarisation_std: pol_stats.std(),
-        phase_rad: wrap_rad(phase_stats.mean()),
-        phase_std_rad: phase_stats.std(),
-        quarter_periods: pol_stats.count(),
+        amplitude_jitter: book.amp_stats.std(),
+        amplitude_bias: book.amp_stats.mean(),
+        max_amplitude_error: book.max_err_since,
+        polarisation: book.pol_stats.mean(),
+        polarisation_std: book.pol_stats.std(),
+        phase_rad: wrap_rad(book.phase_stats.mean()),
+        phase_std_rad: book.phase_stats.std(),
+        quarter_periods: book.pol_stats.count(),
         true_polarisation: truth.norm(),
         true_phase_rad: truth.arg(),
         samples,
-        periods,
+        periods: book.periods,
         invalid_samples: r.invalid_samples as u64,
         sim_seconds: end_s,
     })
+}
+
+/// The run's bookkeeping, once per period.
+struct Book {
+    quarter_from_s: f64,
+    last_periods: u32,
+    period_start_s: f64,
+    amp_stats: Welford,
+    pol_stats: Welford,
+    phase_stats: Welford,
+    phase_ref: Option<f64>,
+    last_out_of_band_s: Option<f64>,
+    last_unlocked_s: Option<f64>,
+    max_err_since: f64,
+    periods: u64,
+}
+
+impl Book {
+    /// The period of amplitude `amplitude_a` that ended at `t_end` with read-out `r`.
+    fn period<O: Observer>(
+        &mut self,
+        r: &Readout,
+        amplitude_a: f64,
+        t_end: f64,
+        inst: &Instrument,
+        config: &Config,
+        observer: &mut O,
+    ) {
+        self.last_periods = r.periods;
+        self.periods += 1;
+        let t_mid = 0.5 * (self.period_start_s + t_end);
+        let e_mid = inst.energy_mev_at(t_mid);
+        let omega = echolock_physics::precession_constant_rad_per_a(
+            config.phase_coil.field_integral_t_m_per_a,
+            e_mid,
+        );
+        let a0 = echolock_physics::perfect_amplitude_a(omega);
+        let rel = amplitude_a / a0 - 1.0;
+        observer.period(&LoopPeriod {
+            t_s: t_end,
+            amplitude_a,
+            perfect_amplitude_a: a0,
+            error: r.error as f64,
+            polarisation: r.polarisation as f64,
+            phase_rad: r.phase_rad as f64,
+            offset_v: r.offset as f64,
+            locked: r.locked,
+            holding: r.holding,
+            valid: r.valid,
+            energy_mev: e_mid,
+            nozzle_k: echolock_physics::nozzle_k_from_energy_mev(e_mid),
+        });
+        if rel.abs() > 0.01 {
+            self.last_out_of_band_s = Some(t_end);
+            self.max_err_since = 0.0;
+        } else {
+            self.max_err_since = self.max_err_since.max(rel.abs());
+        }
+        if !r.locked {
+            self.last_unlocked_s = Some(t_end);
+        }
+        if self.period_start_s >= self.quarter_from_s - 1e-12 {
+            self.amp_stats.push(rel);
+            if r.valid && !r.holding {
+                self.pol_stats.push(r.polarisation as f64);
+                let ph = r.phase_rad as f64;
+                let reference = *self.phase_ref.get_or_insert(ph);
+                self.phase_stats.push(reference + wrap_rad(ph - reference));
+            }
+        }
+        self.period_start_s = t_end;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Periods {
+        all: Vec<LoopPeriod>,
+        samples: bool,
+    }
+
+    impl Observer for Periods {
+        fn period(&mut self, p: &LoopPeriod) {
+            self.all.push(*p);
+        }
+        fn wants_samples(&self) -> bool {
+            self.samples
+        }
+    }
+
+    /// The block path (period observers) and the sample path give the same run, bit for
+    /// bit: every period's read-out and the summary, with noise, drift and an energy ramp.
+    #[test]
+    fn block_and_sample_paths_agree_bit_for_bit() {
+        for ramp in [false, true] {
+            let mut c = Config::default();
+            c.run.duration_s = 30.0;
+            c.controller.initial_amplitude_a = 0.3;
+            if ramp {
+                c.beam.schedule.kind = crate::config::ScheduleKind::NozzleRamp;
+                c.beam.schedule.start_s = 5.0;
+                c.beam.schedule.duration_s = 20.0;
+                c.beam.schedule.nozzle_end_k = 39.0;
+            }
+            let mut a = Periods {
+                all: Vec::new(),
+                samples: true,
+            };
+            let mut b = Periods {
+                all: Vec::new(),
+                samples: false,
+            };
+            let sa = run_closed_loop(&c, None, &mut a).unwrap();
+            let sb = run_closed_loop(&c, None, &mut b).unwrap();
+            assert_eq!(sa, sb, "ramp {ramp}");
+            assert_eq!(a.all, b.all, "ramp {ramp}");
+            assert_eq!(a.all.len(), 150);
+            assert!(sa.lock_time_s.is_some());
+        }
+    }
 }

@@ -535,9 +535,14 @@ impl Instrument {
     /// Advance one sample interval with the DAC at `dac_code`; returns the ADC code of the
     /// detector sampled at the end of the interval.
     pub fn step_raw(&mut self, dac_code: u16) -> u16 {
-        let command = (dac_code as f64 - self.dac_mid) * self.dac_amps_per_code;
-        let y = self.step_physical(command);
+        let y = self.step_physical(self.command_of_code(dac_code));
         self.adc_code(y)
+    }
+
+    /// The coil driver's command (A, relative to mid-scale) for a DAC code.
+    #[inline]
+    pub fn command_of_code(&self, dac_code: u16) -> f64 {
+        (dac_code as f64 - self.dac_mid) * self.dac_amps_per_code
     }
 
     /// ADC code of a detector current (electrometer, then a saturating converter):
