@@ -2,22 +2,14 @@
 //! logger killed with SIGKILL, and commands with `board set`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+use common::{bin, run, tmp};
+
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read};
 use std::path::PathBuf;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Stdio};
 use std::time::Duration;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_echolock"))
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("echolock-link-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// Start a virtual board; returns the child and its pseudo-terminal.
 fn virtual_board(args: &[&str]) -> (Child, String) {
@@ -143,10 +135,6 @@ fn a_killed_logger_leaves_a_readable_file() {
     assert!(complete.len() >= 150, "{} complete lines", complete.len());
     let partial = text.lines().count() - complete.len();
     assert!(partial <= 1);
-}
-
-fn run(args: &[&str]) -> Output {
-    bin().args(args).output().unwrap()
 }
 
 #[test]

@@ -3,15 +3,14 @@
 //! not leak into processes that other tests spawn, or its hang-up would never arrive.)
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+use common::bin;
+
 use echolock_protocol::{Frame, MAX_WIRE_BYTES, Message, Telemetry, encode};
 use serde_json::Value;
 use std::os::fd::AsRawFd;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_echolock"))
-}
 
 /// xorshift64*.
 struct Rng(u64);
