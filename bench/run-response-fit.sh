@@ -4,22 +4,37 @@
 # (bench/response_fit.py), on the same trace, side by side; check that both give the same
 # parameters. Needs numpy and scipy (pip install numpy scipy).
 #
+# The machine's speed wanders (a shared virtual machine): the two run in turn for ROUNDS
+# rounds (default 5), each a median over its repeats, and the speed-up is the median of the
+# per-round ratios.
+#
 #   bench/run-response-fit.sh [REPEATS_RUST] [REPEATS_PYTHON]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=bench/results
 mkdir -p "$out"
 trace="$out/response_trace.csv"
+rounds="${ROUNDS:-5}"
 cargo build --release -p echolock-bench --bin response_fit --quiet
-./target/release/response_fit --write-trace "$trace" --repeats "${1:-50}" >"$out/response_rust.json"
-python3 bench/response_fit.py "$trace" --repeats "${2:-20}" >"$out/response_python.json"
-python3 - "$out/response_rust.json" "$out/response_python.json" <<'EOF'
-import json, sys
-r, p = (json.load(open(f)) for f in sys.argv[1:3])
-print("apparatus response: analyse + fit %d samples (%d harmonics)" % (r["samples"], r["harmonics_used"]))
-print("  %-58s median %8.2f ms   min %8.2f ms" % (r["implementation"], 1e3 * r["median_s"], 1e3 * r["min_s"]))
-print("  %-58s median %8.2f ms   min %8.2f ms" % (p["implementation"], 1e3 * p["median_s"], 1e3 * p["min_s"]))
-print("  speed-up: %.1fx (medians), %.1fx (minima); rust under 50 ms: %s" % (p["median_s"] / r["median_s"], p["min_s"] / r["min_s"], r["median_s"] < 0.05))
+bin="${CARGO_TARGET_DIR:-target}/release/response_fit"
+"$bin" --write-trace "$trace" --repeats 1 >/dev/null
+for k in $(seq "$rounds"); do
+    "$bin" --trace "$trace" --repeats "${1:-50}" >"$out/response_rust_$k.json"
+    python3 bench/response_fit.py "$trace" --repeats "${2:-20}" >"$out/response_python_$k.json"
+done
+python3 - "$out" "$rounds" <<'EOF'
+import json, statistics, sys
+out, rounds = sys.argv[1], int(sys.argv[2])
+rs = [json.load(open(f"{out}/response_rust_{k}.json")) for k in range(1, rounds + 1)]
+ps = [json.load(open(f"{out}/response_python_{k}.json")) for k in range(1, rounds + 1)]
+ratios = [p["median_s"] / r["median_s"] for r, p in zip(rs, ps)]
+r, p = rs[0], ps[0]
+med = statistics.median
+print("apparatus response: analyse + fit %d samples (%d harmonics), %d alternating rounds" % (r["samples"], r["harmonics_used"], rounds))
+print("  %-58s median %8.2f ms" % (r["implementation"], 1e3 * med(x["median_s"] for x in rs)))
+print("  %-58s median %8.2f ms" % (p["implementation"], 1e3 * med(x["median_s"] for x in ps)))
+print("  speed-up: %.1fx (median of the rounds' ratios; rounds %.1f-%.1fx; target >= 10x); rust under 50 ms: %s"
+      % (med(ratios), min(ratios), max(ratios), max(x["median_s"] for x in rs) < 0.05))
 worst = 0.0
 for method in ("joint", "paper"):
     for k in ("dc_gain", "f1_hz", "f2_hz", "tau_s"):
