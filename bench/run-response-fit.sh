@@ -6,7 +6,10 @@
 #
 # The machine's speed wanders (a shared virtual machine): the two run in turn for ROUNDS
 # rounds (default 5), each a median over its repeats, and the speed-up is the median of the
-# per-round ratios.
+# per-round ratios. Rust runs twice per round: on one thread (`--threads 1`, like numpy's
+# FFT, which is single-threaded; also what `echolock response fit` chooses for traces under
+# 400 000 samples) and on two (`--threads 2`, the per-segment spectra split over the cores;
+# the result is the same bit for bit).
 #
 #   bench/run-response-fit.sh [REPEATS_RUST] [REPEATS_PYTHON]
 set -euo pipefail
@@ -19,23 +22,34 @@ cargo build --release -p echolock-bench --bin response_fit --quiet
 bin="${CARGO_TARGET_DIR:-target}/release/response_fit"
 "$bin" --write-trace "$trace" --repeats 1 >/dev/null
 for k in $(seq "$rounds"); do
-    "$bin" --trace "$trace" --repeats "${1:-50}" >"$out/response_rust_$k.json"
+    "$bin" --trace "$trace" --repeats "${1:-50}" --threads 1 >"$out/response_rust1_$k.json"
+    "$bin" --trace "$trace" --repeats "${1:-50}" --threads 2 >"$out/response_rust_$k.json"
     python3 bench/response_fit.py "$trace" --repeats "${2:-20}" >"$out/response_python_$k.json"
 done
 python3 - "$out" "$rounds" <<'EOF'
 import json, statistics, sys
 out, rounds = sys.argv[1], int(sys.argv[2])
 rs = [json.load(open(f"{out}/response_rust_{k}.json")) for k in range(1, rounds + 1)]
+r1 = [json.load(open(f"{out}/response_rust1_{k}.json")) for k in range(1, rounds + 1)]
 ps = [json.load(open(f"{out}/response_python_{k}.json")) for k in range(1, rounds + 1)]
 ratios = [p["median_s"] / r["median_s"] for r, p in zip(rs, ps)]
+ratios1 = [p["median_s"] / r["median_s"] for r, p in zip(r1, ps)]
 r, p = rs[0], ps[0]
 med = statistics.median
 print("apparatus response: analyse + fit %d samples (%d harmonics), %d alternating rounds" % (r["samples"], r["harmonics_used"], rounds))
-print("  %-58s median %8.2f ms" % (r["implementation"], 1e3 * med(x["median_s"] for x in rs)))
+print("  %-58s median %8.2f ms" % (r1[0]["implementation"] + ", 1 thread", 1e3 * med(x["median_s"] for x in r1)))
+print("  %-58s median %8.2f ms" % (r["implementation"] + ", %d threads" % r["threads"], 1e3 * med(x["median_s"] for x in rs)))
 print("  %-58s median %8.2f ms" % (p["implementation"], 1e3 * med(x["median_s"] for x in ps)))
-print("  speed-up: %.1fx (median of the rounds' ratios; rounds %.1f-%.1fx; target >= 10x); rust under 50 ms: %s"
-      % (med(ratios), min(ratios), max(ratios), max(x["median_s"] for x in rs) < 0.05))
+print("  speed-up, 1 thread:   %.1fx (median of the rounds' ratios; rounds %.1f-%.1fx; target >= 10x)"
+      % (med(ratios1), min(ratios1), max(ratios1)))
+print("  speed-up, %d threads: %.1fx (median of the rounds' ratios; rounds %.1f-%.1fx; target >= 10x)"
+      % (r["threads"], med(ratios), min(ratios), max(ratios)))
+print("  rust under 50 ms: %s" % (max(x["median_s"] for x in rs + r1) < 0.05))
 worst = 0.0
+for a, b in zip(r1, rs):
+    for method in ("joint", "paper"):
+        if a[method] != b[method]:
+            sys.exit("1 thread and %d threads gave different results" % b["threads"])
 for method in ("joint", "paper"):
     for k in ("dc_gain", "f1_hz", "f2_hz", "tau_s"):
         a, b, e = r[method][k], p[method][k], r[method + "_err"][k]

@@ -4,7 +4,8 @@
 //! ```sh
 //! bench/run-response-fit.sh        # both, side by side
 //! cargo run --release -p echolock-bench --bin response_fit -- \
-//!     [--trace FILE.csv | --write-trace FILE.csv] [--frequency-hz 10] [--repeats 50]
+//!     [--trace FILE.csv | --write-trace FILE.csv] [--frequency-hz 10] [--repeats 50] \
+//!     [--threads N]
 //! ```
 //!
 //! Without `--trace` the trace is simulated: `configs/response-table1.toml` with 100 cycles
@@ -26,6 +27,7 @@ fn main() {
     let mut write: Option<PathBuf> = None;
     let mut freq = 10.0;
     let mut repeats = 50usize;
+    let mut threads: Option<usize> = None;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         let mut value = || args.next().expect("missing value");
@@ -34,6 +36,7 @@ fn main() {
             "--write-trace" => write = Some(PathBuf::from(value())),
             "--frequency-hz" => freq = value().parse().expect("--frequency-hz"),
             "--repeats" => repeats = value().parse().expect("--repeats"),
+            "--threads" => threads = Some(value().parse().expect("--threads")),
             other => {
                 eprintln!("response_fit: unknown argument {other}");
                 std::process::exit(2);
@@ -80,7 +83,11 @@ fn main() {
         let (tc, xc, yc) = (t.clone(), x.clone(), y.clone());
         let started = Instant::now();
         let trace = Trace::new(tc, xc, yc).expect("trace");
-        let bode = analyse(&trace, &AnalysisOptions::new(freq)).expect("analysis");
+        let options = AnalysisOptions {
+            threads,
+            ..AnalysisOptions::new(freq)
+        };
+        let bode = analyse(&trace, &options).expect("analysis");
         let joint = fit(&bode, FitMethod::Joint).expect("joint fit");
         let paper = fit(&bode, FitMethod::Paper).expect("paper fit");
         times.push(started.elapsed().as_secs_f64());
@@ -93,6 +100,7 @@ fn main() {
     let v = json!({
         "implementation": "rust (echolock-analysis, realfft, levenberg-marquardt)",
         "samples": t.len(),
+        "threads": echolock_analysis::response::worker_threads(threads, t.len()),
         "repeats": repeats,
         "median_s": median(times),
         "min_s": min,

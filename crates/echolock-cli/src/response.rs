@@ -91,6 +91,10 @@ pub struct FitArgs {
         default_value_t = 5.0
     )]
     min_snr: f64,
+    /// Threads for the spectra (default: every core, one per 200 000 samples at most; the
+    /// result is the same, bit for bit).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
     /// The detector column, when the trace has several.
     #[arg(long, value_name = "NAME")]
     detector_column: Option<String>,
@@ -241,6 +245,7 @@ fn fit_trace(a: FitArgs) -> Result<(), CliError> {
         frequency_hz: a.frequency_hz,
         max_frequency_hz: a.max_frequency_hz,
         min_snr: a.min_snr,
+        threads: a.threads,
     };
     let bode = analyse(&trace, &options).map_err(|e| match e {
         // Option errors name the flag, not the file.

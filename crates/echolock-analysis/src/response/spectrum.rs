@@ -48,7 +48,7 @@ use super::chi2::chi2_survival;
 use super::edges::{Edges, find_edges_in_range};
 use super::error::ResponseError;
 use super::fit::starting_values;
-use super::segments::segment_spectra;
+use super::segments::{segment_spectra, worker_threads};
 use super::trace::Trace;
 use echolock_physics::Complex64;
 
@@ -79,6 +79,10 @@ pub struct AnalysisOptions {
     pub max_frequency_hz: Option<f64>,
     /// Smallest signal-to-noise ratio of a harmonic used in the fit.
     pub min_snr: f64,
+    /// Worker threads for the per-segment spectra (`None`: every core, but one thread per
+    /// [`MIN_SAMPLES_PER_THREAD`](super::segments::MIN_SAMPLES_PER_THREAD) samples at
+    /// most; `Some(n)`: `n`). The result does not depend on it, bit for bit.
+    pub threads: Option<usize>,
 }
 
 impl AnalysisOptions {
@@ -88,6 +92,7 @@ impl AnalysisOptions {
             frequency_hz,
             max_frequency_hz: None,
             min_snr: DEFAULT_MIN_SNR,
+            threads: None,
         }
     }
 }
@@ -403,7 +408,17 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
     let rise = edges.rising_phase_samples(n_cycle).unwrap_or(0.0);
     let start = rise - n_cycle / 16.0;
     let kh = harmonics.len();
-    let spectra = segment_spectra(coil, det, m, seg_len, q, &harmonics, start, n_cycle)?;
+    if options.threads == Some(0) {
+        return Err(ResponseError::InvalidOption {
+            name: "--threads",
+            value: 0.0,
+            allowed: "must be ≥ 1".into(),
+        });
+    }
+    let threads = worker_threads(options.threads, n);
+    let spectra = segment_spectra(
+        coil, det, m, seg_len, q, &harmonics, start, n_cycle, threads,
+    )?;
     let mut full = vec![Complex64::new(0.0, 0.0); m * kh];
     let mut up = full.clone();
     let mut down = full.clone();
@@ -418,8 +433,10 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
             full[at] = y / x;
             up[at] = ya / xa;
             down[at] = (y - ya) / (x - xa);
-            coil_amp[i] += norm * x.norm();
-            det_amp[i] += norm * y.norm();
+            // |z| as √(re² + im²): no over- or underflow at these magnitudes, and several
+            // times cheaper than `hypot`.
+            coil_amp[i] += norm * x.norm_sqr().sqrt();
+            det_amp[i] += norm * y.norm_sqr().sqrt();
         }
     }
     let coil_sum = spectra.coil_mean_sum;
@@ -779,5 +796,72 @@ mod tests {
             let e = analyse(&tr, &o).unwrap_err();
             assert!(e.to_string().starts_with(name), "{e}");
         }
+    }
+
+    /// One thread or several: the same Bode data, bit for bit (a trace long enough to be
+    /// split, with noise so that every segment differs; also with a non-integer number of
+    /// samples per cycle, which takes the general path).
+    #[test]
+    fn threads_give_the_same_bode_data() {
+        for fs in [1000.0, 1005.0] {
+            let f = 10.0;
+            let n = 60_000;
+            let mut state = 12_345u64;
+            let mut noise = || {
+                state = state
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1);
+                (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+            };
+            let t: Vec<f64> = (0..n).map(|i| i as f64 / fs).collect();
+            let coil: Vec<f64> = t
+                .iter()
+                .map(|&t| if (t * f).fract() < 0.5 { 0.35 } else { 0.25 })
+                .collect();
+            let mut det = vec![0.0; n];
+            let mut lag = 2.0;
+            for i in 0..n {
+                lag += 0.2 * (-10.0 * coil[i] + 5.0 - lag);
+                det[i] = lag + 0.01 * noise();
+            }
+            let tr = Trace::new(t, coil, det).unwrap();
+            let one = analyse(
+                &tr,
+                &AnalysisOptions {
+                    threads: Some(1),
+                    max_frequency_hz: Some(150.0),
+                    ..AnalysisOptions::new(f)
+                },
+            )
+            .unwrap();
+            for threads in [Some(2), Some(3), None] {
+                let many = analyse(
+                    &tr,
+                    &AnalysisOptions {
+                        threads,
+                        max_frequency_hz: Some(150.0),
+                        ..AnalysisOptions::new(f)
+                    },
+                )
+                .unwrap();
+                assert_eq!(one, many, "{fs} {threads:?}");
+            }
+        }
+        let h = ApparatusResponse {
+            dc_gain: 2.0,
+            f1_hz: 20.0,
+            f2_hz: 90.0,
+            tau_s: 3.1e-3,
+        };
+        let tr = synthetic(&h, 1000.0, 10.0, 4);
+        let e = analyse(
+            &tr,
+            &AnalysisOptions {
+                threads: Some(0),
+                ..AnalysisOptions::new(10.0)
+            },
+        )
+        .unwrap_err();
+        assert!(e.to_string().starts_with("--threads"), "{e}");
     }
 }

@@ -25,22 +25,33 @@ fn all_finite(x: &[f64]) -> bool {
     (acc.iter().sum::<f64>() + tail) == 0.0
 }
 
-/// `max |t[i+1] − t[i] − dt|` over finite times (eight lanes, so that it vectorises).
+/// `max |t[i+1] − t[i] − dt|`, or NaN if any time is not finite (one pass, eight lanes, so
+/// that it vectorises; `v − v` is 0 for finite values and NaN otherwise).
+#[allow(clippy::eq_op)] // `v − v` is deliberate: NaN exactly when `v` is not finite.
 fn largest_step_deviation(t: &[f64], dt: f64) -> f64 {
     let mut worst = [0.0f64; 8];
-    let steps = t.len() - 1;
-    let whole = steps / 8 * 8;
-    for base in (0..whole).step_by(8) {
+    let mut nan = [0.0f64; 8];
+    let (before, after) = (&t[..t.len() - 1], &t[1..]);
+    let (b8, a8) = (before.chunks_exact(8), after.chunks_exact(8));
+    let (b_rest, a_rest) = (b8.remainder(), a8.remainder());
+    for (b, a) in b8.zip(a8) {
         for i in 0..8 {
-            let e = (t[base + i + 1] - t[base + i] - dt).abs();
+            let e = (a[i] - b[i] - dt).abs();
             worst[i] = if e > worst[i] { e } else { worst[i] };
+            nan[i] += a[i] - a[i];
         }
     }
     let mut w = worst.iter().copied().fold(0.0, f64::max);
-    for i in whole..steps {
-        w = w.max((t[i + 1] - t[i] - dt).abs());
+    let mut tail = t[0] - t[0];
+    for (b, a) in b_rest.iter().zip(a_rest) {
+        w = w.max((a - b - dt).abs());
+        tail += a - a;
     }
-    w
+    if nan.iter().sum::<f64>() + tail == 0.0 {
+        w
+    } else {
+        f64::NAN
+    }
 }
 
 /// A recorded or simulated square-wave measurement: `t_s` (s), the coil current `coil_a` (A)
@@ -86,16 +97,9 @@ impl Trace {
         if !all_finite(&detector) {
             return Err(not_finite("detector", &detector));
         }
-        if !all_finite(&t_s) {
-            let row = t_s.iter().position(|v| !v.is_finite()).unwrap_or(0);
-            return Err(ResponseError::NotFinite {
-                column: "t_s",
-                row,
-                value: t_s[row],
-            });
-        }
-        // Strictly increasing and uniform: a fast check of the largest deviation from the
-        // mean step, then, only if it fails, a search for the first offending step.
+        // Finite, strictly increasing and uniform: one fast pass for the largest deviation
+        // from the mean step (NaN if a time is not finite), then, only if it fails, a
+        // search for the first offending row.
         let dt = (t_s[n - 1] - t_s[0]) / (n - 1) as f64;
         let tol = UNIFORM_TOLERANCE * dt;
         if dt > 0.0 && largest_step_deviation(&t_s, dt) <= tol {
@@ -105,6 +109,13 @@ impl Trace {
                 detector,
                 dt_s: dt,
                 coil_range,
+            });
+        }
+        if let Some(row) = t_s.iter().position(|v| !v.is_finite()) {
+            return Err(ResponseError::NotFinite {
+                column: "t_s",
+                row,
+                value: t_s[row],
             });
         }
         if let Some(i) = t_s.windows(2).position(|w| !(w[1] > w[0])) {
