@@ -458,46 +458,64 @@ pub fn half_cycles_pruned(
 mod tests {
     use super::*;
 
-    /// The fast path against the slow, obvious one, on arbitrary data, for every offset of
-    /// the rising half (including ones that wrap around the segment).
-    #[test]
-    fn half_cycles_agree_with_the_general_path() {
-        let seg = 40;
-        let m = 3;
-        let n = seg * m;
-        let coil: Vec<f64> = (0..n)
+    /// Arbitrary coil and detector data of `n` samples.
+    fn arbitrary(n: usize) -> (Vec<f64>, Vec<f64>) {
+        let coil = (0..n)
             .map(|i| ((i * 7919) % 23) as f64 * 0.1 - 1.0)
             .collect();
-        let det: Vec<f64> = (0..n).map(|i| ((i * 104_729) % 31) as f64 - 15.0).collect();
-        let harmonics = [1u32, 3, 5, 9, 19];
-        for start in [-2.5, 0.0, 3.2, 17.0, 39.9] {
-            let g = general(&coil, &det, m, seg, 1, &harmonics, start, seg as f64, 1).unwrap();
-            let h = half_cycles(&coil, &det, m, seg, &harmonics, start, 1).unwrap();
-            assert!((g.coil_mean_sum - h.coil_mean_sum).abs() < 1e-12);
-            for i in 0..m * harmonics.len() {
-                // The fast path omits a common phase; ratios and magnitudes agree.
-                let close = |a: Complex64, b: Complex64| (a - b).norm() < 1e-9 * (1.0 + a.norm());
-                assert!(close(g.y[i] / g.x[i], h.y[i] / h.x[i]), "{start} {i}");
-                assert!(close(g.y_up[i] / g.x_up[i], h.y_up[i] / h.x_up[i]));
-                let (gd, hd) = (
-                    (g.y[i] - g.y_up[i]) / (g.x[i] - g.x_up[i]),
-                    (h.y[i] - h.y_up[i]) / (h.x[i] - h.x_up[i]),
-                );
-                assert!(close(gd, hd));
-                assert!((g.x[i].norm() - h.x[i].norm()).abs() < 1e-9);
-                assert!((g.y_up[i].norm() - h.y_up[i].norm()).abs() < 1e-9);
+        let det = (0..n).map(|i| ((i * 104_729) % 31) as f64 - 15.0).collect();
+        (coil, det)
+    }
+
+    /// The fast path against the slow, obvious one, on arbitrary data, for every offset of
+    /// the rising half (including ones that wrap around the segment) and every inner length
+    /// P (every divisor of L/2, from the direct sum P = 1 to the full FFT P = L/2, and the
+    /// cost model's choice).
+    #[test]
+    fn half_cycles_agree_with_the_general_path() {
+        let cases: [(usize, usize, &[u32], &[f64]); 2] = [
+            (40, 3, &[1, 3, 5, 9, 19], &[-2.5, 0.0, 3.2, 17.0, 39.9]),
+            (60, 2, &[1, 3, 5, 11, 29], &[-2.5, 0.0, 7.7, 31.0, 59.9]),
+        ];
+        for (seg, m, harmonics, starts) in cases {
+            let (coil, det) = arbitrary(seg * m);
+            for &start in starts {
+                let g = general(&coil, &det, m, seg, 1, harmonics, start, seg as f64, 1).unwrap();
+                let divisors = (1..=seg / 2).filter(|p| (seg / 2) % p == 0);
+                for p in divisors.map(Some).chain([None]) {
+                    let h = match p {
+                        Some(p) => half_cycles_pruned(&coil, &det, m, seg, harmonics, start, 1, p),
+                        None => half_cycles(&coil, &det, m, seg, harmonics, start, 1),
+                    }
+                    .unwrap();
+                    assert!((g.coil_mean_sum - h.coil_mean_sum).abs() < 1e-12);
+                    for i in 0..m * harmonics.len() {
+                        // The fast path omits a common phase; ratios and magnitudes agree.
+                        let close =
+                            |a: Complex64, b: Complex64| (a - b).norm() < 1e-9 * (1.0 + a.norm());
+                        assert!(close(g.y[i] / g.x[i], h.y[i] / h.x[i]), "{start} {p:?} {i}");
+                        assert!(close(g.y_up[i] / g.x_up[i], h.y_up[i] / h.x_up[i]));
+                        let (gd, hd) = (
+                            (g.y[i] - g.y_up[i]) / (g.x[i] - g.x_up[i]),
+                            (h.y[i] - h.y_up[i]) / (h.x[i] - h.x_up[i]),
+                        );
+                        assert!(close(gd, hd));
+                        assert!((g.x[i].norm() - h.x[i].norm()).abs() < 1e-9);
+                        assert!((g.y_up[i].norm() - h.y_up[i].norm()).abs() < 1e-9);
+                    }
+                }
             }
         }
+        let (coil, det) = arbitrary(120);
+        let e = half_cycles_pruned(&coil, &det, 2, 60, &[1], 0.0, 1, 7).unwrap_err();
+        assert!(e.to_string().contains("does not divide"), "{e}");
     }
 
     /// The split over threads changes nothing, bit for bit, on either path.
     #[test]
     fn threads_do_not_change_the_result() {
-        let seg = 40;
-        let m = 7;
-        let n = seg * m;
-        let coil: Vec<f64> = (0..n).map(|i| ((i * 7919) % 23) as f64 * 0.1).collect();
-        let det: Vec<f64> = (0..n).map(|i| ((i * 104_729) % 31) as f64).collect();
+        let (seg, m) = (40, 7);
+        let (coil, det) = arbitrary(seg * m);
         let harmonics = [1u32, 3, 7];
         let one = half_cycles(&coil, &det, m, seg, &harmonics, 3.2, 1).unwrap();
         let gen_one = general(&coil, &det, m, seg, 1, &harmonics, 3.2, seg as f64, 1).unwrap();
@@ -520,36 +538,6 @@ mod tests {
         assert_eq!(worker_threads(None, MIN_SAMPLES_PER_THREAD - 1), 1);
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         assert_eq!(worker_threads(None, 1000 * MIN_SAMPLES_PER_THREAD), cores);
-    }
-
-    /// Every inner length P (every divisor of L/2, from the direct sum P = 1 to the full FFT
-    /// P = L/2) gives the same spectra as the general path, at every offset.
-    #[test]
-    fn every_pruning_agrees_with_the_general_path() {
-        let seg = 60;
-        let m = 2;
-        let n = seg * m;
-        let coil: Vec<f64> = (0..n)
-            .map(|i| ((i * 7919) % 23) as f64 * 0.1 - 1.0)
-            .collect();
-        let det: Vec<f64> = (0..n).map(|i| ((i * 104_729) % 31) as f64 - 15.0).collect();
-        let harmonics = [1u32, 3, 5, 11, 29];
-        for start in [-2.5, 0.0, 7.7, 31.0, 59.9] {
-            let g = general(&coil, &det, m, seg, 1, &harmonics, start, seg as f64, 1).unwrap();
-            for p in [1, 2, 3, 5, 6, 10, 15, 30] {
-                let h = half_cycles_pruned(&coil, &det, m, seg, &harmonics, start, 1, p).unwrap();
-                for i in 0..m * harmonics.len() {
-                    let close =
-                        |a: Complex64, b: Complex64| (a - b).norm() < 1e-9 * (1.0 + a.norm());
-                    assert!(close(g.y[i] / g.x[i], h.y[i] / h.x[i]), "{start} {p} {i}");
-                    assert!(close(g.y_up[i] / g.x_up[i], h.y_up[i] / h.x_up[i]));
-                    assert!((g.x[i].norm() - h.x[i].norm()).abs() < 1e-9, "{start} {p}");
-                    assert!((g.y_up[i].norm() - h.y_up[i].norm()).abs() < 1e-9);
-                }
-            }
-        }
-        let e = half_cycles_pruned(&coil, &det, m, seg, &harmonics, 0.0, 1, 7).unwrap_err();
-        assert!(e.to_string().contains("does not divide"), "{e}");
     }
 
     #[test]

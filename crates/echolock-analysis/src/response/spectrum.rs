@@ -846,22 +846,15 @@ mod tests {
                 .unwrap();
                 assert_eq!(one, many, "{fs} {threads:?}");
             }
+            let e = analyse(
+                &tr,
+                &AnalysisOptions {
+                    threads: Some(0),
+                    ..AnalysisOptions::new(f)
+                },
+            )
+            .unwrap_err();
+            assert!(e.to_string().starts_with("--threads"), "{e}");
         }
-        let h = ApparatusResponse {
-            dc_gain: 2.0,
-            f1_hz: 20.0,
-            f2_hz: 90.0,
-            tau_s: 3.1e-3,
-        };
-        let tr = synthetic(&h, 1000.0, 10.0, 4);
-        let e = analyse(
-            &tr,
-            &AnalysisOptions {
-                threads: Some(0),
-                ..AnalysisOptions::new(10.0)
-            },
-        )
-        .unwrap_err();
-        assert!(e.to_string().starts_with("--threads"), "{e}");
     }
 }
