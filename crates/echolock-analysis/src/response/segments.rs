@@ -151,19 +151,23 @@ where
     if chunks.len() <= 1 {
         chunks.into_iter().try_for_each(&work)?;
     } else {
+        // The first chunk on this thread, the others on new ones.
         let work = &work;
+        let mut chunks = chunks.into_iter();
+        let here = chunks.next();
         std::thread::scope(|scope| {
             let handles: Vec<_> = chunks
-                .into_iter()
                 .map(|chunk| scope.spawn(move || work(chunk)))
                 .collect();
+            let mine = here.map_or(Ok(()), work);
             handles.into_iter().try_for_each(|h| {
                 h.join().unwrap_or_else(|_| {
                     Err(ResponseError::FitFailed {
                         detail: "a spectrum worker thread failed".into(),
                     })
                 })
-            })
+            })?;
+            mine
         })?;
     }
     out.coil_mean_sum = coil_means.iter().fold(0.0, |acc, &v| acc + v);
