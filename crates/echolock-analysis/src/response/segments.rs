@@ -354,8 +354,7 @@ pub fn half_cycles_pruned(
             (cos[h - u], sin[h - u]) = (-cos[u], sin[u]);
         }
     }
-    // The bins: harmonic i at `jj` and its mirror `h − 1 − jj`; each with its residue
-    // mod P and its Q twiddles e^{−2πi n2 b/h} (bin-major).
+    // The bins: harmonic i at `jj` and its mirror `h − 1 − jj`, with their residues mod P.
     let kh = harmonics.len();
     let bins: Vec<usize> = harmonics
         .iter()
@@ -364,12 +363,12 @@ pub fn half_cycles_pruned(
             [jj, h - 1 - jj]
         })
         .collect();
-    let twiddles: Vec<Complex64> = bins
-        .iter()
-        .flat_map(|&b| {
-            // e^{−2πi r/h} = e^{−2πi (2r)/L}, from the modulation table (e^{−iπ} = −1).
+    // Twiddles e^{−2πi n2 b/h}, row-major (`[n2 * bins + o]`), from the modulation table:
+    // e^{−2πi r/h} = e^{−2πi (2r)/L}, and e^{−iπ} = −1.
+    let twiddles: Vec<Complex64> = (0..q)
+        .flat_map(|n2| {
             let (cos, sin) = (&cos, &sin);
-            (0..q).map(move |n2| {
+            bins.iter().map(move |&b| {
                 let r2 = 2 * ((n2 * b) % h);
                 if r2 < h {
                     Complex64::new(cos[r2], -sin[r2])
@@ -379,6 +378,7 @@ pub fn half_cycles_pruned(
             })
         })
         .collect();
+    let residues: Vec<usize> = bins.iter().map(|&b| b % p).collect();
     let half_i = Complex64::new(0.0, -0.5);
     by_chunks(m, kh, threads, |chunk| {
         let mut scratch = vec![Complex64::new(0.0, 0.0); fft.get_inplace_scratch_len()];
@@ -430,15 +430,15 @@ pub fn half_cycles_pruned(
             {
                 // Q FFTs of length P, one per row (rustfft transforms each chunk of P).
                 fft.process_with_scratch(buf, &mut scratch);
-                for ((dst, &b), w) in out.iter_mut().zip(&bins).zip(twiddles.chunks(q)) {
-                    let r = b % p;
-                    let (mut re, mut im) = (0.0, 0.0);
-                    for (n2, w) in w.iter().enumerate() {
-                        let v = buf[n2 * p + r];
-                        re += w.re * v.re - w.im * v.im;
-                        im += w.re * v.im + w.im * v.re;
+                // Row by row, so that the bins' sums are independent (no chain of
+                // dependent additions).
+                out.fill(Complex64::new(0.0, 0.0));
+                for (row, w) in buf.chunks_exact(p).zip(twiddles.chunks_exact(bins.len())) {
+                    for ((acc, w), &r) in out.iter_mut().zip(w).zip(&residues) {
+                        let v = row[r];
+                        *acc +=
+                            Complex64::new(w.re * v.re - w.im * v.im, w.re * v.im + w.im * v.re);
                     }
-                    *dst = Complex64::new(re, im);
                 }
             }
             let (up, down) = at_bins.split_at(bins.len());
