@@ -397,6 +397,87 @@ fn tick_label(v: f64, span: f64) -> String {
     }
 }
 
+/// The legend's corner: the one whose region (the outer 40 % of the width and 35 % of the
+/// height) holds the fewest data points, lines sampled between their points too; ties go
+/// to upper right, upper left, lower right, lower left, in that order.
+fn legend_corner(
+    series: &Prepared,
+    xr: (f64, f64),
+    yr: (f64, f64),
+    log_x: bool,
+    log_y: bool,
+) -> Corner {
+    let frac = |v: f64, r: (f64, f64), log: bool| {
+        let t = |v: f64| {
+            if log {
+                v.max(f64::MIN_POSITIVE).log10()
+            } else {
+                v
+            }
+        };
+        let (lo, hi) = (t(r.0), t(r.1));
+        if hi > lo {
+            (t(v) - lo) / (hi - lo)
+        } else {
+            0.5
+        }
+    };
+    // [upper right, upper left, lower right, lower left]
+    let mut counts = [0usize; 4];
+    let mut add = |x: f64, y: f64| {
+        let (fx, fy) = (frac(x, xr, log_x), frac(y, yr, log_y));
+        let (right, left) = (fx > 0.6, fx < 0.4);
+        let (upper, lower) = (fy > 0.65, fy < 0.35);
+        for (k, inside) in [upper && right, upper && left, lower && right, lower && left]
+            .into_iter()
+            .enumerate()
+        {
+            counts[k] += usize::from(inside);
+        }
+    };
+    for (s, xy, _) in series {
+        let line = matches!(s.mark, Mark::Line | Mark::Dashed);
+        for (i, &(x, y)) in xy.iter().enumerate() {
+            add(x, y);
+            if line && xy.len() < 200 {
+                if let Some(&(x1, y1)) = xy.get(i + 1) {
+                    for k in 1..8 {
+                        let a = k as f64 / 8.0;
+                        add(x + a * (x1 - x), y + a * (y1 - y));
+                    }
+                }
+            }
+        }
+    }
+    let best = (0..4).min_by_key(|&k| counts[k]).unwrap_or(0);
+    [
+        Corner::UpperRight,
+        Corner::UpperLeft,
+        Corner::LowerRight,
+        Corner::LowerLeft,
+    ][best]
+}
+
+/// A corner of a panel.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Corner {
+    UpperRight,
+    UpperLeft,
+    LowerRight,
+    LowerLeft,
+}
+
+impl Corner {
+    fn position(self) -> SeriesLabelPosition {
+        match self {
+            Corner::UpperRight => SeriesLabelPosition::UpperRight,
+            Corner::UpperLeft => SeriesLabelPosition::UpperLeft,
+            Corner::LowerRight => SeriesLabelPosition::LowerRight,
+            Corner::LowerLeft => SeriesLabelPosition::LowerLeft,
+        }
+    }
+}
+
 fn render<DB, XS, YS>(
     area: &DrawingArea<DB, Shift>,
     p: &Panel,
@@ -528,7 +609,7 @@ where
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .label_font(("sans-serif", 14))
-            .position(SeriesLabelPosition::UpperRight)
+            .position(legend_corner(series, xr, yr, p.log_x, p.log_y).position())
             .draw()
             .map_err(err)?;
     }
@@ -595,5 +676,21 @@ mod tests {
         let d = decimate(&pts, 1000);
         assert!(d.len() <= 1002);
         assert!(d.iter().any(|p| p.1 == 9.0));
+    }
+
+    #[test]
+    fn the_legend_avoids_the_data() {
+        let line = |xy: Vec<(f64, f64)>| (Series::line("s", vec![], 0), xy, vec![]);
+        // A curve that rises and stays high: the upper corners are full after the rise,
+        // the lower right is empty.
+        let rise: Vec<(f64, f64)> = (0..100)
+            .map(|i| (i as f64, if i < 5 { i as f64 / 5.0 } else { 1.0 }))
+            .collect();
+        let p = legend_corner(&vec![line(rise)], (0.0, 100.0), (0.0, 1.05), false, false);
+        assert_eq!(p, Corner::LowerRight);
+        // Data low everywhere: upper right (the first choice).
+        let low: Vec<(f64, f64)> = (0..100).map(|i| (i as f64, 0.1)).collect();
+        let p = legend_corner(&vec![line(low)], (0.0, 100.0), (0.0, 1.0), false, false);
+        assert_eq!(p, Corner::UpperRight);
     }
 }
