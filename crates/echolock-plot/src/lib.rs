@@ -312,36 +312,57 @@ where
             range_of(vals.into_iter(), true, p.log_y)
         }
     };
+    let lx = || {
+        let (bold, light) = log_ticks(xr);
+        (xr.0..xr.1)
+            .log_scale()
+            .with_key_points(bold)
+            .with_light_points(light)
+    };
+    let ly = || {
+        let (bold, light) = log_ticks(yr);
+        (yr.0..yr.1)
+            .log_scale()
+            .with_key_points(bold)
+            .with_light_points(light)
+    };
     match (p.log_x, p.log_y) {
         (false, false) => render(area, p, &series, xr.0..xr.1, yr.0..yr.1, xr, yr),
-        (true, false) => render(
-            area,
-            p,
-            &series,
-            (xr.0..xr.1).log_scale(),
-            yr.0..yr.1,
-            xr,
-            yr,
-        ),
-        (false, true) => render(
-            area,
-            p,
-            &series,
-            xr.0..xr.1,
-            (yr.0..yr.1).log_scale(),
-            xr,
-            yr,
-        ),
-        (true, true) => render(
-            area,
-            p,
-            &series,
-            (xr.0..xr.1).log_scale(),
-            (yr.0..yr.1).log_scale(),
-            xr,
-            yr,
-        ),
+        (true, false) => render(area, p, &series, lx(), yr.0..yr.1, xr, yr),
+        (false, true) => render(area, p, &series, xr.0..xr.1, ly(), xr, yr),
+        (true, true) => render(area, p, &series, lx(), ly(), xr, yr),
     }
+}
+
+/// Ticks of a logarithmic axis over `r` (> 0): labelled at 1, 2 and 5 per decade (only at
+/// the powers of ten beyond three decades), light grid lines at 1…9 per decade.
+fn log_ticks(r: (f64, f64)) -> (Vec<f64>, Vec<f64>) {
+    let (lo, hi) = (r.0.min(r.1), r.0.max(r.1));
+    if !(lo > 0.0 && hi.is_finite()) {
+        return (Vec::new(), Vec::new());
+    }
+    let (k0, k1) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+    let wide = k1 - k0 > 3;
+    let (mut bold, mut light) = (Vec::new(), Vec::new());
+    for k in k0..=k1 {
+        let decade = 10f64.powi(k);
+        for m in 1..10 {
+            // m · 10^k, written so that 0.001 is the same number as the literal.
+            let v = if k < 0 {
+                m as f64 / 10f64.powi(-k)
+            } else {
+                m as f64 * decade
+            };
+            if v < lo * (1.0 - 1e-12) || v > hi * (1.0 + 1e-12) {
+                continue;
+            }
+            light.push(v);
+            if m == 1 || (!wide && (m == 2 || m == 5)) {
+                bold.push(v);
+            }
+        }
+    }
+    (bold, light)
 }
 
 /// Data range, padded on linear axes; on log axes positive values only, padded by a factor.
@@ -564,8 +585,20 @@ where
         };
         if !s.label.is_empty() {
             legend = true;
+            // The legend's sample: a dashed series gets two dashes (the solid sample has a
+            // second, empty path so that both have the same type).
+            let dashed = matches!(s.mark, Mark::Dashed);
             anno.label(s.label.clone()).legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
+                let style = c.stroke_width(3);
+                if dashed {
+                    EmptyElement::at((x, y))
+                        + PathElement::new(vec![(0, 0), (8, 0)], style)
+                        + PathElement::new(vec![(12, 0), (20, 0)], style)
+                } else {
+                    EmptyElement::at((x, y))
+                        + PathElement::new(vec![(0, 0), (20, 0)], style)
+                        + PathElement::new(vec![(0, 0), (0, 0)], style)
+                }
             });
         }
     }
@@ -692,5 +725,15 @@ mod tests {
         let low: Vec<(f64, f64)> = (0..100).map(|i| (i as f64, 0.1)).collect();
         let p = legend_corner(&vec![line(low)], (0.0, 100.0), (0.0, 1.0), false, false);
         assert_eq!(p, Corner::UpperRight);
+    }
+
+    #[test]
+    fn log_ticks_per_decade() {
+        let (bold, light) = log_ticks((3e-4, 0.012));
+        assert_eq!(bold, vec![5e-4, 0.001, 0.002, 0.005, 0.01]);
+        assert_eq!(light.len(), 7 + 9 + 1);
+        let (bold, _) = log_ticks((1.0, 1e6));
+        assert_eq!(bold, vec![1.0, 10.0, 100.0, 1e3, 1e4, 1e5, 1e6]);
+        assert_eq!(log_ticks((0.0, 1.0)), (vec![], vec![]));
     }
 }
