@@ -312,20 +312,14 @@ where
             range_of(vals.into_iter(), true, p.log_y)
         }
     };
-    let lx = || {
-        let (bold, light) = log_ticks(xr);
-        (xr.0..xr.1)
+    let log_axis = |r: (f64, f64)| {
+        let (bold, light) = log_ticks(r);
+        (r.0..r.1)
             .log_scale()
             .with_key_points(bold)
             .with_light_points(light)
     };
-    let ly = || {
-        let (bold, light) = log_ticks(yr);
-        (yr.0..yr.1)
-            .log_scale()
-            .with_key_points(bold)
-            .with_light_points(light)
-    };
+    let (lx, ly) = (|| log_axis(xr), || log_axis(yr));
     match (p.log_x, p.log_y) {
         (false, false) => render(area, p, &series, xr.0..xr.1, yr.0..yr.1, xr, yr),
         (true, false) => render(area, p, &series, lx(), yr.0..yr.1, xr, yr),
