@@ -102,8 +102,8 @@ fn take<'a, T>(v: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     head
 }
 
-/// Split the `m` segments into `threads` contiguous chunks, run `work` on each (in scoped
-/// threads when more than one), and assemble the result. Every segment is computed by the
+/// Split the `m` segments into `threads` contiguous chunks, run `work` on each (the first
+/// on the calling thread, the others on scoped threads), and assemble the result. Every segment is computed by the
 /// same code whatever the split, and the coil means are summed in segment order, so the
 /// result does not depend on the number of threads, bit for bit.
 fn by_chunks<F>(
@@ -148,28 +148,24 @@ where
             j0 += count;
         }
     }
-    if chunks.len() <= 1 {
-        chunks.into_iter().try_for_each(&work)?;
-    } else {
-        // The first chunk on this thread, the others on new ones.
-        let work = &work;
-        let mut chunks = chunks.into_iter();
-        let here = chunks.next();
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = chunks
-                .map(|chunk| scope.spawn(move || work(chunk)))
-                .collect();
-            let mine = here.map_or(Ok(()), work);
-            handles.into_iter().try_for_each(|h| {
-                h.join().unwrap_or_else(|_| {
-                    Err(ResponseError::FitFailed {
-                        detail: "a spectrum worker thread failed".into(),
-                    })
+    // The first chunk on this thread, the others (if any) on new ones.
+    let work = &work;
+    let mut chunks = chunks.into_iter();
+    let here = chunks.next();
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = chunks
+            .map(|chunk| scope.spawn(move || work(chunk)))
+            .collect();
+        let mine = here.map_or(Ok(()), work);
+        handles.into_iter().try_for_each(|h| {
+            h.join().unwrap_or_else(|_| {
+                Err(ResponseError::FitFailed {
+                    detail: "a spectrum worker thread failed".into(),
                 })
-            })?;
-            mine
+            })
         })?;
-    }
+        mine
+    })?;
     out.coil_mean_sum = coil_means.iter().fold(0.0, |acc, &v| acc + v);
     Ok(out)
 }
@@ -190,7 +186,7 @@ pub fn segment_spectra(
     threads: usize,
 ) -> Result<SegmentSpectra, ResponseError> {
     if q == 1 && seg_len % 2 == 0 && harmonics.iter().all(|k| k % 2 == 1) {
-        half_cycles(coil, det, m, seg_len, harmonics, start, threads)
+        half_cycles(coil, det, m, seg_len, harmonics, start, threads, None)
     } else {
         general(coil, det, m, seg_len, q, harmonics, start, n_cycle, threads)
     }
@@ -306,7 +302,9 @@ pub fn pruned_length(h: usize, bins: usize) -> usize {
 }
 
 /// Two pruned complex transforms of length L/2 per segment (one cycle per segment, L even,
-/// odd bins); the inner FFT length from [`pruned_length`].
+/// odd bins), with inner FFTs of length `inner`, which must divide L/2 (`L/2`: the full
+/// FFT); `None`: the length from [`pruned_length`].
+#[allow(clippy::too_many_arguments)]
 pub fn half_cycles(
     coil: &[f64],
     det: &[f64],
@@ -315,24 +313,9 @@ pub fn half_cycles(
     harmonics: &[u32],
     start: f64,
     threads: usize,
+    inner: Option<usize>,
 ) -> Result<SegmentSpectra, ResponseError> {
-    let p = pruned_length(seg_len / 2, 2 * harmonics.len());
-    half_cycles_pruned(coil, det, m, seg_len, harmonics, start, threads, p)
-}
-
-/// [`half_cycles`] with inner FFTs of length `p`, which must divide L/2 (`p = L/2`: the
-/// full FFT).
-#[allow(clippy::too_many_arguments)]
-pub fn half_cycles_pruned(
-    coil: &[f64],
-    det: &[f64],
-    m: usize,
-    seg_len: usize,
-    harmonics: &[u32],
-    start: f64,
-    threads: usize,
-    p: usize,
-) -> Result<SegmentSpectra, ResponseError> {
+    let p = inner.unwrap_or_else(|| pruned_length(seg_len / 2, 2 * harmonics.len()));
     let h = seg_len / 2;
     if p == 0 || h % p != 0 {
         return Err(ResponseError::FitFailed {
@@ -487,11 +470,7 @@ mod tests {
                 let g = general(&coil, &det, m, seg, 1, harmonics, start, seg as f64, 1).unwrap();
                 let divisors = (1..=seg / 2).filter(|p| (seg / 2) % p == 0);
                 for p in divisors.map(Some).chain([None]) {
-                    let h = match p {
-                        Some(p) => half_cycles_pruned(&coil, &det, m, seg, harmonics, start, 1, p),
-                        None => half_cycles(&coil, &det, m, seg, harmonics, start, 1),
-                    }
-                    .unwrap();
+                    let h = half_cycles(&coil, &det, m, seg, harmonics, start, 1, p).unwrap();
                     assert!((g.coil_mean_sum - h.coil_mean_sum).abs() < 1e-12);
                     for i in 0..m * harmonics.len() {
                         // The fast path omits a common phase; ratios and magnitudes agree.
@@ -511,7 +490,7 @@ mod tests {
             }
         }
         let (coil, det) = arbitrary(120);
-        let e = half_cycles_pruned(&coil, &det, 2, 60, &[1], 0.0, 1, 7).unwrap_err();
+        let e = half_cycles(&coil, &det, 2, 60, &[1], 0.0, 1, Some(7)).unwrap_err();
         assert!(e.to_string().contains("does not divide"), "{e}");
     }
 
@@ -521,16 +500,16 @@ mod tests {
         let (seg, m) = (40, 7);
         let (coil, det) = arbitrary(seg * m);
         let harmonics = [1u32, 3, 7];
-        let one = half_cycles(&coil, &det, m, seg, &harmonics, 3.2, 1).unwrap();
+        let one = half_cycles(&coil, &det, m, seg, &harmonics, 3.2, 1, None).unwrap();
         let gen_one = general(&coil, &det, m, seg, 1, &harmonics, 3.2, seg as f64, 1).unwrap();
         for threads in [2, 3, 7, 12] {
-            let many = half_cycles(&coil, &det, m, seg, &harmonics, 3.2, threads).unwrap();
+            let many = half_cycles(&coil, &det, m, seg, &harmonics, 3.2, threads, None).unwrap();
             assert_eq!(one, many, "{threads}");
             let g = general(&coil, &det, m, seg, 1, &harmonics, 3.2, seg as f64, threads).unwrap();
             assert_eq!(gen_one, g, "{threads}");
         }
         // No harmonics: the means alone.
-        let none = half_cycles(&coil, &det, m, seg, &[], 0.0, 3).unwrap();
+        let none = half_cycles(&coil, &det, m, seg, &[], 0.0, 3, None).unwrap();
         assert!((none.coil_mean_sum - one.coil_mean_sum).abs() < 1e-12);
         assert!(none.x.is_empty());
     }
