@@ -35,6 +35,25 @@ pub struct DelayedTwoPole {
     x2: f64,
 }
 
+/// One step of the state update `x ← Φ x + Γ_old w_old + Γ_new w_new`, summed so that each
+/// state's dependency chain is one multiply and one add (the input terms do not depend on
+/// the state); returns the output `x2`.
+#[inline(always)]
+fn step(
+    phi: &[f64; 3],
+    g_old: &[f64; 2],
+    g_new: &[f64; 2],
+    state: &mut (f64, f64),
+    wo: f64,
+    wn: f64,
+) -> f64 {
+    let (x1, x2) = *state;
+    let x1_next = phi[0] * x1 + (g_old[0] * wo + g_new[0] * wn);
+    let x2_next = phi[2] * x2 + ((phi[1] * x1 + g_old[1] * wo) + g_new[1] * wn);
+    *state = (x1_next, x2_next);
+    x2_next
+}
+
 /// `(1 − e^{−z})/z`, 1 at z = 0.
 fn phi1(z: f64) -> f64 {
     if z.abs() < 1e-8 {
@@ -135,17 +154,76 @@ impl DelayedTwoPole {
         let i_new = self.pos.wrapping_sub(self.whole) & self.mask;
         let i_old = i_new.wrapping_sub(1) & self.mask;
         let (wo, wn) = (self.buf[i_old], self.buf[i_new]);
-        let x1 = self.phi[0] * self.x1 + self.g_old[0] * wo + self.g_new[0] * wn;
-        let x2 =
-            self.phi[1] * self.x1 + self.phi[2] * self.x2 + self.g_old[1] * wo + self.g_new[1] * wn;
-        self.x1 = x1;
-        self.x2 = x2;
-        x2
+        let mut state = (self.x1, self.x2);
+        let y = step(&self.phi, &self.g_old, &self.g_new, &mut state, wo, wn);
+        (self.x1, self.x2) = state;
+        y
+    }
+
+    /// The state in a local working copy for a sample loop (see [`DetectorKernel`]).
+    #[inline]
+    pub fn kernel(&mut self) -> DetectorKernel<'_> {
+        DetectorKernel {
+            buf: &mut self.buf,
+            mask: self.mask,
+            pos: self.pos,
+            whole: self.whole,
+            phi: self.phi,
+            g_old: self.g_old,
+            g_new: self.g_new,
+            x1: &mut self.x1,
+            x2: &mut self.x2,
+            pos_out: &mut self.pos,
+        }
     }
 
     /// Detector output now.
     pub fn output(&self) -> f64 {
         self.x2
+    }
+}
+
+/// [`DelayedTwoPole::advance`] on a local copy of the state, for sample loops: the copy
+/// lives in registers (the delay line's stores cannot alias it), and [`Self::finish`]
+/// writes it back. Bit-identical to calling `advance` step by step.
+pub struct DetectorKernel<'a> {
+    buf: &'a mut [f64],
+    mask: usize,
+    pos: usize,
+    whole: usize,
+    phi: [f64; 3],
+    g_old: [f64; 2],
+    g_new: [f64; 2],
+    x1: &'a mut f64,
+    x2: &'a mut f64,
+    pos_out: &'a mut usize,
+}
+
+impl DetectorKernel<'_> {
+    /// Start a run of steps: returns the state `(x1, x2)` to carry in locals.
+    #[inline(always)]
+    pub fn state(&self) -> (f64, f64) {
+        (*self.x1, *self.x2)
+    }
+
+    /// [`DelayedTwoPole::advance`] with the state `(x1, x2)` passed and returned.
+    #[inline(always)]
+    pub fn advance(&mut self, state: &mut (f64, f64), w: f64) -> f64 {
+        self.pos = (self.pos + 1) & self.mask;
+        let m = self.mask;
+        self.buf[self.pos & m] = w;
+        let i_new = self.pos.wrapping_sub(self.whole) & m;
+        let i_old = i_new.wrapping_sub(1) & m;
+        let (wo, wn) = (self.buf[i_old], self.buf[i_new]);
+        step(&self.phi, &self.g_old, &self.g_new, state, wo, wn)
+    }
+
+    /// Write the state back.
+    #[inline(always)]
+    pub fn finish(self, state: (f64, f64)) {
+        *self.x1 = state.0;
+        *self.x2 = state.1;
+        *self.pos_out = self.pos;
     }
 }
 

@@ -112,21 +112,38 @@ pub fn cos(x: f64) -> f64 {
     if q == 1 || q == 2 { -v } else { v }
 }
 
+/// Taylor coefficients of `cos r` in powers of r² to r²⁰: (−1)^k / (2k)!, k = 0 … 10; on
+/// |r| ≤ π/2 the first omitted term is below 2e-17.
+const COS_WIDE: [f64; 11] = [
+    1.0,
+    -0.5,
+    1.0 / 24.0,
+    -1.0 / 720.0,
+    1.0 / 40_320.0,
+    -1.0 / 3_628_800.0,
+    1.0 / 479_001_600.0,
+    -1.0 / 87_178_291_200.0,
+    1.0 / 20_922_789_888_000.0,
+    -1.0 / 6_402_373_705_728_000.0,
+    1.0 / 2_432_902_008_176_640_000.0,
+];
+
 /// `cos(x[k] − shift)` for a block, written without branches so that the compiler can
-/// vectorise it; requires |x − shift| < 1e9 (checked by the caller). Same accuracy as [`cos`].
+/// vectorise it; requires |x − shift| < 1e6 (checked by the caller). Reduction by π
+/// (`y = r + qπ`, |r| ≤ π/2, the same split constants doubled, exact for |q| < 2^20) and one
+/// polynomial, `cos y = (−1)^q cos r`: about two thirds of the work of selecting between
+/// the sine and cosine polynomials of a reduction by π/2. Error < 1e-15 (tested).
 #[inline]
 pub fn cos_block(x: &[f64], shift: f64, out: &mut [f64]) {
+    const ONE_OVER_PI: f64 = core::f64::consts::FRAC_1_PI;
     for (o, &xi) in out.iter_mut().zip(x) {
         let y = xi - shift;
-        let q = (y * TWO_OVER_PI + MAGIC) - MAGIC;
-        let r = ((y - q * PI_2_P1) - q * PI_2_P2) - q * PI_2_P3;
-        let r2 = r * r;
-        let qi = q as i32;
-        let odd = (qi & 1) as f64;
-        let negative = (((qi + 1) & 2) >> 1) as f64;
-        let c = horner(r2, &COS);
-        let s = r * horner(r2, &SIN);
-        *o = (odd * s + (1.0 - odd) * c) * (1.0 - 2.0 * negative);
+        // y/π + 1.5·2^52 holds round(y/π) in its low mantissa bits: bit 0 is its parity.
+        let shifted = y * ONE_OVER_PI + MAGIC;
+        let q = shifted - MAGIC;
+        let r = ((y - q * (2.0 * PI_2_P1)) - q * (2.0 * PI_2_P2)) - q * (2.0 * PI_2_P3);
+        let c = horner(r * r, &COS_WIDE);
+        *o = f64::from_bits(c.to_bits() ^ ((shifted.to_bits() & 1) << 63));
     }
 }
 
@@ -211,6 +228,28 @@ mod tests {
         for (o, xi) in out.iter().zip(&x) {
             assert!((o - (xi - 0.37).cos()).abs() < 1e-15, "{xi}");
         }
+        // Dense over the instrument's range and near every zero and extremum.
+        let mut worst = 0.0f64;
+        let x: Vec<f64> = (0..400_000)
+            .map(|k| (k as f64 - 200_000.0) * 0.000_731_3)
+            .collect();
+        let mut out = vec![0.0; x.len()];
+        cos_block(&x, -0.91, &mut out);
+        for (o, xi) in out.iter().zip(&x) {
+            worst = worst.max((o - (xi + 0.91).cos()).abs());
+        }
+        let near: Vec<f64> = (-40..=40)
+            .flat_map(|k| {
+                let c = k as f64 * core::f64::consts::FRAC_PI_2;
+                [c - 1e-9, c, c + 1e-9, c.next_up(), c.next_down()]
+            })
+            .collect();
+        let mut out = vec![0.0; near.len()];
+        cos_block(&near, 0.0, &mut out);
+        for (o, xi) in out.iter().zip(&near) {
+            worst = worst.max((o - xi.cos()).abs());
+        }
+        assert!(worst < 1e-15, "worst {worst}");
     }
 
     #[test]

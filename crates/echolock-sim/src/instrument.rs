@@ -152,10 +152,12 @@ pub struct Instrument {
     dac_mid: f64,
     hp_state: f64,
     hp_decay: f64,
+    hp_gain: f64,
     hp_avg: f64,
     current_limit_a: f64,
     coil_current_a: f64,
     lr_decay: f64,
+    lr_gain: f64,
     lr_avg: f64,
     // detector
     detector: DelayedTwoPole,
@@ -206,17 +208,18 @@ impl Instrument {
         let levels = (1u64 << drv.dac_bits) as f64;
         let dac_amps_per_code = drv.amps_per_volt * drv.dac_full_scale_v / levels;
         let hp_w = core::f64::consts::TAU * drv.ac_corner_hz * h;
-        let (hp_decay, hp_avg) = if hp_w > 0.0 {
-            ((-hp_w).exp(), -(-hp_w).exp_m1() / hp_w)
+        // decay e^{−w}, gain 1 − e^{−w}, step average (1 − e^{−w})/w
+        let (hp_decay, hp_gain, hp_avg) = if hp_w > 0.0 {
+            ((-hp_w).exp(), -(-hp_w).exp_m1(), -(-hp_w).exp_m1() / hp_w)
         } else {
-            (1.0, 1.0)
+            (1.0, 0.0, 1.0)
         };
         let tl = c.phase_coil.time_constant_s;
-        let (lr_decay, lr_avg) = if tl > 0.0 {
+        let (lr_decay, lr_gain, lr_avg) = if tl > 0.0 {
             let x = h / tl;
-            ((-x).exp(), -(-x).exp_m1() / x)
+            ((-x).exp(), -(-x).exp_m1(), -(-x).exp_m1() / x)
         } else {
-            (0.0, 0.0)
+            (0.0, 1.0, 0.0)
         };
 
         let chi = if c.beam.wavelength_table_rel.is_empty() {
@@ -303,10 +306,12 @@ impl Instrument {
             dac_mid: (levels / 2.0),
             hp_state: 0.0,
             hp_decay,
+            hp_gain,
             hp_avg,
             current_limit_a: drv.current_limit_a,
             coil_current_a: 0.0,
             lr_decay,
+            lr_gain,
             lr_avg,
             detector: DelayedTwoPole::new(de.f1_hz, de.f2_hz, h, max_delay, 0.0, 0.0),
             electrometer_v_per_a: de.electrometer_v_per_a,
@@ -411,11 +416,24 @@ impl Instrument {
     /// first-order high-pass), current limit, L/R; returns the step's mean coil current.
     #[inline(always)]
     fn coil_substep(&mut self, x: f64) -> f64 {
-        let hp = (x - self.hp_state) * self.hp_avg;
-        self.hp_state = x + (self.hp_state - x) * self.hp_decay;
+        let mut state = (self.hp_state, self.coil_current_a);
+        let i_avg = self.coil_step(&mut state, x);
+        (self.hp_state, self.coil_current_a) = state;
+        i_avg
+    }
+
+    /// [`Self::coil_substep`] on the state `(high-pass state, coil current)` passed in, so
+    /// that a loop can keep it in registers. The two recurrences are written as
+    /// `state·decay + input·(1 − decay)`: one multiply and one add on each dependency chain.
+    #[inline(always)]
+    fn coil_step(&self, state: &mut (f64, f64), x: f64) -> f64 {
+        let (hp_state, i0) = *state;
+        let hp = (x - hp_state) * self.hp_avg;
         let u = hp.clamp(-self.current_limit_a, self.current_limit_a);
-        let i0 = self.coil_current_a;
-        self.coil_current_a = u + (i0 - u) * self.lr_decay;
+        *state = (
+            hp_state * self.hp_decay + x * self.hp_gain,
+            i0 * self.lr_decay + u * self.lr_gain,
+        );
         u + (i0 - u) * self.lr_avg
     }
 
@@ -440,6 +458,50 @@ impl Instrument {
         let y = self.detector.advance(w_noisy);
         self.step_index += 1;
         (w, y)
+    }
+
+    /// [`Self::noisy_substep`] plus the white noise for each factor of a block (one sub-step
+    /// per sample), with the generator and the detector state in locals; bit-identical to
+    /// the per-sample path. Returns the last noiseless intensity.
+    fn noisy_block(&mut self, factor: &[f64], out: &mut [f64]) -> f64 {
+        let (bkg, beam, white) = (self.background_a, self.beam_current_a, self.white_a);
+        let (counting, counts_per_a, a_per_count) =
+            (self.counting, self.counts_per_a, self.a_per_count);
+        let (every, mut count, mut drift_factor) =
+            (self.drift_every, self.drift_count, self.drift_factor);
+        let mut drift = self.drift;
+        let mut draws = self.noise.local();
+        let mut det = self.detector.kernel();
+        let mut x = det.state();
+        let mut w_last = 0.0;
+        for (o, &f) in out.iter_mut().zip(factor) {
+            if let Some(d) = drift.as_mut() {
+                count += 1;
+                if count >= every {
+                    count = 0;
+                    drift_factor = draws.advance_drift(d);
+                }
+            }
+            let w = bkg + beam * drift_factor * f;
+            let w_noisy = if counting {
+                draws.poisson(w * counts_per_a) * a_per_count
+            } else {
+                w
+            };
+            let mut y = det.advance(&mut x, w_noisy);
+            if white > 0.0 {
+                y += white * draws.normal();
+            }
+            *o = y;
+            w_last = w;
+        }
+        det.finish(x);
+        draws.finish();
+        self.drift = drift;
+        self.drift_count = count;
+        self.drift_factor = drift_factor;
+        self.step_index += factor.len() as u64;
+        w_last
     }
 
     /// Advance one sample interval with the coil commanded to `command_a` (A, relative to the
@@ -507,23 +569,17 @@ impl Instrument {
         for (cmds, outs) in commands[..n].chunks(B).zip(out[..n].chunks_mut(B)) {
             let m = cmds.len();
             let k0 = self.step_index;
+            let mut state = (self.hp_state, self.coil_current_a);
             for (i, &c) in coil[..m].iter_mut().zip(cmds) {
-                *i = self.coil_substep(c);
+                *i = self.coil_step(&mut state, c);
             }
+            (self.hp_state, self.coil_current_a) = state;
             if !self.block_projection(&coil[..m], &mut factor[..m]) {
                 for (k, (f, &i)) in factor[..m].iter_mut().zip(&coil[..m]).enumerate() {
                     *f = self.polarised_factor(i, k0 + k as u64);
                 }
             }
-            let mut w_last = 0.0;
-            for (o, &f) in outs.iter_mut().zip(&factor[..m]) {
-                let (w, mut y) = self.noisy_substep(f);
-                if self.white_a > 0.0 {
-                    y += self.white_a * self.noise.normal();
-                }
-                *o = y;
-                w_last = w;
-            }
+            let w_last = self.noisy_block(&factor[..m], outs);
             self.last = Probe {
                 coil_current_a: coil[m - 1],
                 intensity_a: w_last,

@@ -67,9 +67,11 @@ fn ziggurat_normal(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat) -> f64 {
     let u = ((bits >> 11) as i64) as f64 * (1.0 / 9_007_199_254_740_992.0);
     let x = u * z.x[i];
     if x < z.x[i + 1] {
-        return if bits & 0x100 != 0 { -x } else { x };
+        // The sign from bit 8, without a branch (a branch on a random bit is mispredicted
+        // half the time): flipping the sign bit is exactly negation.
+        return f64::from_bits(x.to_bits() ^ ((bits & 0x100) << 55));
     }
-    ziggurat_slow(rng, z, bits, x)
+    crate::poisson::out_of_line(rng, |r| ziggurat_slow(r, z, bits, x))
 }
 
 /// The ziggurat's rare steps: the wedge test of layer `i` and the tail; then new draws.
@@ -196,10 +198,59 @@ impl NoiseSource {
         ziggurat_normal(&mut self.rng, self.zig)
     }
 
-    /// A Poisson deviate and the ziggurat together (the counting noise of a step).
+    /// The ziggurat's tables.
     #[inline]
     fn ziggurat(&self) -> &'static Ziggurat {
         self.zig
+    }
+
+    /// A working copy of the generator for a sample loop ([`LocalDraws`]); the same
+    /// sequence as drawing from `self`, once [`LocalDraws::finish`] has written it back.
+    #[inline]
+    pub fn local(&mut self) -> LocalDraws<'_> {
+        LocalDraws {
+            rng: self.rng.clone(),
+            zig: self.zig,
+            home: &mut self.rng,
+        }
+    }
+}
+
+/// The run's generator copied into a local for a sample loop: the copy's address is never
+/// taken on the fast paths, so it stays in registers (drawing through `&mut NoiseSource`
+/// stores and reloads the state around every store the loop makes).
+pub struct LocalDraws<'a> {
+    rng: Xoshiro256PlusPlus,
+    zig: &'static Ziggurat,
+    home: &'a mut Xoshiro256PlusPlus,
+}
+
+impl LocalDraws<'_> {
+    /// [`NoiseSource::poisson`].
+    #[inline(always)]
+    pub fn poisson(&mut self, lambda: f64) -> f64 {
+        let z = self.zig;
+        crate::poisson::poisson_with(&mut self.rng, lambda, &mut |r| ziggurat_normal(r, z))
+    }
+
+    /// [`NoiseSource::normal`].
+    #[inline(always)]
+    pub fn normal(&mut self) -> f64 {
+        ziggurat_normal(&mut self.rng, self.zig)
+    }
+
+    /// [`OrnsteinUhlenbeck::advance`] with this generator.
+    #[inline(always)]
+    pub fn advance_drift(&mut self, drift: &mut OrnsteinUhlenbeck) -> f64 {
+        let z = self.normal();
+        drift.x = drift.rho * drift.x + drift.kick * z;
+        1.0 + drift.rms * drift.x
+    }
+
+    /// Write the generator back.
+    #[inline(always)]
+    pub fn finish(self) {
+        *self.home = self.rng;
     }
 }
 

@@ -6,8 +6,9 @@
 //! Dieter (1982), "Computer generation of Poisson deviates from modified normal
 //! distributions", ACM TOMS 8, 163, method PD, as implemented in `rand_distr` 0.6
 //! (MIT/Apache-2.0) — with the constants of the rare slow paths computed only when a sample
-//! reaches them. The fast path (steps N, I, S) needs one normal deviate, one square root and,
-//! for about half of the samples, one uniform deviate. Small means (λ < 12) use Knuth's
+//! reaches them. The fast path (steps N, I, S) needs one normal deviate, one square root and
+//! one uniform deviate (used by step S only, for about half of the samples, but drawn for all
+//! so that steps I and S are one well-predicted branch). Small means (λ < 12) use Knuth's
 //! product method, as `rand_distr` does. The result has exactly the Poisson distribution
 //! (tested below against the probability mass function).
 
@@ -32,7 +33,7 @@ pub fn poisson_with(
         return 0.0;
     }
     if lambda < 12.0 {
-        return knuth(rng, lambda);
+        return out_of_line(rng, |r| knuth(r, lambda));
     }
     if !(lambda < 1.0e15) {
         // The relative counting noise is below 1e-7 here; keep the mean.
@@ -45,29 +46,59 @@ pub fn poisson_with(
     if g >= 0.0 {
         // g ≥ 0 and < 2^53: the integer conversion truncates, i.e. floors.
         let k = (g as i64) as f64;
-        // Step I: immediate acceptance if k ≥ floor(λ − 1.1484), i.e. (k integer)
-        // k + 1 > λ − 1.1484.
-        if k + 1.0 > lambda - 1.1484 {
-            return k;
-        }
-        // Step S: squeeze.
+        // Step I accepts if k ≥ floor(λ − 1.1484), i.e. (k integer) k + 1 > λ − 1.1484; step
+        // S (the squeeze) if 6λ²u ≥ (λ − k)³. The uniform u of step S is drawn for every
+        // sample, used or not (the distribution stays exact), so that the two tests combine
+        // into one well-predicted branch: step I alone fails for about half the samples, in
+        // random order, and a branch on it is mispredicted half the time.
         let u: f64 = rng.random();
-        let d = 6.0 * lambda * lambda;
         let dl = lambda - k;
-        if d * u >= dl * dl * dl {
+        let margin_i = k + 1.0 - (lambda - 1.1484);
+        let margin_s = 6.0 * lambda * lambda * u - dl * dl * dl;
+        if margin_i.max(margin_s) > 0.0 || margin_s == 0.0 {
             return k;
         }
+        return out_of_line(rng, |r| slow_steps(r, lambda, s, Some((k, u))));
+    }
+    out_of_line(rng, |r| slow_steps(r, lambda, s, None))
+}
+
+/// Runs a rare path on a copy of the generator and writes the copy back, so that the
+/// generator of the (inlined) fast path never has its address taken and can stay in
+/// registers across a caller's sample loop.
+#[inline(always)]
+pub(crate) fn out_of_line(
+    rng: &mut Xoshiro256PlusPlus,
+    f: impl FnOnce(&mut Xoshiro256PlusPlus) -> f64,
+) -> f64 {
+    let mut copy = rng.clone();
+    let v = f(&mut copy);
+    *rng = copy;
+    v
+}
+
+/// Steps P/Q (for the candidate `k` with the uniform `u` of step S, when step N gave one)
+/// and the exponential loop E/H.
+#[cold]
+#[inline(never)]
+fn slow_steps(
+    rng: &mut Xoshiro256PlusPlus,
+    lambda: f64,
+    s: f64,
+    candidate: Option<(f64, f64)>,
+) -> f64 {
+    let slow = Slow::new(lambda, s);
+    if let Some((k, u)) = candidate {
         // Step P/Q: the exact comparison.
-        let slow = Slow::new(lambda, s);
         let (px, py, fx, fy) = slow.f(k);
         if fy * (1.0 - u) <= py * (px - fx).exp() {
             return k;
         }
-        return slow.exponential_loop(rng);
     }
-    Slow::new(lambda, s).exponential_loop(rng)
+    slow.exponential_loop(rng)
 }
 
+#[inline(never)]
 fn knuth(rng: &mut Xoshiro256PlusPlus, lambda: f64) -> f64 {
     let limit = (-lambda).exp();
     let mut result = 0.0;
