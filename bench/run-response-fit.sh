@@ -5,8 +5,12 @@
 # parameters. Needs numpy and scipy (pip install numpy scipy).
 #
 # The machine's speed wanders (a shared virtual machine): the two run in turn for ROUNDS
-# rounds (default 5), each a median over its repeats, and the speed-up is the median of the
-# per-round ratios. Rust runs twice per round: on one thread (`--threads 1`, like numpy's
+# rounds (default 5), and the speed-up is the median of the per-round ratios. Each run
+# reports the best (fastest) and the median of its repeats. The headline ratio is of the
+# best times, as with `timeit` and as `bench/openloop.sh` does (best of three): on this
+# machine the same binary alternates between two speeds for stretches of 0.1 s to seconds
+# (1.6 ms and 2.7 ms for the same analysis, in consecutive windows), which a median of a
+# short run samples at random; the ratio of the medians is printed too. Rust runs twice per round: on one thread (`--threads 1`, like numpy's
 # FFT, which is single-threaded; also what `echolock response fit` chooses for traces under
 # 400 000 samples) and on two (`--threads 2`, the per-segment spectra split over the cores;
 # the result is the same bit for bit).
@@ -32,18 +36,20 @@ out, rounds = sys.argv[1], int(sys.argv[2])
 rs = [json.load(open(f"{out}/response_rust_{k}.json")) for k in range(1, rounds + 1)]
 r1 = [json.load(open(f"{out}/response_rust1_{k}.json")) for k in range(1, rounds + 1)]
 ps = [json.load(open(f"{out}/response_python_{k}.json")) for k in range(1, rounds + 1)]
-ratios = [p["median_s"] / r["median_s"] for r, p in zip(rs, ps)]
-ratios1 = [p["median_s"] / r["median_s"] for r, p in zip(r1, ps)]
+ratios = [p["min_s"] / r["min_s"] for r, p in zip(rs, ps)]
+ratios1 = [p["min_s"] / r["min_s"] for r, p in zip(r1, ps)]
+mratios = [p["median_s"] / r["median_s"] for r, p in zip(rs, ps)]
+mratios1 = [p["median_s"] / r["median_s"] for r, p in zip(r1, ps)]
 r, p = rs[0], ps[0]
 med = statistics.median
 print("apparatus response: analyse + fit %d samples (%d harmonics), %d alternating rounds" % (r["samples"], r["harmonics_used"], rounds))
-print("  %-58s median %8.2f ms" % (r1[0]["implementation"] + ", 1 thread", 1e3 * med(x["median_s"] for x in r1)))
-print("  %-58s median %8.2f ms" % (r["implementation"] + ", %d threads" % r["threads"], 1e3 * med(x["median_s"] for x in rs)))
-print("  %-58s median %8.2f ms" % (p["implementation"], 1e3 * med(x["median_s"] for x in ps)))
-print("  speed-up, 1 thread:   %.1fx (median of the rounds' ratios; rounds %.1f-%.1fx; target >= 10x)"
-      % (med(ratios1), min(ratios1), max(ratios1)))
-print("  speed-up, %d threads: %.1fx (median of the rounds' ratios; rounds %.1f-%.1fx; target >= 10x)"
-      % (r["threads"], med(ratios), min(ratios), max(ratios)))
+for name, runs in ((r1[0]["implementation"] + ", 1 thread", r1),
+                   (r["implementation"] + ", %d threads" % r["threads"], rs),
+                   (p["implementation"], ps)):
+    print("  %-58s best %7.2f ms, median %7.2f ms" % (name, 1e3 * med(x["min_s"] for x in runs), 1e3 * med(x["median_s"] for x in runs)))
+for label, best, mid in (("1 thread", ratios1, mratios1), ("%d threads" % r["threads"], ratios, mratios)):
+    print("  speed-up, %-9s %.1fx (best times; rounds %.1f-%.1fx; target >= 10x); medians %.1fx (rounds %.1f-%.1fx)"
+          % (label + ":", med(best), min(best), max(best), med(mid), min(mid), max(mid)))
 print("  rust under 50 ms: %s" % (max(x["median_s"] for x in rs + r1) < 0.05))
 worst = 0.0
 for a, b in zip(r1, rs):

@@ -26,7 +26,8 @@
 //!   length P (≈ h log P instead of h log h) and 2·K·Q complex multiply-adds; P is the
 //!   divisor of h that minimises a cost model measured on rustfft (P = h, Q = 1 is the full
 //!   FFT). The modulated half cycle is formed contiguously (vectorised), then copied into
-//!   rows.
+//!   rows; the pruning sums take four bins at a time over all rows, with their
+//!   accumulators in registers.
 
 use super::error::ResponseError;
 use echolock_physics::Complex64;
@@ -361,14 +362,28 @@ pub fn half_cycles(
             })
         })
         .collect();
-    let residues: Vec<usize> = bins.iter().map(|&b| b % p).collect();
+    // The bins padded to whole groups of four (zero twiddles: no contribution), so that
+    // the pruning sums keep four bins' accumulators in registers.
+    const GROUP: usize = 4;
+    let nb = bins.len().div_ceil(GROUP) * GROUP;
+    let mut residues: Vec<usize> = bins.iter().map(|&b| b % p).collect();
+    residues.resize(nb, 0);
+    let twiddles: Vec<Complex64> = twiddles
+        .chunks_exact(bins.len().max(1))
+        .flat_map(|row| {
+            row.iter().copied().chain(std::iter::repeat_n(
+                Complex64::new(0.0, 0.0),
+                nb - bins.len(),
+            ))
+        })
+        .collect();
     let half_i = Complex64::new(0.0, -0.5);
     by_chunks(m, kh, threads, |chunk| {
         let mut scratch = vec![Complex64::new(0.0, 0.0); fft.get_inplace_scratch_len()];
         let mut rising = vec![Complex64::new(0.0, 0.0); h];
         let mut falling = rising.clone();
         let mut z = if q > 1 { rising.clone() } else { Vec::new() };
-        let mut at_bins = vec![Complex64::new(0.0, 0.0); 2 * bins.len()];
+        let mut at_bins = vec![Complex64::new(0.0, 0.0); 2 * nb];
         for (jl, mean_out) in chunk.coil_means.iter_mut().enumerate() {
             let j = chunk.j0 + jl;
             let xs = &coil[j * seg_len..(j + 1) * seg_len];
@@ -398,9 +413,12 @@ pub fn half_cycles(
                     }
                 }
                 if q > 1 {
-                    for (n2, row) in buf.chunks_exact_mut(p).enumerate() {
-                        for (d, v) in row.iter_mut().zip(z[n2..].iter().step_by(q)) {
-                            *d = *v;
+                    // Read in order, write with stride P: u = Q·n1 + n2 goes to n2·P + n1.
+                    for (n1, run) in z.chunks_exact(q).enumerate() {
+                        let mut at = n1;
+                        for v in run {
+                            buf[at] = *v;
+                            at += p;
                         }
                     }
                 }
@@ -409,22 +427,33 @@ pub fn half_cycles(
             fill(&mut falling, &mut z, (s + h) % seg_len);
             for (buf, out) in [&mut rising, &mut falling]
                 .into_iter()
-                .zip(at_bins.chunks_mut(bins.len()))
+                .zip(at_bins.chunks_mut(nb))
             {
                 // Q FFTs of length P, one per row (rustfft transforms each chunk of P).
                 fft.process_with_scratch(buf, &mut scratch);
-                // Row by row, so that the bins' sums are independent (no chain of
-                // dependent additions).
-                out.fill(Complex64::new(0.0, 0.0));
-                for (row, w) in buf.chunks_exact(p).zip(twiddles.chunks_exact(bins.len())) {
-                    for ((acc, w), &r) in out.iter_mut().zip(w).zip(&residues) {
-                        let v = row[r];
-                        *acc +=
-                            Complex64::new(w.re * v.re - w.im * v.im, w.re * v.im + w.im * v.re);
+                // Four bins at a time over all rows, their sums in registers (in row order,
+                // as a plain double loop would add them).
+                for ((acc_out, res), o0) in out
+                    .chunks_exact_mut(GROUP)
+                    .zip(residues.chunks_exact(GROUP))
+                    .zip((0..nb).step_by(GROUP))
+                {
+                    let mut acc = [Complex64::new(0.0, 0.0); GROUP];
+                    for (row, w) in buf.chunks_exact(p).zip(twiddles.chunks_exact(nb)) {
+                        let w = &w[o0..o0 + GROUP];
+                        for t in 0..GROUP {
+                            let v = row[res[t]];
+                            let w = w[t];
+                            acc[t] += Complex64::new(
+                                w.re * v.re - w.im * v.im,
+                                w.re * v.im + w.im * v.re,
+                            );
+                        }
                     }
+                    acc_out.copy_from_slice(&acc);
                 }
             }
-            let (up, down) = at_bins.split_at(bins.len());
+            let (up, down) = at_bins.split_at(nb);
             for i in 0..kh {
                 let (ra, rb) = (up[2 * i], up[2 * i + 1].conj());
                 let (fa, fb) = (down[2 * i], down[2 * i + 1].conj());
