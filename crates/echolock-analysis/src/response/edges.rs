@@ -122,6 +122,23 @@ fn deciles(x: &[f64], stride: usize) -> (f64, f64) {
     (lo, hi)
 }
 
+/// The first index where `test` holds (as `position`), testing eight values at a time
+/// without a branch between them (a vectorisable block test), then the block element by
+/// element.
+#[inline]
+fn first_where(x: &[f64], test: impl Fn(f64) -> bool) -> Option<usize> {
+    let blocks = x.chunks_exact(8);
+    let rest = blocks.remainder();
+    for (b, block) in blocks.enumerate() {
+        if block.iter().fold(false, |any, &v| any | test(v)) {
+            return block.iter().position(|&v| test(v)).map(|i| 8 * b + i);
+        }
+    }
+    rest.iter()
+        .position(|&v| test(v))
+        .map(|i| x.len() - rest.len() + i)
+}
+
 /// Find the edges of the square wave in `coil_a` (finite values, at least two samples).
 pub fn find_edges(coil_a: &[f64]) -> Result<Edges, ResponseError> {
     let (min, max) = finite_min_max(coil_a).unwrap_or((f64::NAN, f64::NAN));
@@ -160,9 +177,9 @@ pub fn find_edges_in_range(coil_a: &[f64], min: f64, max: f64) -> Result<Edges, 
         loop {
             let rest = &coil_a[i..];
             let next = if high {
-                rest.iter().position(|&x| x <= lower)
+                first_where(rest, |x| x <= lower)
             } else {
-                rest.iter().position(|&x| x >= upper)
+                first_where(rest, |x| x >= upper)
             };
             let Some(d) = next else { break };
             i += d;
@@ -211,6 +228,24 @@ mod tests {
                 if ph < 0.5 { 1.2 } else { 0.8 }
             })
             .collect()
+    }
+
+    #[test]
+    fn first_where_is_position() {
+        let x: Vec<f64> = (0..100).map(|i| ((i * 37) % 23) as f64).collect();
+        for n in 0..x.len() {
+            for thr in [-1.0, 0.0, 5.0, 21.0, 22.0, 30.0] {
+                let v = &x[..n];
+                assert_eq!(
+                    first_where(v, |a| a >= thr),
+                    v.iter().position(|&a| a >= thr)
+                );
+                assert_eq!(
+                    first_where(v, |a| a <= thr),
+                    v.iter().position(|&a| a <= thr)
+                );
+            }
+        }
     }
 
     #[test]
