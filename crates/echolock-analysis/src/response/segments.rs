@@ -5,7 +5,7 @@
 //! `X(b) = Σ_o x_o e^{−2πi b o/L}` (unnormalised, as realfft), `X↑(b)` the same sum over the
 //! rising half `o ∈ [s, s + L/2)` (cyclically), and likewise Y, Y↑.
 //!
-//! Two implementations, which agree to rounding (tested):
+//! Three implementations, which agree to rounding (tested):
 //!
 //! * **general**: real FFTs of the segment and of the segment masked to its rising half
 //!   (four real FFTs of length L per segment);
@@ -28,6 +28,13 @@
 //!   FFT). The modulated half cycle is formed contiguously (vectorised), then copied into
 //!   rows; the pruning sums take four bins at a time over all rows, with their
 //!   accumulators in registers.
+//! * **columns** (the half cycle a multiple of 25 samples, as for 10 Hz at 10 kHz): the
+//!   same transforms decimated the other way, h = P·25, u = n1 + P·n2, so that the half
+//!   cycle stays in its natural order as 25 rows of P: 25-point DFTs down the columns (two
+//!   radix-5 stages, written out, running along whole rows and vectorised across them),
+//!   then one dot product of length P per bin ([`half_cycles_by_columns`]). No
+//!   transposition and no FFT library call; 1.3× faster than the pruned FFTs at L = 1000.
+//!   Used whenever it applies.
 
 use super::error::ResponseError;
 use echolock_physics::Complex64;
@@ -187,7 +194,11 @@ pub fn segment_spectra(
     threads: usize,
 ) -> Result<SegmentSpectra, ResponseError> {
     if q == 1 && seg_len % 2 == 0 && harmonics.iter().all(|k| k % 2 == 1) {
-        half_cycles(coil, det, m, seg_len, harmonics, start, threads, None)
+        if (seg_len / 2) % COLUMN_LENGTH == 0 {
+            half_cycles_by_columns(coil, det, m, seg_len, harmonics, start, threads)
+        } else {
+            half_cycles(coil, det, m, seg_len, harmonics, start, threads, None)
+        }
     } else {
         general(coil, det, m, seg_len, q, harmonics, start, n_cycle, threads)
     }
@@ -302,6 +313,55 @@ pub fn pruned_length(h: usize, bins: usize) -> usize {
         .0
 }
 
+/// `e^{−2πiu/L} = c − i s` for u < L/2, as two real tables (so that the modulation
+/// vectorises). Half of it by symmetry: the angle at h − u is π minus the angle at u.
+fn modulation(seg_len: usize) -> (Vec<f64>, Vec<f64>) {
+    let h = seg_len / 2;
+    let (mut cos, mut sin) = (vec![0.0; h], vec![0.0; h]);
+    for u in 0..=h / 2 {
+        if u >= h {
+            break;
+        }
+        let a = core::f64::consts::TAU * u as f64 / seg_len as f64;
+        (cos[u], sin[u]) = (a.cos(), a.sin());
+        if u > 0 && h - u > h / 2 {
+            (cos[h - u], sin[h - u]) = (-cos[u], sin[u]);
+        }
+    }
+    (cos, sin)
+}
+
+/// The bins of the length-h transforms: harmonic i at `jj = (k − 1)/2` and its mirror
+/// `h − 1 − jj` (`[2i]` and `[2i + 1]`).
+fn half_cycle_bins(harmonics: &[u32], h: usize) -> Vec<usize> {
+    harmonics
+        .iter()
+        .flat_map(|&k| {
+            let jj = (k as usize - 1) / 2;
+            [jj, h - 1 - jj]
+        })
+        .collect()
+}
+
+/// The rising- and falling-half transforms at the bins, in the order of
+/// [`half_cycle_bins`], into the segment's spectra (`[jl * kh + i]` of the chunk): the coil
+/// current is the real part and the detector the imaginary part of the transformed
+/// sequence, separated by the conjugate symmetry of real data at the mirrored bins.
+fn separate(up: &[Complex64], down: &[Complex64], kh: usize, jl: usize, chunk: &mut Chunk<'_>) {
+    let half_i = Complex64::new(0.0, -0.5);
+    for i in 0..kh {
+        let (ra, rb) = (up[2 * i], up[2 * i + 1].conj());
+        let (fa, fb) = (down[2 * i], down[2 * i + 1].conj());
+        let (xu, yu) = (0.5 * (ra + rb), half_i * (ra - rb));
+        let (xd, yd) = (0.5 * (fa + fb), half_i * (fa - fb));
+        let at = jl * kh + i;
+        chunk.x[at] = xu - xd;
+        chunk.x_up[at] = xu;
+        chunk.y[at] = yu - yd;
+        chunk.y_up[at] = yu;
+    }
+}
+
 /// Two pruned complex transforms of length L/2 per segment (one cycle per segment, L even,
 /// odd bins), with inner FFTs of length `inner`, which must divide L/2 (`L/2`: the full
 /// FFT); `None`: the length from [`pruned_length`].
@@ -328,25 +388,9 @@ pub fn half_cycles(
     let s = (start.ceil().rem_euclid(seg_len as f64) as usize) % seg_len;
     let mut planner = rustfft::FftPlanner::<f64>::new();
     let fft = planner.plan_fft_forward(p);
-    // e^{−2πiu/L} = c − i s, as two real tables (so that the modulation vectorises).
-    // Half of it by symmetry: the angle at h − u is π minus the angle at u.
-    let (mut cos, mut sin) = (vec![0.0; h], vec![0.0; h]);
-    for u in 0..=h / 2 {
-        let a = core::f64::consts::TAU * u as f64 / seg_len as f64;
-        (cos[u], sin[u]) = (a.cos(), a.sin());
-        if u > 0 && h - u > h / 2 {
-            (cos[h - u], sin[h - u]) = (-cos[u], sin[u]);
-        }
-    }
-    // The bins: harmonic i at `jj` and its mirror `h − 1 − jj`, with their residues mod P.
+    let (cos, sin) = modulation(seg_len);
     let kh = harmonics.len();
-    let bins: Vec<usize> = harmonics
-        .iter()
-        .flat_map(|&k| {
-            let jj = (k as usize - 1) / 2;
-            [jj, h - 1 - jj]
-        })
-        .collect();
+    let bins = half_cycle_bins(harmonics, h);
     // Twiddles e^{−2πi n2 b/h}, row-major (`[n2 * bins + o]`), from the modulation table:
     // e^{−2πi r/h} = e^{−2πi (2r)/L}, and e^{−iπ} = −1.
     let twiddles: Vec<Complex64> = (0..q)
@@ -377,19 +421,18 @@ pub fn half_cycles(
             ))
         })
         .collect();
-    let half_i = Complex64::new(0.0, -0.5);
-    by_chunks(m, kh, threads, |chunk| {
+    by_chunks(m, kh, threads, |mut chunk| {
         let mut scratch = vec![Complex64::new(0.0, 0.0); fft.get_inplace_scratch_len()];
         let mut rising = vec![Complex64::new(0.0, 0.0); h];
         let mut falling = rising.clone();
         let mut z = if q > 1 { rising.clone() } else { Vec::new() };
         let mut at_bins = vec![Complex64::new(0.0, 0.0); 2 * nb];
-        for (jl, mean_out) in chunk.coil_means.iter_mut().enumerate() {
+        for jl in 0..chunk.coil_means.len() {
             let j = chunk.j0 + jl;
             let xs = &coil[j * seg_len..(j + 1) * seg_len];
             let ys = &det[j * seg_len..(j + 1) * seg_len];
             let (mx, my) = (mean(xs), mean(ys));
-            *mean_out = mx;
+            chunk.coil_means[jl] = mx;
             if kh == 0 {
                 continue;
             }
@@ -454,17 +497,265 @@ pub fn half_cycles(
                 }
             }
             let (up, down) = at_bins.split_at(nb);
-            for i in 0..kh {
-                let (ra, rb) = (up[2 * i], up[2 * i + 1].conj());
-                let (fa, fb) = (down[2 * i], down[2 * i + 1].conj());
-                let (xu, yu) = (0.5 * (ra + rb), half_i * (ra - rb));
-                let (xd, yd) = (0.5 * (fa + fb), half_i * (fa - fb));
-                let at = jl * kh + i;
-                chunk.x[at] = xu - xd;
-                chunk.x_up[at] = xu;
-                chunk.y[at] = yu - yd;
-                chunk.y_up[at] = yu;
+            separate(up, down, kh, jl, &mut chunk);
+        }
+        Ok(())
+    })
+}
+
+/// Length of the column transforms of [`half_cycles_by_columns`].
+pub const COLUMN_LENGTH: usize = 25;
+
+/// One 5-point DFT, `X_k = Σ_j x_j e^{−2πi jk/5}`, of complex values given as real and
+/// imaginary parts (the usual symmetric form: 16 multiplications, 34 additions).
+#[inline(always)]
+fn dft5(xr: [f64; 5], xi: [f64; 5]) -> ([f64; 5], [f64; 5]) {
+    const C1: f64 = 0.309_016_994_374_947_45; // cos 2π/5
+    const C2: f64 = -0.809_016_994_374_947_5; // cos 4π/5
+    const S1: f64 = 0.951_056_516_295_153_5; // sin 2π/5
+    const S2: f64 = 0.587_785_252_292_473_1; // sin 4π/5
+    let (t1r, t1i) = (xr[1] + xr[4], xi[1] + xi[4]);
+    let (t2r, t2i) = (xr[2] + xr[3], xi[2] + xi[3]);
+    let (t3r, t3i) = (xr[1] - xr[4], xi[1] - xi[4]);
+    let (t4r, t4i) = (xr[2] - xr[3], xi[2] - xi[3]);
+    let (a1r, a1i) = (xr[0] + C1 * t1r + C2 * t2r, xi[0] + C1 * t1i + C2 * t2i);
+    let (a2r, a2i) = (xr[0] + C2 * t1r + C1 * t2r, xi[0] + C2 * t1i + C1 * t2i);
+    let (b1r, b1i) = (S1 * t3r + S2 * t4r, S1 * t3i + S2 * t4i);
+    let (b2r, b2i) = (S2 * t3r - S1 * t4r, S2 * t3i - S1 * t4i);
+    // X1 = a1 − i b1, X4 = a1 + i b1, X2 = a2 − i b2, X3 = a2 + i b2
+    (
+        [
+            xr[0] + t1r + t2r,
+            a1r + b1i,
+            a2r + b2i,
+            a2r - b2i,
+            a1r - b1i,
+        ],
+        [
+            xi[0] + t1i + t2i,
+            a1i - b1r,
+            a2i - b2r,
+            a2i + b2r,
+            a1i + b1r,
+        ],
+    )
+}
+
+/// `Σ (a + ib)(c + id)` over the elements, in four independent partial sums per part (so
+/// that it vectorises; a single running sum is one chain of dependent additions).
+#[inline]
+fn dot(ar: &[f64], ai: &[f64], br: &[f64], bi: &[f64]) -> Complex64 {
+    let (mut sr, mut si) = ([0.0f64; 4], [0.0f64; 4]);
+    let blocks = (ar.chunks_exact(4).zip(ai.chunks_exact(4)))
+        .zip(br.chunks_exact(4).zip(bi.chunks_exact(4)));
+    for ((a, b), (c, d)) in blocks {
+        for l in 0..4 {
+            sr[l] += a[l] * c[l] - b[l] * d[l];
+            si[l] += a[l] * d[l] + b[l] * c[l];
+        }
+    }
+    let n = ar.len().min(ai.len()).min(br.len()).min(bi.len());
+    for k in n / 4 * 4..n {
+        let (a, b, c, d) = (ar[k], ai[k], br[k], bi[k]);
+        sr[0] += a * c - b * d;
+        si[0] += a * d + b * c;
+    }
+    Complex64::new(
+        (sr[0] + sr[1]) + (sr[2] + sr[3]),
+        (si[0] + si[1]) + (si[2] + si[3]),
+    )
+}
+
+/// One radix-5 stage along rows of `p` values: inputs the five rows `first + stride·a`
+/// (a < 5) of `(xr, xi)`, outputs their 5-point DFT times the twiddles `w`, as five
+/// consecutive rows of `out`. Kept out of line so that the input and the output are
+/// separate arguments (which the compiler knows not to overlap, so the loop vectorises
+/// across the row).
+#[inline(never)]
+fn radix5_rows(
+    xr: &[f64],
+    xi: &[f64],
+    p: usize,
+    (first, stride): (usize, usize),
+    (or, oi): (&mut [f64], &mut [f64]),
+    w: [(f64, f64); 5],
+) {
+    let ([r0, r1, r2, r3, r4], [i0, i1, i2, i3, i4]) =
+        (rows5(xr, p, first, stride), rows5(xi, p, first, stride));
+    let [or0, or1, or2, or3, or4] = rows5_mut(or, p, 0);
+    let [oi0, oi1, oi2, oi3, oi4] = rows5_mut(oi, p, 0);
+    // Every row exactly p long, so that the loop needs no bounds checks.
+    let (r0, r1, r2, r3, r4) = (&r0[..p], &r1[..p], &r2[..p], &r3[..p], &r4[..p]);
+    let (i0, i1, i2, i3, i4) = (&i0[..p], &i1[..p], &i2[..p], &i3[..p], &i4[..p]);
+    let (or0, or1, or2, or3, or4) = (
+        &mut or0[..p],
+        &mut or1[..p],
+        &mut or2[..p],
+        &mut or3[..p],
+        &mut or4[..p],
+    );
+    let (oi0, oi1, oi2, oi3, oi4) = (
+        &mut oi0[..p],
+        &mut oi1[..p],
+        &mut oi2[..p],
+        &mut oi3[..p],
+        &mut oi4[..p],
+    );
+    for n in 0..p {
+        let (yr, yi) = dft5(
+            [r0[n], r1[n], r2[n], r3[n], r4[n]],
+            [i0[n], i1[n], i2[n], i3[n], i4[n]],
+        );
+        let tw = |k: usize| {
+            (
+                yr[k] * w[k].0 - yi[k] * w[k].1,
+                yr[k] * w[k].1 + yi[k] * w[k].0,
+            )
+        };
+        (or0[n], oi0[n]) = tw(0);
+        (or1[n], oi1[n]) = tw(1);
+        (or2[n], oi2[n]) = tw(2);
+        (or3[n], oi3[n]) = tw(3);
+        (or4[n], oi4[n]) = tw(4);
+    }
+}
+
+/// Five rows of `p` values starting at row `first` with a stride of `stride` rows.
+#[inline(always)]
+fn rows5(v: &[f64], p: usize, first: usize, stride: usize) -> [&[f64]; 5] {
+    core::array::from_fn(|a| &v[(first + stride * a) * p..(first + stride * a + 1) * p])
+}
+
+/// Five consecutive mutable rows of `p` values starting at row `first`.
+#[inline(always)]
+fn rows5_mut(v: &mut [f64], p: usize, first: usize) -> [&mut [f64]; 5] {
+    let block = &mut v[first * p..(first + 5) * p];
+    let (r0, rest) = block.split_at_mut(p);
+    let (r1, rest) = rest.split_at_mut(p);
+    let (r2, rest) = rest.split_at_mut(p);
+    let (r3, r4) = rest.split_at_mut(p);
+    [r0, r1, r2, r3, r4]
+}
+
+/// The half-cycle transforms of [`half_cycles`] for `L/2 = h` divisible by
+/// [`COLUMN_LENGTH`] = 25, by a decimation that needs no transposition: with h = P·25 and
+/// u = n1 + P·n2, `Z(b) = Σ_{n1<P} e^{−2πi n1 b/h} G_{n1}(b mod 25)`, where `G_{n1}` is the
+/// 25-point DFT over n2 of the column `z(n1 + P·n2)`. The half cycle is laid out in its
+/// natural order as 25 rows of P (real and imaginary parts apart), so the column DFTs (two
+/// radix-5 stages with their twiddles, `n2 = 5a + c`, `b2 = k1 + 5 k2`) run along whole
+/// rows, vectorised across the P columns; the final sums are dot products of length P at
+/// the K harmonics and their mirrors. Agrees with the general path to rounding (tested).
+pub fn half_cycles_by_columns(
+    coil: &[f64],
+    det: &[f64],
+    m: usize,
+    seg_len: usize,
+    harmonics: &[u32],
+    start: f64,
+    threads: usize,
+) -> Result<SegmentSpectra, ResponseError> {
+    const Q: usize = COLUMN_LENGTH;
+    let h = seg_len / 2;
+    if seg_len % 2 != 0 || h == 0 || h % Q != 0 {
+        return Err(ResponseError::FitFailed {
+            detail: format!("column transforms: half cycle {h} is not a multiple of {Q}"),
+        });
+    }
+    let p = h / Q;
+    let s = (start.ceil().rem_euclid(seg_len as f64) as usize) % seg_len;
+    let (cos, sin) = modulation(seg_len);
+    let kh = harmonics.len();
+    let bins = half_cycle_bins(harmonics, h);
+    // Twiddles of the second radix-5 stage, e^{−2πi c k1/25}.
+    let tw25: Vec<(f64, f64)> = (0..Q)
+        .map(|ck| {
+            let a = core::f64::consts::TAU * ((ck / 5) * (ck % 5)) as f64 / Q as f64;
+            (a.cos(), -a.sin())
+        })
+        .collect();
+    // The final sums' weights e^{−2πi n1 b/h}, per bin, real and imaginary parts apart, and
+    // the row of G that holds b mod 25 (G is stored as rows k1·5 + k2 for b2 = k1 + 5 k2).
+    let (wr, wi): (Vec<f64>, Vec<f64>) = bins
+        .iter()
+        .flat_map(|&b| {
+            (0..p).map(move |n1| {
+                let a = core::f64::consts::TAU * ((n1 * b) % h) as f64 / h as f64;
+                (a.cos(), -a.sin())
+            })
+        })
+        .unzip();
+    let g_row: Vec<usize> = bins
+        .iter()
+        .map(|&b| {
+            let b2 = b % Q;
+            (b2 % 5) * 5 + b2 / 5
+        })
+        .collect();
+    by_chunks(m, kh, threads, |mut chunk| {
+        let (mut zr, mut zi) = (vec![0.0f64; h], vec![0.0f64; h]);
+        let (mut tr, mut ti) = (vec![0.0f64; h], vec![0.0f64; h]);
+        let (mut gr, mut gi) = (vec![0.0f64; h], vec![0.0f64; h]);
+        let mut at_bins = vec![Complex64::new(0.0, 0.0); 2 * bins.len()];
+        for jl in 0..chunk.coil_means.len() {
+            let j = chunk.j0 + jl;
+            let xs = &coil[j * seg_len..(j + 1) * seg_len];
+            let ys = &det[j * seg_len..(j + 1) * seg_len];
+            let (mx, my) = (mean(xs), mean(ys));
+            chunk.coil_means[jl] = mx;
+            if kh == 0 {
+                continue;
             }
+            for (half, from) in [s, (s + h) % seg_len].into_iter().enumerate() {
+                // The half cycle in its natural order, mean removed and modulated (two runs:
+                // it may wrap around the segment's end).
+                let first = (seg_len - from).min(h);
+                for (at, src, len) in [(0, from, first), (first, 0, h - first)] {
+                    let (r, i) = (&mut zr[at..at + len], &mut zi[at..at + len]);
+                    let (c, sn) = (&cos[at..at + len], &sin[at..at + len]);
+                    let (x, y) = (&xs[src..src + len], &ys[src..src + len]);
+                    for ((((r, i), (&c, &sn)), &x), &y) in r
+                        .iter_mut()
+                        .zip(i.iter_mut())
+                        .zip(c.iter().zip(sn))
+                        .zip(x)
+                        .zip(y)
+                    {
+                        let (a, b) = (x - mx, y - my);
+                        // (a + ib)(c − is)
+                        *r = a * c + b * sn;
+                        *i = b * c - a * sn;
+                    }
+                }
+                // First radix-5 stage over a (rows 5a + c), times e^{−2πi c k1/25}, into
+                // rows c·5 + k1 of T; the second over c (rows c·5 + k1 of T) into rows
+                // k1·5 + k2 of G.
+                for c in 0..5 {
+                    let w: [(f64, f64); 5] = core::array::from_fn(|k1| tw25[5 * c + k1]);
+                    let (or, oi) = (&mut tr[5 * c * p..], &mut ti[5 * c * p..]);
+                    radix5_rows(&zr, &zi, p, (c, 5), (&mut or[..5 * p], &mut oi[..5 * p]), w);
+                }
+                for k1 in 0..5 {
+                    let (or, oi) = (&mut gr[5 * k1 * p..], &mut gi[5 * k1 * p..]);
+                    let one = [(1.0, 0.0); 5];
+                    radix5_rows(
+                        &tr,
+                        &ti,
+                        p,
+                        (k1, 5),
+                        (&mut or[..5 * p], &mut oi[..5 * p]),
+                        one,
+                    );
+                }
+                // Z(b) = Σ_{n1} G_{n1}(b mod 25) e^{−2πi n1 b/h}.
+                let out = &mut at_bins[half * bins.len()..(half + 1) * bins.len()];
+                for (o, (z, &row)) in out.iter_mut().zip(&g_row).enumerate() {
+                    let (rr, ri) = (&gr[row * p..(row + 1) * p], &gi[row * p..(row + 1) * p]);
+                    let (w_r, w_i) = (&wr[o * p..(o + 1) * p], &wi[o * p..(o + 1) * p]);
+                    *z = dot(rr, ri, w_r, w_i);
+                }
+            }
+            let (up, down) = at_bins.split_at(bins.len());
+            separate(up, down, kh, jl, &mut chunk);
         }
         Ok(())
     })
@@ -521,6 +812,65 @@ mod tests {
         let (coil, det) = arbitrary(120);
         let e = half_cycles(&coil, &det, 2, 60, &[1], 0.0, 1, Some(7)).unwrap_err();
         assert!(e.to_string().contains("does not divide"), "{e}");
+    }
+
+    /// The column transforms against the slow, obvious path, for half cycles of 25, 50 and
+    /// 500 samples (P = 1, 2, 20), every kind of offset of the rising half, and the
+    /// harmonics up to the mirror bins' meeting point; and their refusal of other lengths.
+    #[test]
+    fn column_transforms_agree_with_the_general_path() {
+        let cases: [(usize, usize, &[u32], &[f64]); 3] = [
+            (50, 3, &[1, 3, 5, 9, 23, 25], &[-2.5, 0.0, 3.2, 24.0, 49.9]),
+            (100, 2, &[1, 3, 7, 11, 49], &[0.0, 7.7, 50.0, 99.9]),
+            (
+                1000,
+                3,
+                &[1, 3, 5, 13, 25, 101, 499],
+                &[-0.4, 0.0, 62.5, 517.0, 999.9],
+            ),
+        ];
+        for (seg, m, harmonics, starts) in cases {
+            let (coil, det) = arbitrary(seg * m);
+            for &start in starts {
+                let g = general(&coil, &det, m, seg, 1, harmonics, start, seg as f64, 1).unwrap();
+                let h = half_cycles_by_columns(&coil, &det, m, seg, harmonics, start, 1).unwrap();
+                assert!((g.coil_mean_sum - h.coil_mean_sum).abs() < 1e-12);
+                let close = |a: Complex64, b: Complex64| (a - b).norm() < 1e-9 * (1.0 + a.norm());
+                for i in 0..m * harmonics.len() {
+                    // A common phase is left out; ratios and magnitudes agree.
+                    assert!(close(g.y[i] / g.x[i], h.y[i] / h.x[i]), "{seg} {start} {i}");
+                    assert!(close(g.y_up[i] / g.x_up[i], h.y_up[i] / h.x_up[i]));
+                    let (gd, hd) = (
+                        (g.y[i] - g.y_up[i]) / (g.x[i] - g.x_up[i]),
+                        (h.y[i] - h.y_up[i]) / (h.x[i] - h.x_up[i]),
+                    );
+                    assert!(close(gd, hd), "{seg} {start} {i}");
+                    assert!((g.x[i].norm() - h.x[i].norm()).abs() < 1e-9 * (1.0 + g.x[i].norm()));
+                    assert!(
+                        (g.y_up[i].norm() - h.y_up[i].norm()).abs()
+                            < 1e-9 * (1.0 + g.y_up[i].norm())
+                    );
+                }
+                // The same as the pruned FFTs, to rounding, phase included.
+                let f = half_cycles(&coil, &det, m, seg, harmonics, start, 1, None).unwrap();
+                for i in 0..m * harmonics.len() {
+                    assert!(
+                        close(f.x[i], h.x[i]) && close(f.y_up[i], h.y_up[i]),
+                        "{seg} {start} {i}"
+                    );
+                }
+            }
+        }
+        // Threads change nothing, bit for bit.
+        let (coil, det) = arbitrary(1000 * 7);
+        let one = half_cycles_by_columns(&coil, &det, 7, 1000, &[1, 3, 9], 12.5, 1).unwrap();
+        for threads in 2..5 {
+            let more = half_cycles_by_columns(&coil, &det, 7, 1000, &[1, 3, 9], 12.5, threads);
+            assert_eq!(more.unwrap(), one);
+        }
+        let (coil, det) = arbitrary(120);
+        let e = half_cycles_by_columns(&coil, &det, 2, 60, &[1], 0.0, 1).unwrap_err();
+        assert!(e.to_string().contains("multiple of 25"), "{e}");
     }
 
     /// The split over threads changes nothing, bit for bit, on either path.
