@@ -666,7 +666,7 @@ pub fn half_cycles_by_columns(
     let (cos, sin) = modulation(seg_len);
     let kh = harmonics.len();
     let bins = half_cycle_bins(harmonics, h);
-    // Twiddles of the second radix-5 stage, e^{−2πi c k1/25}.
+    // Twiddles between the two radix-5 stages, e^{−2πi c k1/25} (index c·5 + k1).
     let tw25: Vec<(f64, f64)> = (0..Q)
         .map(|ck| {
             let a = core::f64::consts::TAU * ((ck / 5) * (ck % 5)) as f64 / Q as f64;
