@@ -28,18 +28,17 @@ const SIN: [f64; 8] = [
     -1.0 / 1_307_674_368_000.0,
 ];
 
-/// Taylor coefficients of `cos r` in powers of r²: (−1)^k / (2k)!, k = 0 … 8.
-const COS: [f64; 9] = [
-    1.0,
-    -0.5,
-    1.0 / 24.0,
-    -1.0 / 720.0,
-    1.0 / 40_320.0,
-    -1.0 / 3_628_800.0,
-    1.0 / 479_001_600.0,
-    -1.0 / 87_178_291_200.0,
-    1.0 / 20_922_789_888_000.0,
-];
+/// Taylor coefficients of `cos r` in powers of r²: (−1)^k / (2k)!, k = 0 … 8 (the first
+/// nine of [`COS_WIDE`]).
+const COS: [f64; 9] = {
+    let mut c = [0.0; 9];
+    let mut k = 0;
+    while k < 9 {
+        c[k] = COS_WIDE[k];
+        k += 1;
+    }
+    c
+};
 
 /// Taylor coefficients of `e^r`: 1/k!, k = 0 … 13.
 const EXP: [f64; 14] = [

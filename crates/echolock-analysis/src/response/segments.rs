@@ -313,6 +313,18 @@ pub fn pruned_length(h: usize, bins: usize) -> usize {
         .0
 }
 
+/// Segment `j` of `seg_len` samples of both signals, with their means.
+fn segment<'a>(
+    coil: &'a [f64],
+    det: &'a [f64],
+    j: usize,
+    seg_len: usize,
+) -> (&'a [f64], &'a [f64], f64, f64) {
+    let xs = &coil[j * seg_len..(j + 1) * seg_len];
+    let ys = &det[j * seg_len..(j + 1) * seg_len];
+    (xs, ys, mean(xs), mean(ys))
+}
+
 /// `e^{−2πiu/L} = c − i s` for u < L/2, as two real tables (so that the modulation
 /// vectorises). Half of it by symmetry: the angle at h − u is π minus the angle at u.
 fn modulation(seg_len: usize) -> (Vec<f64>, Vec<f64>) {
@@ -428,10 +440,7 @@ pub fn half_cycles(
         let mut z = if q > 1 { rising.clone() } else { Vec::new() };
         let mut at_bins = vec![Complex64::new(0.0, 0.0); 2 * nb];
         for jl in 0..chunk.coil_means.len() {
-            let j = chunk.j0 + jl;
-            let xs = &coil[j * seg_len..(j + 1) * seg_len];
-            let ys = &det[j * seg_len..(j + 1) * seg_len];
-            let (mx, my) = (mean(xs), mean(ys));
+            let (xs, ys, mx, my) = segment(coil, det, chunk.j0 + jl, seg_len);
             chunk.coil_means[jl] = mx;
             if kh == 0 {
                 continue;
@@ -697,10 +706,7 @@ pub fn half_cycles_by_columns(
         let (mut gr, mut gi) = (vec![0.0f64; h], vec![0.0f64; h]);
         let mut at_bins = vec![Complex64::new(0.0, 0.0); 2 * bins.len()];
         for jl in 0..chunk.coil_means.len() {
-            let j = chunk.j0 + jl;
-            let xs = &coil[j * seg_len..(j + 1) * seg_len];
-            let ys = &det[j * seg_len..(j + 1) * seg_len];
-            let (mx, my) = (mean(xs), mean(ys));
+            let (xs, ys, mx, my) = segment(coil, det, chunk.j0 + jl, seg_len);
             chunk.coil_means[jl] = mx;
             if kh == 0 {
                 continue;
