@@ -109,6 +109,12 @@ fn ziggurat_slow(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat, first_bits: u64, fi
     }
 }
 
+/// A Poisson deviate of mean `lambda` with the normal deviates of step N from the ziggurat.
+#[inline(always)]
+fn poisson_by_ziggurat(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat, lambda: f64) -> f64 {
+    crate::poisson::poisson_with(rng, lambda, &mut |r| ziggurat_normal(r, z))
+}
+
 /// Exact Ornstein–Uhlenbeck update of a unit-rms process.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OrnsteinUhlenbeck {
@@ -140,7 +146,12 @@ impl OrnsteinUhlenbeck {
     /// Advance by one interval; returns the multiplicative factor `1 + rms · x`.
     #[inline]
     pub fn advance(&mut self, rng: &mut Xoshiro256PlusPlus) -> f64 {
-        let z: f64 = standard_normal(rng);
+        self.step(standard_normal(rng))
+    }
+
+    /// Advance by one interval with the standard normal deviate `z`; returns the factor.
+    #[inline(always)]
+    pub fn step(&mut self, z: f64) -> f64 {
         self.x = self.rho * self.x + self.kick * z;
         1.0 + self.rms * self.x
     }
@@ -188,20 +199,13 @@ impl NoiseSource {
     /// A Poisson deviate of mean `lambda` (0 for λ ≤ 0); see [`crate::poisson`].
     #[inline]
     pub fn poisson(&mut self, lambda: f64) -> f64 {
-        let z = self.ziggurat();
-        crate::poisson::poisson_with(&mut self.rng, lambda, &mut |r| ziggurat_normal(r, z))
+        poisson_by_ziggurat(&mut self.rng, self.zig, lambda)
     }
 
     /// A standard normal deviate (ziggurat).
     #[inline]
     pub fn normal(&mut self) -> f64 {
         ziggurat_normal(&mut self.rng, self.zig)
-    }
-
-    /// The ziggurat's tables.
-    #[inline]
-    fn ziggurat(&self) -> &'static Ziggurat {
-        self.zig
     }
 
     /// A working copy of the generator for a sample loop ([`LocalDraws`]); the same
@@ -229,8 +233,7 @@ impl LocalDraws<'_> {
     /// [`NoiseSource::poisson`].
     #[inline(always)]
     pub fn poisson(&mut self, lambda: f64) -> f64 {
-        let z = self.zig;
-        crate::poisson::poisson_with(&mut self.rng, lambda, &mut |r| ziggurat_normal(r, z))
+        poisson_by_ziggurat(&mut self.rng, self.zig, lambda)
     }
 
     /// [`NoiseSource::normal`].
@@ -242,9 +245,7 @@ impl LocalDraws<'_> {
     /// [`OrnsteinUhlenbeck::advance`] with this generator.
     #[inline(always)]
     pub fn advance_drift(&mut self, drift: &mut OrnsteinUhlenbeck) -> f64 {
-        let z = self.normal();
-        drift.x = drift.rho * drift.x + drift.kick * z;
-        1.0 + drift.rms * drift.x
+        drift.step(self.normal())
     }
 
     /// Write the generator back.

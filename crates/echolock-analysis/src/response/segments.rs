@@ -313,6 +313,11 @@ pub fn pruned_length(h: usize, bins: usize) -> usize {
         .0
 }
 
+/// First sample of the rising half cycle: o ∈ [start, start + L/2) cyclically.
+fn rising_offset(start: f64, seg_len: usize) -> usize {
+    (start.ceil().rem_euclid(seg_len as f64) as usize) % seg_len
+}
+
 /// Segment `j` of `seg_len` samples of both signals, with their means.
 fn segment<'a>(
     coil: &'a [f64],
@@ -396,8 +401,7 @@ pub fn half_cycles(
         });
     }
     let q = h / p;
-    // First sample of the rising half: o ∈ [start, start + L/2) cyclically.
-    let s = (start.ceil().rem_euclid(seg_len as f64) as usize) % seg_len;
+    let s = rising_offset(start, seg_len);
     let mut planner = rustfft::FftPlanner::<f64>::new();
     let fft = planner.plan_fft_forward(p);
     let (cos, sin) = modulation(seg_len);
@@ -671,7 +675,7 @@ pub fn half_cycles_by_columns(
         });
     }
     let p = h / Q;
-    let s = (start.ceil().rem_euclid(seg_len as f64) as usize) % seg_len;
+    let s = rising_offset(start, seg_len);
     let (cos, sin) = modulation(seg_len);
     let kh = harmonics.len();
     let bins = half_cycle_bins(harmonics, h);
