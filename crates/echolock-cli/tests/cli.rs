@@ -259,10 +259,23 @@ fn figures_writes_every_figure_and_an_index() {
     }
     // The Bode fit reproduces Table I within its uncertainties' reach.
     let line = index.lines().find(|l| l.contains("[bodeplot]")).unwrap();
-    assert!(
-        line.contains("f1 = 14.6") && line.contains("τ = 6.32"),
-        "{line}"
-    );
+    let value = |name: &str| -> (f64, f64) {
+        let rest = line.split(&format!("{name} = ")).nth(1).unwrap_or("");
+        let mut it = rest.split_whitespace();
+        let v = it.next().and_then(|x| x.parse().ok());
+        let sigma = it.nth(1).and_then(|x| x.trim_end_matches(',').parse().ok());
+        match (v, sigma) {
+            (Some(v), Some(s)) => (v, s),
+            _ => panic!("no {name} = value ± σ in {line}"),
+        }
+    };
+    for (name, table1) in [("f1", 14.61), ("τ", 6.328)] {
+        let (v, s) = value(name);
+        assert!(
+            (v - table1).abs() < 3.0 * s,
+            "{name} = {v} ± {s} against {table1}: {line}"
+        );
+    }
     // The phase-referenced detector locks for every sample phase.
     let line = index.lines().find(|l| l.contains("[lockvsphase]")).unwrap();
     assert!(

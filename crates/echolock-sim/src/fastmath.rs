@@ -9,6 +9,7 @@
 
 const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5·2^52: adding and subtracting rounds to an integer
 const TWO_OVER_PI: f64 = core::f64::consts::FRAC_2_PI;
+const ONE_OVER_PI: f64 = core::f64::consts::FRAC_1_PI;
 // π/2 split as in fdlibm: two 33-bit parts (so q·P1 and q·P2 are exact for |q| < 2^20)
 // and the rest.
 // (fdlibm's pio2_1, pio2_2, pio2_2t, given by their bits.)
@@ -134,16 +135,52 @@ const COS_WIDE: [f64; 11] = [
 /// the sine and cosine polynomials of a reduction by π/2. Error < 1e-15 (tested).
 #[inline]
 pub fn cos_block(x: &[f64], shift: f64, out: &mut [f64]) {
-    const ONE_OVER_PI: f64 = core::f64::consts::FRAC_1_PI;
-    for (o, &xi) in out.iter_mut().zip(x) {
-        let y = xi - shift;
-        // y/π + 1.5·2^52 holds round(y/π) in its low mantissa bits: bit 0 is its parity.
-        let shifted = y * ONE_OVER_PI + MAGIC;
-        let q = shifted - MAGIC;
-        let r = ((y - q * (2.0 * PI_2_P1)) - q * (2.0 * PI_2_P2)) - q * (2.0 * PI_2_P3);
-        let c = horner(r * r, &COS_WIDE);
-        *o = f64::from_bits(c.to_bits() ^ ((shifted.to_bits() & 1) << 63));
+    // Eight at a time, stage by stage: the eight polynomial evaluations are independent,
+    // and interleaving them keeps the floating-point units busy (one evaluation alone is a
+    // chain of ~25 dependent operations, and a loop of them is bound by that latency).
+    const L: usize = 8;
+    let n = x.len().min(out.len());
+    let whole = n - n % L;
+    for (o, xi) in out[..whole]
+        .chunks_exact_mut(L)
+        .zip(x[..whole].chunks_exact(L))
+    {
+        let mut y = [0.0f64; L];
+        let mut shifted = [0.0f64; L];
+        let mut r2 = [0.0f64; L];
+        for j in 0..L {
+            y[j] = xi[j] - shift;
+            shifted[j] = y[j] * ONE_OVER_PI + MAGIC;
+            let q = shifted[j] - MAGIC;
+            let r = ((y[j] - q * (2.0 * PI_2_P1)) - q * (2.0 * PI_2_P2)) - q * (2.0 * PI_2_P3);
+            r2[j] = r * r;
+        }
+        let mut acc = [COS_WIDE[COS_WIDE.len() - 1]; L];
+        for &c in COS_WIDE[..COS_WIDE.len() - 1].iter().rev() {
+            for j in 0..L {
+                acc[j] = acc[j] * r2[j] + c;
+            }
+        }
+        for j in 0..L {
+            o[j] = f64::from_bits(acc[j].to_bits() ^ ((shifted[j].to_bits() & 1) << 63));
+        }
     }
+    for (o, &xi) in out[whole..n].iter_mut().zip(&x[whole..n]) {
+        *o = cos_shifted(xi, shift);
+    }
+}
+
+/// One `cos(x − shift)` by the arithmetic of [`cos_block`], bit for bit (the same
+/// requirement, |x − shift| < 1e6).
+#[inline(always)]
+pub fn cos_shifted(xi: f64, shift: f64) -> f64 {
+    let y = xi - shift;
+    // y/π + 1.5·2^52 holds round(y/π) in its low mantissa bits: bit 0 is its parity.
+    let shifted = y * ONE_OVER_PI + MAGIC;
+    let q = shifted - MAGIC;
+    let r = ((y - q * (2.0 * PI_2_P1)) - q * (2.0 * PI_2_P2)) - q * (2.0 * PI_2_P3);
+    let c = horner(r * r, &COS_WIDE);
+    f64::from_bits(c.to_bits() ^ ((shifted.to_bits() & 1) << 63))
 }
 
 /// `e^x`; relative error < 3e-16 for −700 < x < 700, `std` beyond.
@@ -221,6 +258,15 @@ mod tests {
 
     #[test]
     fn cos_block_matches_cos() {
+        // The eight-at-a-time body and the remainder are the arithmetic of `cos_shifted`.
+        for n in [0usize, 1, 7, 8, 9, 250, 256] {
+            let x: Vec<f64> = (0..n).map(|k| k as f64 * 0.731 - 90.0).collect();
+            let mut out = vec![0.0; n];
+            cos_block(&x, 0.4, &mut out);
+            for (o, &xi) in out.iter().zip(&x) {
+                assert_eq!(o.to_bits(), cos_shifted(xi, 0.4).to_bits());
+            }
+        }
         let x: Vec<f64> = (0..5000).map(|k| (k as f64 - 2500.0) * 0.0173).collect();
         let mut out = vec![0.0; x.len()];
         cos_block(&x, 0.37, &mut out);

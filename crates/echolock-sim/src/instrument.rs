@@ -69,9 +69,15 @@ impl Characteristic {
             Characteristic::Gaussian { spread_rel } => {
                 // Re(P e^{−iφ}) e^{−(sφ)²/2} = |P| cos(φ − arg P) e^{−(sφ)²/2}
                 let sp = spread_rel * phi;
-                p_polar.0
-                    * crate::fastmath::exp_neg_half_square(sp)
-                    * crate::fastmath::cos(phi - p_polar.1)
+                // The cosine by the block interface's arithmetic where that applies, so
+                // that the two interfaces agree bit for bit.
+                let y = phi - p_polar.1;
+                let c = if y.abs() < 1.0e6 {
+                    crate::fastmath::cos_shifted(phi, p_polar.1)
+                } else {
+                    crate::fastmath::cos(y)
+                };
+                p_polar.0 * crate::fastmath::exp_neg_half_square(sp) * c
             }
             Characteristic::Table { phi0, inv_dphi, g } => {
                 let (s, c) = crate::fastmath::sin_cos(phi);
@@ -100,6 +106,30 @@ impl Characteristic {
                 Complex64::new(re, im)
             }
         }
+    }
+}
+
+/// Samples per pass of the block interface ([`Instrument::run_block_physical`]).
+const BLOCK: usize = 256;
+
+/// Working arrays of the block interface, allocated once per instrument (zeroing them on
+/// the stack for every block costs as much as some of the passes).
+#[derive(Clone, Debug)]
+struct Scratch {
+    coil: [f64; BLOCK],
+    factor: [f64; BLOCK],
+    phi: [f64; BLOCK],
+    cos: [f64; BLOCK],
+}
+
+impl Scratch {
+    fn new() -> Box<Self> {
+        Box::new(Scratch {
+            coil: [0.0; BLOCK],
+            factor: [0.0; BLOCK],
+            phi: [0.0; BLOCK],
+            cos: [0.0; BLOCK],
+        })
     }
 }
 
@@ -151,6 +181,8 @@ pub struct Instrument {
     dac_amps_per_code: f64,
     dac_mid: f64,
     hp_state: f64,
+    /// No AC coupling and no L/R lag: the coil current is the clipped command.
+    ideal_coil: bool,
     hp_decay: f64,
     hp_gain: f64,
     hp_avg: f64,
@@ -175,6 +207,7 @@ pub struct Instrument {
     drift_count: u32,
     drift_factor: f64,
     last: Probe,
+    scratch: Option<Box<Scratch>>,
 }
 
 impl Instrument {
@@ -305,6 +338,7 @@ impl Instrument {
             dac_amps_per_code,
             dac_mid: (levels / 2.0),
             hp_state: 0.0,
+            ideal_coil: hp_w <= 0.0 && tl <= 0.0,
             hp_decay,
             hp_gain,
             hp_avg,
@@ -329,6 +363,7 @@ impl Instrument {
             drift_count: 0,
             drift_factor: 1.0,
             last: Probe::default(),
+            scratch: None,
         };
         inst.update_kinematics(0.0);
         if let Some(d) = inst.drift.as_mut() {
@@ -372,25 +407,45 @@ impl Instrument {
     /// (Gaussian wavelength spread, no vanishing window, phases < 1e5 rad, envelope exponent
     /// < 0.01 everywhere); returns false otherwise. The arithmetic is that of
     /// [`Self::polarised_factor`] up to rounding (≲ 1e-16 relative).
-    fn block_projection(&self, coil: &[f64], factor: &mut [f64]) -> bool {
+    fn block_projection(
+        &self,
+        coil: &[f64],
+        phi: &mut [f64; BLOCK],
+        c: &mut [f64; BLOCK],
+        factor: &mut [f64],
+    ) -> bool {
         let Characteristic::Gaussian { spread_rel } = self.chi else {
             return false;
         };
-        if self.vanish.is_some() || coil.len() > 256 {
+        if self.vanish.is_some() || coil.len() > BLOCK {
             return false;
         }
-        let mut phi = [0.0f64; 256];
         let n = coil.len();
-        let mut max_abs = 0.0f64;
+        let (omega, phase) = (self.kin.omega_p, self.kin.solenoid_phase_rad);
         for (p, &i) in phi[..n].iter_mut().zip(coil) {
-            *p = self.kin.omega_p * i + self.kin.solenoid_phase_rad;
-            max_abs = max_abs.max(p.abs());
+            *p = omega * i + phase;
         }
+        // The largest |φ| by four running maxima (one would be a chain of dependent
+        // steps); a NaN phase compares false and is skipped, as by `f64::max`.
+        let mut maxima = [0.0f64; 4];
+        let mut quads = phi[..n].chunks_exact(4);
+        for q in &mut quads {
+            for (m, &p) in maxima.iter_mut().zip(q) {
+                let a = p.abs();
+                *m = if a > *m { a } else { *m };
+            }
+        }
+        for &p in quads.remainder() {
+            let a = p.abs();
+            maxima[0] = if a > maxima[0] { a } else { maxima[0] };
+        }
+        let max_abs = maxima
+            .iter()
+            .fold(0.0f64, |m, &a| if a > m { a } else { m });
         let sp = spread_rel * max_abs;
         if !(max_abs < 1.0e5 && 0.5 * sp * sp < 0.01) {
             return false;
         }
-        let mut c = [0.0f64; 256];
         crate::fastmath::cos_block(&phi[..n], self.pol_polar.1, &mut c[..n]);
         const E: [f64; 7] = [
             1.0,
@@ -427,6 +482,13 @@ impl Instrument {
     /// `state·decay + input·(1 − decay)`: one multiply and one add on each dependency chain.
     #[inline(always)]
     fn coil_step(&self, state: &mut (f64, f64), x: f64) -> f64 {
+        if self.ideal_coil {
+            // The general update with decay 1 and gain 0 (high-pass), decay 0 and gain 1
+            // (L/R) gives this, written out so that the block loop needs no recurrence.
+            let u = x.clamp(-self.current_limit_a, self.current_limit_a);
+            state.1 = u;
+            return u;
+        }
         let (hp_state, i0) = *state;
         let hp = (x - hp_state) * self.hp_avg;
         let u = hp.clamp(-self.current_limit_a, self.current_limit_a);
@@ -563,18 +625,30 @@ impl Instrument {
             }
             return;
         }
-        const B: usize = 256;
-        let mut coil = [0.0f64; B];
-        let mut factor = [0.0f64; B];
-        for (cmds, outs) in commands[..n].chunks(B).zip(out[..n].chunks_mut(B)) {
+        let mut sc = self.scratch.take().unwrap_or_else(Scratch::new);
+        for (cmds, outs) in commands[..n].chunks(BLOCK).zip(out[..n].chunks_mut(BLOCK)) {
             let m = cmds.len();
             let k0 = self.step_index;
-            let mut state = (self.hp_state, self.coil_current_a);
-            for (i, &c) in coil[..m].iter_mut().zip(cmds) {
-                *i = self.coil_step(&mut state, c);
+            let Scratch {
+                coil,
+                phi,
+                cos,
+                factor,
+            } = &mut *sc;
+            if self.ideal_coil {
+                let limit = self.current_limit_a;
+                for (i, &c) in coil[..m].iter_mut().zip(cmds) {
+                    *i = c.clamp(-limit, limit);
+                }
+                self.coil_current_a = coil[m - 1];
+            } else {
+                let mut state = (self.hp_state, self.coil_current_a);
+                for (i, &c) in coil[..m].iter_mut().zip(cmds) {
+                    *i = self.coil_step(&mut state, c);
+                }
+                (self.hp_state, self.coil_current_a) = state;
             }
-            (self.hp_state, self.coil_current_a) = state;
-            if !self.block_projection(&coil[..m], &mut factor[..m]) {
+            if !self.block_projection(&coil[..m], phi, cos, &mut factor[..m]) {
                 for (k, (f, &i)) in factor[..m].iter_mut().zip(&coil[..m]).enumerate() {
                     *f = self.polarised_factor(i, k0 + k as u64);
                 }
@@ -586,6 +660,7 @@ impl Instrument {
                 detector_a: outs[m - 1],
             };
         }
+        self.scratch = Some(sc);
     }
 
     /// Advance one sample interval with the DAC at `dac_code`; returns the ADC code of the
@@ -745,18 +820,68 @@ mod tests {
 
     #[test]
     fn block_stepping_is_bit_identical() {
-        let c = Config::default();
-        let mut a = Instrument::new(&c).unwrap();
-        let mut b = Instrument::new(&c).unwrap();
+        let mut configs = vec![Config::default()];
+        // The benchmark's chain: ideal coil, no drift.
+        let mut c = Config::default();
+        c.coil_driver.ac_corner_hz = 0.0;
+        c.phase_coil.time_constant_s = 0.0;
+        c.noise.intensity_drift_rel = 0.0;
+        configs.push(c);
+        // Counting noise alone; white noise alone; means below 12 (Knuth) and near it
+        // (the slow steps often); a drift updated at odd places.
+        let mut c = Config::default();
+        c.noise.electronic_noise_a_per_rt_hz = 0.0;
+        configs.push(c);
+        let mut c = Config::default();
+        c.noise.count_rate_per_s = 0.0;
+        configs.push(c);
+        for rate in [6.0e3, 1.6e4] {
+            let mut c = Config::default();
+            c.noise.count_rate_per_s = rate;
+            configs.push(c);
+        }
+        for c in &configs {
+            let mut a = Instrument::new(c).unwrap();
+            let mut b = Instrument::new(c).unwrap();
+            let cmds: Vec<f64> = (0..3000)
+                .map(|k| 0.7 * (((k % 200) as f64 + 0.5) / 100.0 - 1.0))
+                .collect();
+            let one: Vec<u64> = cmds.iter().map(|&x| a.step_physical(x).to_bits()).collect();
+            // Blocks of uneven lengths, with single steps between them: the streams, the
+            // delay line and the drift carry over between the two interfaces.
+            let mut out = vec![0.0; cmds.len()];
+            let mut k = 0;
+            for len in [1usize, 255, 256, 257, 3, 700].iter().cycle() {
+                if k >= cmds.len() {
+                    break;
+                }
+                let end = (k + len).min(cmds.len());
+                b.run_block_physical(&cmds[k..end], &mut out[k..end]);
+                k = end;
+                if k < cmds.len() {
+                    out[k] = b.step_physical(cmds[k]);
+                    k += 1;
+                }
+            }
+            let blk: Vec<u64> = out.iter().map(|y| y.to_bits()).collect();
+            assert_eq!(one, blk, "{:?}", c.noise);
+            assert_eq!(a.probe(), b.probe());
+        }
+    }
+
+    #[test]
+    fn block_stepping_without_noise_is_bit_identical() {
+        let mut a = Instrument::new(&quiet()).unwrap();
+        let mut b = Instrument::new(&quiet()).unwrap();
         let cmds: Vec<f64> = (0..3000)
             .map(|k| 0.7 * (((k % 200) as f64 + 0.5) / 100.0 - 1.0))
             .collect();
-        let one: Vec<u64> = cmds.iter().map(|&x| a.step_physical(x).to_bits()).collect();
+        let one: Vec<f64> = cmds.iter().map(|&x| a.step_physical(x)).collect();
         let mut out = vec![0.0; cmds.len()];
         b.run_block_physical(&cmds, &mut out);
-        let blk: Vec<u64> = out.iter().map(|y| y.to_bits()).collect();
-        assert_eq!(one, blk);
-        assert_eq!(a.probe(), b.probe());
+        for (x, y) in one.iter().zip(&out) {
+            assert_eq!(x.to_bits(), y.to_bits());
+        }
     }
 
     #[test]
