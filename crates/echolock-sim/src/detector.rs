@@ -164,7 +164,7 @@ impl DelayedTwoPole {
     #[inline]
     pub fn kernel(&mut self) -> DetectorKernel<'_> {
         DetectorKernel {
-            buf: &mut self.buf,
+            buf: &mut self.buf[..=self.mask],
             mask: self.mask,
             pos: self.pos,
             whole: self.whole,

@@ -29,15 +29,9 @@ pub fn poisson_with(
     lambda: f64,
     normal: &mut impl FnMut(&mut Xoshiro256PlusPlus) -> f64,
 ) -> f64 {
-    if !(lambda > 0.0) {
-        return 0.0;
-    }
-    if lambda < 12.0 {
-        return out_of_line(rng, |r| knuth(r, lambda));
-    }
-    if !(lambda < 1.0e15) {
-        // The relative counting noise is below 1e-7 here; keep the mean.
-        return lambda.round();
+    // One test for the fast path's range (NaN fails it); the rest out of line.
+    if !(12.0..1.0e15).contains(&lambda) {
+        return out_of_line(rng, |r| outside_fast_range(r, lambda));
     }
     let s = lambda.sqrt();
     // Step N: a normal deviate.
@@ -53,14 +47,37 @@ pub fn poisson_with(
         // random order, and a branch on it is mispredicted half the time.
         let u: f64 = rng.random();
         let dl = lambda - k;
+        // Step I: margin_i > 0; step S: margin_s ≥ 0. Their larger one (finite here: a
+        // plain comparison, one instruction, where `f64::max` would also handle NaN) against
+        // zero is one branch; the exact tie of step S is tested only when that fails.
         let margin_i = k + 1.0 - (lambda - 1.1484);
         let margin_s = 6.0 * lambda * lambda * u - dl * dl * dl;
-        if margin_i.max(margin_s) > 0.0 || margin_s == 0.0 {
+        let larger = if margin_i > margin_s {
+            margin_i
+        } else {
+            margin_s
+        };
+        if larger > 0.0 || margin_s == 0.0 {
             return k;
         }
         return out_of_line(rng, |r| slow_steps(r, lambda, s, Some((k, u))));
     }
     out_of_line(rng, |r| slow_steps(r, lambda, s, None))
+}
+
+/// Means outside the fast path's range: none (λ ≤ 0 or NaN), small (Knuth's product
+/// method) or huge (the mean kept).
+#[cold]
+#[inline(never)]
+fn outside_fast_range(rng: &mut Xoshiro256PlusPlus, lambda: f64) -> f64 {
+    if !(lambda > 0.0) {
+        0.0
+    } else if lambda < 12.0 {
+        knuth(rng, lambda)
+    } else {
+        // The relative counting noise is below 1e-7 here; keep the mean.
+        lambda.round()
+    }
 }
 
 /// Runs a rare path on a copy of the generator and writes the copy back, so that the
