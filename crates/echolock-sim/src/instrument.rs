@@ -120,6 +120,9 @@ struct Scratch {
     factor: [f64; BLOCK],
     phi: [f64; BLOCK],
     cos: [f64; BLOCK],
+    intensity: [f64; BLOCK],
+    lambda: [f64; BLOCK],
+    sqrt_lambda: [f64; BLOCK],
 }
 
 impl Scratch {
@@ -129,6 +132,9 @@ impl Scratch {
             factor: [0.0; BLOCK],
             phi: [0.0; BLOCK],
             cos: [0.0; BLOCK],
+            intensity: [0.0; BLOCK],
+            lambda: [0.0; BLOCK],
+            sqrt_lambda: [0.0; BLOCK],
         })
     }
 }
@@ -524,8 +530,22 @@ impl Instrument {
 
     /// [`Self::noisy_substep`] plus the white noise for each factor of a block (one sub-step
     /// per sample), with the generator and the detector state in locals; bit-identical to
-    /// the per-sample path. Returns the last noiseless intensity.
-    fn noisy_block(&mut self, factor: &[f64], out: &mut [f64]) -> f64 {
+    /// the per-sample path. Between two drift updates (whose places are fixed) the intensity,
+    /// the mean counts and their square roots are one vectorised loop; the draws, in their
+    /// order, the detector and the white noise a second. Returns the last noiseless
+    /// intensity.
+    fn noisy_block(&mut self, sc: &mut Scratch, m: usize, out: &mut [f64]) -> f64 {
+        let m = m.min(out.len()).min(BLOCK);
+        if m == 0 {
+            return self.last.intensity_a;
+        }
+        let Scratch {
+            factor,
+            intensity,
+            lambda,
+            sqrt_lambda,
+            ..
+        } = sc;
         let (bkg, beam, white) = (self.background_a, self.beam_current_a, self.white_a);
         let (counting, counts_per_a, a_per_count) =
             (self.counting, self.counts_per_a, self.a_per_count);
@@ -535,35 +555,54 @@ impl Instrument {
         let mut draws = self.noise.local();
         let mut det = self.detector.kernel();
         let mut x = det.state();
-        let mut w_last = 0.0;
-        for (o, &f) in out.iter_mut().zip(factor) {
+        let mut start = 0;
+        while start < m {
+            // Sample `start` may update the drift; the next update is `every` samples on.
+            let mut end = m;
             if let Some(d) = drift.as_mut() {
                 count += 1;
                 if count >= every {
                     count = 0;
                     drift_factor = draws.advance_drift(d);
                 }
+                end = (start + (every - count) as usize).min(m);
+                count += (end - start - 1) as u32;
             }
-            let w = bkg + beam * drift_factor * f;
-            let w_noisy = if counting {
-                draws.poisson(w * counts_per_a) * a_per_count
-            } else {
-                w
-            };
-            let mut y = det.advance(&mut x, w_noisy);
-            if white > 0.0 {
-                y += white * draws.normal();
+            let span = start..end;
+            for ((w, l), (s, &f)) in intensity[span.clone()]
+                .iter_mut()
+                .zip(&mut lambda[span.clone()])
+                .zip(
+                    sqrt_lambda[span.clone()]
+                        .iter_mut()
+                        .zip(&factor[span.clone()]),
+                )
+            {
+                *w = bkg + beam * drift_factor * f;
+                *l = *w * counts_per_a;
+                *s = l.sqrt();
             }
-            *o = y;
-            w_last = w;
+            for (k, o) in span.clone().zip(out[span].iter_mut()) {
+                let w_noisy = if counting {
+                    draws.poisson(lambda[k], sqrt_lambda[k]) * a_per_count
+                } else {
+                    intensity[k]
+                };
+                let mut y = det.advance(&mut x, w_noisy);
+                if white > 0.0 {
+                    y += white * draws.normal();
+                }
+                *o = y;
+            }
+            start = end;
         }
         det.finish(x);
         draws.finish();
         self.drift = drift;
         self.drift_count = count;
         self.drift_factor = drift_factor;
-        self.step_index += factor.len() as u64;
-        w_last
+        self.step_index += m as u64;
+        intensity[m - 1]
     }
 
     /// Advance one sample interval with the coil commanded to `command_a` (A, relative to the
@@ -634,6 +673,7 @@ impl Instrument {
                 phi,
                 cos,
                 factor,
+                ..
             } = &mut *sc;
             if self.ideal_coil {
                 let limit = self.current_limit_a;
@@ -653,9 +693,9 @@ impl Instrument {
                     *f = self.polarised_factor(i, k0 + k as u64);
                 }
             }
-            let w_last = self.noisy_block(&factor[..m], outs);
+            let w_last = self.noisy_block(&mut sc, m, outs);
             self.last = Probe {
-                coil_current_a: coil[m - 1],
+                coil_current_a: sc.coil[m - 1],
                 intensity_a: w_last,
                 detector_a: outs[m - 1],
             };

@@ -111,8 +111,13 @@ fn ziggurat_slow(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat, first_bits: u64, fi
 
 /// A Poisson deviate of mean `lambda` with the normal deviates of step N from the ziggurat.
 #[inline(always)]
-fn poisson_by_ziggurat(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat, lambda: f64) -> f64 {
-    crate::poisson::poisson_with(rng, lambda, &mut |r| ziggurat_normal(r, z))
+fn poisson_by_ziggurat(
+    rng: &mut Xoshiro256PlusPlus,
+    z: &Ziggurat,
+    lambda: f64,
+    sqrt_lambda: f64,
+) -> f64 {
+    crate::poisson::poisson_with(rng, lambda, sqrt_lambda, &mut |r| ziggurat_normal(r, z))
 }
 
 /// Exact Ornstein–Uhlenbeck update of a unit-rms process.
@@ -199,7 +204,7 @@ impl NoiseSource {
     /// A Poisson deviate of mean `lambda` (0 for λ ≤ 0); see [`crate::poisson`].
     #[inline]
     pub fn poisson(&mut self, lambda: f64) -> f64 {
-        poisson_by_ziggurat(&mut self.rng, self.zig, lambda)
+        poisson_by_ziggurat(&mut self.rng, self.zig, lambda, lambda.sqrt())
     }
 
     /// A standard normal deviate (ziggurat).
@@ -230,10 +235,10 @@ pub struct LocalDraws<'a> {
 }
 
 impl LocalDraws<'_> {
-    /// [`NoiseSource::poisson`].
+    /// [`NoiseSource::poisson`] with `√λ` given.
     #[inline(always)]
-    pub fn poisson(&mut self, lambda: f64) -> f64 {
-        poisson_by_ziggurat(&mut self.rng, self.zig, lambda)
+    pub fn poisson(&mut self, lambda: f64, sqrt_lambda: f64) -> f64 {
+        poisson_by_ziggurat(&mut self.rng, self.zig, lambda, sqrt_lambda)
     }
 
     /// [`NoiseSource::normal`].

@@ -19,21 +19,29 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 /// A Poisson deviate of mean `lambda` (0 for `lambda ≤ 0` or NaN).
 #[inline]
 pub fn poisson(rng: &mut Xoshiro256PlusPlus, lambda: f64) -> f64 {
-    poisson_with(rng, lambda, &mut crate::noise::standard_normal)
+    poisson_with(
+        rng,
+        lambda,
+        lambda.sqrt(),
+        &mut crate::noise::standard_normal,
+    )
 }
 
-/// [`poisson`] with the standard normal deviates of step N drawn by `normal`.
+/// [`poisson`] with `√λ` given (`sqrt_lambda`, so that a block of samples can take the
+/// square roots in one vectorised loop) and the standard normal deviates of step N drawn by
+/// `normal`.
 #[inline(always)]
 pub fn poisson_with(
     rng: &mut Xoshiro256PlusPlus,
     lambda: f64,
+    sqrt_lambda: f64,
     normal: &mut impl FnMut(&mut Xoshiro256PlusPlus) -> f64,
 ) -> f64 {
     // One test for the fast path's range (NaN fails it); the rest out of line.
     if !(12.0..1.0e15).contains(&lambda) {
         return out_of_line(rng, |r| outside_fast_range(r, lambda));
     }
-    let s = lambda.sqrt();
+    let s = sqrt_lambda;
     // Step N: a normal deviate.
     let t: f64 = normal(rng);
     let g = lambda + s * t;
