@@ -31,7 +31,11 @@ p_ns = [p["seconds"] / p["samples"] * 1e9 for p in runs[1::2]]
 ratios = [p / r for r, p in zip(r_ns, p_ns)]
 print("rounds (rust / numpy, ns per sample): " + ", ".join(f"{r:.1f}/{p:.1f}" for r, p in zip(r_ns, p_ns)))
 print(f"samples {runs[0]['samples']:.0f}: rust {statistics.median(r_ns):.1f} ns/sample, numpy {statistics.median(p_ns):.1f} ns/sample (medians): "
-      f"rust is {statistics.median(ratios):.2f}x faster (range {min(ratios):.2f}-{max(ratios):.2f}; target >= 5x)")
+      f"rust is {statistics.median(ratios):.2f}x faster (median of the rounds' ratios; range {min(ratios):.2f}-{max(ratios):.2f}; target >= 5x)")
+# The machine switches between a fast and a slow speed independently for the two sides, so
+# the rounds' ratios mix the modes; the best times (as timeit reports) compare the two at
+# their fast speed.
+print(f"best times: rust {min(r_ns):.1f}, numpy {min(p_ns):.1f} ns/sample: ratio {min(p_ns) / min(r_ns):.2f}x")
 print(f"full default instrument (not in the numpy chain): {full['ns_per_sample']:.1f} ns/sample")
 print(f"peak RSS: {s['peak_rss_kib']} KiB at 1e5 samples, {runs[0]['peak_rss_kib']} KiB at {runs[0]['samples']:.0e}")
 PY
