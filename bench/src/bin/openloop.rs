@@ -87,9 +87,13 @@ fn main() {
                     *c = drive.command(&mut st, &tick, a as f32) as f64;
                 }
             } else {
-                for c in &mut cmds[..m] {
-                    *c = staircase[k];
-                    k = if k + 1 == per_period { 0 } else { k + 1 };
+                // Whole runs of the staircase, copied.
+                let mut filled = 0;
+                while filled < m {
+                    let run = (per_period - k).min(m - filled);
+                    cmds[filled..filled + run].copy_from_slice(&staircase[k..k + run]);
+                    filled += run;
+                    k = (k + run) % per_period;
                 }
             }
             inst.run_block_physical(&cmds[..m], &mut out[..m]);

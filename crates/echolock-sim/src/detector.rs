@@ -32,26 +32,57 @@ pub struct DelayedTwoPole {
     g_old: [f64; 2],
     g_new: [f64; 2],
     x1: f64,
+    /// The second state: `x2` in the cascade form, `x2 − c x1` in the modal form.
     x2: f64,
+    /// The modal form, when the poles are far enough apart ([`Modal`]).
+    modal: Option<Modal>,
+    /// Scratch for [`Self::run_block`]: the history and the block, in order.
+    linear: Vec<f64>,
+    /// Scratch for [`Self::run_block`]: the second input term of each step.
+    terms: Vec<f64>,
 }
 
-/// One step of the state update `x ← Φ x + Γ_old w_old + Γ_new w_new`, summed so that each
-/// state's dependency chain is one multiply and one add (the input terms do not depend on
-/// the state); returns the output `x2`.
+/// The input terms `Γ_old w_old + Γ_new w_new` of one step (they do not depend on the
+/// state, so a block computes them in one vectorised loop).
 #[inline(always)]
-fn step(
-    phi: &[f64; 3],
-    g_old: &[f64; 2],
-    g_new: &[f64; 2],
-    state: &mut (f64, f64),
-    wo: f64,
-    wn: f64,
-) -> f64 {
+fn input_terms(g_old: &[f64; 2], g_new: &[f64; 2], wo: f64, wn: f64) -> (f64, f64) {
+    (g_old[0] * wo + g_new[0] * wn, g_old[1] * wo + g_new[1] * wn)
+}
+
+/// One step of the state update `x ← Φ x + a` (Φ lower triangular, `a` from
+/// [`input_terms`]): each state's dependency chain is one multiply and one add, the
+/// coupling `Φ₁₀ x₁ + a₂` off it; returns the output `x2`.
+#[inline(always)]
+fn step(phi: &[f64; 3], state: &mut (f64, f64), a: (f64, f64)) -> f64 {
     let (x1, x2) = *state;
-    let x1_next = phi[0] * x1 + (g_old[0] * wo + g_new[0] * wn);
-    let x2_next = phi[2] * x2 + ((phi[1] * x1 + g_old[1] * wo) + g_new[1] * wn);
+    let coupled = phi[1] * x1 + a.1;
+    let x1_next = phi[0] * x1 + a.0;
+    let x2_next = phi[2] * x2 + coupled;
     *state = (x1_next, x2_next);
     x2_next
+}
+
+/// The cascade in modal coordinates `(x1, m = x2 − c x1)`, `c = Φ₁₀/(Φ₀₀ − Φ₁₁)`: the two
+/// states then decay independently, `m ← Φ₁₁ m + h_old w_old + h_new w_new`, and the output
+/// is `m + c x1`. Both recurrences are one multiply and one add, and a compiler that packs
+/// the two into one vector (as it does) keeps that chain; the cascade's coupling `Φ₁₀ x1`
+/// inside the pair would lengthen it to four operations. Used when `|c| ≤ 2` (the output's
+/// rounding then stays within a few ulp); the cascade otherwise (equal or close poles).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Modal {
+    c: f64,
+    h_old: f64,
+    h_new: f64,
+}
+
+/// One step in the modal form: `(a0, b)` are the input terms of `x1` and `m`.
+#[inline(always)]
+fn step_modal(phi: &[f64; 3], c: f64, state: &mut (f64, f64), a0: f64, b: f64) -> f64 {
+    let (x1, m) = *state;
+    let x1_next = phi[0] * x1 + a0;
+    let m_next = phi[2] * m + b;
+    *state = (x1_next, m_next);
+    m_next + c * x1_next
 }
 
 /// `(1 − e^{−z})/z`, 1 at z = 0.
@@ -115,6 +146,9 @@ impl DelayedTwoPole {
             g_new: [0.0; 2],
             x1: w0,
             x2: w0,
+            modal: None,
+            linear: Vec::new(),
+            terms: Vec::new(),
         };
         d.set_delay_s(delay_s);
         d
@@ -138,6 +172,18 @@ impl DelayedTwoPole {
         self.phi = [mb[0] * ma[0], mb[1] * ma[0] + mb[2] * ma[1], mb[2] * ma[2]];
         self.g_old = [mb[0] * ba[0], mb[1] * ba[0] + mb[2] * ba[1]];
         self.g_new = bb;
+        // The form for the new map, the state carried over through the physical output.
+        let x2 = self.output();
+        let c = self.phi[1] / (self.phi[0] - self.phi[2]);
+        self.modal = (c.abs() <= 2.0).then(|| Modal {
+            c,
+            h_old: self.g_old[1] - c * self.g_old[0],
+            h_new: self.g_new[1] - c * self.g_new[0],
+        });
+        self.x2 = match self.modal {
+            Some(md) => x2 - md.c * self.x1,
+            None => x2,
+        };
     }
 
     /// Current delay in steps.
@@ -155,75 +201,95 @@ impl DelayedTwoPole {
         let i_old = i_new.wrapping_sub(1) & self.mask;
         let (wo, wn) = (self.buf[i_old], self.buf[i_new]);
         let mut state = (self.x1, self.x2);
-        let y = step(&self.phi, &self.g_old, &self.g_new, &mut state, wo, wn);
+        let y = match self.modal {
+            Some(md) => {
+                let a0 = self.g_old[0] * wo + self.g_new[0] * wn;
+                let b = md.h_old * wo + md.h_new * wn;
+                step_modal(&self.phi, md.c, &mut state, a0, b)
+            }
+            None => step(
+                &self.phi,
+                &mut state,
+                input_terms(&self.g_old, &self.g_new, wo, wn),
+            ),
+        };
         (self.x1, self.x2) = state;
         y
     }
 
-    /// The state in a local working copy for a sample loop (see [`DetectorKernel`]).
-    #[inline]
-    pub fn kernel(&mut self) -> DetectorKernel<'_> {
-        DetectorKernel {
-            buf: &mut self.buf[..=self.mask],
-            mask: self.mask,
-            pos: self.pos,
-            whole: self.whole,
-            phi: self.phi,
-            g_old: self.g_old,
-            g_new: self.g_new,
-            x1: &mut self.x1,
-            x2: &mut self.x2,
-            pos_out: &mut self.pos,
+    /// [`Self::advance`] for each intensity of `w`, `out[k]` = `post(k, output)`: the same
+    /// arithmetic, bit for bit, with the delay line read from a linear copy (the history, then
+    /// the block), the state in locals, and the input terms of all steps computed first.
+    #[inline(always)]
+    pub fn run_block(
+        &mut self,
+        w: &[f64],
+        out: &mut [f64],
+        mut post: impl FnMut(usize, f64) -> f64,
+    ) {
+        let n = w.len().min(out.len());
+        if n == 0 {
+            return;
         }
+        let mut linear = core::mem::take(&mut self.linear);
+        linear.clear();
+        // The `whole + 1` most recent inputs, oldest first: input k of the block is
+        // `linear[whole + 1 + k]`; its step reads `w_new` = `linear[k + 1]` and
+        // `w_old` = `linear[k]`.
+        linear.extend(
+            (0..=self.whole)
+                .rev()
+                .map(|j| self.buf[self.pos.wrapping_sub(j) & self.mask]),
+        );
+        linear.extend_from_slice(&w[..n]);
+        let (phi, g_old, g_new) = (self.phi, self.g_old, self.g_new);
+        let mut terms = core::mem::take(&mut self.terms);
+        terms.resize(n, 0.0);
+        let out = &mut out[..n];
+        let mut state = (self.x1, self.x2);
+        match self.modal {
+            Some(md) => {
+                for ((o, t), pair) in out.iter_mut().zip(terms.iter_mut()).zip(linear.windows(2)) {
+                    let (wo, wn) = (pair[0], pair[1]);
+                    *o = g_old[0] * wo + g_new[0] * wn;
+                    *t = md.h_old * wo + md.h_new * wn;
+                }
+                for (k, (o, &b)) in out.iter_mut().zip(&terms).enumerate() {
+                    let y = step_modal(&phi, md.c, &mut state, *o, b);
+                    *o = post(k, y);
+                }
+            }
+            None => {
+                for ((o, t), pair) in out.iter_mut().zip(terms.iter_mut()).zip(linear.windows(2)) {
+                    (*o, *t) = input_terms(&g_old, &g_new, pair[0], pair[1]);
+                }
+                for (k, (o, &t)) in out.iter_mut().zip(&terms).enumerate() {
+                    let y = step(&phi, &mut state, (*o, t));
+                    *o = post(k, y);
+                }
+            }
+        }
+        (self.x1, self.x2) = state;
+        self.terms = terms;
+        // Into the ring (only its newest `len` inputs can still be read), in at most two
+        // contiguous pieces: input k goes to position `pos + 1 + k` (mod len).
+        let len = self.mask + 1;
+        let keep = n.min(len);
+        let first = (self.pos + 1 + (n - keep)) & self.mask;
+        let src = &w[n - keep..n];
+        let head = keep.min(len - first);
+        self.buf[first..first + head].copy_from_slice(&src[..head]);
+        self.buf[..keep - head].copy_from_slice(&src[head..]);
+        self.pos = (self.pos + n) & self.mask;
+        self.linear = linear;
     }
 
     /// Detector output now.
     pub fn output(&self) -> f64 {
-        self.x2
-    }
-}
-
-/// [`DelayedTwoPole::advance`] on a local copy of the state, for sample loops: the copy
-/// lives in registers (the delay line's stores cannot alias it), and [`Self::finish`]
-/// writes it back. Bit-identical to calling `advance` step by step.
-pub struct DetectorKernel<'a> {
-    buf: &'a mut [f64],
-    mask: usize,
-    pos: usize,
-    whole: usize,
-    phi: [f64; 3],
-    g_old: [f64; 2],
-    g_new: [f64; 2],
-    x1: &'a mut f64,
-    x2: &'a mut f64,
-    pos_out: &'a mut usize,
-}
-
-impl DetectorKernel<'_> {
-    /// Start a run of steps: returns the state `(x1, x2)` to carry in locals.
-    #[inline(always)]
-    pub fn state(&self) -> (f64, f64) {
-        (*self.x1, *self.x2)
-    }
-
-    /// [`DelayedTwoPole::advance`] with the state `(x1, x2)` passed and returned.
-    #[inline(always)]
-    pub fn advance(&mut self, state: &mut (f64, f64), w: f64) -> f64 {
-        self.pos = (self.pos + 1) & self.mask;
-        let m = self.mask;
-        self.buf[self.pos & m] = w;
-        let i_new = self.pos.wrapping_sub(self.whole) & m;
-        let i_old = i_new.wrapping_sub(1) & m;
-        let (wo, wn) = (self.buf[i_old], self.buf[i_new]);
-        step(&self.phi, &self.g_old, &self.g_new, state, wo, wn)
-    }
-
-    /// Write the state back.
-    #[inline(always)]
-    pub fn finish(self, state: (f64, f64)) {
-        *self.x1 = state.0;
-        *self.x2 = state.1;
-        *self.pos_out = self.pos;
+        match self.modal {
+            Some(md) => self.x2 + md.c * self.x1,
+            None => self.x2,
+        }
     }
 }
 

@@ -128,16 +128,13 @@ const COS_WIDE: [f64; 11] = [
     1.0 / 2_432_902_008_176_640_000.0,
 ];
 
-/// `cos(x[k] − shift)` for a block, written without branches so that the compiler can
-/// vectorise it; requires |x − shift| < 1e6 (checked by the caller). Reduction by π
-/// (`y = r + qπ`, |r| ≤ π/2, the same split constants doubled, exact for |q| < 2^20) and one
-/// polynomial, `cos y = (−1)^q cos r`: about two thirds of the work of selecting between
-/// the sine and cosine polynomials of a reduction by π/2. Error < 1e-15 (tested).
+/// `cos(x[k] − shift)` for a block ([`cos_shifted`] for each, bit for bit); requires
+/// |x − shift| < 1e6 (checked by the caller). Written without branches, so that the loop
+/// vectorises.
 #[inline]
 pub fn cos_block(x: &[f64], shift: f64, out: &mut [f64]) {
-    // Eight at a time, stage by stage: the eight polynomial evaluations are independent,
-    // and interleaving them keeps the floating-point units busy (one evaluation alone is a
-    // chain of ~25 dependent operations, and a loop of them is bound by that latency).
+    // Several independent evaluations per iteration, so that their dependency chains
+    // overlap.
     const L: usize = 8;
     let n = x.len().min(out.len());
     let whole = n - n % L;
@@ -145,24 +142,8 @@ pub fn cos_block(x: &[f64], shift: f64, out: &mut [f64]) {
         .chunks_exact_mut(L)
         .zip(x[..whole].chunks_exact(L))
     {
-        let mut y = [0.0f64; L];
-        let mut shifted = [0.0f64; L];
-        let mut r2 = [0.0f64; L];
         for j in 0..L {
-            y[j] = xi[j] - shift;
-            shifted[j] = y[j] * ONE_OVER_PI + MAGIC;
-            let q = shifted[j] - MAGIC;
-            let r = ((y[j] - q * (2.0 * PI_2_P1)) - q * (2.0 * PI_2_P2)) - q * (2.0 * PI_2_P3);
-            r2[j] = r * r;
-        }
-        let mut acc = [COS_WIDE[COS_WIDE.len() - 1]; L];
-        for &c in COS_WIDE[..COS_WIDE.len() - 1].iter().rev() {
-            for j in 0..L {
-                acc[j] = acc[j] * r2[j] + c;
-            }
-        }
-        for j in 0..L {
-            o[j] = f64::from_bits(acc[j].to_bits() ^ ((shifted[j].to_bits() & 1) << 63));
+            o[j] = cos_shifted(xi[j], shift);
         }
     }
     for (o, &xi) in out[whole..n].iter_mut().zip(&x[whole..n]) {
@@ -170,8 +151,29 @@ pub fn cos_block(x: &[f64], shift: f64, out: &mut [f64]) {
     }
 }
 
-/// One `cos(x − shift)` by the arithmetic of [`cos_block`], bit for bit (the same
-/// requirement, |x − shift| < 1e6).
+/// `Σ c[k] x^k`, k = 0 … 10, by Estrin's scheme: the same operations as Horner's rule plus
+/// three, but a dependency chain of 7 operations instead of 20, so that a loop of them is
+/// bound by the floating-point units' throughput rather than by their latency.
+#[inline(always)]
+fn estrin_10(x: f64, c: &[f64; 11]) -> f64 {
+    let x2 = x * x;
+    let x4 = x2 * x2;
+    let x8 = x4 * x4;
+    let p01 = c[0] + c[1] * x;
+    let p23 = c[2] + c[3] * x;
+    let p45 = c[4] + c[5] * x;
+    let p67 = c[6] + c[7] * x;
+    let p89 = c[8] + c[9] * x;
+    let p03 = p01 + p23 * x2;
+    let p47 = p45 + p67 * x2;
+    let p8a = p89 + c[10] * x2;
+    (p03 + p47 * x4) + p8a * x8
+}
+
+/// `cos(x − shift)` with |x − shift| < 1e6: reduction by π (`y = r + qπ`, |r| ≤ π/2, the
+/// split constants of π/2 doubled, exact for |q| < 2^20) and one polynomial (Taylor to
+/// r²⁰, by [`estrin_10`]), `cos y = (−1)^q cos r`: about two thirds of the work of selecting
+/// between the sine and cosine polynomials of a reduction by π/2. Error < 1e-15 (tested).
 #[inline(always)]
 pub fn cos_shifted(xi: f64, shift: f64) -> f64 {
     let y = xi - shift;
@@ -179,7 +181,7 @@ pub fn cos_shifted(xi: f64, shift: f64) -> f64 {
     let shifted = y * ONE_OVER_PI + MAGIC;
     let q = shifted - MAGIC;
     let r = ((y - q * (2.0 * PI_2_P1)) - q * (2.0 * PI_2_P2)) - q * (2.0 * PI_2_P3);
-    let c = horner(r * r, &COS_WIDE);
+    let c = estrin_10(r * r, &COS_WIDE);
     f64::from_bits(c.to_bits() ^ ((shifted.to_bits() & 1) << 63))
 }
 
@@ -200,26 +202,26 @@ pub fn exp(x: f64) -> f64 {
     horner(r, &EXP) * scale
 }
 
-/// `e^{−x²/2}`: a short Taylor series while x²/2 < 0.01 (the phase coil's envelope, where
-/// it is evaluated every sample; error < 2e-17), [`exp`] otherwise.
+/// `e^{−u}` for 0 ≤ u < 0.01 (error < 2e-17): Taylor to u⁶ by Estrin's scheme (a chain of
+/// 5 operations instead of 12).
+#[inline(always)]
+pub fn exp_neg_small(u: f64) -> f64 {
+    let u2 = u * u;
+    let u4 = u2 * u2;
+    let p01 = 1.0 - u;
+    let p23 = 0.5 - u * (1.0 / 6.0);
+    let p45 = 1.0 / 24.0 - u * (1.0 / 120.0);
+    let p03 = p01 + p23 * u2;
+    let p46 = p45 + u2 * (1.0 / 720.0);
+    p03 + p46 * u4
+}
+
+/// `e^{−x²/2}`: [`exp_neg_small`] while x²/2 < 0.01 (the phase coil's envelope, where it
+/// is evaluated every sample), [`exp`] otherwise.
 #[inline]
 pub fn exp_neg_half_square(x: f64) -> f64 {
     let u = 0.5 * x * x;
-    if u < 0.01 {
-        // e^{−u} to u⁶
-        const C: [f64; 7] = [
-            1.0,
-            -1.0,
-            0.5,
-            -1.0 / 6.0,
-            1.0 / 24.0,
-            -1.0 / 120.0,
-            1.0 / 720.0,
-        ];
-        horner(u, &C)
-    } else {
-        exp(-u)
-    }
+    if u < 0.01 { exp_neg_small(u) } else { exp(-u) }
 }
 
 #[cfg(test)]
@@ -258,7 +260,6 @@ mod tests {
 
     #[test]
     fn cos_block_matches_cos() {
-        // The eight-at-a-time body and the remainder are the arithmetic of `cos_shifted`.
         for n in [0usize, 1, 7, 8, 9, 250, 256] {
             let x: Vec<f64> = (0..n).map(|k| k as f64 * 0.731 - 90.0).collect();
             let mut out = vec![0.0; n];

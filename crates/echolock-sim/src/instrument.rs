@@ -22,13 +22,14 @@
 
 use crate::config::{Config, ConfigError, SampleModel};
 use crate::detector::DelayedTwoPole;
-use crate::noise::{NoiseSource, OrnsteinUhlenbeck};
+use crate::noise::{NoiseSource, OrnsteinUhlenbeck, ziggurat_with_continuation};
 use crate::schedule::EnergySchedule;
 use echolock_physics::distribution::Tabulated;
 use echolock_physics::{
     Complex64, SampleFactor, WavelengthDistribution, precession_constant_rad_per_a,
     speed_m_per_s_from_energy_mev,
 };
+use rand::Rng;
 
 /// Characteristic function evaluation: closed form, or a table of the slowly varying
 /// `g(φ) = χ(φ) e^{−iφ}` with linear interpolation (exact `e^{iφ}` restored).
@@ -112,17 +113,22 @@ impl Characteristic {
 /// Samples per pass of the block interface ([`Instrument::run_block_physical`]).
 const BLOCK: usize = 256;
 
-/// Working arrays of the block interface, allocated once per instrument (zeroing them on
-/// the stack for every block costs as much as some of the passes).
+/// Working arrays of the block interface, allocated once per instrument (zeroing a dozen
+/// arrays on the stack for every block costs more than some of the passes).
 #[derive(Clone, Debug)]
 struct Scratch {
     coil: [f64; BLOCK],
     factor: [f64; BLOCK],
     phi: [f64; BLOCK],
     cos: [f64; BLOCK],
-    intensity: [f64; BLOCK],
+    w: [f64; BLOCK],
     lambda: [f64; BLOCK],
     sqrt_lambda: [f64; BLOCK],
+    t: [f64; BLOCK],
+    counts: [f64; BLOCK],
+    detector_in: [f64; BLOCK],
+    u_bits: [u64; BLOCK],
+    z_bits: [u64; BLOCK],
 }
 
 impl Scratch {
@@ -132,9 +138,14 @@ impl Scratch {
             factor: [0.0; BLOCK],
             phi: [0.0; BLOCK],
             cos: [0.0; BLOCK],
-            intensity: [0.0; BLOCK],
+            w: [0.0; BLOCK],
             lambda: [0.0; BLOCK],
             sqrt_lambda: [0.0; BLOCK],
+            t: [0.0; BLOCK],
+            counts: [0.0; BLOCK],
+            detector_in: [0.0; BLOCK],
+            u_bits: [0; BLOCK],
+            z_bits: [0; BLOCK],
         })
     }
 }
@@ -358,7 +369,7 @@ impl Instrument {
             adc_codes_per_a: de.electrometer_v_per_a / de.adc_full_scale_v
                 * (1u64 << de.adc_bits) as f64,
             adc_max: ((1u64 << de.adc_bits) - 1) as u16,
-            noise: NoiseSource::new(c.run.seed, 0),
+            noise: NoiseSource::new(c.run.seed),
             counting: charge_per_count.is_some(),
             // expected counts in a step = w h / q; back to current: counts q / h
             counts_per_a: charge_per_count.map(|q| h / q).unwrap_or(0.0),
@@ -373,7 +384,7 @@ impl Instrument {
         };
         inst.update_kinematics(0.0);
         if let Some(d) = inst.drift.as_mut() {
-            d.start(inst.noise.rng());
+            d.start(inst.noise.drift_rng());
             inst.drift_factor = d.factor();
         }
         // Steady state at zero coil current (the DAC has sat at mid-scale for a long time).
@@ -453,21 +464,10 @@ impl Instrument {
             return false;
         }
         crate::fastmath::cos_block(&phi[..n], self.pol_polar.1, &mut c[..n]);
-        const E: [f64; 7] = [
-            1.0,
-            -1.0,
-            0.5,
-            -1.0 / 6.0,
-            1.0 / 24.0,
-            -1.0 / 120.0,
-            1.0 / 720.0,
-        ];
         let mag = self.pol_polar.0;
         for ((f, &p), &ck) in factor.iter_mut().zip(&phi[..n]).zip(&c[..n]) {
             let x = spread_rel * p;
-            let u = 0.5 * x * x;
-            let env =
-                E[0] + u * (E[1] + u * (E[2] + u * (E[3] + u * (E[4] + u * (E[5] + u * E[6])))));
+            let env = crate::fastmath::exp_neg_small(0.5 * x * x);
             *f = 1.0 + mag * env * ck;
         }
         true
@@ -514,12 +514,12 @@ impl Instrument {
             self.drift_count += 1;
             if self.drift_count >= self.drift_every {
                 self.drift_count = 0;
-                self.drift_factor = d.advance(self.noise.rng());
+                self.drift_factor = d.advance(self.noise.drift_rng());
             }
         }
         let w = self.background_a + self.beam_current_a * self.drift_factor * polarised_factor;
         let w_noisy = if self.counting {
-            self.noise.poisson(w * self.counts_per_a) * self.a_per_count
+            self.noise.counts(w * self.counts_per_a) * self.a_per_count
         } else {
             w
         };
@@ -528,12 +528,13 @@ impl Instrument {
         (w, y)
     }
 
-    /// [`Self::noisy_substep`] plus the white noise for each factor of a block (one sub-step
-    /// per sample), with the generator and the detector state in locals; bit-identical to
-    /// the per-sample path. Between two drift updates (whose places are fixed) the intensity,
-    /// the mean counts and their square roots are one vectorised loop; the draws, in their
-    /// order, the detector and the white noise a second. Returns the last noiseless
-    /// intensity.
+    /// [`Self::noisy_substep`] plus the white noise for each factor of a block of at most
+    /// [`BLOCK`] samples (one sub-step per sample), in passes over the block: the noiseless
+    /// intensity and the drift; the block's words of the main stream and the counting
+    /// noise's normals; the Poisson sampler's fast path as one branch-free loop, then its
+    /// slow steps for the few samples that need them; the delay line, the detector and the
+    /// white noise. Bit-identical to the per-sample path ([`crate::noise`] says why the
+    /// order of the random numbers allows it). Returns the last noiseless intensity.
     fn noisy_block(&mut self, sc: &mut Scratch, m: usize, out: &mut [f64]) -> f64 {
         let m = m.min(out.len()).min(BLOCK);
         if m == 0 {
@@ -541,68 +542,120 @@ impl Instrument {
         }
         let Scratch {
             factor,
-            intensity,
+            w,
             lambda,
             sqrt_lambda,
+            t,
+            counts,
+            detector_in,
+            u_bits,
+            z_bits,
             ..
         } = sc;
+        let (factor, out) = (&factor[..m], &mut out[..m]);
         let (bkg, beam, white) = (self.background_a, self.beam_current_a, self.white_a);
-        let (counting, counts_per_a, a_per_count) =
-            (self.counting, self.counts_per_a, self.a_per_count);
-        let (every, mut count, mut drift_factor) =
-            (self.drift_every, self.drift_count, self.drift_factor);
-        let mut drift = self.drift;
-        let mut draws = self.noise.local();
-        let mut det = self.detector.kernel();
-        let mut x = det.state();
-        let mut start = 0;
-        while start < m {
-            // Sample `start` may update the drift; the next update is `every` samples on.
-            let mut end = m;
-            if let Some(d) = drift.as_mut() {
+        let zig = self.noise.zig;
+        // Noiseless intensity, with the drift updated every `drift_every` samples.
+        if let Some(mut d) = self.drift {
+            let (every, mut count, mut factor_now) =
+                (self.drift_every, self.drift_count, self.drift_factor);
+            let mut rng = self.noise.drift.clone();
+            for (wk, &f) in w.iter_mut().zip(factor) {
                 count += 1;
                 if count >= every {
                     count = 0;
-                    drift_factor = draws.advance_drift(d);
+                    factor_now = d.advance(&mut rng);
                 }
-                end = (start + (every - count) as usize).min(m);
-                count += (end - start - 1) as u32;
+                *wk = bkg + beam * factor_now * f;
             }
-            let span = start..end;
-            for ((w, l), (s, &f)) in intensity[span.clone()]
-                .iter_mut()
-                .zip(&mut lambda[span.clone()])
-                .zip(
-                    sqrt_lambda[span.clone()]
-                        .iter_mut()
-                        .zip(&factor[span.clone()]),
-                )
-            {
-                *w = bkg + beam * drift_factor * f;
-                *l = *w * counts_per_a;
+            self.noise.drift = rng;
+            (self.drift, self.drift_count, self.drift_factor) = (Some(d), count, factor_now);
+        } else {
+            let bd = beam * self.drift_factor;
+            for (wk, &f) in w.iter_mut().zip(factor) {
+                *wk = bkg + bd * f;
+            }
+        }
+        let w = &w[..m];
+        if self.counting {
+            let (counts_per_a, a_per_count) = (self.counts_per_a, self.a_per_count);
+            for ((l, s), &wk) in lambda.iter_mut().zip(sqrt_lambda.iter_mut()).zip(w) {
+                *l = wk * counts_per_a;
                 *s = l.sqrt();
             }
-            for (k, o) in span.clone().zip(out[span].iter_mut()) {
-                let w_noisy = if counting {
-                    draws.poisson(lambda[k], sqrt_lambda[k]) * a_per_count
-                } else {
-                    intensity[k]
-                };
-                let mut y = det.advance(&mut x, w_noisy);
-                if white > 0.0 {
-                    y += white * draws.normal();
+            // The main stream's words in sample order (t, u[, z]); the normals t.
+            let mut main = self.noise.main.clone();
+            let mut rare_t = self.noise.rare_t.clone();
+            if white > 0.0 {
+                for ((tk, ub), zb) in t[..m]
+                    .iter_mut()
+                    .zip(u_bits.iter_mut())
+                    .zip(z_bits.iter_mut())
+                {
+                    let tb = main.next_u64();
+                    *ub = main.next_u64();
+                    *zb = main.next_u64();
+                    *tk = ziggurat_with_continuation(tb, &mut rare_t, zig);
                 }
-                *o = y;
+            } else {
+                for (tk, ub) in t[..m].iter_mut().zip(u_bits.iter_mut()) {
+                    let tb = main.next_u64();
+                    *ub = main.next_u64();
+                    *tk = ziggurat_with_continuation(tb, &mut rare_t, zig);
+                }
             }
-            start = end;
+            (self.noise.main, self.noise.rare_t) = (main, rare_t);
+            for ((c, &ub), ((&l, &s), &tk)) in counts[..m]
+                .iter_mut()
+                .zip(&u_bits[..m])
+                .zip(lambda[..m].iter().zip(&sqrt_lambda[..m]).zip(&t[..m]))
+            {
+                *c = crate::poisson::fast(l, s, tk, crate::poisson::uniform(ub));
+            }
+            // The few samples the fast path leaves (NaN), found eight at a time.
+            for k in (0..m).step_by(8) {
+                let end = (k + 8).min(m);
+                if !counts[k..end].iter().fold(false, |any, c| any | c.is_nan()) {
+                    continue;
+                }
+                for k in k..end {
+                    if !counts[k].is_nan() {
+                        continue;
+                    }
+                    let u = crate::poisson::uniform(u_bits[k]);
+                    counts[k] = crate::poisson::finish(
+                        &mut self.noise.rare_p,
+                        lambda[k],
+                        sqrt_lambda[k],
+                        t[k],
+                        u,
+                    );
+                }
+            }
+            for (d, &c) in detector_in.iter_mut().zip(&counts[..m]) {
+                *d = c * a_per_count;
+            }
+        } else {
+            detector_in[..m].copy_from_slice(w);
+            if white > 0.0 {
+                let mut main = self.noise.main.clone();
+                for zb in &mut z_bits[..m] {
+                    *zb = main.next_u64();
+                }
+                self.noise.main = main;
+            }
         }
-        det.finish(x);
-        draws.finish();
-        self.drift = drift;
-        self.drift_count = count;
-        self.drift_factor = drift_factor;
+        if white > 0.0 {
+            let mut rare_z = self.noise.rare_z.clone();
+            self.detector.run_block(&detector_in[..m], out, |k, y| {
+                y + white * ziggurat_with_continuation(z_bits[k], &mut rare_z, zig)
+            });
+            self.noise.rare_z = rare_z;
+        } else {
+            self.detector.run_block(&detector_in[..m], out, |_, y| y);
+        }
         self.step_index += m as u64;
-        intensity[m - 1]
+        w[m - 1]
     }
 
     /// Advance one sample interval with the coil commanded to `command_a` (A, relative to the
@@ -617,7 +670,7 @@ impl Instrument {
             let f = self.polarised_factor(i_avg, self.step_index);
             let (w, mut y) = self.noisy_substep(f);
             if self.white_a > 0.0 {
-                y += self.white_a * self.noise.normal();
+                y += self.white_a * self.noise.white();
             }
             self.last = Probe {
                 coil_current_a: i_avg,
@@ -641,7 +694,7 @@ impl Instrument {
             w_sum += w;
         }
         if self.white_a > 0.0 {
-            y += self.white_a * self.noise.normal();
+            y += self.white_a * self.noise.white();
         }
         self.last = Probe {
             coil_current_a: coil_sum * self.inv_substeps,
@@ -668,6 +721,19 @@ impl Instrument {
         for (cmds, outs) in commands[..n].chunks(BLOCK).zip(out[..n].chunks_mut(BLOCK)) {
             let m = cmds.len();
             let k0 = self.step_index;
+            if self.ideal_coil {
+                let limit = self.current_limit_a;
+                for (i, &c) in sc.coil[..m].iter_mut().zip(cmds) {
+                    *i = c.clamp(-limit, limit);
+                }
+                self.coil_current_a = sc.coil[m - 1];
+            } else {
+                let mut state = (self.hp_state, self.coil_current_a);
+                for (i, &c) in sc.coil[..m].iter_mut().zip(cmds) {
+                    *i = self.coil_step(&mut state, c);
+                }
+                (self.hp_state, self.coil_current_a) = state;
+            }
             let Scratch {
                 coil,
                 phi,
@@ -675,19 +741,6 @@ impl Instrument {
                 factor,
                 ..
             } = &mut *sc;
-            if self.ideal_coil {
-                let limit = self.current_limit_a;
-                for (i, &c) in coil[..m].iter_mut().zip(cmds) {
-                    *i = c.clamp(-limit, limit);
-                }
-                self.coil_current_a = coil[m - 1];
-            } else {
-                let mut state = (self.hp_state, self.coil_current_a);
-                for (i, &c) in coil[..m].iter_mut().zip(cmds) {
-                    *i = self.coil_step(&mut state, c);
-                }
-                (self.hp_state, self.coil_current_a) = state;
-            }
             if !self.block_projection(&coil[..m], phi, cos, &mut factor[..m]) {
                 for (k, (f, &i)) in factor[..m].iter_mut().zip(&coil[..m]).enumerate() {
                     *f = self.polarised_factor(i, k0 + k as u64);

@@ -1,5 +1,5 @@
-//! Noise sources, all drawn from one seeded generator (xoshiro256++) per run so that the same
-//! seed gives the same run bit for bit:
+//! Noise sources, all drawn from generators seeded by the run's seed so that the same seed
+//! gives the same run bit for bit:
 //!
 //! * **counting noise**: the detector current over a step of length `h` is
 //!   `q · Poisson(w h / q)` / h, with the charge per effective count `q = C / rate` chosen so
@@ -8,6 +8,18 @@
 //! * **slow intensity drift**: a multiplicative Ornstein–Uhlenbeck process of relative rms
 //!   `σ_d` and correlation time `T_d`, advanced exactly:
 //!   `x ← ρ x + σ_d √(1 − ρ²) N(0, 1)`, `ρ = e^{−Δt/T_d}`.
+//!
+//! The random numbers come in five streams ([`NoiseSource`]), xoshiro256++ generators 2¹²⁸
+//! outputs apart in the sequence of the one seeded with the run's seed (its jump). The
+//! **main** stream gives each sample a fixed number of 64-bit words, in sample order: with
+//! counting noise, the word of the Poisson sampler's normal deviate `t` and the word of its
+//! uniform `u`; with white noise, the word of its normal `z`. Everything whose need depends
+//! on the values — the ziggurat's wedges and tail (1.2 % of normals), the Poisson sampler's
+//! slow steps (0.8 % at λ = 360) — draws from a stream of its own (one each for `t`, `z` and
+//! the Poisson slow steps), in sample order, and the drift from a fifth. So the words a
+//! block of samples needs are known before any is used: the block interface draws them in
+//! one loop and runs the samplers' fast paths as loops over the block, and still gives,
+//! bit for bit, what stepping sample by sample gives.
 
 use rand::{Rng, RngExt, SeedableRng};
 
@@ -17,9 +29,11 @@ use std::sync::LazyLock;
 /// Marsaglia & Tsang's ziggurat for the standard normal ("The ziggurat method for
 /// generating random variables", J. Stat. Softw. 5(8), 2000) with 256 layers, `r =
 /// 3.6541528853610088`, layer area `v = 0.00492867323399`: `x[0] = v/f(r)`, `x[1] = r`,
-/// `x[i+1] = f⁻¹(f(x[i]) + v/x[i])`, `x[256] = 0`, `f(x) = e^{−x²/2}`. One 64-bit random
-/// number gives the layer (8 bits), the sign (1 bit) and the abscissa (53 bits); 98.8 % of
-/// draws end there. The wedges are tested exactly and the tail beyond r is sampled by
+/// `x[i+1] = f⁻¹(f(x[i]) + v/x[i])`, `x[256] = 0`, `f(x) = e^{−x²/2}`, in its symmetric form
+/// (Doornik 2005, "An improved ziggurat method to generate normal random samples"): one
+/// 64-bit random number gives the layer `i` (bits 0–7) and a signed uniform `u` on [−1, 1)
+/// (bits 12–63, [`signed_unit`]); `x = u·x[i]` is accepted at once if `|x| < x[i+1]`, as
+/// 98.8 % of draws are. The wedges are tested exactly and the tail beyond r is sampled by
 /// Marsaglia's method, so the result is exactly normal (tested below against the CDF).
 pub struct Ziggurat {
     x: [f64; 257],
@@ -58,32 +72,28 @@ pub fn standard_normal(rng: &mut Xoshiro256PlusPlus) -> f64 {
     ziggurat_normal(rng, &ZIGGURAT)
 }
 
-/// A standard normal deviate by the ziggurat: the fast path inline, the rest out of line.
+/// A standard normal deviate by the ziggurat, all its words from `rng`.
 #[inline(always)]
 fn ziggurat_normal(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat) -> f64 {
     let bits = rng.next_u64();
-    let i = (bits & 0xff) as usize;
-    // 53 bits: exact through i64 (one instruction, unlike u64 → f64).
-    let u = ((bits >> 11) as i64) as f64 * (1.0 / 9_007_199_254_740_992.0);
-    let x = u * z.x[i];
-    if x < z.x[i + 1] {
-        // The sign from bit 8, without a branch (a branch on a random bit is mispredicted
-        // half the time): flipping the sign bit is exactly negation.
-        return f64::from_bits(x.to_bits() ^ ((bits & 0x100) << 55));
+    let (x, accepted) = ziggurat_fast(bits, z);
+    if accepted {
+        return x;
     }
     crate::poisson::out_of_line(rng, |r| ziggurat_slow(r, z, bits, x))
 }
 
-/// The ziggurat's rare steps: the wedge test of layer `i` and the tail; then new draws.
+/// The ziggurat's rare steps for the candidate `first_x` of the word `first_bits`: the
+/// wedge test of layer `i` and the tail (with the candidate's sign); then new draws.
 #[cold]
 #[inline(never)]
 fn ziggurat_slow(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat, first_bits: u64, first_x: f64) -> f64 {
     let (mut bits, mut x) = (first_bits, first_x);
     loop {
         let i = (bits & 0xff) as usize;
-        let negative = bits & 0x100 != 0;
-        if x < z.x[i + 1] {
-            return if negative { -x } else { x };
+        let ax = x.abs();
+        if ax < z.x[i + 1] {
+            return x;
         }
         if i == 0 {
             // Tail beyond r: x = r − ln(U1)/r, accepted if −2 ln(U2) > (x − r)².
@@ -94,30 +104,18 @@ fn ziggurat_slow(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat, first_bits: u64, fi
                 let yt = -(1.0 - u2).ln();
                 if 2.0 * yt > xt * xt {
                     let v = ZIG_R + xt;
-                    return if negative { -v } else { v };
+                    return if x < 0.0 { -v } else { v };
                 }
             }
         }
         // Wedge between layers i and i+1: accept under the density.
         let u2: f64 = rng.random();
-        if z.f[i] + u2 * (z.f[i + 1] - z.f[i]) < (-0.5 * x * x).exp() {
-            return if negative { -x } else { x };
+        if z.f[i] + u2 * (z.f[i + 1] - z.f[i]) < (-0.5 * ax * ax).exp() {
+            return x;
         }
         bits = rng.next_u64();
-        let u = ((bits >> 11) as i64) as f64 * (1.0 / 9_007_199_254_740_992.0);
-        x = u * z.x[(bits & 0xff) as usize];
+        x = signed_unit(bits) * z.x[(bits & 0xff) as usize];
     }
-}
-
-/// A Poisson deviate of mean `lambda` with the normal deviates of step N from the ziggurat.
-#[inline(always)]
-fn poisson_by_ziggurat(
-    rng: &mut Xoshiro256PlusPlus,
-    z: &Ziggurat,
-    lambda: f64,
-    sqrt_lambda: f64,
-) -> f64 {
-    crate::poisson::poisson_with(rng, lambda, sqrt_lambda, &mut |r| ziggurat_normal(r, z))
 }
 
 /// Exact Ornstein–Uhlenbeck update of a unit-rms process.
@@ -167,97 +165,107 @@ impl OrnsteinUhlenbeck {
     }
 }
 
-/// The run's random numbers.
+/// The run's random numbers: the five streams of the module documentation.
 #[derive(Clone)]
 pub struct NoiseSource {
-    rng: Xoshiro256PlusPlus,
-    zig: &'static Ziggurat,
+    /// Per-sample words (`t`, `u`, `z`), a fixed number per sample.
+    pub(crate) main: Xoshiro256PlusPlus,
+    /// Continuations of the ziggurat for the counting noise's normals.
+    pub(crate) rare_t: Xoshiro256PlusPlus,
+    /// Continuations of the ziggurat for the white noise's normals.
+    pub(crate) rare_z: Xoshiro256PlusPlus,
+    /// The Poisson sampler's slow steps and small means.
+    pub(crate) rare_p: Xoshiro256PlusPlus,
+    /// The intensity drift.
+    pub(crate) drift: Xoshiro256PlusPlus,
+    pub(crate) zig: &'static Ziggurat,
 }
 
 impl std::fmt::Debug for NoiseSource {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("NoiseSource")
-            .field("rng", &self.rng)
-            .finish()
+            .field("main", &self.main)
+            .finish_non_exhaustive()
     }
 }
 
 impl NoiseSource {
-    /// A generator seeded with `seed` (and a stream number, so that independent parts of one
-    /// run can draw independent streams from one seed).
-    pub fn new(seed: u64, stream: u64) -> Self {
-        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
-        for _ in 0..stream {
-            rng.jump();
-        }
+    /// The streams of a run with `seed`: the generator seeded with `seed` and the four after
+    /// it, each a jump (2¹²⁸ outputs) on.
+    pub fn new(seed: u64) -> Self {
+        let mut g = Xoshiro256PlusPlus::seed_from_u64(seed);
+        let mut next = || {
+            let s = g.clone();
+            g.jump();
+            s
+        };
         NoiseSource {
-            rng,
+            main: next(),
+            rare_t: next(),
+            rare_z: next(),
+            rare_p: next(),
+            drift: next(),
             zig: &ZIGGURAT,
         }
     }
 
-    /// The generator.
-    pub fn rng(&mut self) -> &mut Xoshiro256PlusPlus {
-        &mut self.rng
+    /// The drift's generator.
+    pub fn drift_rng(&mut self) -> &mut Xoshiro256PlusPlus {
+        &mut self.drift
     }
 
-    /// A Poisson deviate of mean `lambda` (0 for λ ≤ 0); see [`crate::poisson`].
+    /// The counting noise's count for mean `lambda` (0 for λ ≤ 0): two words of the main
+    /// stream (the normal `t`, by the ziggurat, and the uniform `u`), then
+    /// [`crate::poisson::fast`], or [`crate::poisson::finish`] with the slow steps' stream.
     #[inline]
-    pub fn poisson(&mut self, lambda: f64) -> f64 {
-        poisson_by_ziggurat(&mut self.rng, self.zig, lambda, lambda.sqrt())
-    }
-
-    /// A standard normal deviate (ziggurat).
-    #[inline]
-    pub fn normal(&mut self) -> f64 {
-        ziggurat_normal(&mut self.rng, self.zig)
-    }
-
-    /// A working copy of the generator for a sample loop ([`LocalDraws`]); the same
-    /// sequence as drawing from `self`, once [`LocalDraws::finish`] has written it back.
-    #[inline]
-    pub fn local(&mut self) -> LocalDraws<'_> {
-        LocalDraws {
-            rng: self.rng.clone(),
-            zig: self.zig,
-            home: &mut self.rng,
+    pub fn counts(&mut self, lambda: f64) -> f64 {
+        let t = ziggurat_with_continuation(self.main.next_u64(), &mut self.rare_t, self.zig);
+        let u = crate::poisson::uniform(self.main.next_u64());
+        let s = lambda.sqrt();
+        let k = crate::poisson::fast(lambda, s, t, u);
+        if k.is_nan() {
+            crate::poisson::finish(&mut self.rare_p, lambda, s, t, u)
+        } else {
+            k
         }
     }
+
+    /// The white noise's standard normal: one word of the main stream (ziggurat).
+    #[inline]
+    pub fn white(&mut self) -> f64 {
+        ziggurat_with_continuation(self.main.next_u64(), &mut self.rare_z, self.zig)
+    }
 }
 
-/// The run's generator copied into a local for a sample loop: the copy's address is never
-/// taken on the fast paths, so it stays in registers (drawing through `&mut NoiseSource`
-/// stores and reloads the state around every store the loop makes).
-pub struct LocalDraws<'a> {
-    rng: Xoshiro256PlusPlus,
-    zig: &'static Ziggurat,
-    home: &'a mut Xoshiro256PlusPlus,
+/// A standard normal from the word `bits` by the ziggurat, its rare steps from `rare`.
+#[inline(always)]
+pub(crate) fn ziggurat_with_continuation(
+    bits: u64,
+    rare: &mut Xoshiro256PlusPlus,
+    z: &Ziggurat,
+) -> f64 {
+    let (x, accepted) = ziggurat_fast(bits, z);
+    if accepted {
+        x
+    } else {
+        crate::poisson::out_of_line(rare, |r| ziggurat_slow(r, z, bits, x))
+    }
 }
 
-impl LocalDraws<'_> {
-    /// [`NoiseSource::poisson`] with `√λ` given.
-    #[inline(always)]
-    pub fn poisson(&mut self, lambda: f64, sqrt_lambda: f64) -> f64 {
-        poisson_by_ziggurat(&mut self.rng, self.zig, lambda, sqrt_lambda)
-    }
+/// A uniform deviate on [−1, 1) in steps of 2⁻⁵¹ from the top 52 bits of a random word
+/// (an exponent-bits construction: [2, 4) less 3, exact).
+#[inline(always)]
+pub(crate) fn signed_unit(bits: u64) -> f64 {
+    f64::from_bits((bits >> 12) | 0x4000_0000_0000_0000) - 3.0
+}
 
-    /// [`NoiseSource::normal`].
-    #[inline(always)]
-    pub fn normal(&mut self) -> f64 {
-        ziggurat_normal(&mut self.rng, self.zig)
-    }
-
-    /// [`OrnsteinUhlenbeck::advance`] with this generator.
-    #[inline(always)]
-    pub fn advance_drift(&mut self, drift: &mut OrnsteinUhlenbeck) -> f64 {
-        drift.step(self.normal())
-    }
-
-    /// Write the generator back.
-    #[inline(always)]
-    pub fn finish(self) {
-        *self.home = self.rng;
-    }
+/// The ziggurat's fast step for the word `bits`: `(x, true)` when it ends there (98.8 %),
+/// else `(x, false)` with the candidate for [`ziggurat_slow`].
+#[inline(always)]
+pub(crate) fn ziggurat_fast(bits: u64, z: &Ziggurat) -> (f64, bool) {
+    let i = (bits & 0xff) as usize;
+    let x = signed_unit(bits) * z.x[i];
+    (x, x.abs() < z.x[i + 1])
 }
 
 #[cfg(test)]
@@ -268,11 +276,11 @@ mod tests {
     #[test]
     fn poisson_mean_and_variance() {
         for &lambda in &[0.3, 4.0, 37.0, 360.0, 5.0e4] {
-            let mut n = NoiseSource::new(7, 0);
+            let mut n = NoiseSource::new(7);
             let count = 200_000;
             let (mut s, mut s2) = (0.0, 0.0);
             for _ in 0..count {
-                let k = n.poisson(lambda);
+                let k = n.counts(lambda);
                 assert_eq!(k, k.round());
                 s += k;
                 s2 += k * k;
@@ -292,14 +300,14 @@ mod tests {
 
     #[test]
     fn ou_is_stationary_with_the_right_rms_and_correlation() {
-        let mut n = NoiseSource::new(3, 1);
+        let mut n = NoiseSource::new(3);
         let mut ou = OrnsteinUhlenbeck::new(0.01, 10.0, 1.0);
-        ou.start(n.rng());
+        ou.start(n.drift_rng());
         let count = 400_000;
         let (mut s2, mut lag) = (0.0, 0.0);
         let mut prev = ou.factor() - 1.0;
         for _ in 0..count {
-            let v = ou.advance(n.rng()) - 1.0;
+            let v = ou.advance(n.drift_rng()) - 1.0;
             s2 += v * v;
             lag += v * prev;
             prev = v;
@@ -314,7 +322,7 @@ mod tests {
     /// the first four moments, 2·10⁶ draws, fixed seed.
     #[test]
     fn ziggurat_is_normal() {
-        let mut n = NoiseSource::new(11, 0);
+        let mut n = NoiseSource::new(11);
         let count = 2_000_000;
         let bins = 100usize;
         let mut hist = vec![0u64; bins];
@@ -322,7 +330,7 @@ mod tests {
         let cdf = |x: f64| 0.5 * (1.0 + erf(x / core::f64::consts::SQRT_2));
         let mut tail = 0u64;
         for _ in 0..count {
-            let x = n.normal();
+            let x = n.white();
             let b = ((cdf(x) * bins as f64) as usize).min(bins - 1);
             hist[b] += 1;
             m1 += x;
@@ -374,10 +382,27 @@ mod tests {
 
     #[test]
     fn streams_differ_and_repeat() {
-        let a: Vec<f64> = (0..4).map(|_| NoiseSource::new(1, 0).normal()).collect();
-        let mut s0 = NoiseSource::new(1, 0);
-        let mut s1 = NoiseSource::new(1, 1);
-        assert_ne!(s0.normal(), s1.normal());
-        assert_eq!(a[0], a[1]);
+        let first = |n: &mut NoiseSource| {
+            [
+                n.main.next_u64(),
+                n.rare_t.next_u64(),
+                n.rare_z.next_u64(),
+                n.rare_p.next_u64(),
+                n.drift.next_u64(),
+            ]
+        };
+        let a = first(&mut NoiseSource::new(1));
+        assert_eq!(a, first(&mut NoiseSource::new(1)));
+        assert_ne!(a, first(&mut NoiseSource::new(2)));
+        for i in 0..5 {
+            for j in 0..i {
+                assert_ne!(a[i], a[j]);
+            }
+        }
+        // Stream 0 is the generator seeded with the seed; the next one is a jump on.
+        let mut g = Xoshiro256PlusPlus::seed_from_u64(1);
+        assert_eq!(a[0], g.clone().next_u64());
+        g.jump();
+        assert_eq!(a[1], g.next_u64());
     }
 }

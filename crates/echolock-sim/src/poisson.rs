@@ -6,86 +6,87 @@
 //! Dieter (1982), "Computer generation of Poisson deviates from modified normal
 //! distributions", ACM TOMS 8, 163, method PD, as implemented in `rand_distr` 0.6
 //! (MIT/Apache-2.0) — with the constants of the rare slow paths computed only when a sample
-//! reaches them. The fast path (steps N, I, S) needs one normal deviate, one square root and
-//! one uniform deviate (used by step S only, for about half of the samples, but drawn for all
-//! so that steps I and S are one well-predicted branch). Small means (λ < 12) use Knuth's
+//! reaches them. The fast path (steps N, I, S) needs one normal deviate `t`, one square root
+//! and one uniform deviate `u` (used by step S only, for about half of the samples, but
+//! drawn for all). It is split in two so that a block of samples can run it as one
+//! vectorisable loop: [`fast`] takes λ, √λ, `t` and `u` and returns the deviate, or NaN
+//! when a slow step is needed (0.8 % of samples at λ = 360); [`finish`] then completes those
+//! with further random numbers from a generator of its own. Small means (λ < 12) use Knuth's
 //! product method, as `rand_distr` does. The result has exactly the Poisson distribution
 //! (tested below against the probability mass function).
 
-use rand::RngExt;
+use rand::{Rng, RngExt};
 use rand_distr::{Distribution, Exp1};
 use rand_xoshiro::Xoshiro256PlusPlus;
 
-/// A Poisson deviate of mean `lambda` (0 for `lambda ≤ 0` or NaN).
-#[inline]
+/// A Poisson deviate of mean `lambda` (0 for `lambda ≤ 0` or NaN), all its random numbers
+/// from `rng`: the normal of step N, the uniform of step S, then the slow steps if needed.
 pub fn poisson(rng: &mut Xoshiro256PlusPlus, lambda: f64) -> f64 {
-    poisson_with(
-        rng,
-        lambda,
-        lambda.sqrt(),
-        &mut crate::noise::standard_normal,
-    )
+    let t = crate::noise::standard_normal(rng);
+    let u = uniform(rng.next_u64());
+    let k = fast(lambda, lambda.sqrt(), t, u);
+    if k.is_nan() {
+        finish(rng, lambda, lambda.sqrt(), t, u)
+    } else {
+        k
+    }
 }
 
-/// [`poisson`] with `√λ` given (`sqrt_lambda`, so that a block of samples can take the
-/// square roots in one vectorised loop) and the standard normal deviates of step N drawn by
-/// `normal`.
+/// A uniform deviate on [0, 1) from the top 52 bits of a random word (an exponent-bits
+/// construction, vectorisable, unlike a conversion from a 64-bit integer).
 #[inline(always)]
-pub fn poisson_with(
-    rng: &mut Xoshiro256PlusPlus,
-    lambda: f64,
-    sqrt_lambda: f64,
-    normal: &mut impl FnMut(&mut Xoshiro256PlusPlus) -> f64,
-) -> f64 {
-    // One test for the fast path's range (NaN fails it); the rest out of line.
-    if !(12.0..1.0e15).contains(&lambda) {
-        return out_of_line(rng, |r| outside_fast_range(r, lambda));
-    }
-    let s = sqrt_lambda;
-    // Step N: a normal deviate.
-    let t: f64 = normal(rng);
-    let g = lambda + s * t;
-    if g >= 0.0 {
-        // g ≥ 0 and < 2^53: the integer conversion truncates, i.e. floors.
-        let k = (g as i64) as f64;
-        // Step I accepts if k ≥ floor(λ − 1.1484), i.e. (k integer) k + 1 > λ − 1.1484; step
-        // S (the squeeze) if 6λ²u ≥ (λ − k)³. The uniform u of step S is drawn for every
-        // sample, used or not (the distribution stays exact), so that the two tests combine
-        // into one well-predicted branch: step I alone fails for about half the samples, in
-        // random order, and a branch on it is mispredicted half the time.
-        let u: f64 = rng.random();
-        let dl = lambda - k;
-        // Step I: margin_i > 0; step S: margin_s ≥ 0. Their larger one (finite here: a
-        // plain comparison, one instruction, where `f64::max` would also handle NaN) against
-        // zero is one branch; the exact tie of step S is tested only when that fails.
-        let margin_i = k + 1.0 - (lambda - 1.1484);
-        let margin_s = 6.0 * lambda * lambda * u - dl * dl * dl;
-        let larger = if margin_i > margin_s {
-            margin_i
-        } else {
-            margin_s
-        };
-        if larger > 0.0 || margin_s == 0.0 {
-            return k;
-        }
-        return out_of_line(rng, |r| slow_steps(r, lambda, s, Some((k, u))));
-    }
-    out_of_line(rng, |r| slow_steps(r, lambda, s, None))
+pub fn uniform(bits: u64) -> f64 {
+    f64::from_bits((bits >> 12) | 0x3FF0_0000_0000_0000) - 1.0
 }
 
-/// Means outside the fast path's range: none (λ ≤ 0 or NaN), small (Knuth's product
-/// method) or huge (the mean kept).
+/// Steps N, I and S of method PD for mean `lambda` (√λ = `sqrt_lambda`) with the standard
+/// normal `t` and the uniform `u`: the deviate when one of them accepts, NaN when the slow
+/// steps must decide ([`finish`]) or the mean is outside the fast range 12 ≤ λ < 1e15.
+/// Written without branches, so that a loop of it vectorises.
+#[inline(always)]
+pub fn fast(lambda: f64, sqrt_lambda: f64, t: f64, u: f64) -> f64 {
+    let g = lambda + sqrt_lambda * t;
+    let k = floor_small(g);
+    // Step I accepts if k ≥ floor(λ − 1.1484), i.e. (k integer) k + 1 > λ − 1.1484; step
+    // S (the squeeze) if 6λ²u ≥ (λ − k)³.
+    let dl = lambda - k;
+    let step_i = k + 1.0 > lambda - 1.1484;
+    let step_s = 6.0 * lambda * lambda * u >= dl * dl * dl;
+    let in_range = (lambda >= 12.0) & (lambda < 1.0e15) & (g >= 0.0);
+    if in_range & (step_i | step_s) {
+        k
+    } else {
+        f64::NAN
+    }
+}
+
+/// The deviate for a sample that [`fast`] did not accept (same arguments), the slow steps'
+/// random numbers from `rng`.
 #[cold]
 #[inline(never)]
-fn outside_fast_range(rng: &mut Xoshiro256PlusPlus, lambda: f64) -> f64 {
+pub fn finish(rng: &mut Xoshiro256PlusPlus, lambda: f64, sqrt_lambda: f64, t: f64, u: f64) -> f64 {
     if !(lambda > 0.0) {
-        0.0
-    } else if lambda < 12.0 {
-        knuth(rng, lambda)
-    } else {
-        // The relative counting noise is below 1e-7 here; keep the mean.
-        lambda.round()
+        return 0.0;
     }
+    if lambda < 12.0 {
+        return knuth(rng, lambda);
+    }
+    if !(lambda < 1.0e15) {
+        // The relative counting noise is below 1e-7 here; keep the mean.
+        return lambda.round();
+    }
+    let g = lambda + sqrt_lambda * t;
+    let candidate = (g >= 0.0).then(|| (floor_small(g), u));
+    slow_steps(rng, lambda, sqrt_lambda, candidate)
+}
+
+/// `floor(g)` for |g| < 2^51 without a conversion to an integer (vectorisable): adding and
+/// subtracting 1.5·2^52 rounds to the nearest integer, one less if that rounded up.
+#[inline(always)]
+fn floor_small(g: f64) -> f64 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    let r = (g + MAGIC) - MAGIC;
+    r - if r > g { 1.0 } else { 0.0 }
 }
 
 /// Runs a rare path on a copy of the generator and writes the copy back, so that the
@@ -104,8 +105,6 @@ pub(crate) fn out_of_line(
 
 /// Steps P/Q (for the candidate `k` with the uniform `u` of step S, when step N gave one)
 /// and the exponential loop E/H.
-#[cold]
-#[inline(never)]
 fn slow_steps(
     rng: &mut Xoshiro256PlusPlus,
     lambda: f64,
@@ -268,6 +267,40 @@ mod tests {
                 "λ={lambda}: χ²={chi2:.1} for {dof} dof (limit {limit:.1})"
             );
         }
+    }
+
+    #[test]
+    fn floor_without_integer_conversion() {
+        let mut xs = vec![
+            0.0,
+            0.25,
+            0.5,
+            1.0,
+            1.5,
+            2.5,
+            3.5,
+            12.0,
+            359.999_999_999,
+            1e15,
+        ];
+        for k in [1.0f64, 2.0, 7.0, 360.0, 4096.0, 1e12, 1e15, 2.2e15] {
+            xs.extend([k, k.next_up(), k.next_down(), k + 0.5, k - 0.5]);
+        }
+        let mut x = -2000.0f64;
+        while x < 2000.0 {
+            xs.push(x);
+            x += 0.013_7;
+        }
+        for g in xs.iter().flat_map(|&g| [g, -g]) {
+            assert_eq!(floor_small(g), g.floor(), "{g}");
+        }
+    }
+
+    #[test]
+    fn uniform_covers_the_unit_interval() {
+        assert_eq!(uniform(0), 0.0);
+        assert_eq!(uniform(u64::MAX), 1.0 - f64::EPSILON);
+        assert_eq!(uniform(1u64 << 63), 0.5);
     }
 
     #[test]
