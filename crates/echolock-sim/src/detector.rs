@@ -16,6 +16,12 @@
 //! `φ(z) = (1 − e^{−z})/z` (stable for equal or nearly equal poles), `b = (1 − e1, 1 − c − e2)`.
 //! An infinite pole frequency means no pole. When the delay changes (the beam energy drifts)
 //! the maps are recomputed.
+//!
+//! The update is evaluated in modal coordinates (`x1` and `x2 − c x1`, which decay
+//! independently; [`Modal`]) when the two poles are far enough apart for that to be as
+//! accurate, `|c| ≤ 2` (the default poles, 14.6 and 84.6 Hz at 1 kHz, give c = 1.2), and as
+//! the cascade otherwise (equal or close poles, no pole): two independent recurrences run at
+//! one multiply and one add per sample, where the cascade's coupling lengthens the chain.
 
 /// Delay line and two-pole detector.
 #[derive(Clone, Debug)]

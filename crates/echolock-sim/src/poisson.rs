@@ -52,6 +52,8 @@ pub fn fast(lambda: f64, sqrt_lambda: f64, t: f64, u: f64) -> f64 {
     let dl = lambda - k;
     let step_i = k + 1.0 > lambda - 1.1484;
     let step_s = 6.0 * lambda * lambda * u >= dl * dl * dl;
+    // `&`, not `Range::contains` (`&&`): no branch, so that a loop of this vectorises.
+    #[allow(clippy::manual_range_contains)]
     let in_range = (lambda >= 12.0) & (lambda < 1.0e15) & (g >= 0.0);
     if in_range & (step_i | step_s) {
         k
