@@ -347,4 +347,61 @@ mod tests {
         d.set_delay_s(6.0e-3);
         assert!((d.delay_steps() - 6.0).abs() < 1e-9);
     }
+
+    /// Poles far apart run in modal coordinates, equal or close ones (and none) as the
+    /// cascade; both forms are checked against the analytic step response above.
+    #[test]
+    fn the_form_follows_the_poles() {
+        let form = |f1: f64, f2: f64| DelayedTwoPole::new(f1, f2, 1e-3, 0.02, 6.57e-3, 0.0).modal;
+        let md = form(14.61, 84.6).expect("modal for the default poles");
+        assert!((md.c - 1.2).abs() < 0.1, "{md:?}");
+        assert!(form(7.0, 300.0).is_some());
+        assert!(form(20.0, 20.0).is_none());
+        assert!(form(5.0, 5.000001).is_none());
+        assert!(form(f64::INFINITY, f64::INFINITY).is_none());
+    }
+
+    /// A change of delay re-expresses the state for the new map: the output is continuous
+    /// (to rounding), in either form.
+    #[test]
+    fn a_change_of_delay_keeps_the_output() {
+        for (f1, f2) in [(14.61, 84.6), (20.0, 20.0)] {
+            let mut d = DelayedTwoPole::new(f1, f2, 1e-3, 0.02, 6.57e-3, 0.0);
+            for k in 0..40 {
+                d.advance(1.0 + (k as f64 * 0.37).sin());
+            }
+            let before = d.output();
+            d.set_delay_s(7.9e-3);
+            assert!((d.output() - before).abs() < 1e-15, "{f1} {f2}");
+        }
+    }
+
+    /// The block interface gives what stepping gives, bit for bit, in both forms, for
+    /// blocks of any length (also longer than the delay line) mixed with single steps.
+    #[test]
+    fn blocks_are_bit_identical_to_steps() {
+        for (f1, f2) in [(14.61, 84.6), (20.0, 20.0), (f64::INFINITY, 84.6)] {
+            let mut a = DelayedTwoPole::new(f1, f2, 1e-3, 0.02, 6.57e-3, 0.3);
+            let mut b = a.clone();
+            let input: Vec<f64> = (0..3000).map(|k| 1.0 + (k as f64 * 0.013).sin()).collect();
+            let stepped: Vec<f64> = input.iter().map(|&w| a.advance(w)).collect();
+            let mut blocked = vec![0.0; input.len()];
+            let mut start = 0;
+            for len in [1usize, 7, 64, 1, 300, 2, 129].iter().cycle() {
+                if start >= input.len() {
+                    break;
+                }
+                let end = (start + len).min(input.len());
+                if *len == 1 {
+                    blocked[start] = b.advance(input[start]);
+                } else {
+                    b.run_block(&input[start..end], &mut blocked[start..end], |_, y| y);
+                }
+                start = end;
+            }
+            for (k, (x, y)) in stepped.iter().zip(&blocked).enumerate() {
+                assert_eq!(x.to_bits(), y.to_bits(), "poles {f1}, {f2}: sample {k}");
+            }
+        }
+    }
 }
