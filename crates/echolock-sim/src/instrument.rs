@@ -612,16 +612,9 @@ impl Instrument {
             {
                 *c = crate::poisson::fast(l, s, tk, crate::poisson::uniform(ub));
             }
-            // The few samples the fast path leaves (NaN), found eight at a time.
-            for k in (0..m).step_by(8) {
-                let end = (k + 8).min(m);
-                if !counts[k..end].iter().fold(false, |any, c| any | c.is_nan()) {
-                    continue;
-                }
-                for k in k..end {
-                    if !counts[k].is_nan() {
-                        continue;
-                    }
+            // The few samples the fast path leaves (NaN), in order.
+            for k in 0..m {
+                if counts[k].is_nan() {
                     let u = crate::poisson::uniform(u_bits[k]);
                     counts[k] = crate::poisson::finish(
                         &mut self.noise.rare_p,
