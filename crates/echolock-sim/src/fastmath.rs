@@ -133,20 +133,7 @@ const COS_WIDE: [f64; 11] = [
 /// vectorises.
 #[inline]
 pub fn cos_block(x: &[f64], shift: f64, out: &mut [f64]) {
-    // Several independent evaluations per iteration, so that their dependency chains
-    // overlap.
-    const L: usize = 8;
-    let n = x.len().min(out.len());
-    let whole = n - n % L;
-    for (o, xi) in out[..whole]
-        .chunks_exact_mut(L)
-        .zip(x[..whole].chunks_exact(L))
-    {
-        for j in 0..L {
-            o[j] = cos_shifted(xi[j], shift);
-        }
-    }
-    for (o, &xi) in out[whole..n].iter_mut().zip(&x[whole..n]) {
+    for (o, &xi) in out.iter_mut().zip(x) {
         *o = cos_shifted(xi, shift);
     }
 }
