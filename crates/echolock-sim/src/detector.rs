@@ -81,6 +81,17 @@ struct Modal {
     h_new: f64,
 }
 
+impl Modal {
+    /// The input terms `(a0, b)` of `x1` and `m` for one step.
+    #[inline(always)]
+    fn input_terms(&self, g_old: &[f64; 2], g_new: &[f64; 2], wo: f64, wn: f64) -> (f64, f64) {
+        (
+            g_old[0] * wo + g_new[0] * wn,
+            self.h_old * wo + self.h_new * wn,
+        )
+    }
+}
+
 /// One step in the modal form: `(a0, b)` are the input terms of `x1` and `m`.
 #[inline(always)]
 fn step_modal(phi: &[f64; 3], c: f64, state: &mut (f64, f64), a0: f64, b: f64) -> f64 {
@@ -209,8 +220,7 @@ impl DelayedTwoPole {
         let mut state = (self.x1, self.x2);
         let y = match self.modal {
             Some(md) => {
-                let a0 = self.g_old[0] * wo + self.g_new[0] * wn;
-                let b = md.h_old * wo + md.h_new * wn;
+                let (a0, b) = md.input_terms(&self.g_old, &self.g_new, wo, wn);
                 step_modal(&self.phi, md.c, &mut state, a0, b)
             }
             None => step(
@@ -256,9 +266,7 @@ impl DelayedTwoPole {
         match self.modal {
             Some(md) => {
                 for ((o, t), pair) in out.iter_mut().zip(terms.iter_mut()).zip(linear.windows(2)) {
-                    let (wo, wn) = (pair[0], pair[1]);
-                    *o = g_old[0] * wo + g_new[0] * wn;
-                    *t = md.h_old * wo + md.h_new * wn;
+                    (*o, *t) = md.input_terms(&g_old, &g_new, pair[0], pair[1]);
                 }
                 for (k, (o, &b)) in out.iter_mut().zip(&terms).enumerate() {
                     let y = step_modal(&phi, md.c, &mut state, *o, b);

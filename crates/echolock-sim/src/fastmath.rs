@@ -7,7 +7,7 @@
 //! |r| ≤ ln2/2, with a degree-12 Taylor polynomial. Both are checked against `std` in the
 //! tests below: absolute error < 3e-16 (sin/cos), relative error < 3e-16 (exp).
 
-const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5·2^52: adding and subtracting rounds to an integer
+pub(crate) const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5·2^52: adding and subtracting rounds to an integer
 const TWO_OVER_PI: f64 = core::f64::consts::FRAC_2_PI;
 const ONE_OVER_PI: f64 = core::f64::consts::FRAC_1_PI;
 // π/2 split as in fdlibm: two 33-bit parts (so q·P1 and q·P2 are exact for |q| < 2^20)

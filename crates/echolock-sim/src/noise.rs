@@ -76,11 +76,7 @@ pub fn standard_normal(rng: &mut Xoshiro256PlusPlus) -> f64 {
 #[inline(always)]
 fn ziggurat_normal(rng: &mut Xoshiro256PlusPlus, z: &Ziggurat) -> f64 {
     let bits = rng.next_u64();
-    let (x, accepted) = ziggurat_fast(bits, z);
-    if accepted {
-        return x;
-    }
-    crate::poisson::out_of_line(rng, |r| ziggurat_slow(r, z, bits, x))
+    ziggurat_with_continuation(bits, rng, z)
 }
 
 /// The ziggurat's rare steps for the candidate `first_x` of the word `first_bits`: the
@@ -221,13 +217,7 @@ impl NoiseSource {
     pub fn counts(&mut self, lambda: f64) -> f64 {
         let t = ziggurat_with_continuation(self.main.next_u64(), &mut self.rare_t, self.zig);
         let u = crate::poisson::uniform(self.main.next_u64());
-        let s = lambda.sqrt();
-        let k = crate::poisson::fast(lambda, s, t, u);
-        if k.is_nan() {
-            crate::poisson::finish(&mut self.rare_p, lambda, s, t, u)
-        } else {
-            k
-        }
+        crate::poisson::from_draws(&mut self.rare_p, lambda, lambda.sqrt(), t, u)
     }
 
     /// The white noise's standard normal: one word of the main stream (ziggurat).

@@ -24,9 +24,22 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 pub fn poisson(rng: &mut Xoshiro256PlusPlus, lambda: f64) -> f64 {
     let t = crate::noise::standard_normal(rng);
     let u = uniform(rng.next_u64());
-    let k = fast(lambda, lambda.sqrt(), t, u);
+    from_draws(rng, lambda, lambda.sqrt(), t, u)
+}
+
+/// The deviate for mean `lambda` (√λ = `sqrt_lambda`) from step N's normal `t` and step
+/// S's uniform `u`: [`fast`], or [`finish`] with the slow steps' numbers from `slow_rng`.
+#[inline(always)]
+pub fn from_draws(
+    slow_rng: &mut Xoshiro256PlusPlus,
+    lambda: f64,
+    sqrt_lambda: f64,
+    t: f64,
+    u: f64,
+) -> f64 {
+    let k = fast(lambda, sqrt_lambda, t, u);
     if k.is_nan() {
-        finish(rng, lambda, lambda.sqrt(), t, u)
+        finish(slow_rng, lambda, sqrt_lambda, t, u)
     } else {
         k
     }
@@ -86,7 +99,7 @@ pub fn finish(rng: &mut Xoshiro256PlusPlus, lambda: f64, sqrt_lambda: f64, t: f6
 /// subtracting 1.5·2^52 rounds to the nearest integer, one less if that rounded up.
 #[inline(always)]
 fn floor_small(g: f64) -> f64 {
-    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    use crate::fastmath::MAGIC;
     let r = (g + MAGIC) - MAGIC;
     r - if r > g { 1.0 } else { 0.0 }
 }
