@@ -11,12 +11,15 @@
 
 use crate::hardware::{CoilOutput, DetectorInput, Hardware, SettingsStore};
 use crate::method::{Controller, Method};
-use crate::settings::{Prepared, needs_restart, prepare};
+use crate::prepare::{Prepared, prepare};
+use crate::settings::{BoardSettings, default_settings, key};
 use crate::store;
 use crate::tx::TxQueue;
+use crate::wire::{Frame, FrameDecoder, Message, Outcome, Reply, Telemetry};
+use echolock_core::settings::SetError;
 use echolock_protocol::{
-    BoardInfo, BoardSettings, Command, DecodeError, Frame, FrameDecoder, MAX_WIRE_BYTES, Message,
-    Outcome, PROTOCOL_VERSION, Refusal, Reply, SettingsSource, Telemetry, bounded, encode,
+    BoardInfo, Change, Command, DecodeError, MAX_WIRE_BYTES, PROTOCOL_VERSION, Refusal,
+    SettingsSource, bounded, encode,
 };
 
 /// Name and version of the board logic, reported in [`BoardInfo::firmware`].
@@ -117,20 +120,56 @@ pub fn plan(
             if changes.is_empty() {
                 return refuse(Refusal::new("command", "`set` without any setting"));
             }
-            let mut next = *current;
-            for c in &changes {
-                next = next.with(c);
-            }
-            match prepare(&next, hw) {
-                Ok(prepared) => Plan::Install { to_seq, prepared },
+            match with_changes(current, &changes) {
+                Ok(next) => match prepare(&next, hw) {
+                    Ok(prepared) => Plan::Install { to_seq, prepared },
+                    Err(r) => refuse(r),
+                },
                 Err(r) => refuse(r),
             }
         }
-        Command::RestoreDefaults => match prepare(&crate::settings::default_settings(), hw) {
+        Command::RestoreDefaults => match prepare(&default_settings(), hw) {
             Ok(prepared) => Plan::Install { to_seq, prepared },
             Err(r) => refuse(r),
         },
     }
+}
+
+/// `current` with every change applied (types checked, ranges not yet), or the refusal of the
+/// first change that names no key, gives a value of the wrong type, or repeats a key.
+fn with_changes(current: &BoardSettings, changes: &[Change]) -> Result<BoardSettings, Refusal> {
+    let mut next = *current;
+    for (i, c) in changes.iter().enumerate() {
+        let k = c.key.as_str();
+        if changes[..i].iter().any(|d| d.key == c.key) {
+            return Err(Refusal::formatted(
+                k,
+                format_args!("`{k}` is given twice in one command: give each setting once"),
+            ));
+        }
+        match next.set_text(k, &c.value) {
+            Ok(()) => {}
+            Err(SetError::UnknownKey) => {
+                return Err(Refusal::formatted(
+                    k,
+                    format_args!("`{k}`: no such setting (`echolock board get` lists them)"),
+                ));
+            }
+            Err(SetError::BadValue(takes)) => {
+                let unit = key(k).map(|k| k.unit).unwrap_or("");
+                return Err(Refusal::formatted(
+                    k,
+                    format_args!(
+                        "`{k}` = {}: must be {takes}{}{unit}{}",
+                        c.value,
+                        if unit.is_empty() { "" } else { " (" },
+                        if unit.is_empty() { "" } else { ")" },
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(next)
 }
 
 impl<const TX: usize> Board<TX> {
@@ -162,7 +201,7 @@ impl<const TX: usize> Board<TX> {
             info,
             seq: 0,
             sample_index: 0,
-            countdown: prepared.settings.telemetry_every_samples,
+            countdown: prepared.settings.board.telemetry_every_samples,
             overruns: 0,
             hardware_errors: 0,
             dropped_frames: 0,
@@ -190,7 +229,7 @@ impl<const TX: usize> Board<TX> {
         self.sample_index = self.sample_index.wrapping_add(1);
         self.countdown -= 1;
         if self.countdown == 0 {
-            self.countdown = self.settings.telemetry_every_samples;
+            self.countdown = self.settings.board.telemetry_every_samples;
             self.send_telemetry(adc_code.unwrap_or(u16::MAX), code);
         }
         code
@@ -290,15 +329,17 @@ impl<const TX: usize> Board<TX> {
     }
 
     /// Swap in validated settings. The method restarts when the sampling changed
-    /// ([`needs_restart`]); otherwise it keeps its state. Returns whether it restarted.
+    /// ([`BoardSettings::needs_restart`]); otherwise it keeps its state. Returns whether it
+    /// restarted.
     pub fn install(&mut self, prepared: Prepared) -> bool {
-        let restart = needs_restart(&self.settings, &prepared.settings)
+        let restart = self.settings.needs_restart(&prepared.settings)
             || !self.method.retune(&prepared.method);
         if restart {
             self.method = prepared.method;
         }
-        if prepared.settings.telemetry_every_samples != self.settings.telemetry_every_samples {
-            self.countdown = prepared.settings.telemetry_every_samples;
+        let every = prepared.settings.board.telemetry_every_samples;
+        if every != self.settings.board.telemetry_every_samples {
+            self.countdown = every;
         }
         self.settings = prepared.settings;
         restart

@@ -1,5 +1,5 @@
 //! What the board logic needs from the hardware, as traits: the detector ADC, the coil DAC
-//! and a place to keep the settings. The RP2040 firmware implements them with its ADC, an
+//! and a place to keep the settings ([`crate::store::MemoryStore`] keeps them in RAM). The RP2040 firmware implements them with its ADC, an
 //! MCP4725 on I²C ([`crate::mcp4725`]) and a flash sector; the virtual board with the
 //! instrument simulator and a file; the tests with mocks.
 
@@ -44,50 +44,4 @@ pub struct Hardware {
     pub name: &'static str,
     /// Highest `sample_rate_hz` accepted (Hz).
     pub max_sample_rate_hz: f32,
-}
-
-/// A store in RAM (tests; a virtual board without `--flash`). Starts erased.
-#[derive(Clone, Debug)]
-pub struct MemoryStore {
-    /// The bytes held.
-    pub bytes: [u8; crate::store::RECORD_CAPACITY],
-    /// Writes so far.
-    pub writes: u32,
-    /// Make every write fail (to test a failing flash).
-    pub fail_writes: bool,
-}
-
-impl Default for MemoryStore {
-    fn default() -> Self {
-        MemoryStore {
-            bytes: [0xFF; crate::store::RECORD_CAPACITY],
-            writes: 0,
-            fail_writes: false,
-        }
-    }
-}
-
-/// A [`MemoryStore`] write that was made to fail.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct StoreFailed;
-
-impl SettingsStore for MemoryStore {
-    type Error = StoreFailed;
-
-    fn read(&mut self, buf: &mut [u8]) -> Result<(), StoreFailed> {
-        let n = buf.len().min(self.bytes.len());
-        buf[..n].copy_from_slice(&self.bytes[..n]);
-        buf[n..].fill(0xFF);
-        Ok(())
-    }
-
-    fn write(&mut self, record: &[u8]) -> Result<(), StoreFailed> {
-        if self.fail_writes || record.len() > self.bytes.len() {
-            return Err(StoreFailed);
-        }
-        self.bytes.fill(0xFF);
-        self.bytes[..record.len()].copy_from_slice(record);
-        self.writes += 1;
-        Ok(())
-    }
 }

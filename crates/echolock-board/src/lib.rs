@@ -6,9 +6,11 @@
 //!   frames, commands that change settings (validated whole, then swapped in, then stored);
 //! * [`method`]: the measurement methods behind one [`method::Controller`] interface (the
 //!   spin-rotator today; the four-point sequencer plugs in as a second variant);
-//! * [`settings`]: the wire's settings ⇔ the controller's physical settings, defaults,
-//!   validation;
-//! * [`store`]: the settings record kept in flash;
+//! * [`settings`]: the board's settings (the controller's, defined once in `echolock-core`,
+//!   plus the board's own), their keys and text forms; [`prepare`]: the validation of a
+//!   whole set of settings into a method ready to install; [`wire`]: the protocol's frames
+//!   with this record;
+//! * [`store`]: the settings record kept in flash (and [`store::MemoryStore`], in RAM);
 //! * [`mcp4725`]: the MCP4725 DAC over `embedded-hal` 1.0 I²C; [`hardware`]: the ADC, DAC
 //!   and store traits;
 //! * [`vector`]: a deterministic closed-loop test vector (host ⇔ emulated chip comparison).
@@ -32,12 +34,16 @@ pub mod app;
 pub mod hardware;
 pub mod mcp4725;
 pub mod method;
+pub mod prepare;
 pub mod settings;
 pub mod store;
 pub mod tx;
 pub mod vector;
+pub mod wire;
 
 pub use app::{Board, FIRMWARE, Plan, plan};
-pub use hardware::{CoilOutput, DetectorInput, Hardware, MemoryStore, SettingsStore};
+pub use hardware::{CoilOutput, DetectorInput, Hardware, SettingsStore};
 pub use method::{Controller, Method, MethodStatus};
-pub use settings::{Prepared, default_settings, prepare};
+pub use prepare::{Prepared, prepare};
+pub use settings::{BoardOptions, BoardSettings, MethodKind, default_settings, keys};
+pub use store::MemoryStore;

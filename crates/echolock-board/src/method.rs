@@ -4,9 +4,9 @@
 //! [`Controller`] implementation and a case in [`Method::build`].
 
 use crate::hardware::Hardware;
-use crate::settings::{refusal, spin_rotator_settings};
-use echolock_core::{SpinRotator, SpinRotatorConfig};
-use echolock_protocol::{BoardSettings, MethodKind, Refusal};
+use crate::settings::{BoardSettings, MethodKind, refusal};
+use echolock_core::{InputGuard, SpinRotator, SpinRotatorConfig};
+use echolock_protocol::Refusal;
 
 /// What every method reports (telemetry).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -76,17 +76,22 @@ pub enum Method {
 impl Method {
     /// Validate `b` for `hw` and build its method in its initial state.
     pub fn build(b: &BoardSettings, hw: &Hardware) -> Result<Method, Refusal> {
-        match b.method {
+        match b.board.method {
             MethodKind::SpinRotator => {
-                let s = spin_rotator_settings(b, hw);
-                let config = SpinRotatorConfig::new(&s).map_err(|e| refusal(&e))?;
+                // The detector's valid range is the ADC's: its rails are saturation.
+                let guard = InputGuard {
+                    min: hw.adc.min_volts(),
+                    max: hw.adc.max_volts(),
+                };
+                let config = SpinRotatorConfig::new(&b.controller, &b.instrument, guard)
+                    .map_err(|e| refusal(&e))?;
                 let dac_max = config.dac_limited_max_amplitude_a(&hw.dac);
-                if !(b.max_amplitude_a <= dac_max) {
+                let max = b.controller.max_amplitude_a;
+                if !(max <= dac_max) {
                     let mut r = Refusal::formatted(
                         "max_amplitude_a",
                         format_args!(
-                            "`max_amplitude_a` = {}: must be ≤ {} (A), the largest sawtooth the DAC can command",
-                            b.max_amplitude_a, dac_max
+                            "`max_amplitude_a` = {max}: must be ≤ {dac_max} (A), the largest sawtooth the DAC can command"
                         ),
                     );
                     r.limit = Some(dac_max);
@@ -113,7 +118,7 @@ impl Method {
     }
 
     /// Take over `new`'s coefficients but keep this method's run-time state (same kind and
-    /// same sampling, see [`crate::settings::needs_restart`]). Returns false, changing nothing,
+    /// same sampling, see [`BoardSettings::needs_restart`]). Returns false, changing nothing,
     /// if the kinds differ.
     pub fn retune(&mut self, new: &Method) -> bool {
         match (self, new) {

@@ -13,12 +13,14 @@
 //! has been validated like a command.
 
 use crate::hardware::SettingsStore;
-use echolock_protocol::{BoardSettings, CRC};
+use crate::settings::BoardSettings;
+use echolock_protocol::CRC;
 
 /// Bytes reserved for the record.
 pub const RECORD_CAPACITY: usize = 256;
 const MAGIC: [u8; 4] = *b"ELKS";
-const RECORD_VERSION: u8 = 1;
+/// Version 2: the settings record as `echolock-board` defines it (protocol version 2).
+const RECORD_VERSION: u8 = 2;
 const HEADER: usize = 7;
 
 /// Why no settings could be read back.
@@ -85,20 +87,63 @@ pub fn save<S: SettingsStore>(store: &mut S, settings: &BoardSettings) -> bool {
     }
 }
 
+/// A store in RAM (tests; a virtual board without `--flash`). Starts erased.
+#[derive(Clone, Debug)]
+pub struct MemoryStore {
+    /// The bytes held.
+    pub bytes: [u8; RECORD_CAPACITY],
+    /// Writes so far.
+    pub writes: u32,
+    /// Make every write fail (to test a failing flash).
+    pub fail_writes: bool,
+}
+
+impl Default for MemoryStore {
+    fn default() -> Self {
+        MemoryStore {
+            bytes: [0xFF; RECORD_CAPACITY],
+            writes: 0,
+            fail_writes: false,
+        }
+    }
+}
+
+/// A [`MemoryStore`] write that was made to fail.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StoreFailed;
+
+impl SettingsStore for MemoryStore {
+    type Error = StoreFailed;
+
+    fn read(&mut self, buf: &mut [u8]) -> Result<(), StoreFailed> {
+        let n = buf.len().min(self.bytes.len());
+        buf[..n].copy_from_slice(&self.bytes[..n]);
+        buf[n..].fill(0xFF);
+        Ok(())
+    }
+
+    fn write(&mut self, record: &[u8]) -> Result<(), StoreFailed> {
+        if self.fail_writes || record.len() > self.bytes.len() {
+            return Err(StoreFailed);
+        }
+        self.bytes.fill(0xFF);
+        self.bytes[..record.len()].copy_from_slice(record);
+        self.writes += 1;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::hardware::MemoryStore;
     use crate::settings::default_settings;
 
     #[test]
     fn records_round_trip_and_damage_is_detected() {
         let mut store = MemoryStore::default();
         assert_eq!(load(&mut store), Err(RecordError::Empty));
-        let s = BoardSettings {
-            hold_threshold: 0.123,
-            ..default_settings()
-        };
+        let mut s = default_settings();
+        s.controller.hold_threshold = 0.123;
         assert!(save(&mut store, &s));
         assert_eq!(load(&mut store), Ok(s));
         for i in 0..60 {

@@ -15,12 +15,14 @@
 //! [`Board::sample`] takes (the firmware's per-sample cost); they are returned, not printed.
 
 use crate::app::Board;
-use crate::hardware::{Hardware, MemoryStore};
+use crate::hardware::Hardware;
 use crate::settings::default_settings;
+use crate::store::MemoryStore;
+use crate::wire::{Frame, Message};
 use core::fmt::Write;
 use echolock_core::SettingError;
 use echolock_core::coil::{CoilDac, DetectorAdc};
-use echolock_protocol::{CRC, Command, Frame, MAX_WIRE_BYTES, Message, Setting, encode};
+use echolock_protocol::{CRC, Change, Command, MAX_WIRE_BYTES, PROTOCOL_VERSION, encode};
 
 /// Samples in the standard vector (20 s at 1 kHz).
 pub const STANDARD_SAMPLES: u32 = 20_000;
@@ -108,7 +110,7 @@ pub fn run<W: Write, C: Clock>(
         Ok(b) => b,
         Err(_) => return Err(core::fmt::Error),
     };
-    let fs = defaults.sample_rate_hz;
+    let fs = defaults.instrument.sample_rate_hz;
     // Instrument: delay of 6 samples, one pole at 15 Hz, C = 1.2 V, |P| = 0.36, δ = 0.7 rad.
     let mut delay = [0f32; 6];
     let mut delay_at = 0usize;
@@ -132,19 +134,27 @@ pub fn run<W: Write, C: Clock>(
         let n = match k {
             5000 => {
                 let mut v = heapless::Vec::new();
-                let _ = v.push(Setting::TrackingBandwidthHz(0.02));
-                let _ = v.push(Setting::HoldThreshold(0.08));
+                if let Some(c) = Change::new("tracking_bandwidth_hz", "0.02") {
+                    let _ = v.push(c);
+                }
+                if let Some(c) = Change::new("hold_threshold", "0.08") {
+                    let _ = v.push(c);
+                }
                 command_bytes(1, Command::Set(v), &mut cmd)
             }
             6000 => {
                 let mut v = heapless::Vec::new();
-                let _ = v.push(Setting::HoldThreshold(0.01));
-                let _ = v.push(Setting::AcquisitionBandwidthHz(3.0));
+                if let Some(c) = Change::new("hold_threshold", "0.01") {
+                    let _ = v.push(c);
+                }
+                if let Some(c) = Change::new("acquisition_bandwidth_hz", "3") {
+                    let _ = v.push(c);
+                }
                 command_bytes(2, Command::Set(v), &mut cmd)
             }
             7000 => {
-                // An intact frame with message index 9: not a message of version 1.
-                let mut raw = [1u8, 3, 9, 0, 0, 0, 0];
+                // An intact frame with message index 9: not a message of this version.
+                let mut raw = [PROTOCOL_VERSION, 3, 9, 0, 0, 0, 0];
                 let c = CRC.checksum(&raw[..3]).to_le_bytes();
                 raw[3..].copy_from_slice(&c);
                 cmd[0] = 0;
@@ -230,7 +240,7 @@ pub fn run<W: Write, C: Clock>(
         wire_crc.finalize(),
         wire_bytes,
         board.rx_errors(),
-        board.settings().hold_threshold.to_bits(),
+        board.settings().controller.hold_threshold.to_bits(),
     )?;
     Ok(cost)
 }

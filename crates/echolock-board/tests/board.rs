@@ -3,11 +3,14 @@
 //! path down to the DAC's I²C bytes.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use echolock_board::hardware::StoreFailed;
 use echolock_board::mcp4725::{DEFAULT_ADDRESS, Mcp4725};
+use echolock_board::store::StoreFailed;
 use echolock_board::vector::{NoClock, STANDARD_SAMPLES, run, vector_hardware};
+use echolock_board::wire::{Frame, FrameDecoder, Message, Outcome, Reply};
 use echolock_board::*;
-use echolock_protocol::*;
+use echolock_protocol::{
+    CRC, Change, Command, MAX_CHANGES, MAX_WIRE_BYTES, PROTOCOL_VERSION, SettingsSource, encode,
+};
 use embedded_hal_mock::eh1::i2c::{Mock, Transaction};
 use proptest::prelude::*;
 
@@ -45,8 +48,13 @@ fn command(seq: u32, c: Command) -> Vec<u8> {
     wire[..n].to_vec()
 }
 
-fn set(changes: &[Setting]) -> Command {
-    Command::Set(heapless::Vec::from_slice(changes).unwrap())
+fn set(changes: &[(&str, &str)]) -> Command {
+    Command::Set(
+        changes
+            .iter()
+            .map(|(k, v)| Change::new(k, v).unwrap())
+            .collect(),
+    )
 }
 
 fn replies(frames: &[Frame]) -> Vec<Reply> {
@@ -106,9 +114,9 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
         &command(
             41,
             set(&[
-                Setting::HoldThreshold(0.1),
-                Setting::TrackingBandwidthHz(0.02),
-                Setting::TelemetryEverySamples(5),
+                ("hold_threshold", "0.1"),
+                ("tracking_bandwidth_hz", "0.02"),
+                ("telemetry_every_samples", "5"),
             ]),
         ),
         &mut store,
@@ -125,8 +133,8 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
         panic!("{:?}", r[0])
     };
     assert!(!restarted && stored);
-    assert_eq!(settings.hold_threshold, 0.1);
-    assert_eq!(settings.tracking_bandwidth_hz, 0.02);
+    assert_eq!(settings.controller.hold_threshold, 0.1);
+    assert_eq!(settings.controller.tracking_bandwidth_hz, 0.02);
     assert_eq!(b.settings(), &settings);
     // Gains changed: the controller kept its state (amplitude, lock, averages).
     let (Method::SpinRotator(old), Method::SpinRotator(new)) = (before, *b.method());
@@ -134,7 +142,7 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
     assert_ne!(old.config, new.config);
     // A sampling change restarts it.
     b.receive(
-        &command(42, set(&[Setting::SawtoothFrequencyHz(4.0)])),
+        &command(42, set(&[("sawtooth_frequency_hz", "4")])),
         &mut store,
     );
     let r = replies(&frames_out(&mut b, &mut d));
@@ -150,9 +158,9 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
     // Reset: the stored settings come back.
     let again = board(&mut store);
     assert_eq!(again.info().settings_source, SettingsSource::Stored);
-    assert_eq!(again.settings().sawtooth_frequency_hz, 4.0);
-    assert_eq!(again.settings().hold_threshold, 0.1);
-    assert_eq!(again.settings().telemetry_every_samples, 5);
+    assert_eq!(again.settings().controller.sawtooth_frequency_hz, 4.0);
+    assert_eq!(again.settings().controller.hold_threshold, 0.1);
+    assert_eq!(again.settings().board.telemetry_every_samples, 5);
 
     // Restore defaults, stored too.
     let mut b = again;
@@ -170,16 +178,14 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
 fn a_damaged_or_invalid_stored_record_falls_back_to_defaults() {
     let mut store = MemoryStore::default();
     let mut b = board(&mut store);
-    b.receive(&command(1, set(&[Setting::HoldThreshold(0.2)])), &mut store);
+    b.receive(&command(1, set(&[("hold_threshold", "0.2")])), &mut store);
     store.bytes[20] ^= 0x40;
     let b = board(&mut store);
     assert_eq!(b.info().settings_source, SettingsSource::StoredInvalid);
     assert_eq!(b.settings(), &default_settings());
     // An intact record of settings this hardware refuses (e.g. written by another board).
-    let bad = BoardSettings {
-        sample_rate_hz: 1e6,
-        ..default_settings()
-    };
+    let mut bad = default_settings();
+    bad.instrument.sample_rate_hz = 1e6;
     let (rec, n) = echolock_board::store::encode_record(&bad).unwrap();
     store.bytes.fill(0xFF);
     store.bytes[..n].copy_from_slice(&rec[..n]);
@@ -196,7 +202,7 @@ fn a_failing_store_is_reported_but_the_change_applies() {
     };
     let mut b = board(&mut store);
     let mut d = FrameDecoder::new();
-    b.receive(&command(7, set(&[Setting::HoldThreshold(0.2)])), &mut store);
+    b.receive(&command(7, set(&[("hold_threshold", "0.2")])), &mut store);
     let r = replies(&frames_out(&mut b, &mut d));
     assert!(matches!(
         r[0].outcome,
@@ -213,15 +219,15 @@ fn get_ping_and_unknown_commands_are_answered() {
     b.receive(&command(1, Command::Ping), &mut store);
     b.receive(&command(2, Command::GetSettings), &mut store);
     // An intact frame of message index 9 (unknown), seq 3.
-    let mut raw = vec![1u8, 3, 9];
+    let mut raw = vec![PROTOCOL_VERSION, 3, 9];
     raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
     let mut wire = vec![0u8; 64];
     let n = echolock_protocol::cobs::encode(&raw, &mut wire[1..]).unwrap();
     wire.truncate(n + 2);
     wire[n + 1] = 0;
     b.receive(&wire, &mut store);
-    // A Set command whose setting index does not exist (index 99): unknown as well.
-    let mut raw = vec![1u8, 4, 3, 2, 1, 99];
+    // A command of index 99 (no such command): unknown as well.
+    let mut raw = vec![PROTOCOL_VERSION, 4, 3, 99];
     raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
     let mut wire = vec![0u8; 64];
     let n = echolock_protocol::cobs::encode(&raw, &mut wire[1..]).unwrap();
@@ -250,57 +256,42 @@ fn get_ping_and_unknown_commands_are_answered() {
 
 #[test]
 fn out_of_range_values_are_refused_by_name_with_the_limit() {
-    let cases: Vec<(Vec<Setting>, &str, &str)> = vec![
+    let cases: Vec<(Vec<(&str, &str)>, &str, &str)> = vec![
         (
-            vec![Setting::AcquisitionBandwidthHz(3.0)],
+            vec![("acquisition_bandwidth_hz", "3")],
             "acquisition_bandwidth_hz",
             "unstable",
         ),
+        (vec![("hold_threshold", "1.5")], "hold_threshold", "[0, 1]"),
+        (vec![("sample_rate_hz", "NaN")], "sample_rate_hz", "NaN"),
+        (vec![("sample_rate_hz", "2e5")], "sample_rate_hz", "fastest rate"),
+        (vec![("lock_periods", "0")], "lock_periods", "[1, 10000]"),
+        (vec![("lock_periods", "-1")], "lock_periods", "whole number"),
         (
-            vec![Setting::HoldThreshold(1.5)],
-            "hold_threshold",
-            "[0, 1]",
-        ),
-        (
-            vec![Setting::SampleRateHz(f32::NAN)],
-            "sample_rate_hz",
-            "NaN",
-        ),
-        (
-            vec![Setting::SampleRateHz(2e5)],
-            "sample_rate_hz",
-            "fastest rate",
-        ),
-        (vec![Setting::LockPeriods(0)], "lock_periods", "≥ 1"),
-        (
-            vec![Setting::TelemetryEverySamples(0)],
+            vec![("telemetry_every_samples", "0")],
             "telemetry_every_samples",
             "[1,",
         ),
-        (vec![Setting::MaxAmplitudeA(5.0)], "max_amplitude_a", "DAC"),
+        (vec![("max_amplitude_a", "5")], "max_amplitude_a", "DAC"),
+        (vec![("method", "four-point")], "method", "not available"),
+        (vec![("method", "lock-in")], "method", "spin-rotator | four-point"),
+        (vec![("background_v", "inf")], "background_v", "finite"),
         (
-            vec![Setting::Method(MethodKind::FourPoint)],
-            "method",
-            "not available",
-        ),
-        (
-            vec![Setting::BackgroundV(f32::INFINITY)],
-            "background_v",
-            "finite",
-        ),
-        (
-            vec![
-                Setting::Averaging(AveragingKind::Lowpass),
-                Setting::LowpassTimeConstantS(-1.0),
-            ],
+            vec![("averaging", "lowpass"), ("lowpass_time_constant_s", "-1")],
             "lowpass_time_constant_s",
             "> 0",
         ),
         // The first change alone is fine; together with the second it is refused whole.
         (
-            vec![Setting::HoldThreshold(0.2), Setting::ResponseF1Hz(-3.0)],
+            vec![("hold_threshold", "0.2"), ("response_f1_hz", "-3")],
             "response_f1_hz",
             "> 0",
+        ),
+        (vec![("gain", "1")], "gain", "no such setting"),
+        (
+            vec![("hold_threshold", "0.2"), ("hold_threshold", "0.3")],
+            "hold_threshold",
+            "twice",
         ),
         (vec![], "command", "without any setting"),
     ];
@@ -323,61 +314,25 @@ fn out_of_range_values_are_refused_by_name_with_the_limit() {
     }
 }
 
-fn any_change() -> impl Strategy<Value = Setting> {
+/// A change of any key to a value that may or may not be of its type or in its range.
+fn any_change() -> impl Strategy<Value = Change> {
     let x = prop_oneof![
-        any::<f32>(),
-        -2.0f32..2.0,
-        0.0f32..20_000.0,
-        Just(f32::NAN),
-        Just(f32::INFINITY)
+        any::<f32>().prop_map(|x| format!("{x:?}")),
+        (-2.0f32..2.0).prop_map(|x| format!("{x:?}")),
+        (0.0f32..20_000.0).prop_map(|x| format!("{x:?}")),
+        Just("NaN".to_string()),
+        Just("inf".to_string()),
+        (0u32..8).prop_map(|n| n.to_string()),
+        Just("true".to_string()),
+        Just("false".to_string()),
+        Just("lowpass".to_string()),
+        Just("paper".to_string()),
+        Just("none".to_string()),
+        Just("four-point".to_string()),
+        "[a-z-]{0,10}",
     ];
-    (0usize..KEYS.len(), x, any::<u32>(), any::<bool>()).prop_map(|(k, x, n, flag)| {
-        let mut s = default_settings();
-        s = s.with(&Setting::SampleRateHz(x));
-        let all = BoardSettings {
-            method: if flag {
-                MethodKind::FourPoint
-            } else {
-                MethodKind::SpinRotator
-            },
-            sawtooth_frequency_hz: x,
-            averaging: if flag {
-                AveragingKind::Lowpass
-            } else {
-                AveragingKind::Boxcar
-            },
-            lowpass_time_constant_s: x,
-            error_detector: if flag {
-                DetectorKind::Paper
-            } else {
-                DetectorKind::PhaseReferenced
-            },
-            normalise_slope: flag,
-            initial_amplitude_a: x,
-            min_amplitude_a: x,
-            max_amplitude_a: x,
-            acquisition_bandwidth_hz: x,
-            tracking_bandwidth_hz: x,
-            lock_tolerance: x,
-            lock_periods: n % 8,
-            hold_threshold: x,
-            background_v: x,
-            response: flag,
-            response_tau_s: x,
-            response_f1_hz: x,
-            response_f2_hz: x,
-            correct_readout: flag,
-            wavelength_spread_rel: x,
-            ac_corner_hz: x,
-            response_reference_amplitude_a: x,
-            response_fixed_delay_s: x,
-            coil_time_constant_s: x,
-            amplitude_correction: flag,
-            telemetry_every_samples: n % 4,
-            ..s
-        };
-        all.entries()[k]
-    })
+    let n = keys().count();
+    (0usize..n, x).prop_map(|(k, v)| Change::new(keys().nth(k).unwrap().name, &v).unwrap())
 }
 
 proptest! {
@@ -397,7 +352,8 @@ proptest! {
         run_samples(&mut b, &mut d, 0..warmup);
         let mut twin = b.clone();
         let mut twin_store = store.clone();
-        b.receive(&command(5, set(&changes)), &mut store);
+        let cmd = Command::Set(heapless::Vec::from_slice(&changes).unwrap());
+        b.receive(&command(5, cmd), &mut store);
         let frames = frames_out(&mut b, &mut d);
         let r = replies(&frames);
         prop_assert_eq!(r.len(), 1);
@@ -405,7 +361,7 @@ proptest! {
             Outcome::Applied { settings, stored, .. } => {
                 let mut expect = default_settings();
                 for c in &changes {
-                    expect = expect.with(c);
+                    expect.set_text(&c.key, &c.value).unwrap();
                 }
                 prop_assert_eq!(settings, &expect);
                 prop_assert_eq!(b.settings(), &expect);
@@ -413,7 +369,7 @@ proptest! {
                 prop_assert!(prepare(&expect, b.hardware()).is_ok());
             }
             Outcome::Refused(refusal) => {
-                prop_assert!(KEYS.iter().any(|(k, _)| *k == refusal.key.as_str()));
+                prop_assert!(keys().any(|k| k.name == refusal.key.as_str()));
                 prop_assert!(refusal.reason.contains(refusal.key.as_str()), "{}", refusal.reason);
                 prop_assert_eq!(b.settings(), twin.settings());
                 prop_assert_eq!(b.method(), twin.method());

@@ -28,6 +28,7 @@
 //! applied only while the loop is locked and `|x̂|` is below 5 %.
 
 use crate::complex::Cf32;
+use crate::process::Process;
 
 /// Harmonics used: 2, 3, 4.
 pub const HARMONICS: [u32; 3] = [2, 3, 4];
@@ -102,10 +103,13 @@ impl AmplitudeFit {
         f
     }
 
+}
+
+impl Process<(Cf32, [Cf32; 3]), Option<f32>, ()> for AmplitudeFit {
     /// `x̂` from the (envelope-corrected) 1f value `w = A e^{iδ}` and the response-corrected
-    /// `Z_2, Z_3, Z_4`; `None` when `w` is zero.
+    /// `Z_2, Z_3, Z_4`; `None` when `w` is zero. Stateless.
     #[inline]
-    pub fn estimate(&self, w: Cf32, z: &[Cf32; 3]) -> Option<f32> {
+    fn process(&self, (): &mut (), (w, z): (Cf32, [Cf32; 3])) -> Option<f32> {
         // g_n = (−1)^n [W/(n−1) − W̄/(n+1)] = (p_n Re W, q_n Im W); the template
         // W̄ ε_{n+1} + W ε_{n−1} = (t_n Re W, u_n Im W).
         let (wr, wi) = (w.re, w.im);
@@ -118,7 +122,9 @@ impl AmplitudeFit {
         let den = self.pp * wr * wr + self.qq * wi * wi;
         if den > 0.0 { Some(num / den) } else { None }
     }
+}
 
+impl AmplitudeFit {
     /// The 1f value and `C′` with the first-order effect of `x` removed.
     #[inline]
     pub fn correct(w: Cf32, c_prime: f32, x: f32) -> (Cf32, f32) {
@@ -168,7 +174,7 @@ mod tests {
                 // The polarimeter's envelope correction of the 1f value and of C.
                 let w = Cf32::new(z[1].re / kc, z[1].im / ks);
                 let c_prime = z[0].re - k0 * w.re;
-                let xh = fit.estimate(w, &[z[2], z[3], z[4]]).unwrap();
+                let xh = fit.process(&mut (), (w, [z[2], z[3], z[4]])).unwrap();
                 assert!(
                     (xh as f64 - x).abs() < 0.02 * x.abs() + 2e-5,
                     "δ {delta}: {xh} vs {x}"
@@ -205,7 +211,7 @@ mod tests {
         assert!((f.eps[0] - 1.0).abs() < 1e-6);
         assert!(f.eps[1..].iter().all(|e| e.abs() < 1e-6));
         assert_eq!(
-            f.estimate(Cf32::new(0.0, 0.0), &[Cf32::new(1.0, 0.0); 3]),
+            f.process(&mut (), (Cf32::new(0.0, 0.0), [Cf32::new(1.0, 0.0); 3])),
             None
         );
     }

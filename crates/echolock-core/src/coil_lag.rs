@@ -11,6 +11,7 @@
 //! exact exponential the coil obeys. The largest command is `|d|(1 + α)/(1 − α)`, at the
 //! flyback; for the default coil (τ = 20 µs) at 1 kHz that is 4 % above the amplitude.
 
+use crate::process::Process;
 use crate::settings::SettingError;
 
 /// Coefficients (identity for τ = 0).
@@ -82,10 +83,12 @@ impl CoilLag {
     pub fn headroom(&self) -> f32 {
         (1.0 + self.alpha) * self.inv_one_minus_alpha
     }
+}
 
+impl Process<f32, f32, CoilLagState> for CoilLag {
     /// The command for wanted interval-mean current `d_a`.
     #[inline]
-    pub fn command(&self, state: &mut CoilLagState, d_a: f32) -> f32 {
+    fn process(&self, state: &mut CoilLagState, d_a: f32) -> f32 {
         if self.alpha == 0.0 {
             return d_a;
         }
@@ -114,7 +117,7 @@ mod tests {
         for k in 0..400 {
             // A 200-sample sawtooth of amplitude 0.9 A with its flyback.
             let d = 0.9 * ((k % 200) as f64 / 199.5 - 0.5) * 2.0;
-            let u = lag.command(&mut st, d as f32) as f64;
+            let u = lag.process(&mut st, d as f32) as f64;
             let mean = u + (i - u) * alpha;
             i = u + (i - u) * decay;
             let mean_plain = d + (i_plain - d) * alpha;
@@ -135,7 +138,7 @@ mod tests {
     #[test]
     fn zero_is_identity_and_bad_values_are_refused() {
         let lag = CoilLag::new(0.0, 1000.0).unwrap();
-        assert_eq!(lag.command(&mut CoilLagState::default(), 0.37), 0.37);
+        assert_eq!(lag.process(&mut CoilLagState::default(), 0.37), 0.37);
         assert_eq!(lag.headroom(), 1.0);
         for bad in [-1e-6, f32::NAN, 3e-4] {
             let e = CoilLag::new(bad, 1000.0).unwrap_err();

@@ -5,6 +5,7 @@
 //! sweeps, `fig:figure3`) use it alone.
 
 use crate::coil_lag::{CoilLag, CoilLagState};
+use crate::process::Process;
 use crate::pre_emphasis::{PreEmphasis, PreEmphasisState};
 use crate::sawtooth::{Sawtooth, SawtoothState, SawtoothTick};
 use crate::settings::SettingError;
@@ -83,26 +84,27 @@ impl SawtoothDrive {
         self.pre_emphasis.gain()
     }
 
-    /// Next sample: the tick and the coil command for amplitude `amplitude_a`. The caller
-    /// latches the amplitude at `tick.period_start` (see [`Self::tick`] and
-    /// [`Self::command`] for the two halves).
+    /// The next sample's tick. The caller latches the amplitude at `tick.period_start`, then
+    /// asks for the command (the [`Process`] implementation: tick and amplitude in, command
+    /// out).
     #[inline]
     pub fn tick(&self, state: &mut SawtoothDriveState) -> SawtoothTick {
-        self.sawtooth.next(&mut state.sawtooth)
+        self.sawtooth.process(&mut state.sawtooth, ())
     }
+}
 
+impl Process<(SawtoothTick, f32), f32, SawtoothDriveState> for SawtoothDrive {
     /// Command (A) for the ramp value of `tick` at `amplitude_a`, pre-emphasised.
     #[inline]
-    pub fn command(
+    fn process(
         &self,
         state: &mut SawtoothDriveState,
-        tick: &SawtoothTick,
-        amplitude_a: f32,
+        (tick, amplitude_a): (SawtoothTick, f32),
     ) -> f32 {
         let wanted = self
             .coil_lag
-            .command(&mut state.coil_lag, amplitude_a * tick.ramp);
-        self.pre_emphasis.command(&mut state.pre_emphasis, wanted)
+            .process(&mut state.coil_lag, amplitude_a * tick.ramp);
+        self.pre_emphasis.process(&mut state.pre_emphasis, wanted)
     }
 }
 
@@ -124,7 +126,7 @@ mod tests {
         let mut worst = 0.0f64;
         for _ in 0..20_000 {
             let t = d.tick(&mut st);
-            let u = d.command(&mut st, &t, 0.7) as f64;
+            let u = d.process(&mut st, (t, 0.7)) as f64;
             let avg = (u - z) * (1.0 - decay) / w; // mean output over the interval
             worst = worst.max((avg - 0.7 * t.ramp as f64).abs());
             z = u + (z - u) * decay;

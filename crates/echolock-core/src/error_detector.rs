@@ -35,14 +35,16 @@
 //!   anywhere in `0 < a < 2a0` (the detector then reports `−x̂`).
 
 use crate::complex::Cf32;
+use crate::process::Process;
 
-/// Which error detector drives the amplitude loop.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ErrorDetectorKind {
-    /// The paper's: the larger of the 2f cosine and sine lock-in outputs.
-    Paper,
-    /// `Re(c2 c1*)/|c1|²` with the 1f → 2f lag compensated (default).
-    PhaseReferenced,
+crate::choice! {
+    /// Which error detector drives the amplitude loop (setting `error_detector`).
+    pub enum ErrorDetectorKind {
+        /// The paper's: the larger of the 2f cosine and sine lock-in outputs.
+        Paper = "paper",
+        /// `Re(c2 c1*)/|c1|²` with the 1f → 2f lag compensated (default).
+        PhaseReferenced = "phase-referenced",
+    }
 }
 
 /// Error detector configuration.
@@ -50,13 +52,23 @@ pub enum ErrorDetectorKind {
 pub struct ErrorDetector {
     /// Kind.
     pub kind: ErrorDetectorKind,
-    /// `h(f)/h(2f)` for the lag compensation at the configured beam energy (1 without a
-    /// response model); the spin-rotator may update it as the beam energy changes.
-    pub lag_compensation: Cf32,
     /// Divide the phase-referenced error by its phase-dependent slope `1 − cos 2δ / 3` and
     /// linearise it (report `−x̂`, the inverse of the universal error curve).
     pub normalise_slope: bool,
 }
+
+/// Error detector state: the lag compensation `h(f)/h(2f)` (1 without a response model),
+/// which the spin-rotator updates as the beam energy, and with it the time of flight,
+/// changes.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ErrorDetectorState {
+    /// `h(f)/h(2f)` at the current time of flight.
+    pub lag_compensation: Cf32,
+}
+
+/// One input of the error detector: the DC level above background `c_prime`, the measured
+/// 1f and 2f outputs `x1 + iy1`, `x2 + iy2`, and `cos 2δ` of the coil-side phase.
+pub type ErrorInput = (f32, Cf32, Cf32, f32);
 
 /// The universal normalised error curve `e(x) = −3x(x + 2) / (2(1 − x)(3 + x))` of the
 /// phase-referenced detector for a sawtooth of amplitude `a0 (1 + x)` (ideal instrument).
@@ -82,24 +94,17 @@ impl ErrorDetector {
         }
     }
 
-    /// Error from the DC level above background `c_prime`, the measured 1f and 2f outputs
-    /// `x1 + iy1`, `x2 + iy2`, and `cos 2δ` of the coil-side phase, with the configured lag
-    /// compensation.
-    #[inline]
-    pub fn error(&self, c_prime: f32, x1y1: Cf32, x2y2: Cf32, cos_2delta: f32) -> f32 {
-        self.error_with_lag(c_prime, x1y1, x2y2, cos_2delta, self.lag_compensation)
-    }
+}
 
-    /// [`Self::error`] with the lag compensation `h(f)/h(2f)` given.
+impl Process<ErrorInput, f32, ErrorDetectorState> for ErrorDetector {
+    /// The error of one period (see [`ErrorInput`]), with the state's lag compensation.
     #[inline]
-    pub fn error_with_lag(
+    fn process(
         &self,
-        c_prime: f32,
-        x1y1: Cf32,
-        x2y2: Cf32,
-        cos_2delta: f32,
-        lag_compensation: Cf32,
+        state: &mut ErrorDetectorState,
+        (c_prime, x1y1, x2y2, cos_2delta): ErrorInput,
     ) -> f32 {
+        let lag_compensation = state.lag_compensation;
         match self.kind {
             ErrorDetectorKind::Paper => {
                 if c_prime > 0.0 {
@@ -158,11 +163,13 @@ mod tests {
                 let x2y2 = Cf32::new(x2 as f32 * s, y2 as f32 * s);
                 let det = ErrorDetector {
                     kind: ErrorDetectorKind::PhaseReferenced,
-                    lag_compensation: Cf32::ONE,
                     normalise_slope: false,
                 };
+                let mut st = ErrorDetectorState {
+                    lag_compensation: Cf32::ONE,
+                };
                 let c2d = (x1y1.re * x1y1.re - x1y1.im * x1y1.im) / x1y1.norm_sqr();
-                let raw = det.error(1.0, x1y1, x2y2, c2d) / (1.0 - c2d / 3.0);
+                let raw = det.process(&mut st, (1.0, x1y1, x2y2, c2d)) / (1.0 - c2d / 3.0);
                 let want = universal_error(x);
                 assert!(
                     (raw - want).abs() < 2e-3 * (1.0 + want.abs()),

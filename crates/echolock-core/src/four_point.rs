@@ -14,11 +14,12 @@
 //!
 //! With an AC-coupled driver (`ac_corner_hz > 0`) the command is pre-emphasised
 //! ([`crate::pre_emphasis`]) so the coil holds each current; that needs a set of zero mean
-//! current (use [`FourPointSettings::centred_base_current_a`]), otherwise the command would
-//! grow set after set, and such settings are refused.
+//! current (the default, [`centred_base_current_a`]), otherwise the command would grow set
+//! after set, and such settings are refused.
 
 use crate::guard::InputGuard;
 use crate::pre_emphasis::{PreEmphasis, PreEmphasisState};
+use crate::process::Process;
 use crate::response::ResponseModel;
 use crate::settings::{SettingError, positive};
 
@@ -29,66 +30,65 @@ pub const MAX_POINTS: usize = 64;
 /// flight plus five time constants of each detector pole.
 pub const SETTLE_FROM_RESPONSE: f32 = -1.0;
 
-/// Physical settings of the sequencer. Converted once by [`FourPointConfig::new`].
+crate::settings! {
+    /// The four-point method's settings (the `[four_point]` section of a configuration).
+    pub struct FourPointSettings {
+        /// Points per set N (3 … 64).
+        points: u32 = 4, "", int(3, 64), restart;
+        /// First current of a set (A); `none` (the default) centres the set on zero current,
+        /// `−(N−1)/2 · 2π/(N Ω)`, which an AC-coupled driver needs (it cannot hold a
+        /// non-zero mean current).
+        base_current_a: Option<f32> = None, "A", any, restart;
+        /// Wait after each step before integrating (s), or −1 to choose it from the
+        /// apparatus response: time of flight plus five time constants of each detector pole
+        /// (71 ms for the paper's instrument at 8 meV).
+        settle_s: f32 = SETTLE_FROM_RESPONSE, "s", any, restart;
+        /// Integration time per point (s).
+        dwell_s: f32 = 1.0, "s", positive, restart;
+    }
+}
+
+/// What the sequencer is told about the instrument: the sample rate, the phase coil's
+/// rotation constant and envelope from the calibration, the apparatus response, the
+/// detector's background and the coil driver's coupling and range.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FourPointSettings {
+pub struct FourPointInstrument {
     /// Controller sample rate (Hz).
     pub sample_rate_hz: f32,
-    /// Points per set N (3 … [`MAX_POINTS`]).
-    pub points: u32,
-    /// First current of a set (A).
-    pub base_current_a: f32,
     /// Phase-coil rotation constant Ω from the calibration (rad/A): the step is 2π/(NΩ).
     pub omega_rad_per_a: f32,
     /// Envelope width σ (A) for the on-board estimate; `f32::INFINITY` for none.
     pub envelope_width_a: f32,
-    /// Wait after each step before integrating (s), or [`SETTLE_FROM_RESPONSE`].
-    pub settle_s: f32,
-    /// Integration time per point (s).
-    pub dwell_s: f32,
     /// Apparatus response, needed when `settle_s` is [`SETTLE_FROM_RESPONSE`].
     pub response: Option<ResponseModel>,
     /// Detector background (detector units), subtracted from C.
-    pub background: f32,
-    /// Samples at or below this are saturated (detector units).
-    pub input_min: f32,
-    /// Samples at or above this are saturated (detector units).
-    pub input_max: f32,
+    pub background_v: f32,
     /// Corner of the driver's AC coupling to pre-compensate (Hz; 0: DC-coupled).
     pub ac_corner_hz: f32,
     /// Largest command magnitude the DAC and driver allow (A).
     pub max_command_a: f32,
 }
 
-impl FourPointSettings {
-    /// The first current of a set centred on zero: `−(N − 1)/2 · 2π/(NΩ)`.
-    pub fn centred_base_current_a(points: u32, omega_rad_per_a: f32) -> f32 {
-        let step = core::f64::consts::TAU / (points as f64 * omega_rad_per_a as f64);
-        (-0.5 * (points as f64 - 1.0) * step) as f32
-    }
+/// The first current of a set centred on zero: `−(N − 1)/2 · 2π/(NΩ)`.
+pub fn centred_base_current_a(points: u32, omega_rad_per_a: f32) -> f32 {
+    let step = core::f64::consts::TAU / (points as f64 * omega_rad_per_a as f64);
+    (-0.5 * (points as f64 - 1.0) * step) as f32
 }
 
-impl Default for FourPointSettings {
-    /// The paper's instrument at 8 meV: Ω = 4.273 rad/A, σ = 22.3 A, 1 kHz, 1 s dwell, settling
-    /// from the Table I response, a centred set, the 0.1 Hz AC coupling compensated.
+impl Default for FourPointInstrument {
+    /// The paper's instrument at 8 meV: Ω = 4.273 rad/A, σ = 22.3 A, 1 kHz, the Table I
+    /// response, the 0.1 Hz AC coupling compensated.
     fn default() -> Self {
-        let omega = 4.273;
-        FourPointSettings {
+        FourPointInstrument {
             sample_rate_hz: 1000.0,
-            points: 4,
-            base_current_a: Self::centred_base_current_a(4, omega),
-            omega_rad_per_a: omega,
+            omega_rad_per_a: 4.273,
             envelope_width_a: 22.3,
-            settle_s: SETTLE_FROM_RESPONSE,
-            dwell_s: 1.0,
             response: Some(ResponseModel {
                 tau_s: 6.328e-3,
                 f1_hz: 14.61,
                 f2_hz: 84.6,
             }),
-            background: 0.0,
-            input_min: f32::NEG_INFINITY,
-            input_max: f32::INFINITY,
+            background_v: 0.0,
             ac_corner_hz: 0.1,
             max_command_a: 1.07,
         }
@@ -109,7 +109,6 @@ pub struct FourPointConfig {
     guard: InputGuard,
     background: f32,
     peak_command_a: f32,
-    settings: FourPointSettings,
 }
 
 /// The result of one set.
@@ -176,42 +175,44 @@ pub struct FourPointState {
 }
 
 impl FourPointConfig {
-    /// Validate `settings` and derive the coefficients. Every refusal names the setting.
-    pub fn new(settings: &FourPointSettings) -> Result<Self, SettingError> {
-        let s = settings;
-        positive("sample_rate_hz", s.sample_rate_hz, "must be > 0 (Hz)")?;
-        if !(3..=MAX_POINTS as u32).contains(&s.points) {
-            return Err(SettingError::new(
-                "points",
-                s.points as f32,
-                "must be an integer in [3, 64]",
-            ));
-        }
+    /// Validate the settings and derive the coefficients; `guard` is the detector's valid
+    /// input range. Every refusal names the setting.
+    pub fn new(
+        settings: &FourPointSettings,
+        instrument: &FourPointInstrument,
+        guard: InputGuard,
+    ) -> Result<Self, SettingError> {
+        settings.validate()?;
+        let (s, i) = (settings, instrument);
+        positive("sample_rate_hz", i.sample_rate_hz, "must be > 0 (Hz)")?;
         let n = s.points as usize;
-        if !(s.omega_rad_per_a.is_finite() && s.omega_rad_per_a != 0.0) {
+        if !(i.omega_rad_per_a.is_finite() && i.omega_rad_per_a != 0.0) {
             return Err(SettingError::new(
                 "omega_rad_per_a",
-                s.omega_rad_per_a,
+                i.omega_rad_per_a,
                 "must be finite and non-zero (rad/A)",
             ));
         }
-        if !(s.envelope_width_a > 0.0) {
+        if !(i.envelope_width_a > 0.0) {
             return Err(SettingError::new(
                 "envelope_width_a",
-                s.envelope_width_a,
+                i.envelope_width_a,
                 "must be > 0 (A), or inf for no envelope",
             ));
         }
-        if !s.base_current_a.is_finite() {
+        let base_current_a = s
+            .base_current_a
+            .unwrap_or_else(|| centred_base_current_a(s.points, i.omega_rad_per_a));
+        if !base_current_a.is_finite() {
             return Err(SettingError::new(
                 "base_current_a",
-                s.base_current_a,
+                base_current_a,
                 "must be finite (A)",
             ));
         }
         positive("dwell_s", s.dwell_s, "must be > 0 (s)")?;
         let settle_s = if s.settle_s == SETTLE_FROM_RESPONSE {
-            match s.response {
+            match i.response {
                 Some(r) => {
                     r.validate()?;
                     let tc = |f: f32| {
@@ -241,8 +242,8 @@ impl FourPointConfig {
             ));
         };
         // The first usable sample is taken at least one interval after the step.
-        let settle_samples = libm::ceilf(settle_s * s.sample_rate_hz - 1e-3).max(1.0);
-        let dwell_samples = libm::roundf(s.dwell_s * s.sample_rate_hz);
+        let settle_samples = libm::ceilf(settle_s * i.sample_rate_hz - 1e-3).max(1.0);
+        let dwell_samples = libm::roundf(s.dwell_s * i.sample_rate_hz);
         if !(dwell_samples >= 1.0) || settle_samples + dwell_samples > 4.0e9 {
             return Err(SettingError::new(
                 "dwell_s",
@@ -250,28 +251,28 @@ impl FourPointConfig {
                 "must give between 1 and 4e9 samples per point",
             ));
         }
-        if !s.background.is_finite() {
+        if !i.background_v.is_finite() {
             return Err(SettingError::new(
-                "background",
-                s.background,
-                "must be finite",
+                "background_v",
+                i.background_v,
+                "must be finite (V)",
             ));
         }
-        if s.input_min.is_nan() || s.input_max.is_nan() || !(s.input_max > s.input_min) {
+        if guard.min.is_nan() || guard.max.is_nan() || !(guard.max > guard.min) {
             return Err(SettingError::new(
                 "input_max",
-                s.input_max,
+                guard.max,
                 "must be > input_min (detector units)",
             ));
         }
-        positive("max_command_a", s.max_command_a, "must be > 0 (A)")?;
-        let pre = PreEmphasis::new(s.ac_corner_hz, s.sample_rate_hz)?;
+        positive("max_command_a", i.max_command_a, "must be > 0 (A)")?;
+        let pre = PreEmphasis::new(i.ac_corner_hz, i.sample_rate_hz)?;
 
         // Currents, computed in f64 about the set's middle so that a centred set is
         // symmetric.
-        let step = core::f64::consts::TAU / (n as f64 * s.omega_rad_per_a as f64);
+        let step = core::f64::consts::TAU / (n as f64 * i.omega_rad_per_a as f64);
         let half = 0.5 * (n as f64 - 1.0);
-        let mid = s.base_current_a as f64 + half * step;
+        let mid = base_current_a as f64 + half * step;
         let mut currents_a = [0.0f32; MAX_POINTS];
         for (k, c) in currents_a.iter_mut().take(n).enumerate() {
             *c = (mid + (k as f64 - half) * step) as f32;
@@ -280,13 +281,10 @@ impl FourPointConfig {
         if pre.gain() > 0.0 && mid.abs() > 1e-6 * step.abs() {
             return Err(SettingError::new(
                 "base_current_a",
-                s.base_current_a,
+                base_current_a,
                 "with an AC-coupled driver (ac_corner_hz > 0) the set must average to zero current, or the pre-emphasised command grows without bound: use the centred base −(N−1)/2 · 2π/(NΩ)",
             )
-            .with_limit(FourPointSettings::centred_base_current_a(
-                s.points,
-                s.omega_rad_per_a,
-            )));
+            .with_limit(centred_base_current_a(s.points, i.omega_rad_per_a)));
         }
         // Peak command over a set: z moves linearly within each point.
         let mut z = 0.0f64;
@@ -298,27 +296,27 @@ impl FourPointConfig {
             let last = z - pre.gain() as f64 * c + c * pre.scale() as f64;
             peak = peak.max(first.abs()).max(last.abs());
         }
-        if peak > s.max_command_a as f64 {
+        if peak > i.max_command_a as f64 {
             return Err(SettingError::new(
                 "base_current_a",
-                s.base_current_a,
+                base_current_a,
                 "puts the set's coil command beyond max_command_a (the DAC and driver range)",
             )
             .with_limit(peak as f32));
         }
 
         // On-board least squares: pinv = (XᵀX)⁻¹Xᵀ in f64, by cofactors.
-        let inv_two_s2 = if s.envelope_width_a.is_infinite() {
+        let inv_two_s2 = if i.envelope_width_a.is_infinite() {
             0.0
         } else {
-            0.5 / (s.envelope_width_a as f64 * s.envelope_width_a as f64)
+            0.5 / (i.envelope_width_a as f64 * i.envelope_width_a as f64)
         };
         let mut rows = [[0.0f64; 3]; MAX_POINTS];
         let mut g = [[0.0f64; 3]; 3];
         for (row, &c) in rows.iter_mut().zip(currents_a.iter()).take(n) {
             let x = c as f64;
             let w = libm::exp(-x * x * inv_two_s2);
-            let ph = s.omega_rad_per_a as f64 * x;
+            let ph = i.omega_rad_per_a as f64 * x;
             *row = [w * libm::cos(ph), w * libm::sin(ph), 1.0];
             for j in 0..3 {
                 for k in 0..3 {
@@ -339,7 +337,7 @@ impl FourPointConfig {
         if !(det > 1e-9 * scale) {
             return Err(SettingError::new(
                 "omega_rad_per_a",
-                s.omega_rad_per_a,
+                i.omega_rad_per_a,
                 "gives currents that do not determine A, B and C (singular set)",
             ));
         }
@@ -357,19 +355,10 @@ impl FourPointConfig {
             dwell_samples: dwell_samples as u32,
             inv_dwell: 1.0 / dwell_samples,
             pre,
-            guard: InputGuard {
-                min: s.input_min,
-                max: s.input_max,
-            },
-            background: s.background,
+            guard,
+            background: i.background_v,
             peak_command_a: peak as f32,
-            settings: *s,
         })
-    }
-
-    /// The settings this configuration was made from.
-    pub fn settings(&self) -> &FourPointSettings {
-        &self.settings
     }
 
     /// Points per set.
@@ -401,10 +390,12 @@ impl FourPointConfig {
     pub fn peak_command_a(&self) -> f32 {
         self.peak_command_a
     }
+}
 
+impl Process<f32, f32, FourPointState> for FourPointConfig {
     /// One sample: see [`FourPointSequencer::step`].
     #[inline]
-    pub fn process(&self, st: &mut FourPointState, y: f32) -> f32 {
+    fn process(&self, st: &mut FourPointState, y: f32) -> f32 {
         let j = st.point;
         if st.tick >= self.settle_samples {
             if self.guard.is_valid(y) {
@@ -419,7 +410,7 @@ impl FourPointConfig {
                 st.set_invalid = st.set_invalid.saturating_add(1);
             }
         }
-        let command = self.pre.command(&mut st.pre, self.currents_a[j]);
+        let command = self.pre.process(&mut st.pre, self.currents_a[j]);
         st.tick += 1;
         if st.tick == self.settle_samples + self.dwell_samples {
             if st.valid_count > 0 {
@@ -440,7 +431,9 @@ impl FourPointConfig {
         }
         command
     }
+}
 
+impl FourPointConfig {
     fn finish_set(&self, st: &mut FourPointState) {
         st.sets = st.sets.saturating_add(1);
         let r = &mut st.latest;
@@ -512,10 +505,14 @@ pub struct FourPointSequencer {
 }
 
 impl FourPointSequencer {
-    /// A sequencer about to start its first set.
-    pub fn new(settings: &FourPointSettings) -> Result<Self, SettingError> {
+    /// A sequencer about to start its first set (see [`FourPointConfig::new`]).
+    pub fn new(
+        settings: &FourPointSettings,
+        instrument: &FourPointInstrument,
+        guard: InputGuard,
+    ) -> Result<Self, SettingError> {
         Ok(FourPointSequencer {
-            config: FourPointConfig::new(settings)?,
+            config: FourPointConfig::new(settings, instrument, guard)?,
             state: FourPointState::new(),
         })
     }
@@ -547,17 +544,25 @@ impl FourPointSequencer {
 mod tests {
     use super::*;
 
-    fn ideal(omega: f32) -> FourPointSettings {
-        FourPointSettings {
-            omega_rad_per_a: omega,
-            base_current_a: FourPointSettings::centred_base_current_a(4, omega),
-            envelope_width_a: f32::INFINITY,
-            settle_s: 0.03,
-            dwell_s: 0.2,
-            response: None,
-            ac_corner_hz: 0.0,
-            ..Default::default()
-        }
+    fn ideal(omega: f32) -> (FourPointSettings, FourPointInstrument) {
+        (
+            FourPointSettings {
+                settle_s: 0.03,
+                dwell_s: 0.2,
+                ..Default::default()
+            },
+            FourPointInstrument {
+                omega_rad_per_a: omega,
+                envelope_width_a: f32::INFINITY,
+                response: None,
+                ac_corner_hz: 0.0,
+                ..Default::default()
+            },
+        )
+    }
+
+    fn sequencer(s: &(FourPointSettings, FourPointInstrument)) -> FourPointSequencer {
+        FourPointSequencer::new(&s.0, &s.1, InputGuard::UNBOUNDED).unwrap()
     }
 
     /// A first-order lag of time constant 3 ms on an ideal instrument: the sample read at
@@ -586,7 +591,7 @@ mod tests {
         let s = ideal(omega);
         for k in 0..12 {
             let delta = -3.0 + k as f32 * 0.5;
-            let mut seq = FourPointSequencer::new(&s).unwrap();
+            let mut seq = sequencer(&s);
             let n = run(&mut seq, omega, 0.36, delta, 5 * 4 * 230);
             assert_eq!(n, 5);
             let r = seq.latest();
@@ -600,8 +605,12 @@ mod tests {
 
     #[test]
     fn timing_settle_and_dwell_in_samples() {
-        let s = FourPointSettings::default();
-        let c = FourPointConfig::new(&s).unwrap();
+        let c = FourPointConfig::new(
+            &FourPointSettings::default(),
+            &FourPointInstrument::default(),
+            InputGuard::UNBOUNDED,
+        )
+        .unwrap();
         // τ + 5(1/2πf1 + 1/2πf2) = 6.328 + 5(10.894 + 1.881) ms = 70.2 ms → 71 samples.
         assert_eq!(c.settle_samples(), 71);
         assert_eq!(c.dwell_samples(), 1000);
@@ -618,85 +627,100 @@ mod tests {
     #[test]
     fn refuses_bad_settings_by_name() {
         let s = FourPointSettings::default();
-        let cases: [(FourPointSettings, &str); 10] = [
-            (FourPointSettings { points: 2, ..s }, "points"),
-            (FourPointSettings { points: 65, ..s }, "points"),
-            (FourPointSettings { dwell_s: 0.0, ..s }, "dwell_s"),
+        let i = FourPointInstrument::default();
+        let g = InputGuard::UNBOUNDED;
+        let cases: [(FourPointSettings, FourPointInstrument, InputGuard, &str); 10] = [
+            (FourPointSettings { points: 2, ..s }, i, g, "points"),
+            (FourPointSettings { points: 65, ..s }, i, g, "points"),
+            (FourPointSettings { dwell_s: 0.0, ..s }, i, g, "dwell_s"),
             (
                 FourPointSettings {
                     settle_s: -2.0,
                     ..s
                 },
+                i,
+                g,
                 "settle_s",
             ),
             (
-                FourPointSettings {
+                s,
+                FourPointInstrument {
                     response: None,
-                    ..s
+                    ..i
                 },
+                g,
                 "settle_s",
             ),
             (
-                FourPointSettings {
+                s,
+                FourPointInstrument {
                     omega_rad_per_a: f32::NAN,
-                    ..s
+                    ..i
                 },
+                g,
                 "omega_rad_per_a",
             ),
             (
-                FourPointSettings {
+                s,
+                FourPointInstrument {
                     envelope_width_a: 0.0,
-                    ..s
+                    ..i
                 },
+                g,
                 "envelope_width_a",
             ),
             // Not centred with an AC-coupled driver.
             (
                 FourPointSettings {
-                    base_current_a: 0.0,
+                    base_current_a: Some(0.0),
                     ..s
                 },
+                i,
+                g,
                 "base_current_a",
             ),
             // Beyond the DAC range.
             (
-                FourPointSettings {
+                s,
+                FourPointInstrument {
                     max_command_a: 0.5,
-                    ..s
+                    ..i
                 },
+                g,
                 "base_current_a",
             ),
             (
-                FourPointSettings {
-                    input_max: f32::NEG_INFINITY,
-                    ..s
+                s,
+                i,
+                InputGuard {
+                    min: 0.0,
+                    max: f32::NEG_INFINITY,
                 },
                 "input_max",
             ),
         ];
-        for (settings, name) in cases {
-            let e = FourPointConfig::new(&settings).unwrap_err();
+        for (settings, instrument, guard, name) in cases {
+            let e = FourPointConfig::new(&settings, &instrument, guard).unwrap_err();
             assert_eq!(e.setting, name, "{e}");
         }
         // DC-coupled, any base is fine.
-        let dc = FourPointSettings {
+        let dc = FourPointInstrument {
             ac_corner_hz: 0.0,
-            base_current_a: 0.0,
             max_command_a: 5.0,
+            ..i
+        };
+        let base = FourPointSettings {
+            base_current_a: Some(0.0),
             ..s
         };
-        assert!(FourPointConfig::new(&dc).is_ok());
+        assert!(FourPointConfig::new(&base, &dc, g).is_ok());
     }
 
     #[test]
     fn invalid_samples_mark_the_set_and_never_poison_it() {
         let omega = 4.273;
-        let s = FourPointSettings {
-            input_min: 0.0,
-            input_max: 5.0,
-            ..ideal(omega)
-        };
-        let mut seq = FourPointSequencer::new(&s).unwrap();
+        let (s, i) = ideal(omega);
+        let mut seq = FourPointSequencer::new(&s, &i, InputGuard { min: 0.0, max: 5.0 }).unwrap();
         let mut y = 1.0f32;
         let mut k = 0usize;
         let mut invalid_sets = 0;

@@ -12,6 +12,12 @@ pub struct InputGuard {
 }
 
 impl InputGuard {
+    /// Every finite sample is valid.
+    pub const UNBOUNDED: InputGuard = InputGuard {
+        min: f32::NEG_INFINITY,
+        max: f32::INFINITY,
+    };
+
     /// True if `y` is finite and strictly inside `(min, max)`.
     #[inline]
     pub fn is_valid(&self, y: f32) -> bool {

@@ -3,6 +3,7 @@
 //! so the integrator is frozen. A small hysteresis (release at 1.25× the threshold) stops
 //! chatter when |P| sits at the threshold.
 
+use crate::process::Process;
 use crate::settings::{SettingError, in_range};
 
 /// Hold configuration.
@@ -27,10 +28,12 @@ impl SampleHold {
             release: (hold_threshold * 1.25).min(1.0),
         })
     }
+}
 
-    /// Update the hold flag from the latest |P|; returns true while holding.
+impl Process<f32, bool, bool> for SampleHold {
+    /// Update the hold flag (the state) from the latest |P|; returns true while holding.
     #[inline]
-    pub fn update(&self, holding: &mut bool, polarisation: f32) -> bool {
+    fn process(&self, holding: &mut bool, polarisation: f32) -> bool {
         let p = if polarisation.is_finite() {
             polarisation
         } else {
@@ -53,11 +56,11 @@ mod tests {
     fn hysteresis() {
         let h = SampleHold::new(0.1).unwrap();
         let mut holding = false;
-        assert!(!h.update(&mut holding, 0.2));
-        assert!(h.update(&mut holding, 0.05));
-        assert!(h.update(&mut holding, 0.11));
-        assert!(!h.update(&mut holding, 0.13));
-        assert!(h.update(&mut holding, f32::NAN));
+        assert!(!h.process(&mut holding, 0.2));
+        assert!(h.process(&mut holding, 0.05));
+        assert!(h.process(&mut holding, 0.11));
+        assert!(!h.process(&mut holding, 0.13));
+        assert!(h.process(&mut holding, f32::NAN));
         assert_eq!(SampleHold::new(1.5).unwrap_err().setting, "hold_threshold");
         assert!(SampleHold::new(-0.1).is_err());
     }

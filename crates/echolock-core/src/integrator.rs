@@ -1,6 +1,8 @@
 //! Integrator with gain, clamped to a range, with anti-windup: the *state* is clamped, so the
 //! integrator never winds up beyond its limits and leaves them as soon as the input turns.
 
+use crate::process::Process;
+
 /// Integrator configuration.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Integrator {
@@ -21,13 +23,15 @@ pub struct IntegratorState {
     pub clamped: bool,
 }
 
-impl Integrator {
+impl Process<f32, f32, IntegratorState> for Integrator {
     /// `value ← clamp(value + gain · input)`; non-finite input leaves the state unchanged.
     #[inline]
-    pub fn process(&self, state: &mut IntegratorState, input: f32) -> f32 {
+    fn process(&self, state: &mut IntegratorState, input: f32) -> f32 {
         self.add(state, self.gain * input)
     }
+}
 
+impl Integrator {
     /// `value ← clamp(value + delta)`; non-finite `delta` leaves the state unchanged.
     #[inline]
     pub fn add(&self, state: &mut IntegratorState, delta: f32) -> f32 {

@@ -8,9 +8,12 @@
 //! * Units: SI with the unit in the name (`current_a`, `time_constant_s`, `frequency_hz`).
 //!   Detector samples enter in *detector units*: any linear unit (ADC volts, ADC codes, amps);
 //!   backgrounds and input limits are given in the same unit.
-//! * Settings are physical (`*Settings`: seconds, hertz, polarisations) and converted once
-//!   into coefficients (`*Config`); run-time state lives in separate `*State` types, after
-//!   QUARTIQ idsp: `config.process(&mut state, x)`.
+//! * Settings are physical (`*Settings`: seconds, hertz, polarisations), each defined once
+//!   with its unit, default and range by [`settings!`] (which also generates the key tables,
+//!   the text access and the validation the board protocol and the configuration files use),
+//!   and converted once into coefficients (`*Config`); run-time state lives in separate
+//!   `*State` types. Every block implements [`process::Process`], after QUARTIQ idsp:
+//!   `config.process(&mut state, x)`.
 //! * Angles in radians; phases of the sawtooth in *turns* (0 … 1 over one period).
 //! * Sawtooth: the coil current ramps from `−a` to `+a` over one period `T = 1/f` and flies
 //!   back. Sample `k` of a period (of `N`) commands `−a + 2a(k + ½)/N`, the ramp's value at
@@ -28,6 +31,13 @@
 
 #![no_std]
 
+// The `settings!` macro names this crate by its path in serde attributes.
+extern crate self as echolock_core;
+
+#[cfg(feature = "serde")]
+#[doc(hidden)]
+pub use serde as __serde;
+
 pub mod amplitude_fit;
 pub mod coil;
 pub mod coil_lag;
@@ -43,6 +53,7 @@ pub mod lowpass;
 pub mod period_average;
 pub mod polarimeter;
 pub mod pre_emphasis;
+pub mod process;
 pub mod response;
 pub mod sawtooth;
 pub mod settings;
@@ -52,9 +63,14 @@ pub mod trig;
 pub use complex::Cf32;
 pub use error_detector::ErrorDetectorKind;
 pub use four_point::{
-    FourPointConfig, FourPointResult, FourPointSequencer, FourPointSettings, FourPointState,
+    FourPointConfig, FourPointInstrument, FourPointResult, FourPointSequencer, FourPointSettings,
+    FourPointState,
 };
-pub use settings::SettingError;
+pub use guard::InputGuard;
+pub use process::Process;
+pub use response::{ResponseModel, ResponseSource};
+pub use settings::{Key, SetError, SettingError, SettingValue};
 pub use spin_rotator::{
-    Averaging, Readout, SpinRotator, SpinRotatorConfig, SpinRotatorSettings, SpinRotatorState,
+    Averaging, InstrumentSettings, Readout, SpinRotator, SpinRotatorConfig, SpinRotatorSettings,
+    SpinRotatorState,
 };

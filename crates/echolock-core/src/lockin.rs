@@ -8,6 +8,7 @@
 use crate::complex::Cf32;
 use crate::lowpass::{Lowpass, LowpassState};
 use crate::period_average::{PeriodAverage, PeriodAverageState};
+use crate::process::Process;
 
 /// Averaging of the two products.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -41,32 +42,35 @@ impl Lockin {
         Lockin { averaging }
     }
 
+}
+
+/// One lock-in input: the sample `y`, the reference `(sin nψ, cos nψ)`, and whether it is
+/// the last sample of a sawtooth period.
+pub type LockinInput = (f32, (f32, f32), bool);
+
+impl Process<LockinInput, Option<Cf32>, LockinState> for Lockin {
     /// Feed one sample `y` with the reference `(sin nψ, cos nψ)`; `period_end` marks the last
     /// sample of a sawtooth period. Returns `Some((X, Y))` when a new output is available
     /// (every sample for the low-pass, at the end of each period for the boxcar).
     #[inline]
-    pub fn process(
+    fn process(
         &self,
         state: &mut LockinState,
-        y: f32,
-        reference: (f32, f32),
-        period_end: bool,
+        (y, reference, period_end): LockinInput,
     ) -> Option<Cf32> {
         let (s, c) = reference;
         let pc = 2.0 * y * c;
         let ps = 2.0 * y * s;
         match &self.averaging {
             LockinAveraging::Period(avg) => {
-                avg.accumulate(&mut state.cos_period, pc);
-                avg.accumulate(&mut state.sin_period, ps);
-                if period_end {
-                    state.output = Cf32::new(
-                        avg.dump(&mut state.cos_period),
-                        avg.dump(&mut state.sin_period),
-                    );
-                    Some(state.output)
-                } else {
-                    None
+                let x = avg.process(&mut state.cos_period, (pc, period_end));
+                let y = avg.process(&mut state.sin_period, (ps, period_end));
+                match (x, y) {
+                    (Some(x), Some(y)) => {
+                        state.output = Cf32::new(x, y);
+                        Some(state.output)
+                    }
+                    _ => None,
                 }
             }
             LockinAveraging::Lowpass(lp) => {
@@ -98,7 +102,7 @@ mod tests {
                 let (_, c3) = sin_cos_turns(3.0 * turns);
                 let y = 1.0 + 0.3 * c1 + 0.2 * s1 + 0.05 * c2 - 0.07 * s2 + 0.02 * c3;
                 let r = sin_cos_turns(harmonic as f32 * turns);
-                if let Some(o) = lockin.process(&mut st, y, r, k == n - 1) {
+                if let Some(o) = lockin.process(&mut st, (y, r, k == n - 1)) {
                     if p == periods - 1 {
                         out = o;
                         mean = mean + o.scale(1.0 / n as f32);

@@ -1,6 +1,7 @@
 //! First-order low-pass `H(s) = 1/(T s + 1)` (paper, section S3.A), discretised exactly for a
 //! piecewise-constant input: `y ← y + α (x − y)` with `α = 1 − e^{−Δt/T}`.
 
+use crate::process::Process;
 use crate::settings::{SettingError, positive};
 
 /// Coefficient of a first-order low-pass.
@@ -32,9 +33,12 @@ impl Lowpass {
         self.alpha
     }
 
+}
+
+impl Process<f32, f32, LowpassState> for Lowpass {
     /// Feed one sample; returns the new output.
     #[inline]
-    pub fn process(&self, state: &mut LowpassState, x: f32) -> f32 {
+    fn process(&self, state: &mut LowpassState, x: f32) -> f32 {
         state.y += self.alpha * (x - state.y);
         state.y
     }

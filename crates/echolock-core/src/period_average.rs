@@ -5,6 +5,8 @@
 //! frequency, so the products of a lock-in (components at 0, f, 2f, 3f, …) are separated
 //! *exactly*: the ripple a first-order low-pass leaves at f, 2f, … is absent (PHYSICS.md §4).
 
+use crate::process::Process;
+
 /// Accumulator of one channel over one period.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PeriodAverageState {
@@ -25,18 +27,21 @@ impl PeriodAverage {
         }
     }
 
-    /// Add one sample.
-    #[inline]
-    pub fn accumulate(&self, state: &mut PeriodAverageState, x: f32) {
-        state.sum += x;
-    }
+}
 
-    /// The mean of the period just completed; resets the accumulator.
+impl Process<(f32, bool), Option<f32>, PeriodAverageState> for PeriodAverage {
+    /// Add one sample `x`; at the period's last sample (`period_end`) the mean of the period
+    /// just completed, and the accumulator starts again.
     #[inline]
-    pub fn dump(&self, state: &mut PeriodAverageState) -> f32 {
-        let m = state.sum * self.inv_n;
-        state.sum = 0.0;
-        m
+    fn process(&self, state: &mut PeriodAverageState, (x, period_end): (f32, bool)) -> Option<f32> {
+        state.sum += x;
+        if period_end {
+            let m = state.sum * self.inv_n;
+            state.sum = 0.0;
+            Some(m)
+        } else {
+            None
+        }
     }
 }
 
@@ -51,11 +56,14 @@ mod tests {
         let avg = PeriodAverage::new(n);
         for h in 1..6 {
             let mut s = PeriodAverageState::default();
+            let mut m = f32::NAN;
             for k in 0..n {
                 let (sn, _) = crate::trig::sin_cos_turns(h as f32 * k as f32 / n as f32 + 0.1);
-                avg.accumulate(&mut s, 2.0 + sn);
+                match avg.process(&mut s, (2.0 + sn, k == n - 1)) {
+                    Some(mean) => m = mean,
+                    None => assert!(k < n - 1),
+                }
             }
-            let m = avg.dump(&mut s);
             assert!((m - 2.0).abs() < 2e-6, "harmonic {h}: {m}");
         }
     }

@@ -12,20 +12,27 @@
 //!   energy, so the factors are constants.
 
 use crate::complex::Cf32;
+use crate::process::Process;
 
 /// Polarimeter configuration.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Polarimeter {
     /// Background in detector units, subtracted from C.
     pub background: f32,
-    /// `1 / conj(h(f))`, or 1 without response correction.
-    pub response_correction: Cf32,
     /// Envelope factor of the cosine part, `k_c`.
     pub k_cos: f32,
     /// Envelope factor of the sine part, `k_s`.
     pub k_sin: f32,
     /// DC leakage of the cosine part, `k_0`.
     pub k_dc: f32,
+}
+
+/// Polarimeter state: the response correction `1 / conj(h(f))` (1 without one), which the
+/// spin-rotator updates as the time of flight changes with the beam energy.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PolarimeterState {
+    /// `1 / conj(h(f))` at the current time of flight.
+    pub response_correction: Cf32,
 }
 
 /// One read-out of the polarimeter.
@@ -61,16 +68,13 @@ impl Polarimeter {
         ((kc / nn) as f32, (ks / nn) as f32, (k0 / nn) as f32)
     }
 
+}
+
+impl Process<(f32, Cf32), Polarisation, PolarimeterState> for Polarimeter {
     /// |P| and δ from the DC level `c` and the 1f output `x1 + i y1`.
     #[inline]
-    pub fn compute(&self, c: f32, x1y1: Cf32) -> Polarisation {
-        self.compute_with(c, x1y1, self.response_correction)
-    }
-
-    /// [`Self::compute`] with the response correction `1/conj(h(f))` given.
-    #[inline]
-    pub fn compute_with(&self, c: f32, x1y1: Cf32, response_correction: Cf32) -> Polarisation {
-        let a = x1y1 * response_correction;
+    fn process(&self, state: &mut PolarimeterState, (c, x1y1): (f32, Cf32)) -> Polarisation {
+        let a = x1y1 * state.response_correction;
         let a = Cf32::new(a.re / self.k_cos, a.im / self.k_sin);
         let c_prime = c - self.background - self.k_dc * a.re;
         let magnitude = if c_prime > 0.0 {
@@ -108,13 +112,15 @@ mod tests {
     fn plain_polarisation() {
         let p = Polarimeter {
             background: 0.1,
-            response_correction: Cf32::ONE,
             k_cos: 1.0,
             k_sin: 1.0,
             k_dc: 0.0,
         };
-        let r = p.compute(2.1, Cf32::from_polar(0.6, 0.4));
+        let mut st = PolarimeterState {
+            response_correction: Cf32::ONE,
+        };
+        let r = p.process(&mut st, (2.1, Cf32::from_polar(0.6, 0.4)));
         assert!((r.magnitude - 0.3).abs() < 1e-6 && (r.phase_rad - 0.4).abs() < 1e-6);
-        assert_eq!(p.compute(0.05, Cf32::new(1.0, 0.0)).magnitude, 0.0);
+        assert_eq!(p.process(&mut st, (0.05, Cf32::new(1.0, 0.0))).magnitude, 0.0);
     }
 }

@@ -5,6 +5,7 @@
 //! [`crate::drive`]). `z` integrates `d`, so the wanted current must average to zero over
 //! time or the command grows without bound.
 
+use crate::process::Process;
 use crate::settings::SettingError;
 
 /// Coefficients.
@@ -61,9 +62,12 @@ impl PreEmphasis {
         self.scale
     }
 
+}
+
+impl Process<f32, f32, PreEmphasisState> for PreEmphasis {
     /// The command for wanted current `d_a` over the next interval.
     #[inline]
-    pub fn command(&self, state: &mut PreEmphasisState, d_a: f32) -> f32 {
+    fn process(&self, state: &mut PreEmphasisState, d_a: f32) -> f32 {
         let out = state.z + d_a * self.scale;
         state.z += self.gain * d_a;
         out
@@ -86,14 +90,14 @@ mod tests {
         let mut worst = 0.0f64;
         for k in 0..6000 {
             let d = if (k / 1000) % 2 == 0 { 0.55f32 } else { -0.55 };
-            let u = p.command(&mut st, d) as f64;
+            let u = p.process(&mut st, d) as f64;
             let avg = (u - hp) * (1.0 - decay) / w;
             worst = worst.max((avg - d as f64).abs());
             hp = u + (hp - u) * decay;
         }
         assert!(worst < 2e-5, "{worst}");
         let dc = PreEmphasis::new(0.0, fs).unwrap();
-        assert_eq!(dc.command(&mut PreEmphasisState::default(), 0.3), 0.3);
+        assert_eq!(dc.process(&mut PreEmphasisState::default(), 0.3), 0.3);
         assert!(PreEmphasis::new(-1.0, fs).is_err());
     }
 }

@@ -18,6 +18,17 @@
 use crate::complex::Cf32;
 use crate::settings::{SettingError, positive};
 
+crate::choice! {
+    /// Whether the controller compensates the apparatus response (setting `response`).
+    pub enum ResponseSource {
+        /// With the response the settings give (`response_tau_s`, `response_f1_hz`,
+        /// `response_f2_hz`; the simulator gives the instrument's own, or a measured one).
+        Configured = "configured",
+        /// No response model: no lag compensation, no read-out correction.
+        None = "none",
+    }
+}
+
 /// Delay and poles of the apparatus (the DC gain does not matter to the controller).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ResponseModel {
@@ -41,16 +52,16 @@ impl ResponseModel {
     pub fn validate(&self) -> Result<(), SettingError> {
         if !(self.tau_s.is_finite() && self.tau_s >= 0.0) {
             return Err(SettingError::new(
-                "response.tau_s",
+                "response_tau_s",
                 self.tau_s,
                 "must be ≥ 0 (s)",
             ));
         }
         if self.f1_hz != f32::INFINITY {
-            positive("response.f1_hz", self.f1_hz, "must be > 0 (Hz)")?;
+            positive("response_f1_hz", self.f1_hz, "must be > 0 (Hz)")?;
         }
         if self.f2_hz != f32::INFINITY {
-            positive("response.f2_hz", self.f2_hz, "must be > 0 (Hz)")?;
+            positive("response_f2_hz", self.f2_hz, "must be > 0 (Hz)")?;
         }
         Ok(())
     }

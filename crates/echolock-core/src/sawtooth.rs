@@ -5,6 +5,7 @@
 //! period, the boxcar average and the references repeat exactly forever. Otherwise a 32-bit
 //! phase accumulator gives the fractional phase (the boxcar average is then not available).
 
+use crate::process::Process;
 use crate::settings::{SettingError, positive};
 
 /// How the phase advances.
@@ -118,10 +119,12 @@ impl Sawtooth {
             PhaseStep::Fractional { .. } => None,
         }
     }
+}
 
+impl Process<(), SawtoothTick, SawtoothState> for Sawtooth {
     /// Advance by one sample.
     #[inline]
-    pub fn next(&self, state: &mut SawtoothState) -> SawtoothTick {
+    fn process(&self, state: &mut SawtoothState, (): ()) -> SawtoothTick {
         match self.step {
             PhaseStep::Exact {
                 samples_per_period,
@@ -172,7 +175,7 @@ mod tests {
         let mut sum = 0.0f64;
         let mut ends = 0;
         for k in 0..400 {
-            let t = s.next(&mut st);
+            let t = s.process(&mut st, ());
             assert_eq!(t.period_start, k % 200 == 0);
             assert_eq!(t.period_end, k % 200 == 199);
             assert!(t.ramp > -1.0 && t.ramp < 1.0);
@@ -189,7 +192,7 @@ mod tests {
         let mut st = SawtoothState::default();
         let mut ends = 0;
         for _ in 0..100_000 {
-            ends += s.next(&mut st).period_end as u32;
+            ends += s.process(&mut st, ()).period_end as u32;
         }
         assert!((ends as i32 - 700).abs() <= 1, "{ends}");
     }

@@ -4,12 +4,15 @@
 use crate::PROTOCOL_VERSION;
 use crate::cobs;
 use crate::message::{Frame, Message};
+use core::marker::PhantomData;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 
 /// CRC-32 (ISO-HDLC: the Ethernet / zlib CRC, reflected, init and xor-out `0xFFFF_FFFF`).
 pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// Largest decoded frame: version, postcard body and CRC (bytes).
-pub const MAX_FRAME_BYTES: usize = 320;
+pub const MAX_FRAME_BYTES: usize = 512;
 /// Largest frame on the wire, with COBS overhead and both delimiters (bytes).
 pub const MAX_WIRE_BYTES: usize = cobs::max_encoded_len(MAX_FRAME_BYTES) + 2;
 
@@ -22,7 +25,10 @@ pub enum EncodeError {
 
 /// Encode `frame` for the wire into `out` (at least [`MAX_WIRE_BYTES`] long to be safe);
 /// returns the number of bytes written, delimiters included.
-pub fn encode(frame: &Frame, out: &mut [u8]) -> Result<usize, EncodeError> {
+pub fn encode<S: Serialize, M: Serialize>(
+    frame: &Frame<S, M>,
+    out: &mut [u8],
+) -> Result<usize, EncodeError> {
     let mut raw = [0u8; MAX_FRAME_BYTES];
     raw[0] = PROTOCOL_VERSION;
     let body_len = postcard::to_slice(frame, &mut raw[1..MAX_FRAME_BYTES - 4])
@@ -97,7 +103,9 @@ impl core::fmt::Display for DecodeError {
 }
 
 /// Decode one frame from its decoded bytes (`version ‖ body ‖ CRC`, without COBS).
-pub fn decode_raw(raw: &[u8]) -> Result<Frame, DecodeError> {
+pub fn decode_raw<S: DeserializeOwned, M: DeserializeOwned>(
+    raw: &[u8],
+) -> Result<Frame<S, M>, DecodeError> {
     if raw.len() < 1 + 1 + 1 + 4 {
         return Err(DecodeError::TooShort);
     }
@@ -111,7 +119,7 @@ pub fn decode_raw(raw: &[u8]) -> Result<Frame, DecodeError> {
     }
     let body = &payload[1..];
     let (seq, rest) = postcard::take_from_bytes::<u32>(body).map_err(|_| DecodeError::Malformed)?;
-    match postcard::take_from_bytes::<Message>(rest) {
+    match postcard::take_from_bytes::<Message<S, M>>(rest) {
         Ok((message, [])) => Ok(Frame { seq, message }),
         _ => Err(DecodeError::UnknownMessage { seq }),
     }
@@ -121,21 +129,24 @@ pub fn decode_raw(raw: &[u8]) -> Result<Frame, DecodeError> {
 /// every delimiter that closes a non-empty block. It holds one frame's worth of bytes, never
 /// allocates and never panics, whatever it is fed: a damaged or over-long block is reported
 /// and dropped, and decoding starts afresh after the next `0x00`.
+///
+/// `S` and `M` are the board's settings record and method kind (see [`crate::message`]).
 #[derive(Clone, Debug)]
-pub struct FrameDecoder {
+pub struct FrameDecoder<S, M> {
     buf: [u8; MAX_WIRE_BYTES],
     len: usize,
     overflow: bool,
     synchronised: bool,
+    frames: PhantomData<fn() -> Frame<S, M>>,
 }
 
-impl Default for FrameDecoder {
+impl<S: DeserializeOwned, M: DeserializeOwned> Default for FrameDecoder<S, M> {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl FrameDecoder {
+impl<S: DeserializeOwned, M: DeserializeOwned> FrameDecoder<S, M> {
     /// A decoder that treats the bytes before the first delimiter as
     /// [`DecodeError::Unsynchronised`] (it may have joined the stream inside a frame).
     pub const fn new() -> Self {
@@ -144,6 +155,7 @@ impl FrameDecoder {
             len: 0,
             overflow: false,
             synchronised: false,
+            frames: PhantomData,
         }
     }
 
@@ -155,7 +167,7 @@ impl FrameDecoder {
     }
 
     /// Feed one byte. `None` until a delimiter closes a non-empty block.
-    pub fn push(&mut self, byte: u8) -> Option<Result<Frame, DecodeError>> {
+    pub fn push(&mut self, byte: u8) -> Option<Result<Frame<S, M>, DecodeError>> {
         if byte != 0 {
             if self.len < self.buf.len() {
                 self.buf[self.len] = byte;

@@ -12,7 +12,7 @@
 //!   full, so a receiver sees every loss as a jump in `seq`.
 //! * A frame the decoder cannot verify is dropped, never guessed at.
 //!
-//! # Wire format (protocol version 1)
+//! # Wire format (protocol version 2)
 //!
 //! A frame on the wire is
 //!
@@ -23,7 +23,7 @@
 //! | field | bytes | encoding |
 //! |---|---|---|
 //! | delimiter | 1 | `0x00`, also sent *before* each frame so that a receiver joining mid-stream, or after garbage, is in step at the next frame |
-//! | `version` | 1 | [`PROTOCOL_VERSION`] = 1, a raw byte (checked before anything else is read) |
+//! | `version` | 1 | [`PROTOCOL_VERSION`] = 2, a raw byte (checked before anything else is read) |
 //! | `seq` | 1–5 | `u32`, postcard varint (LEB128) |
 //! | `message` | 1–~300 | postcard: varint enum index, then the fields in declaration order (`f32` little-endian 4 bytes, `u16`/`u32` varint, `bool` 1 byte, `Option` 1 byte tag, strings and vectors a varint length then the bytes) |
 //! | `crc32` | 4 | CRC-32/ISO-HDLC (zlib's) of `version ‖ seq ‖ message`, little-endian |
@@ -40,7 +40,13 @@
 //! | 0 | [`Message::Telemetry`] | board → host | [`Telemetry`]: sample index, ADC and DAC codes, method, amplitude (A), error, \|P\|, δ (rad), C (V), locked / holding / valid, periods, invalid samples, overruns, hardware errors, dropped frames |
 //! | 1 | [`Message::Hello`] | board → host | [`BoardInfo`], once after reset |
 //! | 2 | [`Message::Reply`] | board → host | [`Reply`]: the `seq` of the command it answers and an [`Outcome`]: `Pong`, `Settings`, `Applied { settings, restarted, stored }` or `Refused { key, reason, limit }` |
-//! | 3 | [`Message::Command`] | host → board | [`Command`]: `Ping`, `GetSettings`, `Set([Setting; ≤ 8])`, `RestoreDefaults` |
+//! | 3 | [`Message::Command`] | host → board | [`Command`]: `Ping`, `GetSettings`, `Set([Change; ≤ 8])` (each `key` and `value` as text), `RestoreDefaults` |
+//!
+//! The settings record of `Settings` and `Applied`, and the method kind of the telemetry,
+//! are the board's (`echolock-board`: the controller's settings from `echolock-core` plus
+//! the board's own), so the protocol is generic over them: `Frame<S, M>`. Version 2 (this
+//! one) carries changes as key/value text and the record as the board defines it; version 1
+//! had a fixed table of 28 typed settings.
 //!
 //! A `Set` is applied whole or not at all: the board validates the complete new settings
 //! before it uses any. An intact frame whose message the board does not know (a newer host)
@@ -55,10 +61,11 @@
 //!
 //! ```
 //! use echolock_protocol::{encode, Command, Frame, FrameDecoder, Message, MAX_WIRE_BYTES};
-//! let frame = Frame { seq: 7, message: Message::Command(Command::Ping) };
+//! // A board whose settings record is one number and whose method kind is a byte.
+//! let frame: Frame<f32, u8> = Frame { seq: 7, message: Message::Command(Command::Ping) };
 //! let mut wire = [0u8; MAX_WIRE_BYTES];
 //! let n = encode(&frame, &mut wire).unwrap();
-//! let mut decoder = FrameDecoder::synchronised();
+//! let mut decoder = FrameDecoder::<f32, u8>::synchronised();
 //! let got: Vec<_> = wire[..n].iter().filter_map(|&b| decoder.push(b)).collect();
 //! assert_eq!(got, vec![Ok(frame)]);
 //! ```
@@ -67,19 +74,16 @@
 pub mod cobs;
 pub mod frame;
 pub mod message;
-pub mod settings;
 
 /// Version of the wire format this crate speaks (the first byte of every frame).
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 
 pub use frame::{
     CRC, DecodeError, EncodeError, FrameDecoder, MAX_FRAME_BYTES, MAX_WIRE_BYTES, decode_raw,
     encode,
 };
 pub use message::{
-    BoardInfo, Command, Frame, MAX_CHANGES, Message, Outcome, Refusal, Reply, SettingsSource,
+    BoardInfo, CHANGE_KEY_CAPACITY, Change, Command, Frame, MAX_CHANGES, Message, Outcome,
+    Refusal, Reply, SettingsSource, VALUE_CAPACITY,
     Telemetry, bounded,
-};
-pub use settings::{
-    AveragingKind, BoardSettings, DetectorKind, KEYS, MethodKind, ParseSettingError, Setting,
 };

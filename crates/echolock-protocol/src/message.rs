@@ -1,10 +1,19 @@
 //! The messages: telemetry, the board's greeting, commands and replies.
+//!
+//! The protocol does not know the board's settings: a message is generic over the settings
+//! record `S` (what `GetSettings` returns, in postcard) and the method kind `M` (what the
+//! telemetry says is running), which the board crate defines from the controller's own
+//! settings. Changes travel as `key = value` text ([`Change`]), parsed and validated by the
+//! board with the same code that parses configuration files.
 
-use crate::settings::{BoardSettings, MethodKind, Setting};
 use serde::{Deserialize, Serialize};
 
 /// Most changes one `Set` command carries (they are applied together or not at all).
 pub const MAX_CHANGES: usize = 8;
+/// Capacity of the key of a change (bytes).
+pub const CHANGE_KEY_CAPACITY: usize = 32;
+/// Capacity of the text value of a change (bytes).
+pub const VALUE_CAPACITY: usize = 24;
 /// Capacity of the key of a refusal (bytes).
 pub const KEY_CAPACITY: usize = 40;
 /// Capacity of the reason of a refusal (bytes; longer reasons are cut at a character).
@@ -14,30 +23,30 @@ pub const NAME_CAPACITY: usize = 32;
 
 /// A message and the sequence number of its frame.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Frame {
+pub struct Frame<S, M> {
     /// Sequence number: each sender numbers its frames 0, 1, 2, … (wrapping). A receiver
     /// that sees a jump has lost frames.
     pub seq: u32,
     /// The message.
-    pub message: Message,
+    pub message: Message<S, M>,
 }
 
 /// What a frame carries. The postcard enum index is the message's kind on the wire.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub enum Message {
+pub enum Message<S, M> {
     /// Board → host, every `telemetry_every_samples` samples.
-    Telemetry(Telemetry),
+    Telemetry(Telemetry<M>),
     /// Board → host, once after reset.
     Hello(BoardInfo),
     /// Board → host, the answer to a command.
-    Reply(Reply),
+    Reply(Reply<S>),
     /// Host → board.
     Command(Command),
 }
 
 /// The controller's state at one sample (board → host).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Telemetry {
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Telemetry<M> {
     /// Samples since reset (wrapping).
     pub sample_index: u32,
     /// ADC code of the sample.
@@ -45,7 +54,7 @@ pub struct Telemetry {
     /// DAC code written for it.
     pub dac_code: u16,
     /// Method running.
-    pub method: Option<MethodKind>,
+    pub method: Option<M>,
     /// Sawtooth amplitude (A).
     pub amplitude_a: f32,
     /// Amplitude error of the last valid period (≈ −(a/a0 − 1)).
@@ -72,6 +81,30 @@ pub struct Telemetry {
     pub hardware_errors: u32,
     /// Frames dropped since reset because the link's buffer was full.
     pub dropped_frames: u32,
+}
+
+impl<M> Default for Telemetry<M> {
+    fn default() -> Self {
+        Telemetry {
+            sample_index: 0,
+            adc_code: 0,
+            dac_code: 0,
+            method: None,
+            amplitude_a: 0.0,
+            error: 0.0,
+            polarisation: 0.0,
+            phase_rad: 0.0,
+            offset_v: 0.0,
+            locked: false,
+            holding: false,
+            valid: false,
+            periods: 0,
+            invalid_samples: 0,
+            overruns: 0,
+            hardware_errors: 0,
+            dropped_frames: 0,
+        }
+    }
 }
 
 /// Where the board's settings came from at reset.
@@ -107,31 +140,51 @@ pub enum Command {
     GetSettings,
     /// Change settings: all of them or, if any is refused, none. Answered with
     /// [`Outcome::Applied`] or [`Outcome::Refused`].
-    Set(heapless::Vec<Setting, MAX_CHANGES>),
+    Set(heapless::Vec<Change, MAX_CHANGES>),
     /// Back to the built-in defaults (stored). Answered with [`Outcome::Applied`].
     RestoreDefaults,
 }
 
+/// One change of one setting: its key and its value as text (the text forms of the
+/// configuration files: numbers, `true`/`false`, a choice's word).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Change {
+    /// The key (`tracking_bandwidth_hz`).
+    pub key: heapless::String<CHANGE_KEY_CAPACITY>,
+    /// The value (`0.02`).
+    pub value: heapless::String<VALUE_CAPACITY>,
+}
+
+impl Change {
+    /// `key = value`, or `None` if either is longer than its capacity.
+    pub fn new(key: &str, value: &str) -> Option<Change> {
+        Some(Change {
+            key: heapless::String::try_from(key).ok()?,
+            value: heapless::String::try_from(value).ok()?,
+        })
+    }
+}
+
 /// Board → host: the answer to the command of sequence number `to_seq`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Reply {
+pub struct Reply<S> {
     /// Sequence number of the command's frame.
     pub to_seq: u32,
     /// What happened.
-    pub outcome: Outcome,
+    pub outcome: Outcome<S>,
 }
 
 /// Result of a command.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub enum Outcome {
+pub enum Outcome<S> {
     /// Answer to `Ping`.
     Pong(BoardInfo),
     /// Answer to `GetSettings`.
-    Settings(BoardSettings),
+    Settings(S),
     /// The settings now in force.
     Applied {
         /// The settings in force.
-        settings: BoardSettings,
+        settings: S,
         /// The controller restarted from its initial state (the sampling changed); otherwise
         /// it kept its state with the new coefficients.
         restarted: bool,
@@ -145,7 +198,7 @@ pub enum Outcome {
 /// Why a command was refused.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Refusal {
-    /// The setting at fault (a key of [`crate::KEYS`]), or `command` for a command the board
+    /// The setting at fault (one of the board's keys), or `command` for a command the board
     /// does not understand.
     pub key: heapless::String<KEY_CAPACITY>,
     /// What was wrong and what is allowed, in words.

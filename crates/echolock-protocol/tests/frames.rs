@@ -2,7 +2,10 @@
 //! damaged frames and never yields a frame that was not sent.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use echolock_protocol::*;
+use echolock_protocol::{
+    CRC, Change, Command, DecodeError, MAX_CHANGES, MAX_WIRE_BYTES, Outcome, PROTOCOL_VERSION,
+    Refusal, Reply, SettingsSource, Telemetry, BoardInfo, bounded, cobs, decode_raw, encode,
+};
 use proptest::prelude::*;
 
 fn any_f32() -> impl Strategy<Value = f32> {
@@ -14,91 +17,41 @@ fn any_f32() -> impl Strategy<Value = f32> {
     ]
 }
 
-fn any_setting() -> impl Strategy<Value = Setting> {
-    (0usize..KEYS.len(), any_f32(), any::<u32>(), any::<bool>()).prop_map(|(k, x, n, b)| {
-        let base = BoardSettings {
-            method: if b {
-                MethodKind::SpinRotator
-            } else {
-                MethodKind::FourPoint
-            },
-            sample_rate_hz: x,
-            sawtooth_frequency_hz: x,
-            averaging: if b {
-                AveragingKind::Boxcar
-            } else {
-                AveragingKind::Lowpass
-            },
-            lowpass_time_constant_s: x,
-            error_detector: if b {
-                DetectorKind::Paper
-            } else {
-                DetectorKind::PhaseReferenced
-            },
-            normalise_slope: b,
-            initial_amplitude_a: x,
-            min_amplitude_a: x,
-            max_amplitude_a: x,
-            acquisition_bandwidth_hz: x,
-            tracking_bandwidth_hz: x,
-            lock_tolerance: x,
-            lock_periods: n,
-            hold_threshold: x,
-            background_v: x,
-            response: b,
-            response_tau_s: x,
-            response_f1_hz: x,
-            response_f2_hz: x,
-            correct_readout: b,
-            wavelength_spread_rel: x,
-            ac_corner_hz: x,
-            response_reference_amplitude_a: x,
-            response_fixed_delay_s: x,
-            coil_time_constant_s: x,
-            amplitude_correction: b,
-            telemetry_every_samples: n,
-        };
-        base.entries()[k]
-    })
+/// A board's settings record, as the protocol sees it: anything serde can write (the real
+/// one is `echolock_board::BoardSettings`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+struct Record {
+    rate_hz: f32,
+    periods: u32,
+    enabled: bool,
+    word: heapless::String<16>,
+    optional: Option<f32>,
 }
 
-fn any_settings() -> impl Strategy<Value = BoardSettings> {
-    proptest::collection::vec(any_setting(), 0..30).prop_map(|changes| {
-        let mut s = BoardSettings {
-            method: MethodKind::SpinRotator,
-            sample_rate_hz: 1000.0,
-            sawtooth_frequency_hz: 5.0,
-            averaging: AveragingKind::Boxcar,
-            lowpass_time_constant_s: 1.0,
-            error_detector: DetectorKind::PhaseReferenced,
-            normalise_slope: true,
-            initial_amplitude_a: 0.6,
-            min_amplitude_a: 0.02,
-            max_amplitude_a: 1.0,
-            acquisition_bandwidth_hz: 0.5,
-            tracking_bandwidth_hz: 0.01,
-            lock_tolerance: 0.05,
-            lock_periods: 3,
-            hold_threshold: 0.05,
-            background_v: 0.0,
-            response: true,
-            response_tau_s: 6e-3,
-            response_f1_hz: 14.6,
-            response_f2_hz: 84.6,
-            correct_readout: true,
-            wavelength_spread_rel: 0.01,
-            ac_corner_hz: 0.0,
-            response_reference_amplitude_a: 0.0,
-            response_fixed_delay_s: 0.0,
-            coil_time_constant_s: 0.0,
-            amplitude_correction: true,
-            telemetry_every_samples: 10,
-        };
-        for c in &changes {
-            s = s.with(c);
-        }
-        s
-    })
+/// A board's method kind.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+enum Method {
+    First,
+    Second,
+}
+
+type Frame = echolock_protocol::Frame<Record, Method>;
+type Message = echolock_protocol::Message<Record, Method>;
+type FrameDecoder = echolock_protocol::FrameDecoder<Record, Method>;
+
+fn any_change() -> impl Strategy<Value = Change> {
+    ("[a-z_]{1,32}", "[ -~]{0,24}").prop_map(|(k, v): (String, String)| Change::new(&k, &v).unwrap())
+}
+
+fn any_settings() -> impl Strategy<Value = Record> {
+    (any_f32(), any::<u32>(), any::<bool>(), any_text::<16>(), proptest::option::of(any_f32()))
+        .prop_map(|(rate_hz, periods, enabled, word, optional)| Record {
+            rate_hz,
+            periods,
+            enabled,
+            word,
+            optional,
+        })
 }
 
 fn any_text<const N: usize>() -> impl Strategy<Value = heapless::String<N>> {
@@ -121,7 +74,9 @@ fn any_message() -> impl Strategy<Value = Message> {
                 adc_code: a,
                 dac_code: d,
                 method: if f[0] {
-                    Some(MethodKind::SpinRotator)
+                    Some(Method::First)
+                } else if f[1] {
+                    Some(Method::Second)
                 } else {
                     None
                 },
@@ -152,7 +107,7 @@ fn any_message() -> impl Strategy<Value = Message> {
         Just(Command::Ping),
         Just(Command::GetSettings),
         Just(Command::RestoreDefaults),
-        proptest::collection::vec(any_setting(), 0..=MAX_CHANGES)
+        proptest::collection::vec(any_change(), 0..=MAX_CHANGES)
             .prop_map(|v| Command::Set(heapless::Vec::from_slice(&v).unwrap())),
     ];
     let outcome = prop_oneof![
@@ -216,7 +171,7 @@ proptest! {
             prop_assert!(r.is_err());
         }
         prop_assert!(d.pending() <= MAX_WIRE_BYTES);
-        let _ = decode_raw(&bytes);
+        let _ = decode_raw::<Record, Method>(&bytes);
     }
 
     #[test]
@@ -308,24 +263,49 @@ proptest! {
 
 #[test]
 fn intact_frames_of_another_version_or_kind_are_named() {
-    // Version 2.
-    let mut raw = vec![2u8, 5, 3, 0];
+    let decode = |raw: &[u8]| decode_raw::<Record, Method>(raw);
+    // Version 1 (the fixed settings table before the settings were defined once).
+    let mut raw = vec![1u8, 5, 3, 0];
     raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
-    assert_eq!(decode_raw(&raw), Err(DecodeError::Version(2)));
-    // Version 1, seq 300, message index 9 (no such message).
-    let mut raw = vec![1u8, 0xAC, 0x02, 9];
+    assert_eq!(decode(&raw), Err(DecodeError::Version(1)));
+    // Version 2, seq 300, message index 9 (no such message).
+    let mut raw = vec![2u8, 0xAC, 0x02, 9];
     raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
-    assert_eq!(
-        decode_raw(&raw),
-        Err(DecodeError::UnknownMessage { seq: 300 })
-    );
+    assert_eq!(decode(&raw), Err(DecodeError::UnknownMessage { seq: 300 }));
     // Trailing bytes after a valid message are refused too.
-    let mut raw = vec![1u8, 1, 3, 0, 0xEE];
+    let mut raw = vec![2u8, 1, 3, 0, 0xEE];
     raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
-    assert_eq!(
-        decode_raw(&raw),
-        Err(DecodeError::UnknownMessage { seq: 1 })
-    );
+    assert_eq!(decode(&raw), Err(DecodeError::UnknownMessage { seq: 1 }));
+}
+
+/// The documented CRC is CRC-32/ISO-HDLC (zlib's): its check value over "123456789".
+#[test]
+fn the_crc_is_crc32_iso_hdlc() {
+    assert_eq!(CRC.checksum(b"123456789"), 0xCBF4_3926);
+}
+
+/// A frame byte for byte against the wire-format table: `0x00 ‖ COBS(version 2 ‖ seq 7 ‖
+/// Command (3) ‖ Ping (0) ‖ CRC-32 LE) ‖ 0x00`.
+#[test]
+fn a_ping_frame_byte_for_byte() {
+    let frame = Frame {
+        seq: 7,
+        message: Message::Command(Command::Ping),
+    };
+    let mut wire = [0u8; MAX_WIRE_BYTES];
+    let n = encode(&frame, &mut wire).unwrap();
+    let raw = [2u8, 7, 3, 0];
+    let crc = CRC.checksum(&raw).to_le_bytes();
+    let mut plain = raw.to_vec();
+    plain.extend_from_slice(&crc);
+    // COBS: the zero (Ping's index) splits the block into [2, 7, 3] and the CRC.
+    let mut expect = vec![0u8, 4, 2, 7, 3];
+    let tail: Vec<u8> = crc.to_vec();
+    assert!(!tail.contains(&0), "this CRC has no zero byte");
+    expect.push(tail.len() as u8 + 1);
+    expect.extend_from_slice(&tail);
+    expect.push(0);
+    assert_eq!(&wire[..n], &expect[..]);
 }
 
 /// xorshift64*: a fixed-seed generator for the corruption test.
@@ -349,7 +329,7 @@ fn telemetry(i: u32) -> Frame {
             sample_index: i * 10,
             adc_code: (i * 37 % 4096) as u16,
             dac_code: (i * 91 % 4096) as u16,
-            method: Some(MethodKind::SpinRotator),
+            method: Some(Method::First),
             amplitude_a: 0.55 + 1e-4 * (i % 100) as f32,
             error: -1e-3,
             polarisation: 0.36,

@@ -1,0 +1,359 @@
+//! The spin-rotator's coefficients, derived once from its settings by named steps: the
+//! sampling (drive and averaging), the amplitude limits, the lock rules, the detector
+//! levels, the apparatus response, and the loop gains with their stability limit.
+
+use super::settings::{Averaging, InstrumentSettings, SpinRotatorSettings};
+use crate::amplitude_fit::AmplitudeFit;
+use crate::coil::CoilDac;
+use crate::complex::Cf32;
+use crate::drive::SawtoothDrive;
+use crate::error_detector::ErrorDetector;
+use crate::guard::InputGuard;
+use crate::hold::SampleHold;
+use crate::lockin::{Lockin, LockinAveraging};
+use crate::lowpass::Lowpass;
+use crate::period_average::PeriodAverage;
+use crate::polarimeter::Polarimeter;
+use crate::response::{ResponseModel, ResponseSource};
+use crate::settings::SettingError;
+
+/// Coefficients of the spin-rotator, derived once from [`SpinRotatorSettings`] and
+/// [`InstrumentSettings`]. They change only when the settings do; what changes as the
+/// run goes on (the amplitude, the lock, the corrections that follow the time of flight)
+/// is in [`super::SpinRotatorState`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpinRotatorConfig {
+    pub(super) drive: SawtoothDrive,
+    pub(super) inv_n: f32,
+    pub(super) averaging: LockinAveraging,
+    pub(super) lockin: Lockin,
+    pub(super) detector: ErrorDetector,
+    pub(super) polarimeter: Polarimeter,
+    pub(super) hold: SampleHold,
+    pub(super) guard: InputGuard,
+    pub(super) initial_amplitude_a: f32,
+    pub(super) min_amplitude_a: f32,
+    pub(super) max_amplitude_a: f32,
+    pub(super) gain_acquisition: f32,
+    pub(super) gain_tracking: f32,
+    pub(super) lock_tolerance: f32,
+    pub(super) lock_periods: u32,
+    pub(super) frequency_hz: f32,
+    pub(super) period_s: f32,
+    /// The response the drive leaves (the coil's compensated lag removed), its part that
+    /// does not scale with the time of flight, and the amplitude at which its delay holds
+    /// (0: the delay is not rescaled).
+    pub(super) response: Option<ResponseModel>,
+    pub(super) fixed_delay_s: f32,
+    pub(super) reference_amplitude_a: f32,
+    /// The read-out corrects for the response at f.
+    pub(super) corrects_readout: bool,
+    /// The read-out's amplitude correction and its response corrections at 2f, 3f, 4f.
+    pub(super) amplitude_fit: Option<AmplitudeFit>,
+    pub(super) harmonic_correction: [Cf32; 3],
+    /// The sampled response at f, 2f, 3f, 4f for the configured delay.
+    pub(super) sampled_response: [Cf32; 4],
+    /// `h(f)/h(2f)` and `1/conj(h(f))` (or 1) at the configured delay.
+    pub(super) lag_compensation: Cf32,
+    pub(super) response_correction: Cf32,
+    /// cos and sin of the reference's phase step per sample.
+    pub(super) ref_cos: f32,
+    pub(super) ref_sin: f32,
+}
+
+/// The drive and the lock-in averaging.
+struct Sampling {
+    drive: SawtoothDrive,
+    averaging: LockinAveraging,
+}
+
+/// The apparatus response as the controller uses it.
+struct Response {
+    model: Option<ResponseModel>,
+    fixed_delay_s: f32,
+    reference_amplitude_a: f32,
+    sampled: [Cf32; 4],
+    lag_compensation: Cf32,
+    response_correction: Cf32,
+    harmonic_correction: [Cf32; 3],
+}
+
+impl SpinRotatorConfig {
+    /// Validate the settings (each against its range, then the rules between them) and
+    /// derive the coefficients. `guard` is the detector's valid input range (the ADC's
+    /// rails). Every refusal names the setting.
+    pub fn new(
+        settings: &SpinRotatorSettings,
+        instrument: &InstrumentSettings,
+        guard: InputGuard,
+    ) -> Result<Self, SettingError> {
+        let (s, i) = (settings, instrument);
+        s.validate()?;
+        i.validate()?;
+        let sampling = Self::sampling(s, i)?;
+        Self::check_amplitudes(s)?;
+        let hold = SampleHold::new(s.hold_threshold)?;
+        Self::check_guard(guard)?;
+        let response = Self::response(s, i)?;
+        let detector = ErrorDetector {
+            kind: s.error_detector,
+            normalise_slope: s.normalise_slope,
+        };
+        let spread = Self::wavelength_spread(s, i);
+        let (k_cos, k_sin, k_dc) = Polarimeter::envelope_factors(spread);
+        let polarimeter = Polarimeter {
+            background: i.background_v,
+            k_cos,
+            k_sin,
+            k_dc,
+        };
+        let (gain_acquisition, gain_tracking) = Self::loop_gains(s, &sampling, &detector)?;
+        let drive = sampling.drive;
+        let step = drive.sawtooth.step_turns();
+        Ok(SpinRotatorConfig {
+            drive,
+            inv_n: 1.0 / drive.sawtooth.samples_per_period(),
+            averaging: sampling.averaging,
+            lockin: Lockin::new(sampling.averaging),
+            detector,
+            polarimeter,
+            hold,
+            guard,
+            initial_amplitude_a: s.initial_amplitude_a,
+            min_amplitude_a: s.min_amplitude_a,
+            max_amplitude_a: s.max_amplitude_a,
+            gain_acquisition,
+            gain_tracking,
+            lock_tolerance: s.lock_tolerance,
+            lock_periods: s.lock_periods,
+            frequency_hz: s.sawtooth_frequency_hz,
+            period_s: 1.0 / s.sawtooth_frequency_hz,
+            response: response.model,
+            fixed_delay_s: response.fixed_delay_s,
+            reference_amplitude_a: response.reference_amplitude_a,
+            corrects_readout: s.correct_readout,
+            amplitude_fit: s
+                .amplitude_correction
+                .then(|| AmplitudeFit::new(spread)),
+            harmonic_correction: response.harmonic_correction,
+            sampled_response: response.sampled,
+            lag_compensation: response.lag_compensation,
+            response_correction: response.response_correction,
+            ref_cos: libm::cos(core::f64::consts::TAU * step) as f32,
+            ref_sin: libm::sin(core::f64::consts::TAU * step) as f32,
+        })
+    }
+
+    /// The sawtooth drive (with the AC and L/R pre-compensation asked for) and the lock-in
+    /// averaging.
+    fn sampling(s: &SpinRotatorSettings, i: &InstrumentSettings) -> Result<Sampling, SettingError> {
+        let boxcar = s.averaging == Averaging::Boxcar;
+        let drive = SawtoothDrive::new(
+            s.sawtooth_frequency_hz,
+            i.sample_rate_hz,
+            boxcar,
+            Self::ac_corner_hz(s, i),
+        )?
+        .with_coil_lag(Self::coil_lag_s(s, i), i.sample_rate_hz)?;
+        let averaging = match s.averaging {
+            Averaging::Boxcar => LockinAveraging::Period(PeriodAverage::new(
+                drive.sawtooth.whole_samples_per_period().unwrap_or(1),
+            )),
+            Averaging::Lowpass => LockinAveraging::Lowpass(
+                Lowpass::new(s.lowpass_time_constant_s, i.sample_rate_hz).map_err(|e| {
+                    SettingError {
+                        setting: "lowpass_time_constant_s",
+                        ..e
+                    }
+                })?,
+            ),
+        };
+        Ok(Sampling { drive, averaging })
+    }
+
+    /// The AC corner the drive pre-compensates (0: none).
+    fn ac_corner_hz(s: &SpinRotatorSettings, i: &InstrumentSettings) -> f32 {
+        if s.ac_compensation { i.ac_corner_hz } else { 0.0 }
+    }
+
+    /// The coil L/R the drive pre-compensates (0: none).
+    fn coil_lag_s(s: &SpinRotatorSettings, i: &InstrumentSettings) -> f32 {
+        if s.coil_lag_compensation {
+            i.coil_time_constant_s
+        } else {
+            0.0
+        }
+    }
+
+    /// The wavelength spread the read-out corrects for (0: none).
+    fn wavelength_spread(s: &SpinRotatorSettings, i: &InstrumentSettings) -> f32 {
+        if s.envelope_correction {
+            i.wavelength_spread_rel
+        } else {
+            0.0
+        }
+    }
+
+    /// `min < max`, and the start within them.
+    fn check_amplitudes(s: &SpinRotatorSettings) -> Result<(), SettingError> {
+        if !(s.max_amplitude_a > s.min_amplitude_a) {
+            return Err(SettingError::new(
+                "max_amplitude_a",
+                s.max_amplitude_a,
+                "must be finite and > min_amplitude_a (A)",
+            ));
+        }
+        if !(s.initial_amplitude_a >= s.min_amplitude_a
+            && s.initial_amplitude_a <= s.max_amplitude_a)
+        {
+            return Err(SettingError::new(
+                "initial_amplitude_a",
+                s.initial_amplitude_a,
+                "must lie within [min_amplitude_a, max_amplitude_a] (A)",
+            ));
+        }
+        Ok(())
+    }
+
+    /// A valid input range is not empty.
+    fn check_guard(g: InputGuard) -> Result<(), SettingError> {
+        if g.min.is_nan() || g.max.is_nan() || !(g.max > g.min) {
+            return Err(SettingError::new(
+                "input_max",
+                g.max,
+                "must be > input_min (detector units)",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The response the drive leaves (the compensated coil lag removed from the delay),
+    /// sampled at the harmonics, and the corrections derived from it.
+    fn response(s: &SpinRotatorSettings, i: &InstrumentSettings) -> Result<Response, SettingError> {
+        let f = s.sawtooth_frequency_hz;
+        let fs = i.sample_rate_hz;
+        let lag_s = Self::coil_lag_s(s, i);
+        let tau = i.response_tau_s;
+        let model = match s.response {
+            ResponseSource::Configured => {
+                if lag_s > tau {
+                    return Err(SettingError::new(
+                        "coil_time_constant_s",
+                        lag_s,
+                        "must not exceed response_tau_s, which includes the coil's lag (s)",
+                    )
+                    .with_limit(tau));
+                }
+                Some(ResponseModel {
+                    tau_s: tau - lag_s,
+                    f1_hz: i.response_f1_hz,
+                    f2_hz: i.response_f2_hz,
+                })
+            }
+            ResponseSource::None => None,
+        };
+        if !(i.response_fixed_delay_s <= tau) {
+            return Err(SettingError::new(
+                "response_fixed_delay_s",
+                i.response_fixed_delay_s,
+                "must be in [0, response_tau_s] (s)",
+            ));
+        }
+        let sampled = match model {
+            Some(r) => [1.0, 2.0, 3.0, 4.0].map(|n| r.eval_sampled(n * f, fs)),
+            None => [Cf32::ONE; 4],
+        };
+        let (h1, h2) = match model {
+            Some(r) => (r.eval_sampled(f, fs), r.eval_sampled(2.0 * f, fs)),
+            None => (Cf32::ONE, Cf32::ONE),
+        };
+        let reference_amplitude_a = if s.follow_time_of_flight && model.is_some() {
+            i.response_reference_amplitude_a
+        } else {
+            0.0
+        };
+        Ok(Response {
+            model,
+            fixed_delay_s: (i.response_fixed_delay_s - lag_s).max(0.0),
+            reference_amplitude_a,
+            sampled,
+            lag_compensation: h1 / h2,
+            response_correction: if s.correct_readout {
+                Cf32::ONE / h1.conj()
+            } else {
+                Cf32::ONE
+            },
+            harmonic_correction: [
+                Cf32::ONE / sampled[1].conj(),
+                Cf32::ONE / sampled[2].conj(),
+                Cf32::ONE / sampled[3].conj(),
+            ],
+        })
+    }
+
+    /// Loop gains per period `(acquisition, tracking)`, refused at or beyond the stability
+    /// limit `g · k_max < limit` (2 for the boxcar, 1 with the low-pass's extra pole).
+    fn loop_gains(
+        s: &SpinRotatorSettings,
+        sampling: &Sampling,
+        detector: &ErrorDetector,
+    ) -> Result<(f32, f32), SettingError> {
+        let f = s.sawtooth_frequency_hz;
+        let limit = match sampling.averaging {
+            LockinAveraging::Period(_) => 2.0,
+            LockinAveraging::Lowpass(_) => 1.0,
+        };
+        let k_max = detector.max_slope();
+        let max_bw = limit * f / (core::f32::consts::TAU * k_max);
+        for (name, bw) in [
+            ("acquisition_bandwidth_hz", s.acquisition_bandwidth_hz),
+            ("tracking_bandwidth_hz", s.tracking_bandwidth_hz),
+        ] {
+            if bw >= max_bw {
+                return Err(SettingError::new(
+                    name,
+                    bw,
+                    "makes the amplitude loop unstable (gain × detector slope ≥ stability limit)",
+                )
+                .with_limit(max_bw));
+            }
+        }
+        if s.tracking_bandwidth_hz > s.acquisition_bandwidth_hz {
+            return Err(SettingError::new(
+                "tracking_bandwidth_hz",
+                s.tracking_bandwidth_hz,
+                "must not exceed acquisition_bandwidth_hz",
+            ));
+        }
+        Ok((
+            core::f32::consts::TAU * s.acquisition_bandwidth_hz / f,
+            core::f32::consts::TAU * s.tracking_bandwidth_hz / f,
+        ))
+    }
+
+    /// Samples per sawtooth period.
+    pub fn samples_per_period(&self) -> f32 {
+        self.drive.sawtooth.samples_per_period()
+    }
+
+    /// Sawtooth period (s).
+    pub fn period_s(&self) -> f32 {
+        self.period_s
+    }
+
+    /// Loop gains per period `(acquisition, tracking)`.
+    pub fn gains(&self) -> (f32, f32) {
+        (self.gain_acquisition, self.gain_tracking)
+    }
+
+    /// Largest amplitude that, with the AC pre-compensation, keeps the command within the
+    /// DAC's range (A).
+    pub fn dac_limited_max_amplitude_a(&self, dac: &CoilDac) -> f32 {
+        // The ramp's extreme values are ±(1 − 1/N) of the amplitude; the L/R compensation
+        // overshoots them at the flyback, the AC pre-emphasis adds its integral (at most a
+        // quarter period's worth, a conservative sum of the two).
+        let n = self.samples_per_period();
+        let margin = (1.0 - 1.0 / n) * self.drive.lag_headroom() + self.drive.ac_gain() * n * 0.25;
+        dac.max_current_a() / margin
+    }
+}

@@ -1,0 +1,396 @@
+//! The spin-rotator controller (paper `fig:blockdiagram`, `fig:modelfirstlevel`):
+//! a sawtooth drive of the phase coil whose amplitude is held at one spin rotation per period
+//! by feedback from the 2f content of the detector signal, and a continuous read-out of |P|,
+//! δ and C from the 1f lock-in and the DC level.
+//!
+//! One [`SpinRotator::step`] per detector sample returns the coil command for the next sample
+//! interval; work per step is bounded (a few dozen flops, plus a fixed amount once per
+//! period) and nothing is allocated.
+//!
+//! # The loop
+//!
+//! Once per period the error detector ([`crate::error_detector`]) estimates the relative
+//! amplitude error `e ≈ −(a/a0 − 1)` and the amplitude is updated multiplicatively,
+//! `a ← a (1 + g e + r)`, `r ← r + g_i e` (an integrator in `ln a`, so the loop gain does not
+//! depend on the beam energy), clamped to `[min_amplitude_a, max_amplitude_a]` with
+//! anti-windup. The gain is scheduled:
+//!
+//! * **acquisition**: `g = 2π B_acq / f`, no rate term, until `|e| < lock_tolerance` for
+//!   `lock_periods` periods in a row;
+//! * **tracking**: `g` falls as `1/(m + 1/g_acq)` with the periods `m` since lock (which
+//!   averages all measurements since lock, the fastest way to beat down the noise) until it
+//!   reaches `g_trk = 2π B_trk / f`; from then on a rate term `g_i = g_trk²/2` (a PI loop
+//!   with damping ≈ 0.7) follows beam-energy ramps without lag. Four periods in a row with `|e|` above four times
+//!   the lock tolerance return the loop to acquisition.
+//!
+//! Stability: with `e = −k x` per period the loop is `x ← (1 − g k) x`, stable for `g k < 2`;
+//! the paper's low-pass lock-in adds a pole and the limit becomes `g k < 1`. `k` is at most
+//! 4/3 (1 for the slope-normalised phase-referenced detector), so `B_acq` must stay below
+//! `limit · f / (2π k_max)`; settings beyond that are refused.
+//!
+//! Once the loop has locked, it is frozen while |P| is below `hold_threshold`
+//! (sample/hold).
+//!
+//! # Where things are
+//!
+//! [`settings`] (the settings, each defined once), [`config`] (the coefficients derived
+//! from them), [`state`] (what changes as it runs), `sample` (the work per sample) and
+//! `period` (the work at each period's end, in named steps).
+//!
+//! # AC-coupled drivers
+//!
+//! The paper's current amplifier is AC-coupled (its input capacitor). A high-pass of corner
+//! `f_c` bends the sawtooth ("curved sawtooth", `fig:inputoutputreal`), which makes the spin
+//! rotate unevenly within a period. With `ac_corner_hz > 0` the command is pre-emphasised,
+//! `u = d + z`, `z ← z + (1 − e^{−2π f_c Δt}) d`, so that the high-pass output is exactly the
+//! staircase `d` (any initial mismatch decays with the high-pass time constant).
+//!
+//! # The coil's L/R
+//!
+//! The coil current lags the command with the coil's L/R time constant; at the flyback that
+//! smears a full reversal over ~L/R, which biases the harmonics (|P| by +0.1 %, δ by
+//! −0.5 mrad for the default 20 µs coil at 1 kHz). With `coil_time_constant_s > 0` the drive
+//! inverts the lag exactly at the sample level ([`crate::coil_lag`]).
+
+pub mod config;
+mod period;
+mod sample;
+pub mod settings;
+pub mod state;
+
+pub use config::SpinRotatorConfig;
+pub use settings::{Averaging, InstrumentSettings, SpinRotatorSettings};
+pub use state::{Readout, SpinRotatorState};
+
+use crate::guard::InputGuard;
+use crate::process::Process;
+use crate::sawtooth::SawtoothTick;
+use crate::settings::SettingError;
+
+/// The spin-rotator: configuration plus state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SpinRotator {
+    /// Coefficients.
+    pub config: SpinRotatorConfig,
+    /// Run-time state.
+    pub state: SpinRotatorState,
+}
+
+impl SpinRotator {
+    /// A controller in its initial state (see [`SpinRotatorConfig::new`]).
+    pub fn new(
+        settings: &SpinRotatorSettings,
+        instrument: &InstrumentSettings,
+        guard: InputGuard,
+    ) -> Result<Self, SettingError> {
+        let config = SpinRotatorConfig::new(settings, instrument, guard)?;
+        Ok(SpinRotator {
+            config,
+            state: SpinRotatorState::new(&config),
+        })
+    }
+
+    /// Process one detector sample (taken at the start of the current sample interval) and
+    /// return the coil current to command over that interval (A).
+    #[inline]
+    pub fn step(&mut self, detector_sample: f32) -> f32 {
+        self.config.process(&mut self.state, detector_sample)
+    }
+
+    /// Block processing, for a host that runs the instrument a period at a time (the
+    /// simulator): the commands of the coming samples up to and including the end of the
+    /// current period (at most `commands.len()`), with their ticks; returns how many. Within
+    /// a period the commands do not depend on the detector (the amplitude is latched at the
+    /// period's start), so `plan` then [`Self::absorb`] of the samples read at those ticks is
+    /// bit for bit the same as [`Self::step`] sample by sample. The sample read at tick `k`
+    /// is the detector at the end of interval `k − 1`.
+    pub fn plan(&mut self, ticks: &mut [SawtoothTick], commands: &mut [f32]) -> usize {
+        self.config.plan(&mut self.state, ticks, commands)
+    }
+
+    /// The detector samples read at the ticks of the last [`Self::plan`].
+    pub fn absorb(&mut self, ticks: &[SawtoothTick], samples: &[f32]) {
+        self.config.absorb(&mut self.state, ticks, samples)
+    }
+
+    /// Latest read-outs.
+    pub fn readout(&self) -> &Readout {
+        &self.state.readout
+    }
+
+    /// Take new coefficients but keep the run-time state (amplitude, lock, averages): for
+    /// settings that do not change the sampling (gains, thresholds, response model; see
+    /// [`SpinRotatorSettings::needs_restart`]). The state's corrections are refreshed from
+    /// `config`.
+    pub fn retune(&mut self, config: SpinRotatorConfig) {
+        self.config = config;
+        self.state.take_corrections(&config);
+        if self.state.readout.locked {
+            config.follow_time_of_flight(&mut self.state);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::response::ResponseSource;
+
+    /// No response model and no envelope: the ideal instrument's controller.
+    fn ideal_settings() -> SpinRotatorSettings {
+        SpinRotatorSettings {
+            response: ResponseSource::None,
+            envelope_correction: false,
+            ..Default::default()
+        }
+    }
+
+    /// A controller for `settings` on the default instrument, with unbounded input.
+    fn controller(settings: &SpinRotatorSettings) -> SpinRotator {
+        SpinRotator::new(settings, &InstrumentSettings::default(), InputGuard::UNBOUNDED)
+            .unwrap()
+    }
+
+    fn config_error(settings: &SpinRotatorSettings, instrument: &InstrumentSettings) -> SettingError {
+        SpinRotatorConfig::new(settings, instrument, InputGuard::UNBOUNDED).unwrap_err()
+    }
+
+    /// Ideal instrument (no delay, no poles): the sample taken at the end of an interval sees
+    /// the ramp there, `y = C (1 + P cos(Ω0 I − δ))` with `I` half a step above the command.
+    fn ideal_sample(sr: &SpinRotator, command_a: f32, omega: f32, p: f32, delta: f32) -> f32 {
+        let half_step = sr.readout().amplitude_a / sr.config.samples_per_period();
+        1.0 + p * libm::cosf(omega * (command_a + half_step) - delta)
+    }
+
+    fn run_ideal(settings: &SpinRotatorSettings, a0: f32, delta: f32, samples: usize) -> Readout {
+        let mut sr = controller(settings);
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 1.0;
+        for _ in 0..samples {
+            let i = sr.step(y);
+            y = ideal_sample(&sr, i, omega, 0.36, delta);
+        }
+        *sr.readout()
+    }
+
+    /// `plan` + `absorb` a period at a time is `step` sample by sample, bit for bit, through
+    /// acquisition, lock and tracking (an instrument with one sample of memory and a
+    /// deterministic "noise" so that every branch is exercised).
+    #[test]
+    fn block_processing_is_step_bit_for_bit() {
+        let s = SpinRotatorSettings {
+            initial_amplitude_a: 0.3,
+            ..Default::default()
+        };
+        let omega = core::f32::consts::PI / 0.7;
+        let instrument = |cmd: f32, k: u32| {
+            let jitter = ((k.wrapping_mul(2_654_435_761) >> 16) as f32 / 65_536.0 - 0.5) * 0.02;
+            1.0 + 0.36 * libm::cosf(omega * cmd - 0.4) + jitter
+        };
+        let mut a = controller(&s);
+        let mut b = a;
+        let mut y_a = 1.0f32;
+        let mut cmds_a = [0.0f32; 20_000];
+        for (k, c) in cmds_a.iter_mut().enumerate() {
+            *c = a.step(y_a);
+            y_a = instrument(*c, k as u32);
+        }
+        let mut ticks = [SawtoothTick {
+            turns: 0.0,
+            ramp: 0.0,
+            period_start: false,
+            period_end: false,
+        }; 77];
+        let mut cmds = [0.0f32; 77];
+        let mut ys = [0.0f32; 77];
+        let mut y_b = 1.0f32;
+        let mut k = 0u32;
+        while k < 20_000 {
+            let room = (20_000 - k).min(77) as usize;
+            let n = b.plan(&mut ticks[..room], &mut cmds[..room]);
+            for i in 0..n {
+                assert_eq!(cmds[i].to_bits(), cmds_a[k as usize + i].to_bits());
+                ys[i] = y_b;
+                y_b = instrument(cmds[i], k + i as u32);
+            }
+            b.absorb(&ticks[..n], &ys[..n]);
+            k += n as u32;
+        }
+        assert_eq!(a.state, b.state);
+        assert!(a.readout().locked);
+    }
+
+    #[test]
+    fn locks_and_reads_out_on_an_ideal_instrument() {
+        let s = ideal_settings();
+        for k in 0..16 {
+            let delta = k as f32 * core::f32::consts::TAU / 16.0 - 3.0;
+            for &start in &[0.3f32, 1.7] {
+                let a0 = 0.5;
+                let st = SpinRotatorSettings {
+                    initial_amplitude_a: start * a0,
+                    ..s
+                };
+                let r = run_ideal(&st, a0, delta, 200 * 80);
+                assert!(
+                    (r.amplitude_a / a0 - 1.0).abs() < 2e-3,
+                    "δ={delta} start={start}: a/a0={}",
+                    r.amplitude_a / a0
+                );
+                assert!(r.locked);
+                assert!((r.polarisation - 0.36).abs() < 2e-3, "{}", r.polarisation);
+                let dd = libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU);
+                // The command holds the mid-interval ramp value: no phase lag.
+                assert!(dd.abs() < 5e-3, "δ={delta}: read {}", r.phase_rad);
+            }
+        }
+    }
+
+    #[test]
+    fn refuses_bad_settings_by_name() {
+        let s = SpinRotatorSettings::default();
+        let i = InstrumentSettings::default();
+        let cases: [(SpinRotatorSettings, InstrumentSettings, &str); 8] = [
+            (
+                SpinRotatorSettings {
+                    averaging: Averaging::Lowpass,
+                    lowpass_time_constant_s: 0.0,
+                    ..s
+                },
+                i,
+                "lowpass_time_constant_s",
+            ),
+            (
+                SpinRotatorSettings {
+                    hold_threshold: 1.2,
+                    ..s
+                },
+                i,
+                "hold_threshold",
+            ),
+            (
+                s,
+                InstrumentSettings {
+                    sample_rate_hz: 1003.0,
+                    ..i
+                },
+                "sawtooth_frequency_hz",
+            ),
+            (
+                SpinRotatorSettings {
+                    acquisition_bandwidth_hz: 1.6,
+                    ..s
+                },
+                i,
+                "acquisition_bandwidth_hz",
+            ),
+            (
+                SpinRotatorSettings {
+                    initial_amplitude_a: 2.0,
+                    ..s
+                },
+                i,
+                "initial_amplitude_a",
+            ),
+            (
+                SpinRotatorSettings {
+                    lock_periods: 0,
+                    ..s
+                },
+                i,
+                "lock_periods",
+            ),
+            (
+                SpinRotatorSettings {
+                    tracking_bandwidth_hz: -1.0,
+                    ..s
+                },
+                i,
+                "tracking_bandwidth_hz",
+            ),
+            (
+                s,
+                InstrumentSettings {
+                    response_fixed_delay_s: 1.0,
+                    ..i
+                },
+                "response_fixed_delay_s",
+            ),
+        ];
+        for (settings, instrument, name) in cases {
+            let e = config_error(&settings, &instrument);
+            assert_eq!(e.setting, name, "{e}");
+        }
+        // The stability limit is computed: 2 f / (2π k) with k = 1.
+        let e = config_error(&cases[3].0, &i);
+        assert!((e.limit.unwrap() - 2.0 * 5.0 / core::f32::consts::TAU).abs() < 1e-4);
+        // A non-whole period is fine with the low-pass.
+        let lp = SpinRotatorSettings {
+            averaging: Averaging::Lowpass,
+            acquisition_bandwidth_hz: 0.3,
+            ..s
+        };
+        let odd = InstrumentSettings {
+            sample_rate_hz: 1003.0,
+            ..i
+        };
+        assert!(SpinRotatorConfig::new(&lp, &odd, InputGuard::UNBOUNDED).is_ok());
+        // An empty input range.
+        let e = SpinRotatorConfig::new(&s, &i, InputGuard { min: 1.0, max: 1.0 }).unwrap_err();
+        assert_eq!(e.setting, "input_max");
+    }
+
+    #[test]
+    fn nan_and_saturated_samples_do_not_corrupt_the_state() {
+        let mut sr = SpinRotator::new(
+            &ideal_settings(),
+            &InstrumentSettings::default(),
+            InputGuard { min: 0.0, max: 5.0 },
+        )
+        .unwrap();
+        let a0 = 0.5f32;
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 1.0;
+        for k in 0..200 * 60 {
+            let i = sr.step(y);
+            assert!(i.is_finite());
+            y = ideal_sample(&sr, i, omega, 0.36, 0.4);
+            if k % 997 == 0 {
+                y = f32::NAN;
+            } else if k % 1231 == 0 {
+                y = 5.0;
+            }
+        }
+        let r = sr.readout();
+        assert!(r.invalid_samples > 10);
+        assert!((r.amplitude_a / a0 - 1.0).abs() < 5e-3, "{}", r.amplitude_a);
+        assert!(r.polarisation.is_finite() && r.error.is_finite());
+    }
+
+    #[test]
+    fn holds_while_polarisation_is_absent() {
+        let mut sr = controller(&ideal_settings());
+        let a0 = 0.5f32;
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 1.0;
+        let mut held_amplitude = 0.0;
+        for k in 0..200 * 120 {
+            let i = sr.step(y);
+            let p = if (200 * 40..200 * 80).contains(&k) {
+                0.0
+            } else {
+                0.36
+            };
+            y = ideal_sample(&sr, i, omega, p, 0.4);
+            if k == 200 * 41 {
+                held_amplitude = sr.readout().amplitude_a;
+                assert!(sr.readout().holding);
+            }
+            if k == 200 * 79 {
+                assert_eq!(sr.readout().amplitude_a, held_amplitude);
+            }
+        }
+        assert!(!sr.readout().holding);
+        assert!((sr.readout().amplitude_a / a0 - 1.0).abs() < 2e-3);
+    }
+}

@@ -1,0 +1,155 @@
+//! The spin-rotator's work per sample: the drive's tick and command, the input guard, the
+//! lock-in references and products, and at a period's last sample the period's end
+//! ([`super::period`]).
+
+use super::config::SpinRotatorConfig;
+use super::state::SpinRotatorState;
+use crate::lockin::LockinAveraging;
+use crate::process::Process;
+use crate::sawtooth::SawtoothTick;
+use crate::trig::sin_cos_turns;
+
+impl Process<f32, f32, SpinRotatorState> for SpinRotatorConfig {
+    /// One detector sample (taken at the start of the current sample interval) in, the coil
+    /// current to command over that interval out (A).
+    #[inline]
+    fn process(&self, st: &mut SpinRotatorState, y: f32) -> f32 {
+        let tick = self.next_tick(st);
+        self.analyse(st, &tick, y);
+        self.drive
+            .process(&mut st.drive, (tick, st.period_amplitude_a))
+    }
+}
+
+impl SpinRotatorConfig {
+    /// The drive's next tick, latching the amplitude at the start of a period.
+    #[inline]
+    fn next_tick(&self, st: &mut SpinRotatorState) -> SawtoothTick {
+        let tick = self.drive.tick(&mut st.drive);
+        if tick.period_start {
+            st.period_amplitude_a = st.amplitude_a;
+            st.readout.amplitude_a = st.amplitude_a;
+        }
+        tick
+    }
+
+    /// See [`super::SpinRotator::plan`].
+    pub fn plan(
+        &self,
+        st: &mut SpinRotatorState,
+        ticks: &mut [SawtoothTick],
+        commands: &mut [f32],
+    ) -> usize {
+        let n = ticks.len().min(commands.len());
+        for i in 0..n {
+            let tick = self.next_tick(st);
+            commands[i] = self
+                .drive
+                .process(&mut st.drive, (tick, st.period_amplitude_a));
+            ticks[i] = tick;
+            if tick.period_end {
+                return i + 1;
+            }
+        }
+        n
+    }
+
+    /// See [`super::SpinRotator::absorb`].
+    pub fn absorb(&self, st: &mut SpinRotatorState, ticks: &[SawtoothTick], samples: &[f32]) {
+        for (tick, &y) in ticks.iter().zip(samples) {
+            self.analyse(st, tick, y);
+        }
+    }
+
+    /// The analysis of one detector sample read at `tick`: guard, lock-ins, and at the end
+    /// of a period the read-out and the loop update.
+    #[inline]
+    fn analyse(&self, st: &mut SpinRotatorState, tick: &SawtoothTick, y: f32) {
+        let v = self.guarded(st, y);
+        let (s1, c1) = self.reference(st, tick);
+        let s2 = 2.0 * s1 * c1;
+        let c2 = c1 * c1 - s1 * s1;
+        let d = v - st.dc_estimate;
+        let end = tick.period_end;
+        let o1 = self.lockin.process(&mut st.lockin1, (d, (s1, c1), end));
+        let o2 = self.lockin.process(&mut st.lockin2, (d, (s2, c2), end));
+        let (o3, o4) = if self.amplitude_fit.is_some() {
+            let (s3, c3) = (s2 * c1 + c2 * s1, c2 * c1 - s2 * s1);
+            let (s4, c4) = (2.0 * s2 * c2, c2 * c2 - s2 * s2);
+            (
+                self.lockin.process(&mut st.lockin3, (d, (s3, c3), end)),
+                self.lockin.process(&mut st.lockin4, (d, (s4, c4), end)),
+            )
+        } else {
+            (None, None)
+        };
+        let dc_mean = match self.averaging {
+            LockinAveraging::Period(pa) => pa.process(&mut st.dc, (d, end)),
+            LockinAveraging::Lowpass(lp) => {
+                // The low-pass outputs are averaged over each period before use: their ripple
+                // at f, 2f, … averages out exactly, and the error computed from the averages
+                // has no ripple-product bias (averaging the error of rippling outputs would).
+                let dev = lp.process(&mut st.dc_lowpass, d);
+                if let (Some(x1), Some(x2)) = (o1, o2) {
+                    st.lp_sums[0] += dev;
+                    st.lp_sums[1] += x1.re;
+                    st.lp_sums[2] += x1.im;
+                    st.lp_sums[3] += x2.re;
+                    st.lp_sums[4] += x2.im;
+                }
+                if let (Some(x3), Some(x4)) = (o3, o4) {
+                    st.lp_sums[5] += x3.re;
+                    st.lp_sums[6] += x3.im;
+                    st.lp_sums[7] += x4.re;
+                    st.lp_sums[8] += x4.im;
+                }
+                None
+            }
+        };
+        if end {
+            self.end_period(st, dc_mean);
+        }
+    }
+
+    /// The sample itself if the guard passes it; otherwise the current DC estimate, with the
+    /// sample counted as invalid and its period marked.
+    #[inline]
+    fn guarded(&self, st: &mut SpinRotatorState, y: f32) -> f32 {
+        if !st.initialised {
+            // First sample ever: take it as the DC estimate if it is usable.
+            if self.guard.is_valid(y) {
+                st.dc_estimate = y;
+                st.initialised = true;
+            }
+        }
+        if self.guard.is_valid(y) {
+            y
+        } else {
+            st.readout.invalid_samples = st.readout.invalid_samples.saturating_add(1);
+            st.period_invalid = true;
+            st.dc_estimate
+        }
+    }
+
+    /// The lock-in reference `(sin ψ, cos ψ)`, `ψ = π(2x − 1)` for the tick's phase `x` in
+    /// turns: exact (polynomial) at the start of each period and every 32 samples,
+    /// otherwise by rotating the previous sample's reference by the phase step (4
+    /// multiplications instead of a polynomial; the rounding error grows to at most ~2e-6
+    /// before the next resynchronisation).
+    #[inline]
+    fn reference(&self, st: &mut SpinRotatorState, tick: &SawtoothTick) -> (f32, f32) {
+        let r = if tick.period_start || st.ref_age >= 31 {
+            st.ref_age = 0;
+            sin_cos_turns(tick.turns - 0.5)
+        } else {
+            st.ref_age += 1;
+            let (s, c) = st.reference;
+            (
+                s * self.ref_cos + c * self.ref_sin,
+                c * self.ref_cos - s * self.ref_sin,
+            )
+        };
+        st.reference = r;
+        r
+    }
+}
