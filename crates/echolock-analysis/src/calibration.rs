@@ -19,8 +19,36 @@
 //!
 //! Uncertainties are those of `scipy.optimize.curve_fit` with `absolute_sigma = False`:
 //! `cov = (JᵀJ)⁻¹ · RSS/(n − p)`, propagated to A, φ and σ. The derived beam energy and
-//! energy spread use the facility's relations and constants ([`crate::assa`]):
-//! `E0 = ½ m3 (γB/ω)²/e`, `FWHM = 2√(2 ln 2)·2E0/(ωσ)`.
+//! energy spread follow from `E0 = ½ m3 (γB/ω)²/e` and `FWHM = 2√(2 ln 2)·2E0/(ωσ)`, with
+//! the constants a [`BeamEnergyRelation`] gives: [`Codata`] (echolock-physics), or the
+//! facility's rounded ones (`echolock-facility`), which reproduce its stored numbers.
+
+/// How a coil's rotation constant ω0 gives the beam energy: `E0 = ½ m3 (γB/ω0)²/e` with some
+/// set of constants.
+pub trait BeamEnergyRelation {
+    /// E0 (meV) for rotation constant `omega0_rad_per_a` of a coil of field integral per
+    /// amp `field_integral_t_m_per_a`.
+    fn e0_mev(&self, omega0_rad_per_a: f64, field_integral_t_m_per_a: f64) -> f64;
+}
+
+/// The relation with CODATA 2018 constants (those the simulator uses).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Codata;
+
+impl BeamEnergyRelation for Codata {
+    fn e0_mev(&self, omega0_rad_per_a: f64, field_integral_t_m_per_a: f64) -> f64 {
+        echolock_physics::energy_mev_from_speed_m_per_s(
+            echolock_physics::constants::HE3_GYROMAGNETIC_RAD_PER_S_T * field_integral_t_m_per_a
+                / omega0_rad_per_a,
+        )
+    }
+}
+
+/// Full width at half maximum of the energy distribution (meV):
+/// `FWHM = 2√(2 ln 2) · 2 E0 / (ω0 σ)`, from σλ/λ0 = 1/(ω0 σ) and ΔE/E = 2Δλ/λ.
+pub fn fwhm_mev(e0_mev: f64, omega0_rad_per_a: f64, sigma_a: f64) -> f64 {
+    2.0 * (2.0 * core::f64::consts::LN_2).sqrt() * 2.0 * e0_mev / (omega0_rad_per_a * sigma_a)
+}
 
 /// Which model to fit.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -173,17 +201,19 @@ impl CalibrationFit {
 
     /// E0 and FWHM for a coil of field integral per amp `field_integral_t_m_per_a`
     /// (the facility's `Beff1 = 7.26e-3 T·m/A` for its solenoid), with uncertainties from the
-    /// covariance of ω and σ. Without an envelope the FWHM is 0 ± ∞ (not determined).
+    /// covariance of ω and σ, by `relation`'s constants. Without an envelope the FWHM is
+    /// 0 ± ∞ (not determined).
     pub fn beam_energy(
         &self,
         field_integral_t_m_per_a: f64,
+        relation: &dyn BeamEnergyRelation,
     ) -> Result<BeamEnergy, CalibrationError> {
         let bf = field_integral_t_m_per_a;
         if !(bf.is_finite() && bf != 0.0) {
             return Err(CalibrationError::BadFieldIntegral(bf));
         }
         let w = self.omega0_rad_per_a;
-        let e0 = crate::assa::e0_mev(w.value, bf);
+        let e0 = relation.e0_mev(w.value, bf);
         let e0_err = 2.0 * e0 * w.err / w.value.abs();
         let fwhm = match self.envelope {
             Envelope::None => Measured {
@@ -192,7 +222,7 @@ impl CalibrationFit {
             },
             Envelope::Gaussian => {
                 let s = self.sigma_a;
-                let f = crate::assa::fwhm_mev(e0, w.value, s.value);
+                let f = fwhm_mev(e0, w.value, s.value);
                 // ln F = −3 ln ω − ln σ + const and σ = u^{−1/2}, so
                 // d ln F = −3 dω/ω + ½ du/u.
                 let g = [-3.0 / w.value, 0.5 / self.u];
@@ -850,7 +880,7 @@ mod tests {
         assert!((f.omega0_rad_per_a.value - 1.549).abs() < 1e-10);
         assert!((f.phase_rad.value - 0.23).abs() < 1e-9);
         assert!(f.sigma_a.value.is_infinite());
-        assert!(f.beam_energy(7.26e-3).unwrap().fwhm_mev.err.is_infinite());
+        assert!(f.beam_energy(7.26e-3, &Codata).unwrap().fwhm_mev.err.is_infinite());
         // Shuffled and unevenly spaced currents: the periodogram path.
         let mut i2: Vec<f64> = (0..151)
             .map(|k| {
@@ -900,7 +930,7 @@ mod tests {
     fn derived_energy_uncertainty_is_propagated() {
         let (i, y) = synthetic(3, 3.4e-13);
         let f = fit_scan(&i, &y, Envelope::Gaussian).unwrap();
-        let e = f.beam_energy(crate::assa::BEFF1_T_M_PER_A).unwrap();
+        let e = f.beam_energy(7.26e-3, &Codata).unwrap();
         // E0 ∝ ω⁻²: relative error twice ω's.
         let rel = e.e0_mev.err / e.e0_mev.value;
         assert!(
@@ -909,7 +939,7 @@ mod tests {
         // Numerical check of the FWHM propagation through the covariance.
         let (w, s) = (f.omega0_rad_per_a.value, f.sigma_a.value);
         let fw = |w: f64, u: f64| {
-            crate::assa::fwhm_mev(crate::assa::e0_mev(w, 7.26e-3), w, 1.0 / u.sqrt())
+            fwhm_mev(Codata.e0_mev(w, 7.26e-3), w, 1.0 / u.sqrt())
         };
         let u = 1.0 / (s * s);
         let h = [1e-6 * w, 1e-6 * u];
@@ -925,6 +955,6 @@ mod tests {
             e.fwhm_mev.err,
             var.sqrt()
         );
-        assert!(f.beam_energy(0.0).is_err());
+        assert!(f.beam_energy(0.0, &Codata).is_err());
     }
 }

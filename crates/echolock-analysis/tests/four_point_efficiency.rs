@@ -7,7 +7,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use echolock_analysis::cramer_rao::{ReadingNoise, SignalModel, bounds, poisson_even};
-use echolock_analysis::fourpoint::{NPointDesign, NPointModel, NoiseModel, evenly_spaced_currents};
+use echolock_analysis::four_point::{NPointDesign, NPointModel, NoiseModel, evenly_spaced_currents};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Poisson};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -61,7 +61,7 @@ fn four_point_efficiency_against_cramer_rao() {
         .iter()
         .map(|f| design.estimate(f, NoiseModel::White(pooled), bkg).unwrap())
         .collect();
-    let stat = |f: &dyn Fn(&echolock_analysis::fourpoint::PolarisationEstimate) -> f64| {
+    let stat = |f: &dyn Fn(&echolock_analysis::four_point::PolarisationEstimate) -> f64| {
         let xs: Vec<f64> = est.iter().map(f).collect();
         let mu = xs.iter().sum::<f64>() / xs.len() as f64;
         let var = xs.iter().map(|x| (x - mu).powi(2)).sum::<f64>() / (xs.len() - 1) as f64;

@@ -1,9 +1,11 @@
-//! The configuration of a run: the instrument, the sample, the noise, the controller and the
-//! run itself. It is the schema of the TOML files (`echolock config show` prints it); every
-//! field carries its unit in its name and has a documented default. The defaults are the
-//! paper's instrument (PHYSICS.md §2); [`Config::preset`] also knows the 2021 Cambridge
-//! machine. A file may give only some keys; unknown keys are errors (`deny_unknown_fields`),
-//! and [`Config::validate`] checks every range, naming the key, the value and what is allowed.
+//! The configuration of the simulated instrument: the beam, the sample, the beam line, the
+//! phase coil, the solenoids, the coil driver, the detector and the noise, and how it is
+//! sampled. Each section is a section of the run configuration's TOML files (the runs crate
+//! puts them together with the controller's and the run's own); every field carries its
+//! unit in its name and has a documented default, the paper's instrument (PHYSICS.md §2);
+//! [`InstrumentConfig::cambridge_2021`] is the 2021 Cambridge machine. Unknown keys are
+//! errors (`deny_unknown_fields`), and [`InstrumentConfig::validate`] checks every range,
+//! naming the key (`beam.energy_mev`), the value and what is allowed.
 
 use serde::{Deserialize, Serialize};
 
@@ -62,66 +64,6 @@ impl std::fmt::Display for ConfigError {
 }
 
 impl std::error::Error for ConfigError {}
-
-/// The whole configuration.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
-#[serde(default, deny_unknown_fields)]
-pub struct Config {
-    /// The run: duration, seed, sample rate.
-    pub run: RunConfig,
-    /// The atomic beam.
-    pub beam: BeamConfig,
-    /// The sample's effect on the polarisation.
-    pub sample: SampleConfig,
-    /// Fixed properties of the beam line.
-    pub instrument: InstrumentConfig,
-    /// The phase coil.
-    pub phase_coil: PhaseCoilConfig,
-    /// The spin-echo solenoids.
-    pub solenoids: SolenoidsConfig,
-    /// DAC and current amplifier of the phase coil.
-    pub coil_driver: CoilDriverConfig,
-    /// Detector, electrometer and ADC.
-    pub detector: DetectorConfig,
-    /// The square-wave measurement of the apparatus response (`echolock response measure`).
-    pub response: crate::square_wave::ResponseMeasurementConfig,
-    /// Noise sources.
-    pub noise: NoiseConfig,
-    /// The spin-rotator controller.
-    pub controller: ControllerConfig,
-    /// The four-point method.
-    pub four_point: FourPointConfig,
-}
-
-/// `[run]`
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct RunConfig {
-    /// Simulated time (s). Default 60.
-    pub duration_s: f64,
-    /// Seed of every random number in the run. Default 1.
-    pub seed: u64,
-    /// Rate at which the instrument is driven and read, i.e. the controller's sample rate
-    /// (Hz). Default 1000.
-    pub sample_rate_hz: f64,
-    /// Physics sub-steps per sample (resolves the coil's L/R transient and the flyback blip
-    /// inside a sample interval). Default 1.
-    pub substeps: u32,
-    /// Write every n-th sample to the time-series CSV. Default 1.
-    pub record_every: u32,
-}
-
-impl Default for RunConfig {
-    fn default() -> Self {
-        RunConfig {
-            duration_s: 60.0,
-            seed: 1,
-            sample_rate_hz: 1000.0,
-            substeps: 1,
-            record_every: 1,
-        }
-    }
-}
 
 /// `[beam]`
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -260,10 +202,10 @@ impl Default for SampleConfig {
     }
 }
 
-/// `[instrument]`
+/// `[instrument]`: the beam line's geometry and alignment.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
-pub struct InstrumentConfig {
+pub struct GeometryConfig {
     /// Fixed spin phase of the instrument (misalignment, stray fields), added to the sample's
     /// phase (rad). Default 0.
     pub phase_offset_rad: f64,
@@ -271,9 +213,9 @@ pub struct InstrumentConfig {
     pub flight_path_m: f64,
 }
 
-impl Default for InstrumentConfig {
+impl Default for GeometryConfig {
     fn default() -> Self {
-        InstrumentConfig {
+        GeometryConfig {
             phase_offset_rad: 0.0,
             flight_path_m: 4.7,
         }
@@ -421,175 +363,58 @@ impl Default for NoiseConfig {
 }
 
 /// Error detector of the spin-rotator loop.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum DetectorKind {
-    /// The paper's: the larger of the 2f sin and cos outputs.
-    Paper,
-    /// Re(c2 c1*)/|c1|² with the 1f → 2f lag compensated.
-    PhaseReferenced,
+
+/// The whole simulated instrument, and how it is sampled.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct InstrumentConfig {
+    /// How the instrument is driven and read.
+    pub sampling: Sampling,
+    /// `[beam]`
+    pub beam: BeamConfig,
+    /// `[sample]`
+    pub sample: SampleConfig,
+    /// `[instrument]`
+    pub geometry: GeometryConfig,
+    /// `[phase_coil]`
+    pub phase_coil: PhaseCoilConfig,
+    /// `[solenoids]`
+    pub solenoids: SolenoidsConfig,
+    /// `[coil_driver]`
+    pub coil_driver: CoilDriverConfig,
+    /// `[detector]`
+    pub detector: DetectorConfig,
+    /// `[noise]`
+    pub noise: NoiseConfig,
 }
 
-/// Lock-in averaging.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum AveragingKind {
-    /// Boxcar over exactly one period.
-    Boxcar,
-    /// First-order low-pass (the paper's).
-    Lowpass,
+/// How the instrument is sampled (keys of the `[run]` section).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sampling {
+    /// Rate at which the instrument is driven and read, the controller's sample rate (Hz).
+    /// Default 1000.
+    pub sample_rate_hz: f64,
+    /// Physics sub-steps per sample (resolves the coil's L/R transient and the flyback blip
+    /// inside a sample interval). Default 1.
+    pub substeps: u32,
+    /// Seed of every random number of the instrument. Default 1.
+    pub seed: u64,
 }
 
-/// Where the controller's apparatus response comes from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ResponseSource {
-    /// From this configuration (time of flight at `beam.energy_mev`, detector poles).
-    Configured,
-    /// No response model: no lag compensation, no read-out correction.
-    None,
-}
-
-/// `[controller]`: the spin-rotator.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct ControllerConfig {
-    /// Sawtooth frequency (Hz). Default 5.
-    pub sawtooth_frequency_hz: f64,
-    /// `boxcar` (default) or `lowpass`.
-    pub averaging: AveragingKind,
-    /// Low-pass time constant (s), for `averaging = "lowpass"`. Default 1.
-    pub lowpass_time_constant_s: f64,
-    /// `phase-referenced` (default) or `paper`.
-    pub error_detector: DetectorKind,
-    /// Normalise the phase-referenced error by its phase-dependent slope. Default true.
-    pub normalise_slope: bool,
-    /// Sawtooth amplitude at start (A). Default 0.4.
-    pub initial_amplitude_a: f64,
-    /// Smallest amplitude the integrator may reach (A). Default 0.02.
-    pub min_amplitude_a: f64,
-    /// Largest amplitude (A); at most what the DAC can command. Default 1.0.
-    pub max_amplitude_a: f64,
-    /// Loop bandwidth while acquiring (Hz). Default 0.5.
-    pub acquisition_bandwidth_hz: f64,
-    /// Loop bandwidth once locked (Hz). Default 0.01.
-    pub tracking_bandwidth_hz: f64,
-    /// Relative amplitude error counted as "in lock". Default 0.05.
-    pub lock_tolerance: f64,
-    /// Consecutive periods in tolerance that declare lock. Default 3.
-    pub lock_periods: u32,
-    /// Freeze the loop while |P| is below this (0…1). Default 0.05.
-    pub hold_threshold: f64,
-    /// Apparatus response for lag compensation and read-out correction: `configured`
-    /// (default) or `none`. `echolock simulate --response FILE.json` overrides it.
-    pub response: ResponseSource,
-    /// Correct |P| and δ for the apparatus response at f. Default true.
-    pub correct_readout: bool,
-    /// Once locked, rescale the time-of-flight part of the response delay with the locked
-    /// amplitude (which measures the beam speed: a0 = π v / (γ B_p)), so that the read-out
-    /// stays corrected when the beam energy drifts. Default true.
-    pub follow_time_of_flight: bool,
-    /// Pre-compensate the driver's AC coupling (`coil_driver.ac_corner_hz`). Default true.
-    pub ac_compensation: bool,
-    /// Pre-compensate the phase coil's L/R lag (`phase_coil.time_constant_s`), so that the
-    /// mean coil current over each sample interval is the wanted staircase even across the
-    /// flyback. Default true.
-    pub coil_lag_compensation: bool,
-    /// Correct the read-out for the loop's residual amplitude error, estimated each period
-    /// from the 2f, 3f and 4f harmonics (two more lock-ins). Default true.
-    pub amplitude_correction: bool,
-    /// Correct the read-out for the Gaussian envelope (`beam.wavelength_spread_rel`).
-    /// Default true.
-    pub envelope_correction: bool,
-}
-
-impl Default for ControllerConfig {
+impl Default for Sampling {
     fn default() -> Self {
-        ControllerConfig {
-            sawtooth_frequency_hz: 5.0,
-            averaging: AveragingKind::Boxcar,
-            lowpass_time_constant_s: 1.0,
-            error_detector: DetectorKind::PhaseReferenced,
-            normalise_slope: true,
-            initial_amplitude_a: 0.4,
-            min_amplitude_a: 0.02,
-            max_amplitude_a: 1.0,
-            acquisition_bandwidth_hz: 0.5,
-            tracking_bandwidth_hz: 0.01,
-            lock_tolerance: 0.05,
-            lock_periods: 3,
-            hold_threshold: 0.05,
-            response: ResponseSource::Configured,
-            correct_readout: true,
-            follow_time_of_flight: true,
-            ac_compensation: true,
-            coil_lag_compensation: true,
-            amplitude_correction: true,
-            envelope_correction: true,
+        Sampling {
+            sample_rate_hz: 1000.0,
+            substeps: 1,
+            seed: 1,
         }
     }
 }
 
-/// `[four_point]`: the four-point method.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct FourPointConfig {
-    /// Number of phase-coil currents per set (≥ 3). Default 4.
-    pub points: u32,
-    /// First phase-coil current of a set (A). Default: not given — the set is centred on
-    /// zero current, `−(N−1)/2 · 2π/(N Ω_p)`, which an AC-coupled driver needs (it cannot
-    /// hold a non-zero mean current).
-    pub base_current_a: Option<f64>,
-    /// Wait after each current step before counting (s); −1 chooses it from the apparatus
-    /// response (time of flight plus five time constants of each detector pole: 71 ms for
-    /// the paper's instrument at 8 meV). Default −1. (A 50 ms wait leaves a measurable bias:
-    /// −1.6e-4 in |P| and +4.6e-4 rad in δ over 3000 s of sets.)
-    pub settle_s: f64,
-    /// Counting time per point (s). Default 1.
-    pub dwell_s: f64,
-    /// Duration of the calibration scan (s). Default 1200 (the paper's 20 min).
-    pub calibration_duration_s: f64,
-    /// Calibration scan half range of the incoming solenoid (A). Default 0.02.
-    pub calibration_half_range_a: f64,
-    /// Points of the calibration scan. Default 151.
-    pub calibration_points: u32,
-}
-
-impl Default for FourPointConfig {
-    fn default() -> Self {
-        FourPointConfig {
-            points: 4,
-            base_current_a: None,
-            settle_s: -1.0,
-            dwell_s: 1.0,
-            calibration_duration_s: 1200.0,
-            calibration_half_range_a: 0.02,
-            calibration_points: 151,
-        }
-    }
-}
-
-/// Names of the built-in presets.
-pub const PRESETS: [&str; 2] = ["paper", "cambridge-2021"];
-
-impl Config {
-    /// A built-in preset: `paper` (the default instrument, PHYSICS.md §2) or
-    /// `cambridge-2021` (the machine seen in the facility's 2021 data: phase coil
-    /// Ω_p = 1.557 rad/A, solenoid Ω_in ≈ 2064.7 rad/A, C ≈ 1.75e-10 A).
-    pub fn preset(name: &str) -> Result<Config, ConfigError> {
-        match name {
-            "paper" => Ok(Config::default()),
-            "cambridge-2021" => Ok(Config::cambridge_2021()),
-            other => Err(ConfigError::new(
-                "preset",
-                format!("\"{other}\""),
-                format!("must be one of {}", PRESETS.join(", ")),
-            )),
-        }
-    }
-
-    fn cambridge_2021() -> Config {
-        let mut c = Config::default();
+impl InstrumentConfig {
+    /// The 2021 Cambridge machine as its data show it: phase coil Ω_p = 1.557 rad/A,
+    /// solenoid Ω_in ≈ 2064.7 rad/A, C ≈ 1.75e-10 A.
+    pub fn cambridge_2021() -> InstrumentConfig {
+        let mut c = InstrumentConfig::default();
         // beam_2021-06-23T10-22-19: E0 = 8.025 meV; field-integral ratio 1326 ⇒ the phase coil
         // has B_p = 7.26e-3 / 1326 T·m/A, Ω_p ≈ 1.557 rad/A, a0 = π/Ω_p ≈ 2.02 A.
         c.beam.energy_mev = 8.025;
@@ -606,23 +431,12 @@ impl Config {
         c.detector.electrometer_v_per_a = 1.0e10;
         c.detector.adc_bits = 12;
         c.detector.adc_full_scale_v = 3.3;
-        c.controller.initial_amplitude_a = 1.5;
-        c.controller.max_amplitude_a = 4.5;
-        c.four_point.base_current_a = Some(0.1);
         c
     }
 
     /// Check every value; the first problem is reported with its key.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let r = &self.run;
-        positive("run.duration_s", r.duration_s, "s")?;
-        if r.duration_s > 1.0e7 {
-            return Err(ConfigError::new(
-                "run.duration_s",
-                r.duration_s,
-                "must be ≤ 1e7 s",
-            ));
-        }
+        let r = &self.sampling;
         positive("run.sample_rate_hz", r.sample_rate_hz, "Hz")?;
         if r.sample_rate_hz > 1.0e7 {
             return Err(ConfigError::new(
@@ -632,7 +446,6 @@ impl Config {
             ));
         }
         int_range("run.substeps", r.substeps, 1, 1000)?;
-        int_range("run.record_every", r.record_every, 1, u32::MAX)?;
 
         let b = &self.beam;
         energy("beam.energy_mev", b.energy_mev)?;
@@ -738,13 +551,10 @@ impl Config {
             }
         }
 
-        finite(
-            "instrument.phase_offset_rad",
-            self.instrument.phase_offset_rad,
-        )?;
+        finite("instrument.phase_offset_rad", self.geometry.phase_offset_rad)?;
         range(
             "instrument.flight_path_m",
-            self.instrument.flight_path_m,
+            self.geometry.flight_path_m,
             0.0,
             100.0,
             "must be in [0, 100] m",
@@ -762,18 +572,6 @@ impl Config {
             0.1,
             "must be in [0, 0.1] s",
         )?;
-        if self.controller.coil_lag_compensation
-            && pc.time_constant_s > 0.25 / self.run.sample_rate_hz
-        {
-            return Err(ConfigError::new(
-                "phase_coil.time_constant_s",
-                pc.time_constant_s,
-                format!(
-                    "must be at most a quarter of the sample interval ({} s) for the L/R pre-compensation; set `[controller] coil_lag_compensation = false` for a slower coil",
-                    0.25 / self.run.sample_rate_hz
-                ),
-            ));
-        }
 
         let so = &self.solenoids;
         finite(
@@ -792,16 +590,6 @@ impl Config {
         positive("coil_driver.dac_full_scale_v", d.dac_full_scale_v, "V")?;
         nonzero("coil_driver.amps_per_volt", d.amps_per_volt)?;
         non_negative("coil_driver.ac_corner_hz", d.ac_corner_hz, "Hz")?;
-        if d.ac_corner_hz > 0.1 * self.controller.sawtooth_frequency_hz {
-            return Err(ConfigError::new(
-                "coil_driver.ac_corner_hz",
-                d.ac_corner_hz,
-                format!(
-                    "must be ≤ a tenth of controller.sawtooth_frequency_hz ({} Hz)",
-                    0.1 * self.controller.sawtooth_frequency_hz
-                ),
-            ));
-        }
         positive("coil_driver.current_limit_a", d.current_limit_a, "A")?;
 
         let de = &self.detector;
@@ -822,7 +610,6 @@ impl Config {
         )?;
         int_range("detector.adc_bits", de.adc_bits, 1, 16)?;
         positive("detector.adc_full_scale_v", de.adc_full_scale_v, "V")?;
-        self.response.validate(self)?;
 
         let n = &self.noise;
         non_negative("noise.count_rate_per_s", n.count_rate_per_s, "s⁻¹")?;
@@ -844,119 +631,6 @@ impl Config {
             "s",
         )?;
 
-        let c = &self.controller;
-        positive(
-            "controller.sawtooth_frequency_hz",
-            c.sawtooth_frequency_hz,
-            "Hz",
-        )?;
-        if c.sawtooth_frequency_hz > 0.1 * r.sample_rate_hz {
-            return Err(ConfigError::new(
-                "controller.sawtooth_frequency_hz",
-                c.sawtooth_frequency_hz,
-                format!(
-                    "must not exceed a tenth of run.sample_rate_hz ({} Hz)",
-                    0.1 * r.sample_rate_hz
-                ),
-            ));
-        }
-        if c.averaging == AveragingKind::Boxcar {
-            let n = r.sample_rate_hz / c.sawtooth_frequency_hz;
-            if (n - n.round()).abs() > 1e-6 {
-                return Err(ConfigError::new(
-                    "controller.sawtooth_frequency_hz",
-                    c.sawtooth_frequency_hz,
-                    format!(
-                        "the boxcar average needs a whole number of samples per period, but run.sample_rate_hz / sawtooth_frequency_hz = {n}"
-                    ),
-                ));
-            }
-        }
-        positive(
-            "controller.lowpass_time_constant_s",
-            c.lowpass_time_constant_s,
-            "s",
-        )?;
-        positive("controller.min_amplitude_a", c.min_amplitude_a, "A")?;
-        if !(c.max_amplitude_a > c.min_amplitude_a) || !c.max_amplitude_a.is_finite() {
-            return Err(ConfigError::new(
-                "controller.max_amplitude_a",
-                c.max_amplitude_a,
-                "must be > controller.min_amplitude_a (A)",
-            ));
-        }
-        let dac_max = 0.5 * d.dac_full_scale_v * d.amps_per_volt.abs();
-        if c.max_amplitude_a > dac_max.min(d.current_limit_a) {
-            return Err(ConfigError::new(
-                "controller.max_amplitude_a",
-                c.max_amplitude_a,
-                format!(
-                    "must be ≤ {} A (what the DAC and the driver's current limit allow)",
-                    dac_max.min(d.current_limit_a)
-                ),
-            ));
-        }
-        if !(c.initial_amplitude_a >= c.min_amplitude_a
-            && c.initial_amplitude_a <= c.max_amplitude_a)
-        {
-            return Err(ConfigError::new(
-                "controller.initial_amplitude_a",
-                c.initial_amplitude_a,
-                format!(
-                    "must lie within [{}, {}] A (controller.min_amplitude_a, max_amplitude_a)",
-                    c.min_amplitude_a, c.max_amplitude_a
-                ),
-            ));
-        }
-        positive(
-            "controller.acquisition_bandwidth_hz",
-            c.acquisition_bandwidth_hz,
-            "Hz",
-        )?;
-        positive(
-            "controller.tracking_bandwidth_hz",
-            c.tracking_bandwidth_hz,
-            "Hz",
-        )?;
-        range(
-            "controller.lock_tolerance",
-            c.lock_tolerance,
-            1e-6,
-            1.0,
-            "must be in (0, 1]",
-        )?;
-        int_range("controller.lock_periods", c.lock_periods, 1, 10_000)?;
-        unit_interval("controller.hold_threshold", c.hold_threshold)?;
-
-        let f = &self.four_point;
-        int_range("four_point.points", f.points, 3, 64)?;
-        if let Some(b) = f.base_current_a {
-            finite("four_point.base_current_a", b)?;
-        }
-        if !(f.settle_s.is_finite() && (f.settle_s >= 0.0 || f.settle_s == -1.0)) {
-            return Err(ConfigError::new(
-                "four_point.settle_s",
-                f.settle_s,
-                "must be ≥ 0 s, or -1 to choose it from the apparatus response",
-            ));
-        }
-        positive("four_point.dwell_s", f.dwell_s, "s")?;
-        positive(
-            "four_point.calibration_duration_s",
-            f.calibration_duration_s,
-            "s",
-        )?;
-        positive(
-            "four_point.calibration_half_range_a",
-            f.calibration_half_range_a,
-            "A",
-        )?;
-        int_range(
-            "four_point.calibration_points",
-            f.calibration_points,
-            16,
-            100_000,
-        )?;
         Ok(())
     }
 }
@@ -1038,16 +712,14 @@ mod tests {
     use super::*;
 
     #[test]
-    fn defaults_and_presets_are_valid() {
-        for p in PRESETS {
-            Config::preset(p).unwrap().validate().unwrap();
-        }
-        assert_eq!(Config::preset("nope").unwrap_err().key, "preset");
+    fn defaults_and_the_cambridge_machine_are_valid() {
+        InstrumentConfig::default().validate().unwrap();
+        InstrumentConfig::cambridge_2021().validate().unwrap();
     }
 
     #[test]
     fn errors_name_the_key() {
-        let mut c = Config::default();
+        let mut c = InstrumentConfig::default();
         c.beam.energy_mev = -3.0;
         let e = c.validate().unwrap_err();
         assert_eq!(e.key, "beam.energy_mev");
@@ -1055,29 +727,22 @@ mod tests {
             e.to_string(),
             "`[beam] energy_mev` = -3: must be in [0.5, 200] (meV)"
         );
-        let mut c = Config::default();
-        c.run.sample_rate_hz = 0.0;
+        let mut c = InstrumentConfig::default();
+        c.sampling.sample_rate_hz = 0.0;
         assert_eq!(c.validate().unwrap_err().key, "run.sample_rate_hz");
-        let mut c = Config::default();
-        c.controller.sawtooth_frequency_hz = 150.0;
-        assert_eq!(
-            c.validate().unwrap_err().key,
-            "controller.sawtooth_frequency_hz"
-        );
-        let mut c = Config::default();
+        let mut c = InstrumentConfig::default();
         c.beam.schedule.kind = ScheduleKind::Table;
         assert_eq!(c.validate().unwrap_err().key, "beam.schedule.energies_mev");
     }
 
     #[test]
-    fn toml_round_trip_and_partial_files() {
-        let c = Config::default();
-        let text = toml::to_string(&c).unwrap();
-        let back: Config = toml::from_str(&text).unwrap();
-        assert_eq!(back, c);
-        let partial: Config = toml::from_str("[beam]\nenergy_mev = 9.0\n").unwrap();
-        assert_eq!(partial.beam.energy_mev, 9.0);
-        assert_eq!(partial.beam.polarisation, 0.6);
-        assert!(toml::from_str::<Config>("[beam]\nenergy = 9.0\n").is_err());
+    fn sections_round_trip_through_toml() {
+        let b = BeamConfig::default();
+        let text = toml::to_string(&b).unwrap();
+        assert_eq!(toml::from_str::<BeamConfig>(&text).unwrap(), b);
+        let partial: BeamConfig = toml::from_str("energy_mev = 9.0\n").unwrap();
+        assert_eq!(partial.energy_mev, 9.0);
+        assert_eq!(partial.polarisation, 0.6);
+        assert!(toml::from_str::<BeamConfig>("energy = 9.0\n").is_err());
     }
 }

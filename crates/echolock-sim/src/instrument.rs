@@ -20,7 +20,7 @@
 //! its average over the step (use `run.substeps` to resolve the flyback); all atoms share
 //! one time of flight (the 1 % speed spread smears it by ≈ 66 µs, negligible at 5 Hz).
 
-use crate::config::{Config, ConfigError, SampleModel};
+use crate::config::{ConfigError, InstrumentConfig, SampleModel};
 use crate::detector::DelayedTwoPole;
 use crate::noise::{NoiseSource, OrnsteinUhlenbeck, ziggurat_with_continuation};
 use crate::schedule::EnergySchedule;
@@ -229,12 +229,12 @@ pub struct Instrument {
 
 impl Instrument {
     /// Build the instrument a configuration describes (validated first).
-    pub fn new(config: &Config) -> Result<Self, ConfigError> {
+    pub fn new(config: &InstrumentConfig) -> Result<Self, ConfigError> {
         config.validate()?;
         let c = config;
-        let fs = c.run.sample_rate_hz;
+        let fs = c.sampling.sample_rate_hz;
         let dt = 1.0 / fs;
-        let substeps = c.run.substeps;
+        let substeps = c.sampling.substeps;
         let h = dt / substeps as f64;
         let schedule = EnergySchedule::from_config(&c.beam);
 
@@ -252,7 +252,7 @@ impl Instrument {
         };
         let pol = c.beam.polarisation
             * sample.value()
-            * Complex64::from_polar(1.0, c.instrument.phase_offset_rad);
+            * Complex64::from_polar(1.0, c.geometry.phase_offset_rad);
 
         let drv = &c.coil_driver;
         let levels = (1u64 << drv.dac_bits) as f64;
@@ -300,7 +300,7 @@ impl Instrument {
 
         let de = &c.detector;
         let e_min = schedule.min_energy_mev();
-        let max_delay = c.instrument.flight_path_m / speed_m_per_s_from_energy_mev(e_min)
+        let max_delay = c.geometry.flight_path_m / speed_m_per_s_from_energy_mev(e_min)
             + de.extra_delay_s
             + h;
 
@@ -340,7 +340,7 @@ impl Instrument {
             b_out: c.solenoids.outgoing_field_integral_t_m_per_a,
             i_in: c.solenoids.incoming_current_a,
             i_out: c.solenoids.outgoing_current_a,
-            flight_path_m: c.instrument.flight_path_m,
+            flight_path_m: c.geometry.flight_path_m,
             extra_delay_s: de.extra_delay_s,
             chi,
             pol,
@@ -369,7 +369,7 @@ impl Instrument {
             adc_codes_per_a: de.electrometer_v_per_a / de.adc_full_scale_v
                 * (1u64 << de.adc_bits) as f64,
             adc_max: ((1u64 << de.adc_bits) - 1) as u16,
-            noise: NoiseSource::new(c.run.seed),
+            noise: NoiseSource::new(c.sampling.seed),
             counting: charge_per_count.is_some(),
             // expected counts in a step = w h / q; back to current: counts q / h
             counts_per_a: charge_per_count.map(|q| h / q).unwrap_or(0.0),
@@ -874,18 +874,18 @@ impl Instrument {
 mod tests {
     use super::*;
 
-    fn quiet() -> Config {
-        let mut c = Config::default();
+    fn quiet() -> InstrumentConfig {
+        let mut c = InstrumentConfig::default();
         c.noise.enabled = false;
         c
     }
 
     #[test]
     fn same_seed_same_run_bit_for_bit() {
-        let c = Config::default();
+        let c = InstrumentConfig::default();
         let run = |seed: u64| {
             let mut c = c.clone();
-            c.run.seed = seed;
+            c.sampling.seed = seed;
             let mut inst = Instrument::new(&c).unwrap();
             (0..5000)
                 .map(|k| inst.step_raw(2048 + ((k % 200) * 7) as u16))
@@ -895,7 +895,7 @@ mod tests {
         assert_ne!(run(5), run(6));
         let phys = |seed: u64| {
             let mut c = c.clone();
-            c.run.seed = seed;
+            c.sampling.seed = seed;
             let mut inst = Instrument::new(&c).unwrap();
             (0..5000)
                 .map(|k| inst.step_physical(0.001 * (k % 200) as f64).to_bits())
@@ -906,23 +906,23 @@ mod tests {
 
     #[test]
     fn block_stepping_is_bit_identical() {
-        let mut configs = vec![Config::default()];
+        let mut configs = vec![InstrumentConfig::default()];
         // The benchmark's chain: ideal coil, no drift.
-        let mut c = Config::default();
+        let mut c = InstrumentConfig::default();
         c.coil_driver.ac_corner_hz = 0.0;
         c.phase_coil.time_constant_s = 0.0;
         c.noise.intensity_drift_rel = 0.0;
         configs.push(c);
         // Counting noise alone; white noise alone; means below 12 (Knuth) and near it
         // (the slow steps often); a drift updated at odd places.
-        let mut c = Config::default();
+        let mut c = InstrumentConfig::default();
         c.noise.electronic_noise_a_per_rt_hz = 0.0;
         configs.push(c);
-        let mut c = Config::default();
+        let mut c = InstrumentConfig::default();
         c.noise.count_rate_per_s = 0.0;
         configs.push(c);
         for rate in [6.0e3, 1.6e4] {
-            let mut c = Config::default();
+            let mut c = InstrumentConfig::default();
             c.noise.count_rate_per_s = rate;
             configs.push(c);
         }
@@ -988,7 +988,7 @@ mod tests {
     #[test]
     fn counting_noise_has_the_configured_level() {
         // A 1-s average of a constant signal has relative spread 1/√rate.
-        let mut c = Config::default();
+        let mut c = InstrumentConfig::default();
         c.noise.electronic_noise_a_per_rt_hz = 0.0;
         c.noise.intensity_drift_rel = 0.0;
         let mut inst = Instrument::new(&c).unwrap();

@@ -51,7 +51,7 @@ pub enum ResponseError {
     },
     /// An analysis or fit option out of range.
     InvalidOption {
-        /// Option name (as on the command line).
+        /// The option: its field in [`super::AnalysisOptions`] or [`super::trace_file`].
         name: &'static str,
         /// Its value.
         value: f64,
@@ -179,7 +179,7 @@ impl fmt::Display for ResponseError {
                 name,
                 value,
                 allowed,
-            } => write!(f, "{name} = {value}: {allowed}"),
+            } => write!(f, "`{name}` = {value}: {allowed}"),
             ConstantCoil { value_a } => write!(
                 f,
                 "`coil_a` never changes (it is {} A throughout): a square-wave measurement needs the coil current to switch between two levels",
@@ -214,13 +214,13 @@ impl fmt::Display for ResponseError {
             } => match estimated_hz {
                 Some(e) => write!(
                     f,
-                    "--frequency-hz = {}: does not match the trace, whose coil current repeats at {} Hz ({rising_edges} rising edges)",
+                    "`frequency_hz` = {}: does not match the trace, whose coil current repeats at {} Hz ({rising_edges} rising edges)",
                     num(*frequency_hz),
                     num(*e)
                 ),
                 None => write!(
                     f,
-                    "--frequency-hz = {}: does not match the trace: it implies {expected_cycles:.1} cycles, but the coil current has {rising_edges} rising edge(s)",
+                    "`frequency_hz` = {}: does not match the trace: it implies {expected_cycles:.1} cycles, but the coil current has {rising_edges} rising edge(s)",
                     num(*frequency_hz)
                 ),
             },
@@ -239,7 +239,7 @@ impl fmt::Display for ResponseError {
                 fundamental_snr,
             } => write!(
                 f,
-                "only {usable} odd harmonic(s) up to {} Hz have a signal-to-noise ratio ≥ {min_snr} (the fundamental's is {fundamental_snr:.1}); the fit needs {needed}: record more cycles, use a larger current step or a lower frequency, or raise --max-frequency-hz",
+                "only {usable} odd harmonic(s) up to {} Hz have a signal-to-noise ratio ≥ {min_snr} (the fundamental's is {fundamental_snr:.1}); the fit needs {needed}: record more cycles, use a larger current step or a lower frequency, or raise `max_frequency_hz`",
                 num(*max_frequency_hz)
             ),
             FitFailed { detail } => write!(f, "the fit failed: {detail}"),

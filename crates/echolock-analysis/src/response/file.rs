@@ -27,8 +27,10 @@
 
 use super::error::ResponseError;
 use super::fit::ResponseFit;
-use super::settling::{DEFAULT_BIAS_REL, four_point_settling_s, rule_of_thumb_settling_s};
-use super::spectrum::BodeData;
+use super::settling::{
+    DEFAULT_BIAS_REL, conservative_settling_s, four_point_settling_s, rule_of_thumb_settling_s,
+};
+use super::bode::BodeData;
 use echolock_physics::ApparatusResponse;
 use serde_json::{Value, json};
 
@@ -44,6 +46,20 @@ pub struct ResponseFileContents {
     pub errors: Option<(f64, f64, f64)>,
     /// `method`, if given.
     pub method: Option<String>,
+}
+
+impl ResponseFileContents {
+    /// The four-point settling time (s) for a dwell of `dwell_s` and a bias of `bias_rel`
+    /// (see [`super::settling::settling_time_s`]), with the file's uncertainties, if it gives
+    /// them, moved `k_sigma` standard deviations towards a slower response.
+    pub fn four_point_settling_s(
+        &self,
+        dwell_s: f64,
+        bias_rel: f64,
+        k_sigma: f64,
+    ) -> Result<f64, ResponseError> {
+        conservative_settling_s(&self.response, self.errors, dwell_s, bias_rel, k_sigma)
+    }
 }
 
 fn params(r: &ApparatusResponse) -> Value {

@@ -31,7 +31,7 @@
 
 use super::chi2::chi2_survival;
 use super::error::ResponseError;
-use super::spectrum::{BodeData, BodePoint};
+use super::bode::{BodeData, BodePoint};
 use echolock_physics::{ApparatusResponse, Complex64};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::storage::Owned;
@@ -636,7 +636,7 @@ pub fn fit(bode: &BodeData, method: FitMethod) -> Result<ResponseFit, ResponseEr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::response::spectrum::{ComplexMean, Linearity};
+    use crate::response::bode::{ComplexMean, Linearity};
 
     fn bode_from(h: &ApparatusResponse, f: f64, k_max: u32, rel_sigma: f64) -> BodeData {
         let points = (1..=k_max)

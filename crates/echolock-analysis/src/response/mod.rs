@@ -9,7 +9,8 @@
 //! `H(s) = G e^{−sτ} / ((s/2πf1 + 1)(s/2πf2 + 1))`
 //!
 //! the paper's way or jointly ([`FitMethod`]); [`file`] writes and reads the response file;
-//! [`settling`] turns a fitted response into the four-point method's settling time.
+//! [`trace_file`] reads a trace from CSV; [`settling`] turns a fitted response into the
+//! four-point method's settling time.
 //!
 //! # Conventions
 //!
@@ -45,6 +46,7 @@
 //! # Ok::<(), echolock_analysis::response::ResponseError>(())
 //! ```
 
+pub mod bode;
 pub mod chi2;
 pub mod edges;
 pub mod error;
@@ -54,13 +56,14 @@ pub mod segments;
 pub mod settling;
 pub mod spectrum;
 pub mod trace;
+pub mod trace_file;
 
 pub use error::ResponseError;
 pub use fit::{FitMethod, ResponseFit, fit, fit_joint, fit_paper, starting_values};
 pub use segments::{MIN_SAMPLES_PER_THREAD, worker_threads};
 pub use settling::{
-    conservative_settling_s, four_point_settling_s, rule_of_thumb_settling_s, settling_from_file_s,
-    settling_time_s,
+    conservative_settling_s, four_point_settling_s, rule_of_thumb_settling_s, settling_time_s,
 };
-pub use spectrum::{AnalysisOptions, BodeData, BodePoint, Linearity, analyse};
+pub use bode::{BodeData, BodePoint, ComplexMean, Linearity};
+pub use spectrum::{AnalysisOptions, analyse};
 pub use trace::Trace;

@@ -23,7 +23,6 @@
 //! Cambridge rate (1.7e-3 of C, the step being a fraction of C).
 
 use super::error::ResponseError;
-use super::file::ResponseFileContents;
 use super::fit::ResponseFit;
 use echolock_physics::ApparatusResponse;
 
@@ -186,23 +185,6 @@ pub fn four_point_settling_s(
     )
 }
 
-/// The four-point settling time (s) from a response file (`echolock response fit --out`):
-/// as [`four_point_settling_s`], with the file's uncertainties if it gives them.
-pub fn settling_from_file_s(
-    contents: &ResponseFileContents,
-    dwell_s: f64,
-    bias_rel: f64,
-    k_sigma: f64,
-) -> Result<f64, ResponseError> {
-    conservative_settling_s(
-        &contents.response,
-        contents.errors,
-        dwell_s,
-        bias_rel,
-        k_sigma,
-    )
-}
-
 /// [`settling_time_s`] for `r` moved by `k_sigma` of `errors = (σ_τ, σ_f1, σ_f2)` towards a
 /// slower response (non-finite or missing uncertainties count as zero).
 pub fn conservative_settling_s(
@@ -289,14 +271,11 @@ mod tests {
         assert!(settling_time_s(&r, 1.0, 1e-4).unwrap() < t);
         assert!(settling_time_s(&r, 10.0, 1e-5).unwrap() < t);
         assert!(settling_time_s(&r, 0.0, 1e-5).is_err());
-        // From a response file, with and without its uncertainties.
-        let file = crate::response::file::parse(
-            r#"{"tau_s": 0.006328, "f1_hz": 14.61, "f2_hz": 84.6,
-                "tau_s_err": 5e-6, "f1_hz_err": 0.03, "f2_hz_err": 0.6}"#,
-        )
-        .unwrap();
-        let with = settling_from_file_s(&file, 1.0, 1e-5, 2.0).unwrap();
-        let without = settling_from_file_s(&file, 1.0, 1e-5, 0.0).unwrap();
+        // With the uncertainties of Table I, two standard deviations towards a slower
+        // response settle a little later.
+        let errors = Some((5e-6, 0.03, 0.6));
+        let with = conservative_settling_s(&r, errors, 1.0, 1e-5, 2.0).unwrap();
+        let without = conservative_settling_s(&r, errors, 1.0, 1e-5, 0.0).unwrap();
         assert!((without - t).abs() < 1e-8);
         assert!(with > without && with < without + 1e-3, "{with} {without}");
         assert!(settling_time_s(&r, 1.0, 0.0).is_err());

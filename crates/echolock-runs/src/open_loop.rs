@@ -5,7 +5,7 @@
 use crate::config::{Config, ConfigError};
 use crate::controller::{configured_response, converters};
 use crate::fourier::HarmonicAccumulator;
-use crate::instrument::Instrument;
+use echolock_core::Process;
 use echolock_core::drive::{SawtoothDrive, SawtoothDriveState};
 use echolock_physics::Complex64;
 
@@ -54,7 +54,7 @@ fn drive_for(config: &Config) -> Result<SawtoothDrive, ConfigError> {
         0.0
     };
     SawtoothDrive::new(
-        c.sawtooth_frequency_hz as f32,
+        c.sawtooth_frequency_hz,
         config.run.sample_rate_hz as f32,
         true,
         ac,
@@ -72,7 +72,7 @@ pub fn run_open_loop(
     mut sink: impl FnMut(&OpenLoopSample),
     mut progress: impl FnMut(f64),
 ) -> Result<OpenLoopSummary, ConfigError> {
-    let mut inst = Instrument::new(config)?;
+    let mut inst = config.new_instrument()?;
     let drive = drive_for(config)?;
     let (dac, _adc) =
         converters(config).map_err(|e| ConfigError::from_setting("coil_driver", e))?;
@@ -101,7 +101,7 @@ pub fn run_open_loop(
     let mut last_progress = 0u64;
     for j in 0..samples {
         let tick = drive.tick(&mut st);
-        let cmd = drive.command(&mut st, &tick, amplitude_a as f32);
+        let cmd = drive.process(&mut st, (tick, amplitude_a as f32));
         let code = dac.code(cmd);
         let adc_code = inst.step_raw(code);
         let p = *inst.probe();
@@ -164,21 +164,21 @@ pub fn harmonics_at(
     settle_periods: usize,
     analyse_periods: usize,
 ) -> Result<HarmonicRow, ConfigError> {
-    let mut inst = Instrument::new(config)?;
+    let mut inst = config.new_instrument()?;
     let drive = drive_for(config)?;
     let n = drive.sawtooth.samples_per_period() as usize;
     let mut st = SawtoothDriveState::default();
     let mut acc = HarmonicAccumulator::new(n, 4);
     for j in 0..(settle_periods + analyse_periods) * n {
         let tick = drive.tick(&mut st);
-        let cmd = drive.command(&mut st, &tick, amplitude_a as f32) as f64;
+        let cmd = drive.process(&mut st, (tick, amplitude_a as f32)) as f64;
         let y = inst.step_physical(cmd);
         if j >= settle_periods * n {
             acc.push(y);
         }
     }
     let c = acc.coefficients();
-    let f = config.controller.sawtooth_frequency_hz as f32;
+    let f = config.controller.sawtooth_frequency_hz;
     let r = configured_response(config);
     let lag = (r.eval(2.0 * f).arg() - r.eval(f).arg()) as f64;
     let c1 = c[1];
@@ -215,7 +215,7 @@ pub fn harmonic_sweep(
     if points < 3 {
         return Err(ConfigError::new("points", points, "must be ≥ 3"));
     }
-    let inst = Instrument::new(config)?;
+    let inst = config.new_instrument()?;
     let a0 = inst.perfect_amplitude_a();
     let (settle, analyse) = (4, 2);
     let mut rows = Vec::with_capacity(points);
@@ -294,7 +294,7 @@ mod tests {
     /// Analytic DFT of the staircase signal: the sample after command k is
     /// `bkg + C'(1 + |P| cos(Ω a ((2k+1)/N − 1) − δ))`, paired with ψ_{k+1}.
     fn analytic(c: &Config, a: f64, harmonic: usize) -> Complex64 {
-        let n = (c.run.sample_rate_hz / c.controller.sawtooth_frequency_hz) as usize;
+        let n = (c.run.sample_rate_hz / c.controller.sawtooth_frequency_hz as f64) as usize;
         let omega = echolock_physics::precession_constant_rad_per_a(
             c.phase_coil.field_integral_t_m_per_a,
             c.beam.energy_mev,
@@ -320,10 +320,10 @@ mod tests {
     #[test]
     fn simulated_harmonics_match_the_analytic_ones() {
         let c = ideal();
-        let a0 = Instrument::new(&c).unwrap().perfect_amplitude_a();
+        let a0 = c.new_instrument().unwrap().perfect_amplitude_a();
         for &ratio in &[0.4, 0.9, 1.0, 1.13, 1.3] {
             let a = ratio * a0;
-            let mut inst = Instrument::new(&c).unwrap();
+            let mut inst = c.new_instrument().unwrap();
             let mut acc = HarmonicAccumulator::new(200, 4);
             for j in 0..400 {
                 // An exact f64 staircase: the ramp at mid-interval.

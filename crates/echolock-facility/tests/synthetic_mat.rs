@@ -4,8 +4,8 @@
 //! lstsq stored in the file, from the compressed and the uncompressed variant.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use echolock_analysis::cambridge::{self, NoiseChoice};
-use echolock_io::facility_mat::read_dy_mat;
+use echolock_facility::reduction::{self, NoiseChoice};
+use echolock_facility::dy_mat::read_dy_mat;
 use std::path::Path;
 
 #[test]
@@ -22,8 +22,8 @@ fn scipy_written_dy_files_reduce_exactly() {
             vec![7, 7, 4]
         );
         assert_eq!(m.loops[0].sets[0].currents_a.len(), 5);
-        let r = cambridge::reduce(&m, NoiseChoice::Pooled).unwrap();
-        let g = cambridge::compare(&r, m.facility.as_ref().unwrap()).unwrap();
+        let r = reduction::reduce(&m, NoiseChoice::Pooled).unwrap();
+        let g = reduction::compare(&r, m.facility.as_ref().unwrap()).unwrap();
         assert_eq!(g.compared, 18);
         assert!(g.max() < 1e-9, "{name}: {g:?}");
         assert_eq!(r.means.len(), 7);

@@ -1,8 +1,8 @@
 //! The Cambridge facility's own rounded constants (ASSA `load_chess_parameters.m`) and the
 //! relations it uses between a calibration scan and the beam (data README, "Calibration
 //! relations"). They differ from CODATA (in `echolock-physics`) in the 5th–6th digit, which
-//! is why they live here, with the facility code: reproducing the facility's E0, FWHM and
-//! spin-echo times to the last bits needs exactly these numbers.
+//! is why they live here, with the facility's formats: reproducing the facility's E0, FWHM
+//! and spin-echo times to the last bits needs exactly these numbers ([`Assa`]).
 
 /// Planck constant h (J s), as ASSA rounds it.
 pub const H_J_S: f64 = 6.62608e-34;
@@ -19,6 +19,8 @@ pub const GAMMA_RAD_PER_S_T: f64 = 2.037895e8;
 /// Field integral per amp of the spin-echo solenoid `Beff1` (T m/A).
 pub const BEFF1_T_M_PER_A: f64 = 7.26e-3;
 
+use echolock_analysis::calibration::BeamEnergyRelation;
+
 /// Beam energy (meV) from the rotation constant ω0 (rad/A) of a coil of field integral per
 /// amp `field_integral_t_m_per_a`: `E0 = ½ m3 (γ B / ω0)² / e · 10³` (the speed is `γB/ω0`).
 pub fn e0_mev(omega0_rad_per_a: f64, field_integral_t_m_per_a: f64) -> f64 {
@@ -26,10 +28,16 @@ pub fn e0_mev(omega0_rad_per_a: f64, field_integral_t_m_per_a: f64) -> f64 {
     0.5 * M3_KG * v * v / E_C * 1e3
 }
 
-/// Full width at half maximum of the energy distribution (meV):
-/// `FWHM = 2√(2 ln 2) · 2 E0 / (ω0 σ)`, from σλ/λ0 = 1/(ω0 σ) and ΔE/E = 2Δλ/λ.
-pub fn fwhm_mev(e0_mev: f64, omega0_rad_per_a: f64, sigma_a: f64) -> f64 {
-    2.0 * (2.0 * core::f64::consts::LN_2).sqrt() * 2.0 * e0_mev / (omega0_rad_per_a * sigma_a)
+/// The facility's relation between a coil's rotation constant and the beam energy, for
+/// [`echolock_analysis::calibration::CalibrationFit::beam_energy`]: it gives the stored
+/// E0 and FWHM of the facility's calibrations to the last bits.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Assa;
+
+impl BeamEnergyRelation for Assa {
+    fn e0_mev(&self, omega0_rad_per_a: f64, field_integral_t_m_per_a: f64) -> f64 {
+        e0_mev(omega0_rad_per_a, field_integral_t_m_per_a)
+    }
 }
 
 /// Spin-echo time (ps) the facility stores as `setime`:
@@ -47,6 +55,7 @@ pub fn setime_ps(ibase_a: f64, tilt_deg: f64, e0_mev: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use echolock_analysis::calibration::fwhm_mev;
 
     /// The stored pairs of the facility's calibrations (data README, `calib/*.json`):
     /// E0 and FWHM follow from ω0 and σ to ≤ 7e-16.

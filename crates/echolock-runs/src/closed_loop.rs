@@ -6,10 +6,9 @@
 //! [`Observer`] as they happen and the summary is computed on line.
 
 use crate::config::{Config, ConfigError};
-use crate::controller::{converters, spin_rotator_settings};
-use crate::instrument::Instrument;
-use echolock_core::response::ResponseModel;
-use echolock_core::{Readout, SpinRotator};
+use crate::controller::{converters, spin_rotator_settings, wide};
+use echolock_core::{Readout, ResponseModel, SpinRotator};
+use echolock_sim::Instrument;
 
 /// One sample of a closed-loop run.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -169,17 +168,17 @@ pub fn run_closed_loop<O: Observer>(
     response: Option<ResponseModel>,
     observer: &mut O,
 ) -> Result<LoopSummary, ConfigError> {
-    let mut inst = Instrument::new(config)?;
-    let settings = spin_rotator_settings(config, response)
+    let mut inst = config.new_instrument()?;
+    let (settings, instrument, guard) = spin_rotator_settings(config, response)
         .map_err(|e| ConfigError::from_setting("controller", e))?;
-    let mut sr =
-        SpinRotator::new(&settings).map_err(|e| ConfigError::from_setting("controller", e))?;
+    let mut sr = SpinRotator::new(&settings, &instrument, guard)
+        .map_err(|e| ConfigError::from_setting("controller", e))?;
     let (dac, adc) = converters(config).map_err(|e| ConfigError::from_setting("coil_driver", e))?;
 
     let fs = config.run.sample_rate_hz;
     let dt = 1.0 / fs;
     let samples = (config.run.duration_s * fs).round() as u64;
-    let period_s = 1.0 / config.controller.sawtooth_frequency_hz;
+    let period_s = 1.0 / wide(config.controller.sawtooth_frequency_hz);
     let mut book = Book {
         quarter_from_s: 0.75 * samples as f64 * dt,
         last_periods: 0,
@@ -406,7 +405,7 @@ mod tests {
             c.run.duration_s = 30.0;
             c.controller.initial_amplitude_a = 0.3;
             if ramp {
-                c.beam.schedule.kind = crate::config::ScheduleKind::NozzleRamp;
+                c.beam.schedule.kind = echolock_sim::config::ScheduleKind::NozzleRamp;
                 c.beam.schedule.start_s = 5.0;
                 c.beam.schedule.duration_s = 20.0;
                 c.beam.schedule.nozzle_end_k = 39.0;

@@ -2,8 +2,8 @@
 //! Measurement"; PHYSICS.md §4):
 //!
 //! 1. a **calibration scan** of the incoming solenoid with the outgoing at zero, over
-//!    `[four_point] calibration_points` currents in `±calibration_half_range_a`, taking
-//!    `calibration_duration_s` of simulated time (the paper's ≈ 20 min), fitted by
+//!    `[calibration] points` currents in `±half_range_a`, taking `duration_s` of simulated
+//!    time (the paper's ≈ 20 min), fitted by
 //!    `echolock-analysis` (FFT start, Levenberg–Marquardt) for ω_in and σ_in, scaled to the
 //!    phase coil by the field-integral ratio, `Ω_p = ω_in B_p/B_in`, `σ_p = σ_in B_in/B_p`;
 //! 2. **repeated four-point sets** for `run.duration_s`: the `echolock-core`
@@ -14,21 +14,24 @@
 //! The method assumes Ω_p and σ_p stay as calibrated. When the beam energy drifts (a
 //! `[beam.schedule]`), they do not, and the results are biased: the summary reports the
 //! bias against the simulator's truth, set by set. Schedule times are absolute simulated
-//! time: the calibration occupies `[0, calibration_duration_s)`.
+//! time: the calibration occupies `[0, [calibration] duration_s)`.
 //!
 //! The summary also gives the Cramér–Rao bounds for the run's noise (counting noise, white
 //! electronic noise and ADC quantisation; the slow intensity drift is not in the bound) and
 //! the estimator's efficiency, with and without the settling dead time.
 
+use crate::closed_loop::wrap_rad;
 use crate::config::{Config, ConfigError};
-use crate::controller::{configured_response, converters};
-use crate::instrument::Instrument;
-use echolock_analysis::calibration::{BeamEnergy, CalibrationFit, Envelope, fit_scan};
+use crate::controller::{configured_response, converters, input_guard, wide};
+use echolock_analysis::calibration::{BeamEnergy, CalibrationFit, Codata, Envelope, fit_scan};
 use echolock_analysis::cramer_rao::{self, ReadingNoise, SignalModel};
-use echolock_analysis::fourpoint::{
+use echolock_analysis::four_point::{
     NPointDesign, NPointFit, NPointModel, NoiseModel, PolarisationEstimate,
 };
-use echolock_core::four_point::{FourPointResult, FourPointSequencer, FourPointSettings};
+use echolock_core::coil::{CoilDac, DetectorAdc};
+use echolock_core::four_point::{FourPointInstrument, FourPointResult, FourPointSequencer};
+use echolock_core::InputGuard;
+use echolock_sim::Instrument;
 
 /// Where the phase coil's Ω_p and σ_p come from.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -238,7 +241,7 @@ fn setting_error(e: echolock_core::SettingError) -> ConfigError {
         "points" | "base_current_a" | "settle_s" | "dwell_s" => format!("four_point.{}", e.setting),
         "ac_corner_hz" => "coil_driver.ac_corner_hz".into(),
         "max_command_a" => "coil_driver.current_limit_a".into(),
-        "omega_rad_per_a" | "envelope_width_a" => "four_point.calibration_points".into(),
+        "omega_rad_per_a" | "envelope_width_a" => "calibration.points".into(),
         other => format!("four_point.{other}"),
     };
     let mut allowed = e.allowed.to_string();
@@ -253,45 +256,59 @@ fn setting_error(e: echolock_core::SettingError) -> ConfigError {
     ConfigError::new(&key, e.value, allowed)
 }
 
-/// The sequencer's settings for a configuration and the phase coil's Ω_p and σ_p.
-fn sequencer_settings(
+/// What the sequencer is told about the instrument, for the phase coil's Ω_p and σ_p.
+fn sequencer_instrument(
     config: &Config,
     omega_p: f64,
     sigma_p: f64,
-) -> Result<FourPointSettings, ConfigError> {
-    let fp = &config.four_point;
+) -> Result<(FourPointInstrument, InputGuard), ConfigError> {
     let (dac, adc) = converters(config).map_err(setting_error)?;
-    let points = fp.points;
-    let base = match fp.base_current_a {
-        Some(b) => b as f32,
-        None => FourPointSettings::centred_base_current_a(points, omega_p as f32),
-    };
     let max_command = dac
         .max_current_a()
         .min(config.coil_driver.current_limit_a as f32);
-    Ok(FourPointSettings {
+    let instrument = FourPointInstrument {
         sample_rate_hz: config.run.sample_rate_hz as f32,
-        points,
-        base_current_a: base,
         omega_rad_per_a: omega_p as f32,
         envelope_width_a: sigma_p as f32,
-        settle_s: if fp.settle_s == -1.0 {
-            echolock_core::four_point::SETTLE_FROM_RESPONSE
-        } else {
-            fp.settle_s as f32
-        },
-        dwell_s: fp.dwell_s as f32,
         response: Some(configured_response(config)),
-        background: (config.detector.background_a * config.detector.electrometer_v_per_a) as f32,
-        input_min: adc.min_volts(),
-        input_max: adc.max_volts(),
+        background_v: (config.detector.background_a * config.detector.electrometer_v_per_a)
+            as f32,
         ac_corner_hz: if config.controller.ac_compensation {
             config.coil_driver.ac_corner_hz as f32
         } else {
             0.0
         },
         max_command_a: max_command,
-    })
+    };
+    Ok((instrument, input_guard(&adc)))
+}
+
+/// The sequencer for the configuration and the phase coil's Ω_p and σ_p.
+fn sequencer(config: &Config, omega_p: f64, sigma_p: f64) -> Result<FourPointSequencer, ConfigError> {
+    let (instrument, guard) = sequencer_instrument(config, omega_p, sigma_p)?;
+    FourPointSequencer::new(&config.four_point, &instrument, guard).map_err(setting_error)
+}
+
+/// The simulated instrument and its converters as a run goes on: the ADC code the
+/// controller reads next, and the samples done of all the run's.
+struct Bench {
+    inst: Instrument,
+    dac: CoilDac,
+    adc: DetectorAdc,
+    code_in: u16,
+    done: u64,
+    total: u64,
+    progress_every: u64,
+}
+
+impl Bench {
+    /// One sample done; progress reported about a hundred times per run.
+    fn tick<O: FourPointObserver>(&mut self, observer: &mut O) {
+        self.done += 1;
+        if self.done % self.progress_every == 0 {
+            observer.progress(self.done as f64 / self.total as f64);
+        }
+    }
 }
 
 /// Run the calibration (if asked) and then four-point sets for `config.run.duration_s`.
@@ -301,155 +318,54 @@ pub fn run_four_point<O: FourPointObserver>(
     observer: &mut O,
 ) -> Result<FourPointSummary, ConfigError> {
     config.validate()?;
-    let fp = &config.four_point;
-    let mut inst = Instrument::new(config)?;
+    let inst = config.new_instrument()?;
     let (dac, adc) = converters(config).map_err(setting_error)?;
     let fs = config.run.sample_rate_hz;
-    let dt = 1.0 / fs;
-    let volts_per_a = config.detector.electrometer_v_per_a;
-    let response = configured_response(config);
-    let b_in = config.solenoids.incoming_field_integral_t_m_per_a;
-    let b_p = config.phase_coil.field_integral_t_m_per_a;
-    let (incoming0, outgoing0) = (
-        config.solenoids.incoming_current_a,
-        config.solenoids.outgoing_current_a,
-    );
     let cal_samples = match calibration {
-        Calibration::Scan => (fp.calibration_duration_s * fs).round() as u64,
+        Calibration::Scan => (config.calibration.duration_s * fs).round() as u64,
         Calibration::Known { .. } => 0,
     };
     let meas_samples = (config.run.duration_s * fs).round() as u64;
     let total = cal_samples + meas_samples;
-    let progress_every = (total / 100).max(1);
-    let mut done = 0u64;
-    let mut code_in = inst.adc_code(inst.probe().detector_a);
+    let code_in = inst.adc_code(inst.probe().detector_a);
+    let mut bench = Bench {
+        inst,
+        dac,
+        adc,
+        code_in,
+        done: 0,
+        total,
+        progress_every: (total / 100).max(1),
+    };
 
     // Settings that cannot work are refused before the (long) calibration scan, with the
     // nominal Ω_p and σ_p of the configured instrument.
     {
         let e0 = config.beam.energy_mev;
-        let w = echolock_physics::precession_constant_rad_per_a(b_p, e0);
+        let w = echolock_physics::precession_constant_rad_per_a(
+            config.phase_coil.field_integral_t_m_per_a,
+            e0,
+        );
         let s = echolock_physics::envelope_width_a(w, config.beam.wavelength_spread_rel.max(1e-6));
-        FourPointSequencer::new(&sequencer_settings(config, w, s)?).map_err(setting_error)?;
+        sequencer(config, w, s)?;
     }
 
-    // 1. Calibration scan.
     let (omega_p, sigma_p, cal) = match calibration {
         Calibration::Known {
             omega_p_rad_per_a,
             sigma_p_a,
         } => (omega_p_rad_per_a, sigma_p_a, None),
         Calibration::Scan => {
-            if b_in == 0.0 {
-                return Err(ConfigError::new(
-                    "solenoids.incoming_field_integral_t_m_per_a",
-                    b_in,
-                    "must be non-zero for a calibration scan of the incoming solenoid",
-                ));
-            }
-            let n = fp.calibration_points as u64;
-            let per_point = cal_samples / n;
-            // The same settling as the four-point steps, at most half a point.
-            let settle_n = {
-                let s = if fp.settle_s == -1.0 {
-                    response.tau_s as f64
-                        + 5.0 / core::f64::consts::TAU
-                            * (1.0 / config.detector.f1_hz + 1.0 / config.detector.f2_hz)
-                } else {
-                    fp.settle_s
-                };
-                ((s * fs).ceil() as u64).max(1).min(per_point / 2)
-            };
-            if per_point < 2 {
-                return Err(ConfigError::new(
-                    "four_point.calibration_duration_s",
-                    fp.calibration_duration_s,
-                    format!(
-                        "gives fewer than 2 samples per calibration point ({} points at {fs} Hz)",
-                        n
-                    ),
-                ));
-            }
-            let h = fp.calibration_half_range_a;
-            let zero = dac.code(0.0);
-            let mut scan = Vec::with_capacity(n as usize);
-            let e0 = inst.energy_mev();
-            for k in 0..n {
-                let i_in = -h + 2.0 * h * k as f64 / (n - 1) as f64;
-                inst.set_solenoid_currents(i_in, 0.0);
-                let (mut sum, mut count) = (0.0f64, 0u64);
-                for s in 0..per_point {
-                    let y = adc.volts(code_in) as f64;
-                    if s >= settle_n {
-                        sum += y;
-                        count += 1;
-                    }
-                    code_in = inst.step_raw(zero);
-                    let p = *inst.probe();
-                    observer.sample(&FourPointSample {
-                        phase: Phase::Calibration,
-                        t_s: inst.time_s() - dt,
-                        command_a: dac.current_a(zero) as f64,
-                        dac_code: zero,
-                        coil_a: p.coil_current_a,
-                        incoming_a: i_in,
-                        detector_a: p.detector_a,
-                        adc_code: code_in,
-                    });
-                    done += 1;
-                    if done % progress_every == 0 {
-                        observer.progress(done as f64 / total as f64);
-                    }
-                }
-                scan.push(ScanPoint {
-                    incoming_a: i_in,
-                    detector_a: sum / count as f64 / volts_per_a,
-                });
-            }
-            // Whatever remains of the scan's time (rounding) is spent at the last point.
-            while done < cal_samples {
-                code_in = inst.step_raw(zero);
-                done += 1;
-            }
-            inst.set_solenoid_currents(incoming0, outgoing0);
-            let currents: Vec<f64> = scan.iter().map(|p| p.incoming_a).collect();
-            let readings: Vec<f64> = scan.iter().map(|p| p.detector_a).collect();
-            let fit = fit_scan(&currents, &readings, Envelope::Gaussian).map_err(|e| {
-                ConfigError::new(
-                    "four_point.calibration_points",
-                    fp.calibration_points,
-                    format!("the simulated calibration scan could not be fitted: {e}"),
-                )
-            })?;
-            let beam = fit.beam_energy(b_in).map_err(|e| {
-                ConfigError::new("solenoids.incoming_field_integral_t_m_per_a", b_in, e)
-            })?;
-            let ratio = b_in / b_p;
-            let true_omega_in = echolock_physics::precession_constant_rad_per_a(b_in, e0);
-            let omega_p = fit.omega0_rad_per_a.value / ratio;
-            let sigma_p = fit.sigma_a.value * ratio.abs();
-            let cal = CalibrationResult {
-                scan,
-                beam,
-                duration_s: cal_samples as f64 * dt,
-                field_integral_ratio: ratio,
-                true_omega_in_rad_per_a: true_omega_in,
-                true_sigma_in_a: echolock_physics::envelope_width_a(
-                    true_omega_in,
-                    config.beam.wavelength_spread_rel,
-                ),
-                true_e0_mev: e0,
-                fit,
-            };
+            let cal = calibrate(config, &mut bench, cal_samples, observer)?;
+            let omega_p = cal.fit.omega0_rad_per_a.value / cal.field_integral_ratio;
+            let sigma_p = cal.fit.sigma_a.value * cal.field_integral_ratio.abs();
             (omega_p, sigma_p, Some(cal))
         }
     };
 
-    // 2. The sequencer, configured with the calibration.
-    let settings = sequencer_settings(config, omega_p, sigma_p)?;
-    let points = fp.points;
-    let mut seq = FourPointSequencer::new(&settings).map_err(setting_error)?;
+    let mut seq = sequencer(config, omega_p, sigma_p)?;
     let currents: Vec<f64> = seq.config.currents_a().iter().map(|&c| c as f64).collect();
+    let points = config.four_point.points;
     let design = NPointDesign::new(
         &NPointModel {
             omega_rad_per_a: omega_p,
@@ -459,37 +375,231 @@ pub fn run_four_point<O: FourPointObserver>(
         &currents,
     )
     .map_err(|e| ConfigError::new("four_point.points", points, e))?;
+    let t0 = bench.inst.time_s();
+    let mut sets = measure(config, &mut bench, &mut seq, &design, meas_samples, observer)?;
+    observer.progress(1.0);
+
+    let (noise_model, noise_a) = pool_noise(config, &design, &mut sets);
+    let truth = bench.inst.true_polarisation();
+    let (tp, td) = (truth.norm(), truth.arg());
+    let stats = SetStatistics::of(&sets, tp, td);
+    let dt = 1.0 / fs;
     let settle_n = seq.config.settle_samples() as f64;
     let dwell_n = seq.config.dwell_samples() as f64;
-    let set_duration_s = seq.config.samples_per_set() as f64 * dt;
-    let bkg = config.detector.background_a;
+    let efficiency = efficiency(
+        config,
+        &currents,
+        omega_p,
+        sigma_p,
+        (tp, td),
+        (settle_n, dwell_n),
+        (stats.pol_std, stats.phase_std),
+    );
+    let b_p = config.phase_coil.field_integral_t_m_per_a;
+    let t_end = bench.inst.time_s();
+    let e_start = bench.inst.energy_mev_at(t0);
+    let e_end = bench.inst.energy_mev_at(t_end);
+    let onboard_diff = sets
+        .iter()
+        .map(|s| (s.onboard.polarisation as f64 - s.estimate.p_mag).abs())
+        .fold(0.0, f64::max);
+    let n = sets.len() as f64;
+    let rms = |f: &dyn Fn(&SetRecord) -> f64| {
+        (sets.iter().map(|s| f(s).powi(2)).sum::<f64>() / n.max(1.0)).sqrt()
+    };
+    Ok(FourPointSummary {
+        calibration: cal,
+        omega_p_rad_per_a: omega_p,
+        sigma_p_a: sigma_p,
+        currents_a: currents,
+        settle_s: settle_n * dt,
+        dwell_s: dwell_n * dt,
+        set_duration_s: seq.config.samples_per_set() as f64 * dt,
+        noise_model,
+        noise_a,
+        polarisation: stats.pol,
+        polarisation_std: stats.pol_std,
+        phase_rad: wrap_rad(td + stats.dphase),
+        phase_std_rad: stats.phase_std,
+        reported_polarisation_err: rms(&|s| s.estimate.p_mag_err),
+        reported_phase_err_rad: rms(&|s| s.estimate.phase_err_rad),
+        true_polarisation: tp,
+        true_phase_rad: td,
+        polarisation_bias: stats.pol - tp,
+        phase_bias_rad: stats.dphase,
+        max_segment_polarisation_bias: stats.segment_p,
+        max_segment_phase_bias_rad: stats.segment_d,
+        onboard_max_polarisation_diff: onboard_diff,
+        efficiency,
+        energy_mev: (e_start, e_end),
+        true_omega_p_rad_per_a: (
+            echolock_physics::precession_constant_rad_per_a(b_p, e_start),
+            echolock_physics::precession_constant_rad_per_a(b_p, e_end),
+        ),
+        invalid_samples: seq.invalid_samples() as u64,
+        samples: total,
+        sim_seconds: t_end,
+        sets,
+    })
+}
 
-    // 3. Measurement.
-    let t0 = inst.time_s();
+/// The calibration scan of the incoming solenoid (the outgoing at zero, the phase coil at
+/// zero current), `cal_samples` long, and its fit.
+fn calibrate<O: FourPointObserver>(
+    config: &Config,
+    bench: &mut Bench,
+    cal_samples: u64,
+    observer: &mut O,
+) -> Result<CalibrationResult, ConfigError> {
+    let k = &config.calibration;
+    let fs = config.run.sample_rate_hz;
+    let dt = 1.0 / fs;
+    let volts_per_a = config.detector.electrometer_v_per_a;
+    let b_in = config.solenoids.incoming_field_integral_t_m_per_a;
+    let b_p = config.phase_coil.field_integral_t_m_per_a;
+    if b_in == 0.0 {
+        return Err(ConfigError::new(
+            "solenoids.incoming_field_integral_t_m_per_a",
+            b_in,
+            "must be non-zero for a calibration scan of the incoming solenoid",
+        ));
+    }
+    let n = k.points as u64;
+    let per_point = cal_samples / n;
+    // The same settling as the four-point steps, at most half a point.
+    let settle_n = {
+        let settle_s = wide(config.four_point.settle_s);
+        let s = if settle_s == -1.0 {
+            configured_response(config).tau_s as f64
+                + 5.0 / core::f64::consts::TAU
+                    * (1.0 / config.detector.f1_hz + 1.0 / config.detector.f2_hz)
+        } else {
+            settle_s
+        };
+        ((s * fs).ceil() as u64).max(1).min(per_point / 2)
+    };
+    if per_point < 2 {
+        return Err(ConfigError::new(
+            "calibration.duration_s",
+            k.duration_s,
+            format!(
+                "gives fewer than 2 samples per calibration point ({} points at {fs} Hz)",
+                n
+            ),
+        ));
+    }
+    let h = k.half_range_a;
+    let zero = bench.dac.code(0.0);
+    let mut scan = Vec::with_capacity(n as usize);
+    let e0 = bench.inst.energy_mev();
+    for j in 0..n {
+        let i_in = -h + 2.0 * h * j as f64 / (n - 1) as f64;
+        bench.inst.set_solenoid_currents(i_in, 0.0);
+        let (mut sum, mut count) = (0.0f64, 0u64);
+        for s in 0..per_point {
+            let y = bench.adc.volts(bench.code_in) as f64;
+            if s >= settle_n {
+                sum += y;
+                count += 1;
+            }
+            bench.code_in = bench.inst.step_raw(zero);
+            let p = *bench.inst.probe();
+            observer.sample(&FourPointSample {
+                phase: Phase::Calibration,
+                t_s: bench.inst.time_s() - dt,
+                command_a: bench.dac.current_a(zero) as f64,
+                dac_code: zero,
+                coil_a: p.coil_current_a,
+                incoming_a: i_in,
+                detector_a: p.detector_a,
+                adc_code: bench.code_in,
+            });
+            bench.tick(observer);
+        }
+        scan.push(ScanPoint {
+            incoming_a: i_in,
+            detector_a: sum / count as f64 / volts_per_a,
+        });
+    }
+    // Whatever remains of the scan's time (rounding) is spent at the last point.
+    while bench.done < cal_samples {
+        bench.code_in = bench.inst.step_raw(zero);
+        bench.done += 1;
+    }
+    bench.inst.set_solenoid_currents(
+        config.solenoids.incoming_current_a,
+        config.solenoids.outgoing_current_a,
+    );
+    let currents: Vec<f64> = scan.iter().map(|p| p.incoming_a).collect();
+    let readings: Vec<f64> = scan.iter().map(|p| p.detector_a).collect();
+    let fit = fit_scan(&currents, &readings, Envelope::Gaussian).map_err(|e| {
+        ConfigError::new(
+            "calibration.points",
+            k.points,
+            format!("the simulated calibration scan could not be fitted: {e}"),
+        )
+    })?;
+    // The simulator's own constants (CODATA) turn ω_in into the beam energy.
+    let beam = fit.beam_energy(b_in, &Codata).map_err(|e| {
+        ConfigError::new("solenoids.incoming_field_integral_t_m_per_a", b_in, e)
+    })?;
+    let true_omega_in = echolock_physics::precession_constant_rad_per_a(b_in, e0);
+    Ok(CalibrationResult {
+        scan,
+        beam,
+        duration_s: cal_samples as f64 * dt,
+        field_integral_ratio: b_in / b_p,
+        true_omega_in_rad_per_a: true_omega_in,
+        true_sigma_in_a: echolock_physics::envelope_width_a(
+            true_omega_in,
+            config.beam.wavelength_spread_rel,
+        ),
+        true_e0_mev: e0,
+        fit,
+    })
+}
+
+/// The four-point sets for `samples`: the sequencer drives the instrument through the raw
+/// codes, and each set's means are refitted on the host with the set's own residual noise
+/// (replaced by the pooled level at the end).
+fn measure<O: FourPointObserver>(
+    config: &Config,
+    bench: &mut Bench,
+    seq: &mut FourPointSequencer,
+    design: &NPointDesign,
+    samples: u64,
+    observer: &mut O,
+) -> Result<Vec<SetRecord>, ConfigError> {
+    let points = config.four_point.points;
+    let dt = 1.0 / config.run.sample_rate_hz;
+    let volts_per_a = config.detector.electrometer_v_per_a;
+    let bkg = config.detector.background_a;
+    let b_p = config.phase_coil.field_integral_t_m_per_a;
+    let incoming0 = config.solenoids.incoming_current_a;
     let mut sets: Vec<SetRecord> = Vec::new();
-    let mut set_start = t0;
+    let mut set_start = bench.inst.time_s();
     let mut last_sets = 0;
-    for _ in 0..meas_samples {
-        let y = adc.volts(code_in);
+    for _ in 0..samples {
+        let y = bench.adc.volts(bench.code_in);
         let cmd = seq.step(y);
-        let code = dac.code(cmd);
-        code_in = inst.step_raw(code);
-        let p = *inst.probe();
+        let code = bench.dac.code(cmd);
+        bench.code_in = bench.inst.step_raw(code);
+        let p = *bench.inst.probe();
         observer.sample(&FourPointSample {
             phase: Phase::Measurement,
-            t_s: inst.time_s() - dt,
-            command_a: dac.current_a(code) as f64,
+            t_s: bench.inst.time_s() - dt,
+            command_a: bench.dac.current_a(code) as f64,
             dac_code: code,
             coil_a: p.coil_current_a,
             incoming_a: incoming0,
             detector_a: p.detector_a,
-            adc_code: code_in,
+            adc_code: bench.code_in,
         });
         if seq.completed_sets() != last_sets {
             last_sets = seq.completed_sets();
             let r = *seq.latest();
             // The set ends with the interval just commanded (its last read is this one).
-            let t_end = inst.time_s() - dt;
+            let t_end = bench.inst.time_s() - dt;
             let means: Vec<f64> = r.means[..points as usize]
                 .iter()
                 .map(|&v| v as f64 / volts_per_a)
@@ -497,14 +607,13 @@ pub fn run_four_point<O: FourPointObserver>(
             let fit = design
                 .fit(&means)
                 .map_err(|e| ConfigError::new("four_point.points", points, e))?;
-            // On line, the set's own residual noise (replaced by the pooled level at the end);
-            // an exact fit (a noiseless run) gets a negligible floor instead of a zero.
+            // An exact fit (a noiseless run) gets a negligible floor instead of a zero.
             let own = fit.residual_sigma().unwrap_or(0.0).max(1e-30);
             let estimate = design
                 .estimate(&fit, NoiseModel::White(own), bkg)
                 .map_err(|e| ConfigError::new("four_point.points", points, e))?;
             let t_mid = 0.5 * (set_start + t_end);
-            let e_mid = inst.energy_mev_at(t_mid);
+            let e_mid = bench.inst.energy_mev_at(t_mid);
             let rec = SetRecord {
                 t_start_s: set_start,
                 t_end_s: t_end,
@@ -518,15 +627,17 @@ pub fn run_four_point<O: FourPointObserver>(
             sets.push(rec);
             set_start = t_end;
         }
-        done += 1;
-        if done % progress_every == 0 {
-            observer.progress(done as f64 / total as f64);
-        }
+        bench.tick(observer);
     }
-    observer.progress(1.0);
+    Ok(sets)
+}
 
-    // 4. Pooled noise and statistics. Counting noise (variance ∝ mean) when the run has it,
-    // white noise otherwise; either way its level comes from the residuals, not the config.
+/// The run's noise model, its scale pooled over the sets' residuals: counting noise
+/// (variance ∝ mean) when the run has it, white noise otherwise; either way the level comes
+/// from the residuals, not the configuration. Every set's uncertainties are recomputed with
+/// it; returns the model and the rms noise per reading.
+fn pool_noise(config: &Config, design: &NPointDesign, sets: &mut [SetRecord]) -> (NoiseModel, f64) {
+    let bkg = config.detector.background_a;
     let counting = config.noise.enabled && config.noise.count_rate_per_s > 0.0;
     let dof: usize = sets.iter().map(|s| s.fit.dof).sum();
     let rss: f64 = sets.iter().map(|s| s.fit.rss).sum();
@@ -543,160 +654,152 @@ pub fn run_four_point<O: FourPointObserver>(
     };
     let mut noise_sq = 0.0;
     if rss > 0.0 {
-        for s in &mut sets {
+        for s in sets.iter_mut() {
             if let Ok(e) = design.estimate(&s.fit, noise_model, bkg) {
                 s.estimate = e;
             }
             noise_sq += s.estimate.noise * s.estimate.noise;
         }
     }
-    let noise_a = (noise_sq / sets.len().max(1) as f64).sqrt();
-    let truth = inst.true_polarisation();
-    let (tp, td) = (truth.norm(), truth.arg());
-    let n = sets.len() as f64;
-    let mean = |f: &dyn Fn(&SetRecord) -> f64| sets.iter().map(f).sum::<f64>() / n.max(1.0);
-    let std = |f: &dyn Fn(&SetRecord) -> f64, mu: f64| {
-        if sets.len() > 1 {
-            (sets.iter().map(|s| (f(s) - mu).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
-        } else {
-            0.0
-        }
-    };
-    let wrap = |x: f64| crate::closed_loop::wrap_rad(x);
-    let phase_rel = |s: &SetRecord| wrap(s.estimate.phase_rad - td);
-    let pol = mean(&|s| s.estimate.p_mag);
-    let pol_std = std(&|s| s.estimate.p_mag, pol);
-    let dphase = mean(&phase_rel);
-    let phase_std = std(&phase_rel, dphase);
-    let rms = |f: &dyn Fn(&SetRecord) -> f64| (mean(&|s| f(s).powi(2))).sqrt();
-    let segments = 8usize.min(sets.len().max(1));
-    let (mut seg_p, mut seg_d) = (0.0f64, 0.0f64);
-    if !sets.is_empty() {
-        for chunk in sets.chunks(sets.len().div_ceil(segments)) {
-            let k = chunk.len() as f64;
-            let bp = chunk.iter().map(|s| s.estimate.p_mag - tp).sum::<f64>() / k;
-            let bd = chunk.iter().map(phase_rel).sum::<f64>() / k;
-            seg_p = seg_p.max(bp.abs());
-            seg_d = seg_d.max(bd.abs());
-        }
-    }
-    let onboard_diff = sets
-        .iter()
-        .map(|s| (s.onboard.polarisation as f64 - s.estimate.p_mag).abs())
-        .fold(0.0, f64::max);
+    (noise_model, (noise_sq / sets.len().max(1) as f64).sqrt())
+}
 
-    // 5. Cramér–Rao bounds for this run's noise.
-    let efficiency = {
-        let c_prime = config.beam.detector_current_a;
-        let model = SignalModel {
-            omega_rad_per_a: omega_p,
-            envelope_width_a: sigma_p,
-            reference_a: 0.0,
-            background: bkg,
-            c_prime,
-            polarisation: tp,
-            phase_rad: td,
-        };
-        let nz = &config.noise;
-        let mean_signal = c_prime + bkg;
-        let rate = if nz.enabled { nz.count_rate_per_s } else { 0.0 };
-        let dwell_t = dwell_n * dt;
-        let lsb_a = config.detector.adc_full_scale_v
-            / (1u64 << config.detector.adc_bits) as f64
-            / volts_per_a;
-        let white = if nz.enabled {
-            nz.electronic_noise_a_per_rt_hz * (0.5 * fs).sqrt()
-        } else {
-            0.0
-        };
-        let gaussian = ((white * white + lsb_a * lsb_a / 12.0) / dwell_n).sqrt();
-        // The detector poles low-pass the counting noise before it is sampled: the dwell
-        // mean then averages counts over a slightly longer effective window.
-        let filter = dwell_variance_factor(
-            config.detector.f1_hz,
-            config.detector.f2_hz,
-            fs,
-            dwell_n as usize,
-        );
-        let noise = ReadingNoise {
-            gaussian,
-            counts_per_unit: if rate > 0.0 {
-                dwell_t * rate / mean_signal / filter
+/// Mean, spread and largest segment bias of the sets' |P| and δ against the truth.
+struct SetStatistics {
+    pol: f64,
+    pol_std: f64,
+    dphase: f64,
+    phase_std: f64,
+    segment_p: f64,
+    segment_d: f64,
+}
+
+impl SetStatistics {
+    fn of(sets: &[SetRecord], tp: f64, td: f64) -> Self {
+        let n = sets.len() as f64;
+        let mean = |f: &dyn Fn(&SetRecord) -> f64| sets.iter().map(f).sum::<f64>() / n.max(1.0);
+        let std = |f: &dyn Fn(&SetRecord) -> f64, mu: f64| {
+            if sets.len() > 1 {
+                (sets.iter().map(|s| (f(s) - mu).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
             } else {
                 0.0
-            },
+            }
         };
-        let design_b = cramer_rao::bounds(&model, &currents, &[noise]);
-        let frac = dwell_n / (dwell_n + settle_n);
-        let (lim_c, lim_t) = if rate > 0.0 {
-            let vis = c_prime * tp / mean_signal;
-            let to_p = mean_signal / c_prime;
-            let n_count = rate * points as f64 * dwell_t / filter;
-            let [vp, vd] = cramer_rao::poisson_even(n_count, vis);
-            let (vp, vd) = (vp * to_p * to_p, vd);
-            (Some((vp, vd)), Some((vp * frac, vd * frac)))
-        } else {
-            (None, None)
-        };
-        let var_p = pol_std * pol_std;
-        let var_d = phase_std * phase_std;
-        let eff = |b: f64, v: f64| if v > 0.0 { b / v } else { 0.0 };
-        let mut e = Efficiency::default();
-        if let Some(b) = design_b {
-            e.design_polarisation_std = b.polarisation_std();
-            e.design_phase_std_rad = b.phase_std_rad();
-            e.design_polarisation = eff(b.var_polarisation, var_p);
-            e.design_phase = eff(b.var_phase_rad2, var_d);
+        let phase_rel = |s: &SetRecord| wrap_rad(s.estimate.phase_rad - td);
+        let pol = mean(&|s| s.estimate.p_mag);
+        let pol_std = std(&|s| s.estimate.p_mag, pol);
+        let dphase = mean(&phase_rel);
+        let phase_std = std(&phase_rel, dphase);
+        let segments = 8usize.min(sets.len().max(1));
+        let (mut segment_p, mut segment_d) = (0.0f64, 0.0f64);
+        if !sets.is_empty() {
+            for chunk in sets.chunks(sets.len().div_ceil(segments)) {
+                let k = chunk.len() as f64;
+                let bp = chunk.iter().map(|s| s.estimate.p_mag - tp).sum::<f64>() / k;
+                let bd = chunk.iter().map(phase_rel).sum::<f64>() / k;
+                segment_p = segment_p.max(bp.abs());
+                segment_d = segment_d.max(bd.abs());
+            }
         }
-        if let (Some((cp, cd)), Some((tpv, tdv))) = (lim_c, lim_t) {
-            e.limit_counting_polarisation_std = cp.sqrt();
-            e.limit_counting_phase_std_rad = cd.sqrt();
-            e.limit_total_polarisation_std = tpv.sqrt();
-            e.limit_total_phase_std_rad = tdv.sqrt();
-            e.counting_polarisation = eff(cp, var_p);
-            e.counting_phase = eff(cd, var_d);
-            e.total_polarisation = eff(tpv, var_p);
-            e.total_phase = eff(tdv, var_d);
+        SetStatistics {
+            pol,
+            pol_std,
+            dphase,
+            phase_std,
+            segment_p,
+            segment_d,
         }
-        e
+    }
+}
+
+/// Cramér–Rao bounds for this run's noise and the efficiencies of the observed spreads
+/// `(σ|P|, σδ)`: against the bound of this design (these currents, the counting time) and
+/// against the PHYSICS.md §7 limit with and without the settling dead time.
+fn efficiency(
+    config: &Config,
+    currents: &[f64],
+    omega_p: f64,
+    sigma_p: f64,
+    (tp, td): (f64, f64),
+    (settle_n, dwell_n): (f64, f64),
+    (pol_std, phase_std): (f64, f64),
+) -> Efficiency {
+    let fs = config.run.sample_rate_hz;
+    let dt = 1.0 / fs;
+    let points = config.four_point.points;
+    let bkg = config.detector.background_a;
+    let volts_per_a = config.detector.electrometer_v_per_a;
+    let c_prime = config.beam.detector_current_a;
+    let model = SignalModel {
+        omega_rad_per_a: omega_p,
+        envelope_width_a: sigma_p,
+        reference_a: 0.0,
+        background: bkg,
+        c_prime,
+        polarisation: tp,
+        phase_rad: td,
     };
-    let t_end = inst.time_s();
-    let e_start = inst.energy_mev_at(t0);
-    let e_end = inst.energy_mev_at(t_end);
-    Ok(FourPointSummary {
-        calibration: cal,
-        omega_p_rad_per_a: omega_p,
-        sigma_p_a: sigma_p,
-        currents_a: currents,
-        settle_s: settle_n * dt,
-        dwell_s: dwell_n * dt,
-        set_duration_s,
-        noise_model,
-        noise_a,
-        polarisation: pol,
-        polarisation_std: pol_std,
-        phase_rad: wrap(td + dphase),
-        phase_std_rad: phase_std,
-        reported_polarisation_err: rms(&|s| s.estimate.p_mag_err),
-        reported_phase_err_rad: rms(&|s| s.estimate.phase_err_rad),
-        true_polarisation: tp,
-        true_phase_rad: td,
-        polarisation_bias: pol - tp,
-        phase_bias_rad: dphase,
-        max_segment_polarisation_bias: seg_p,
-        max_segment_phase_bias_rad: seg_d,
-        onboard_max_polarisation_diff: onboard_diff,
-        efficiency,
-        energy_mev: (e_start, e_end),
-        true_omega_p_rad_per_a: (
-            echolock_physics::precession_constant_rad_per_a(b_p, e_start),
-            echolock_physics::precession_constant_rad_per_a(b_p, e_end),
-        ),
-        invalid_samples: seq.invalid_samples() as u64,
-        samples: total,
-        sim_seconds: t_end,
-        sets,
-    })
+    let nz = &config.noise;
+    let mean_signal = c_prime + bkg;
+    let rate = if nz.enabled { nz.count_rate_per_s } else { 0.0 };
+    let dwell_t = dwell_n * dt;
+    let lsb_a =
+        config.detector.adc_full_scale_v / (1u64 << config.detector.adc_bits) as f64 / volts_per_a;
+    let white = if nz.enabled {
+        nz.electronic_noise_a_per_rt_hz * (0.5 * fs).sqrt()
+    } else {
+        0.0
+    };
+    let gaussian = ((white * white + lsb_a * lsb_a / 12.0) / dwell_n).sqrt();
+    // The detector poles low-pass the counting noise before it is sampled: the dwell
+    // mean then averages counts over a slightly longer effective window.
+    let filter = dwell_variance_factor(
+        config.detector.f1_hz,
+        config.detector.f2_hz,
+        fs,
+        dwell_n as usize,
+    );
+    let noise = ReadingNoise {
+        gaussian,
+        counts_per_unit: if rate > 0.0 {
+            dwell_t * rate / mean_signal / filter
+        } else {
+            0.0
+        },
+    };
+    let design_b = cramer_rao::bounds(&model, currents, &[noise]);
+    let frac = dwell_n / (dwell_n + settle_n);
+    let (lim_c, lim_t) = if rate > 0.0 {
+        let vis = c_prime * tp / mean_signal;
+        let to_p = mean_signal / c_prime;
+        let n_count = rate * points as f64 * dwell_t / filter;
+        let [vp, vd] = cramer_rao::poisson_even(n_count, vis);
+        let (vp, vd) = (vp * to_p * to_p, vd);
+        (Some((vp, vd)), Some((vp * frac, vd * frac)))
+    } else {
+        (None, None)
+    };
+    let var_p = pol_std * pol_std;
+    let var_d = phase_std * phase_std;
+    let eff = |b: f64, v: f64| if v > 0.0 { b / v } else { 0.0 };
+    let mut e = Efficiency::default();
+    if let Some(b) = design_b {
+        e.design_polarisation_std = b.polarisation_std();
+        e.design_phase_std_rad = b.phase_std_rad();
+        e.design_polarisation = eff(b.var_polarisation, var_p);
+        e.design_phase = eff(b.var_phase_rad2, var_d);
+    }
+    if let (Some((cp, cd)), Some((tpv, tdv))) = (lim_c, lim_t) {
+        e.limit_counting_polarisation_std = cp.sqrt();
+        e.limit_counting_phase_std_rad = cd.sqrt();
+        e.limit_total_polarisation_std = tpv.sqrt();
+        e.limit_total_phase_std_rad = tdv.sqrt();
+        e.counting_polarisation = eff(cp, var_p);
+        e.counting_phase = eff(cd, var_d);
+        e.total_polarisation = eff(tpv, var_p);
+        e.total_phase = eff(tdv, var_d);
+    }
+    e
 }
 
 /// `n Σ_s g_s²` for the mean of `n` samples of white noise passed through the detector's
@@ -756,7 +859,7 @@ pub fn dwell_variance_factor(f1_hz: f64, f2_hz: f64, fs: f64, n: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::ScheduleKind;
+    use echolock_sim::config::ScheduleKind;
 
     #[test]
     fn dwell_variance_factor_is_about_t_over_t_plus_tau() {
@@ -841,7 +944,7 @@ mod tests {
         let run = |drift: bool| {
             let mut c = quick(Config::default());
             c.run.duration_s = 200.0;
-            c.four_point.calibration_duration_s = 300.0;
+            c.calibration.duration_s = 300.0;
             if drift {
                 c.beam.schedule.kind = ScheduleKind::NozzleRamp;
                 c.beam.schedule.start_s = 320.0;

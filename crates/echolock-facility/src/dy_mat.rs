@@ -7,9 +7,9 @@
 //! left out; the last loop may be incomplete. The stored per-loop results, when present and
 //! complete, are attached for comparison. Every problem names the MATLAB field path.
 
-use crate::facility::FacilityError;
+use crate::export::FacilityError;
 use crate::mat::{self, MatValue};
-use echolock_analysis::cambridge::{
+use crate::reduction::{
     BeamCalibration, DyLoop, DyMeasurement, FacilityValues, RawSet,
 };
 use std::path::Path;

@@ -91,7 +91,7 @@ pub fn parse_trace(
     let id = match detector_column {
         Some(name) => find(name).ok_or_else(|| {
             err(format!(
-                "no `{name}` column (--detector-column); the header is `{}`",
+                "no `{name}` column (`detector_column`); the header is `{}`",
                 header.join(",")
             ))
         })?,
@@ -107,7 +107,7 @@ pub fn parse_trace(
                 [] => return Err(missing("detector")),
                 many => {
                     return Err(err(format!(
-                        "several detector columns ({}); choose one with --detector-column",
+                        "several detector columns ({}); choose one (`detector_column`)",
                         many.iter()
                             .map(|&i| header[i].as_str())
                             .collect::<Vec<_>>()

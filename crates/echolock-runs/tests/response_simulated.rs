@@ -8,8 +8,8 @@ use echolock_analysis::response::{
     AnalysisOptions, FitMethod, ResponseFit, Trace, analyse, fit, four_point_settling_s,
     rule_of_thumb_settling_s, settling_time_s,
 };
-use echolock_sim::square_wave::{SquareWaveSummary, run_square_wave};
-use echolock_sim::{Config, Instrument};
+use echolock_runs::Config;
+use echolock_runs::response::{SquareWaveSummary, run_square_wave};
 use std::path::Path;
 
 fn table1_config() -> Config {
@@ -17,7 +17,7 @@ fn table1_config() -> Config {
         env!("CARGO_MANIFEST_DIR"),
         "/../../configs/response-table1.toml"
     );
-    echolock_io::load(Some(Path::new(path)), None).unwrap()
+    echolock_runs::load(Some(Path::new(path)), None).unwrap()
 }
 
 fn measure(c: &Config) -> (Trace, SquareWaveSummary) {
@@ -38,7 +38,7 @@ fn measure(c: &Config) -> (Trace, SquareWaveSummary) {
 /// `g_e dn/dI` at `current_a`, straight from the instrument's static signal model (central
 /// difference), and the secant over `[lo, hi]`.
 fn slopes(c: &Config, current_a: f64, lo: f64, hi: f64) -> (f64, f64) {
-    let inst = Instrument::new(c).unwrap();
+    let inst = c.new_instrument().unwrap();
     let g = inst.electrometer_v_per_a();
     let n = |i: f64| inst.noiseless_intensity_a(i);
     let h = 1e-4;

@@ -18,7 +18,7 @@
 //! which make `cos Ωx` a multiple of the constant column — is refused, never solved.
 //!
 //! ```
-//! use echolock_analysis::fourpoint::{NPointDesign, NPointModel};
+//! use echolock_analysis::four_point::{NPointDesign, NPointModel};
 //! let model = NPointModel { omega_rad_per_a: 1.5, envelope_width_a: f64::INFINITY, reference_a: 0.0 };
 //! let step = core::f64::consts::FRAC_PI_2 / 1.5;
 //! let currents: Vec<f64> = (0..4).map(|k| 0.1 + k as f64 * step).collect();

@@ -5,10 +5,10 @@
 //! `ECHOLOCK_REQUIRE_FACILITY_DATA=1`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use echolock_analysis::cambridge::{self, DyMeasurement, NoiseChoice};
-use echolock_io::facility::{self, read_facility_csv, read_facility_mean_csv};
-use echolock_io::facility_data;
-use echolock_io::facility_mat::{dy_from_bytes, read_dy_mat};
+use echolock_facility::reduction::{self, DyMeasurement, NoiseChoice};
+use echolock_facility::export::{self as facility, read_facility_csv, read_facility_mean_csv};
+use echolock_testdata as facility_data;
+use echolock_facility::dy_mat::{dy_from_bytes, read_dy_mat};
 use std::path::{Path, PathBuf};
 
 fn data(test: &str) -> Option<PathBuf> {
@@ -49,8 +49,8 @@ fn reduction_matches_the_facility_to_1e_9() {
         let from_csv = csv_export(&dir, export);
         let from_mat = read_dy_mat(&dir.join("mat").join(format!("{mat}.mat"))).unwrap();
         for (label, m) in [("csv", &from_csv), ("mat", &from_mat)] {
-            let r = cambridge::reduce(m, NoiseChoice::Pooled).unwrap();
-            let g = cambridge::compare(&r, &facility_values).unwrap();
+            let r = reduction::reduce(m, NoiseChoice::Pooled).unwrap();
+            let g = reduction::compare(&r, &facility_values).unwrap();
             eprintln!(
                 "{export} ({label}): {} sets, max normalised differences: A {:.1e} B {:.1e} C {:.1e} Preal {:.1e} Pimag {:.1e} Pmag {:.1e}",
                 g.compared,
@@ -66,7 +66,7 @@ fn reduction_matches_the_facility_to_1e_9() {
             assert_eq!(g.compared, sets);
             // The file's own stored results agree too.
             let stored = m.facility.as_ref().expect("stored results");
-            assert!(cambridge::compare(&r, stored).unwrap().max() <= 1e-9);
+            assert!(reduction::compare(&r, stored).unwrap().max() <= 1e-9);
         }
         // The two readers see the same readings, bit for bit.
         assert_eq!(from_csv.ibase_a, from_mat.ibase_a);
@@ -103,7 +103,7 @@ fn means_and_phase_reference_match() {
     };
     for (export, _) in FILES {
         let m = csv_export(&dir, export);
-        let r = cambridge::reduce(&m, NoiseChoice::Pooled).unwrap();
+        let r = reduction::reduce(&m, NoiseChoice::Pooled).unwrap();
         let means =
             read_facility_mean_csv(&dir.join("dy").join(format!("{export}_facility_mean.csv")))
                 .unwrap();
@@ -157,7 +157,7 @@ fn spin_echo_times_follow_from_the_facility_constants() {
         let meta = facility::read_dy_meta(&dir.join("dy").join(format!("{export}.json"))).unwrap();
         let e0 = meta.e0_mev.unwrap();
         for (ib, se) in raw.ibase_a.iter().zip(&raw.setime_ps) {
-            let ours = echolock_analysis::assa::setime_ps(*ib, meta.tilt_deg, e0);
+            let ours = echolock_facility::constants::setime_ps(*ib, meta.tilt_deg, e0);
             assert!(
                 (ours - se).abs() <= 1e-12 * se.abs().max(1e-3),
                 "{ib}: {ours} vs {se}"
@@ -176,7 +176,7 @@ fn noise_level_and_loop_scatter_are_plausible() {
     };
     for ((export, _), readme_sigma) in FILES.iter().zip([3.03e-13, 1.3e-13]) {
         let m = csv_export(&dir, export);
-        let r = cambridge::reduce(&m, NoiseChoice::Pooled).unwrap();
+        let r = reduction::reduce(&m, NoiseChoice::Pooled).unwrap();
         let ratio = r.noise_a / readme_sigma;
         eprintln!(
             "{export}: pooled σn = {:.3e} A ({ratio:.2} × README's robust value)",
@@ -209,7 +209,7 @@ fn mutated_real_mat_files_never_panic() {
     let bytes = std::fs::read(dir.join("mat").join("dy019253.mat")).unwrap();
     // Re-wrap: header + the inflated miMATRIX element.
     let n = u32::from_le_bytes([bytes[132], bytes[133], bytes[134], bytes[135]]) as usize;
-    let inflated = echolock_io::mat::inflate_zlib(&bytes[136..136 + n]).expect("inflates");
+    let inflated = echolock_facility::mat::inflate_zlib(&bytes[136..136 + n]).expect("inflates");
     let mut plain = bytes[..128].to_vec();
     plain.extend(&inflated);
     let p = Path::new("dy019253-plain.mat");
@@ -373,7 +373,10 @@ fn calibration_fits_agree_with_the_stored_values() {
     let s = facility::read_scan_csv(&calib.join("beam_2021-06-23T10-22-19_scan.csv")).unwrap();
     let f = fit_scan(&s.currents_a, &s.detector_a, Envelope::Gaussian).unwrap();
     let e = f
-        .beam_energy(echolock_analysis::assa::BEFF1_T_M_PER_A)
+        .beam_energy(
+            echolock_facility::constants::BEFF1_T_M_PER_A,
+            &echolock_facility::constants::Assa,
+        )
         .unwrap();
     let (e0, e0e) = (
         at(&j, "refit_scipy_curve_fit.E0_meV"),

@@ -16,7 +16,7 @@
 //! Uncertainties are this crate's addition: white noise per reading, either pooled over the
 //! whole file from the fits' residuals (`σn² = ΣRSS/Σ(N − 3)`, default), per set, or given.
 
-use crate::fourpoint::{
+use echolock_analysis::four_point::{
     FitError, NPointDesign, NPointFit, NPointModel, NoiseModel, PolarisationEstimate,
 };
 
@@ -719,7 +719,7 @@ mod tests {
         let poly = vec![0.005, -0.008, -0.003, 1.779];
         let ibase: Vec<f64> = (0..points).map(|j| -0.6 + 0.01 * j as f64).collect();
         let tilt = (tilt_deg * core::f64::consts::PI / 180.0).cos();
-        let currents = crate::fourpoint::evenly_spaced_currents(0.1, wp, n);
+        let currents = echolock_analysis::four_point::evenly_spaced_currents(0.1, wp, n);
         let mut facility = Vec::new();
         let loops: Vec<DyLoop> = (0..loops)
             .map(|k| {

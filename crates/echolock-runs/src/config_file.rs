@@ -11,7 +11,7 @@
 //! bad.toml: `[run] seed` = "one": expected an unsigned integer
 //! ```
 
-use echolock_sim::config::{Config, ConfigError, PRESETS};
+use crate::config::{Config, ConfigError, PRESETS};
 use std::path::Path;
 use toml::Value;
 

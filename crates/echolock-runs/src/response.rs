@@ -32,8 +32,8 @@
 //! point; such a configuration must use `operating_point_a = 0` (the square wave then droops
 //! between edges, which the analysis does not mind: it divides by the recorded coil current).
 
-use crate::config::{AveragingKind, Config, ConfigError};
-use crate::instrument::Instrument;
+use crate::config::{Config, ConfigError};
+use echolock_sim::Instrument;
 use echolock_physics::ApparatusResponse;
 use serde::{Deserialize, Serialize};
 
@@ -254,12 +254,10 @@ pub fn run_square_wave(
 ) -> Result<SquareWaveSummary, ConfigError> {
     config.validate()?;
     let m = &config.response;
-    let mut c = config.clone();
-    c.run.sample_rate_hz = m.sample_rate_hz;
-    // The controller does not run; its "whole samples per sawtooth period" rule is for the
-    // controller's own rate, which this measurement does not use.
-    c.controller.averaging = AveragingKind::Lowpass;
-    let mut inst = Instrument::new(&c)?;
+    // The instrument alone, at the recording's rate (no controller runs).
+    let mut model = config.instrument();
+    model.sampling.sample_rate_hz = m.sample_rate_hz;
+    let mut inst = Instrument::new(&model)?;
     let fs = m.sample_rate_hz;
     let dt = 1.0 / fs;
     let n = m.samples_per_cycle();
