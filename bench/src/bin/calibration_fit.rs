@@ -11,11 +11,11 @@ use std::time::Instant;
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let dir = args.get(1).map(PathBuf::from).unwrap_or_else(|| {
-        echolock_io::facility_data::expected_dir(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
+        echolock_testdata::expected_dir(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
     });
     let repeats: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(2000);
     let path = dir.join("calib/beam_2021-06-23T10-22-19_scan.csv");
-    let scan = match echolock_io::facility::read_scan_csv(&path) {
+    let scan = match echolock_facility::export::read_scan_csv(&path) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("calibration_fit: {e}");

@@ -3,8 +3,8 @@
 //! instrument), N samples (default 10⁷), one core. Compared side by side with the numpy
 //! open-loop baseline by `bench/closedloop.sh`.
 
-use echolock_sim::Config;
-use echolock_sim::closed_loop::{Discard, run_closed_loop};
+use echolock_runs::Config;
+use echolock_runs::closed_loop::{Discard, run_closed_loop};
 use std::time::Instant;
 
 fn main() {

@@ -4,14 +4,14 @@
 //!
 //! `cargo run --release -p echolock-bench --bin fourpoint_reduce [DATA_DIR] [REPEATS]`
 
-use echolock_analysis::cambridge::{self, NoiseChoice};
+use echolock_facility::reduction::{self, NoiseChoice};
 use std::path::PathBuf;
 use std::time::Instant;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let dir = args.get(1).map(PathBuf::from).unwrap_or_else(|| {
-        echolock_io::facility_data::expected_dir(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
+        echolock_testdata::expected_dir(std::path::Path::new(env!("CARGO_MANIFEST_DIR")))
     });
     let repeats: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(200);
     let raw = dir.join("dy/ASSA_dy018713_raw.csv");
@@ -29,9 +29,9 @@ fn main() {
         let t = Instant::now();
         // What the reduction needs: the readings and the sidecar, checked against each other
         // (as the numpy baseline loads them; the facility's results are read separately).
-        let loaded = echolock_io::facility::read_dy_meta(&meta).and_then(|md| {
-            let r = echolock_io::facility::read_raw_csv(&raw)?;
-            echolock_io::facility::combine(&meta, &md, &raw, r)
+        let loaded = echolock_facility::export::read_dy_meta(&meta).and_then(|md| {
+            let r = echolock_facility::export::read_raw_csv(&raw)?;
+            echolock_facility::export::combine(&meta, &md, &raw, r)
         });
         match loaded {
             Ok(d) => m = Some(d),
@@ -44,12 +44,13 @@ fn main() {
     }
     let Some(m) = m else { std::process::exit(2) };
     let facility =
-        echolock_io::facility::read_facility_csv(&dir.join("dy/ASSA_dy018713_facility.csv")).ok();
+        echolock_facility::export::read_facility_csv(&dir.join("dy/ASSA_dy018713_facility.csv"))
+            .ok();
     let mut reduce = Vec::new();
     let mut agreement = f64::NAN;
     for _ in 0..repeats {
         let t = Instant::now();
-        let r = match cambridge::reduce(&m, NoiseChoice::Pooled) {
+        let r = match reduction::reduce(&m, NoiseChoice::Pooled) {
             Ok(r) => r,
             Err(e) => {
                 eprintln!("fourpoint_reduce: {e}");
@@ -59,7 +60,7 @@ fn main() {
         reduce.push(t.elapsed().as_secs_f64());
         if agreement.is_nan() {
             if let Some(f) = &facility {
-                if let Ok(g) = cambridge::compare(&r, f) {
+                if let Ok(g) = reduction::compare(&r, f) {
                     agreement = g.max();
                 }
             }

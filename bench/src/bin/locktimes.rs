@@ -4,8 +4,8 @@
 //! seeds 1–24). Usage: `locktimes [SEEDS]` (default 3000); prints quantiles, the number of
 //! seeds over 10 s and the slowest eight as (lock time s, seed).
 
-use echolock_sim::Config;
-use echolock_sim::closed_loop::{Discard, run_closed_loop};
+use echolock_runs::Config;
+use echolock_runs::closed_loop::{Discard, run_closed_loop};
 
 fn main() {
     let n: u64 = match std::env::args().nth(1).map(|s| s.parse::<u64>()) {
@@ -24,7 +24,7 @@ fn main() {
         let mut c = Config::default();
         c.run.seed = seed;
         c.run.duration_s = 40.0;
-        c.controller.initial_amplitude_a = 0.3 * a0;
+        c.controller.initial_amplitude_a = (0.3 * a0) as f32;
         let Ok(s) = run_closed_loop(&c, None, &mut Discard) else {
             eprintln!("seed {seed}: the run failed");
             std::process::exit(1);

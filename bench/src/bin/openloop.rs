@@ -15,8 +15,9 @@
 //! mean detector current (a check that the work was done) and the peak resident memory of
 //! the process, which must not grow with N (the run is streamed; nothing is stored).
 
+use echolock_core::Process;
 use echolock_core::drive::{SawtoothDrive, SawtoothDriveState};
-use echolock_sim::{Config, Instrument};
+use echolock_sim::{Instrument, InstrumentConfig};
 use std::time::Instant;
 
 fn peak_rss_kib() -> Option<u64> {
@@ -45,7 +46,7 @@ fn main() {
             std::process::exit(2);
         }
     };
-    let mut config = Config::default();
+    let mut config = InstrumentConfig::default();
     if !full {
         config.coil_driver.ac_corner_hz = 0.0;
         config.phase_coil.time_constant_s = 0.0;
@@ -55,7 +56,7 @@ fn main() {
     let mut mean = 0.0;
     for rep in 0..3u64 {
         let mut c = config.clone();
-        c.run.seed = rep + 1;
+        c.sampling.seed = rep + 1;
         let Ok(mut inst) = Instrument::new(&c) else {
             eprintln!("invalid default configuration");
             std::process::exit(1);
@@ -84,7 +85,7 @@ fn main() {
             if full {
                 for c in &mut cmds[..m] {
                     let tick = drive.tick(&mut st);
-                    *c = drive.command(&mut st, &tick, a as f32) as f64;
+                    *c = drive.process(&mut st, (tick, a as f32)) as f64;
                 }
             } else {
                 // Whole runs of the staircase, copied.

@@ -17,8 +17,8 @@
 
 use echolock_analysis::response::{AnalysisOptions, FitMethod, Trace, analyse, fit};
 use echolock_bench::median;
-use echolock_io::table::CsvStream;
 use serde_json::json;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -45,16 +45,16 @@ fn main() {
     }
     let (t, x, y) = match &trace_path {
         Some(p) => {
-            let c = echolock_io::response_trace::read_trace(p, None).expect("trace");
+            let c = echolock_analysis::response::trace_file::read_trace(p, None).expect("trace");
             (c.t_s, c.coil_a, c.detector)
         }
         None => {
             let cfg = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/response-table1.toml");
-            let mut c = echolock_io::load(Some(&cfg), None).expect("config");
+            let mut c = echolock_runs::load(Some(&cfg), None).expect("config");
             c.response.cycles = 100;
             c.response.frequency_hz = freq;
             let (mut t, mut x, mut y) = (Vec::new(), Vec::new(), Vec::new());
-            echolock_sim::square_wave::run_square_wave(
+            echolock_runs::response::run_square_wave(
                 &c,
                 |r| {
                     t.push(r.t_s);
@@ -71,11 +71,12 @@ fn main() {
         if let Some(dir) = p.parent() {
             std::fs::create_dir_all(dir).expect("output folder");
         }
-        let mut csv = CsvStream::create(p, &["t_s", "coil_a", "detector_v"]).expect("create");
+        let mut csv = std::io::BufWriter::new(std::fs::File::create(p).expect("create"));
+        writeln!(csv, "t_s,coil_a,detector_v").expect("write");
         for i in 0..t.len() {
-            csv.row(&[t[i], x[i], y[i]]).expect("write");
+            writeln!(csv, "{:?},{:?},{:?}", t[i], x[i], y[i]).expect("write");
         }
-        csv.finish().expect("finish");
+        csv.flush().expect("finish");
     }
     let mut times = Vec::with_capacity(repeats);
     let mut last = None;

@@ -5,7 +5,7 @@
 //! so that callgrind can count only inside it (`--toggle-collect=*step_once*`): the count
 //! divided by N is the cost of one step, the once-per-period work included.
 
-use echolock_core::{SpinRotator, SpinRotatorSettings};
+use echolock_core::{InputGuard, InstrumentSettings, SpinRotator, SpinRotatorSettings};
 
 fn main() {
     let n: usize = std::env::args()
@@ -13,7 +13,11 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(100_000);
     let settings = SpinRotatorSettings::default();
-    let Ok(mut sr) = SpinRotator::new(&settings) else {
+    let Ok(mut sr) = SpinRotator::new(
+        &settings,
+        &InstrumentSettings::default(),
+        InputGuard::UNBOUNDED,
+    ) else {
         std::process::exit(1);
     };
     // Input: 2.4 V ± 0.86 V at 5 Hz (1 kHz sampling), xorshift noise.

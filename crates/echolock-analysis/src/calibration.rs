@@ -880,7 +880,13 @@ mod tests {
         assert!((f.omega0_rad_per_a.value - 1.549).abs() < 1e-10);
         assert!((f.phase_rad.value - 0.23).abs() < 1e-9);
         assert!(f.sigma_a.value.is_infinite());
-        assert!(f.beam_energy(7.26e-3, &Codata).unwrap().fwhm_mev.err.is_infinite());
+        assert!(
+            f.beam_energy(7.26e-3, &Codata)
+                .unwrap()
+                .fwhm_mev
+                .err
+                .is_infinite()
+        );
         // Shuffled and unevenly spaced currents: the periodogram path.
         let mut i2: Vec<f64> = (0..151)
             .map(|k| {
@@ -938,9 +944,7 @@ mod tests {
         );
         // Numerical check of the FWHM propagation through the covariance.
         let (w, s) = (f.omega0_rad_per_a.value, f.sigma_a.value);
-        let fw = |w: f64, u: f64| {
-            fwhm_mev(Codata.e0_mev(w, 7.26e-3), w, 1.0 / u.sqrt())
-        };
+        let fw = |w: f64, u: f64| fwhm_mev(Codata.e0_mev(w, 7.26e-3), w, 1.0 / u.sqrt());
         let u = 1.0 / (s * s);
         let h = [1e-6 * w, 1e-6 * u];
         let g = [

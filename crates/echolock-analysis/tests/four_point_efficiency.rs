@@ -7,7 +7,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use echolock_analysis::cramer_rao::{ReadingNoise, SignalModel, bounds, poisson_even};
-use echolock_analysis::four_point::{NPointDesign, NPointModel, NoiseModel, evenly_spaced_currents};
+use echolock_analysis::four_point::{
+    NPointDesign, NPointModel, NoiseModel, evenly_spaced_currents,
+};
 use rand::SeedableRng;
 use rand_distr::{Distribution, Poisson};
 use rand_xoshiro::Xoshiro256PlusPlus;

@@ -256,7 +256,9 @@ fn get_ping_and_unknown_commands_are_answered() {
 
 #[test]
 fn out_of_range_values_are_refused_by_name_with_the_limit() {
-    let cases: Vec<(Vec<(&str, &str)>, &str, &str)> = vec![
+    // Changes, the key refused, words of the reason.
+    type Case<'a> = (Vec<(&'a str, &'a str)>, &'a str, &'a str);
+    let cases: Vec<Case> = vec![
         (
             vec![("acquisition_bandwidth_hz", "3")],
             "acquisition_bandwidth_hz",
@@ -264,7 +266,11 @@ fn out_of_range_values_are_refused_by_name_with_the_limit() {
         ),
         (vec![("hold_threshold", "1.5")], "hold_threshold", "[0, 1]"),
         (vec![("sample_rate_hz", "NaN")], "sample_rate_hz", "NaN"),
-        (vec![("sample_rate_hz", "2e5")], "sample_rate_hz", "fastest rate"),
+        (
+            vec![("sample_rate_hz", "2e5")],
+            "sample_rate_hz",
+            "fastest rate",
+        ),
         (vec![("lock_periods", "0")], "lock_periods", "[1, 10000]"),
         (vec![("lock_periods", "-1")], "lock_periods", "whole number"),
         (
@@ -274,7 +280,11 @@ fn out_of_range_values_are_refused_by_name_with_the_limit() {
         ),
         (vec![("max_amplitude_a", "5")], "max_amplitude_a", "DAC"),
         (vec![("method", "four-point")], "method", "not available"),
-        (vec![("method", "lock-in")], "method", "spin-rotator | four-point"),
+        (
+            vec![("method", "lock-in")],
+            "method",
+            "spin-rotator | four-point",
+        ),
         (vec![("background_v", "inf")], "background_v", "finite"),
         (
             vec![("averaging", "lowpass"), ("lowpass_time_constant_s", "-1")],

@@ -47,8 +47,8 @@ impl fmt::Display for CliError {
     }
 }
 
-impl From<echolock_sim::ConfigError> for CliError {
-    fn from(e: echolock_sim::ConfigError) -> Self {
+impl From<echolock_runs::ConfigError> for CliError {
+    fn from(e: echolock_runs::ConfigError) -> Self {
         CliError::input(e)
     }
 }

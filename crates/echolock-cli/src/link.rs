@@ -2,10 +2,9 @@
 //! sending a command and waiting for its reply, and frames as JSON (the logger's file format).
 
 use crate::error::CliError;
-use echolock_protocol::{
-    Command, DecodeError, Frame, FrameDecoder, MAX_WIRE_BYTES, Message, Outcome, Reply,
-    SettingsSource, encode,
-};
+use echolock_board::BoardSettings;
+use echolock_board::wire::{Frame, FrameDecoder, Message, Outcome, Reply};
+use echolock_protocol::{Command, DecodeError, MAX_WIRE_BYTES, SettingsSource, encode};
 use serde_json::{Value, json};
 
 use std::time::{Duration, Instant};
@@ -100,11 +99,14 @@ fn source(s: SettingsSource) -> &'static str {
     }
 }
 
-/// The settings as a JSON object, key = value as `board set` takes them.
-pub fn settings_json(s: &echolock_protocol::BoardSettings) -> Value {
+/// The settings as a flat JSON object, key = value as `board set` takes them.
+pub fn settings_json(s: &BoardSettings) -> Value {
     let mut m = serde_json::Map::new();
-    for e in s.entries() {
-        let text = e.to_string();
+    for k in echolock_board::keys() {
+        let mut text = String::new();
+        if s.write_text(k.name, &mut text).is_none() {
+            continue;
+        }
         let v = match (text.parse::<i64>(), text.parse::<f64>()) {
             (Ok(n), _) => json!(n),
             (_, Ok(x)) if x.is_finite() => json!(x),
@@ -114,7 +116,7 @@ pub fn settings_json(s: &echolock_protocol::BoardSettings) -> Value {
                 _ => json!(text),
             },
         };
-        m.insert(e.key().to_string(), v);
+        m.insert(k.name.to_string(), v);
     }
     Value::Object(m)
 }
@@ -145,7 +147,7 @@ pub fn frame_json(frame: &Frame, t_host_s: f64) -> Value {
             "sample_index": t.sample_index,
             "adc_code": t.adc_code,
             "dac_code": t.dac_code,
-            "method": t.method.map(|m| m.name()),
+            "method": t.method.map(|m| m.word()),
             "amplitude_a": f(t.amplitude_a),
             "error": f(t.error),
             "polarisation": f(t.polarisation),
@@ -225,7 +227,7 @@ impl LinkStats {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use echolock_protocol::Telemetry;
+    use echolock_board::wire::Telemetry;
 
     fn tel(seq: u32) -> Result<Frame, DecodeError> {
         Ok(Frame {

@@ -6,27 +6,22 @@
 
 #[macro_use]
 mod out;
-mod board;
-mod calibrate;
-mod compare;
+mod commands;
+mod config_args;
 mod error;
-mod figs;
-mod figs_fourpoint;
-mod figs_response;
-mod figures;
-mod fourpoint;
-mod harmonics;
+mod files;
+mod format;
 mod link;
-mod logger;
+mod plots;
 mod progress;
-mod response;
-mod response_file;
-mod simulate;
-mod simulate_four_point;
+mod table;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Parser, Subcommand};
+use commands::{
+    board, calibrate, compare, figures, four_point, harmonics, log, response, simulate,
+};
+use config_args::ConfigArgs;
 use error::CliError;
-use std::path::PathBuf;
 
 /// Spin polarisation in spin-echo experiments: four-point and spin-rotator (lock-in) methods,
 /// an instrument simulator, the apparatus response, and the board link.
@@ -35,24 +30,6 @@ use std::path::PathBuf;
 struct Cli {
     #[command(subcommand)]
     command: Command,
-}
-
-/// Configuration options shared by every subcommand.
-#[derive(Args, Debug, Clone)]
-pub struct ConfigArgs {
-    /// Configuration file (TOML); keys it does not give keep their defaults.
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// Base preset the file is applied on: `paper` (default) or `cambridge-2021`.
-    #[arg(long, value_name = "NAME")]
-    pub preset: Option<String>,
-}
-
-impl ConfigArgs {
-    /// Load and validate.
-    pub fn load(&self) -> Result<echolock_sim::Config, CliError> {
-        echolock_io::load(self.config.as_deref(), self.preset.as_deref()).map_err(CliError::input)
-    }
 }
 
 #[derive(Subcommand, Debug)]
@@ -72,12 +49,12 @@ enum Command {
     /// (`set`, `get`, `reset`).
     Board(board::BoardArgs),
     /// Record a board's frames to a file (JSON lines), with a live status line.
-    Log(logger::LogArgs),
+    Log(log::LogArgs),
     /// The apparatus response function: square-wave measurement and fit of H(s).
     Response(response::ResponseArgs),
     /// Reduce a facility four-point measurement (dy file: `.mat`, or CSV export with its
     /// JSON sidecar) the facility's way, with uncertainties.
-    Fourpoint(fourpoint::FourpointArgs),
+    Fourpoint(four_point::FourpointArgs),
     /// Fit a calibration scan: ω, σ, amplitude, offset, phase, beam energy and spread.
     Calibrate(calibrate::CalibrateArgs),
     /// Configuration files.
@@ -103,15 +80,15 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Figures(a) => figures::run(a),
         Command::Compare(a) => compare::run(a),
         Command::Board(a) => board::run(a),
-        Command::Log(a) => logger::run(a),
+        Command::Log(a) => log::run(a),
         Command::Response(a) => response::run(a),
-        Command::Fourpoint(a) => fourpoint::run(a),
+        Command::Fourpoint(a) => four_point::run(a),
         Command::Calibrate(a) => calibrate::run(a),
         Command::Config {
             command: ConfigCommand::Show { config },
         } => {
             let c = config.load()?;
-            out::text(&echolock_io::config_file::to_toml(&c));
+            out::text(&echolock_runs::config_file::to_toml(&c));
             Ok(())
         }
     }

@@ -33,3 +33,21 @@ pub fn text(text: &str) {
 macro_rules! say {
     ($($arg:tt)*) => { $crate::out::line(&format!($($arg)*)) };
 }
+
+/// A command's result: its JSON summary (with `--json`), or a one-line summary and the files
+/// written.
+pub fn report(
+    json_out: bool,
+    v: &serde_json::Value,
+    written: &[std::path::PathBuf],
+    line: impl FnOnce() -> String,
+) {
+    if json_out {
+        crate::say!("{}", serde_json::to_string_pretty(v).unwrap_or_default());
+    } else {
+        crate::say!("{}", line());
+        for p in written {
+            crate::say!("  wrote {}", p.display());
+        }
+    }
+}

@@ -58,16 +58,28 @@ impl CsvStream {
         Ok(())
     }
 
-    /// Rows written.
-    pub fn rows(&self) -> u64 {
-        self.rows
-    }
-
     /// Flush and close; returns the path.
     pub fn finish(mut self) -> std::io::Result<PathBuf> {
         self.out.flush()?;
         Ok(self.path)
     }
+}
+
+/// The per-sample time series of a simulated run, `timeseries.csv`: one row per sample,
+/// streamed.
+pub fn series_csv(path: &Path) -> Result<CsvStream, crate::error::CliError> {
+    CsvStream::create(
+        path,
+        &[
+            "t_s",
+            "coil_a",
+            "detector_a",
+            "command_a",
+            "dac_code",
+            "adc_code",
+        ],
+    )
+    .map_err(|e| crate::error::CliError::io(path, e))
 }
 
 #[cfg(test)]

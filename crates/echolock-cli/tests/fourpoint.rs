@@ -10,12 +10,12 @@ use common::{json, run, tmp};
 use std::path::{Path, PathBuf};
 
 fn data(test: &str) -> Option<PathBuf> {
-    match echolock_io::facility_data::locate(env!("CARGO_MANIFEST_DIR")) {
+    match echolock_testdata::locate(env!("CARGO_MANIFEST_DIR")) {
         Ok(Some(d)) => Some(d),
         Ok(None) => {
             eprintln!(
                 "{}",
-                echolock_io::facility_data::skip_message(test, env!("CARGO_MANIFEST_DIR"))
+                echolock_testdata::skip_message(test, env!("CARGO_MANIFEST_DIR"))
             );
             None
         }
@@ -420,7 +420,7 @@ fn simulate_four_point_and_the_drift_bias() {
     let cfg = d.join("fp.toml");
     std::fs::write(
         &cfg,
-        "[four_point]\ncalibration_duration_s = 300.0\ndwell_s = 0.25\n",
+        "[four_point]\ndwell_s = 0.25\n[calibration]\nduration_s = 300.0\n",
     )
     .unwrap();
     let out = d.join("steady");
@@ -490,7 +490,7 @@ fn simulate_four_point_and_the_drift_bias() {
     // The nozzle warms from 8 to 9.5 meV after the calibration.
     std::fs::write(
         &cfg,
-        "[four_point]\ncalibration_duration_s = 300.0\ndwell_s = 0.25\n[beam.schedule]\nkind = \"nozzle-ramp\"\nstart_s = 320.0\nduration_s = 60.0\n",
+        "[four_point]\ndwell_s = 0.25\n[calibration]\nduration_s = 300.0\n[beam.schedule]\nkind = \"nozzle-ramp\"\nstart_s = 320.0\nduration_s = 60.0\n",
     )
     .unwrap();
     let v = json(&run(&[

@@ -6,7 +6,8 @@
 mod common;
 use common::bin;
 
-use echolock_protocol::{Frame, MAX_WIRE_BYTES, Message, Telemetry, encode};
+use echolock_board::wire::{Frame, Message, Telemetry};
+use echolock_protocol::{MAX_WIRE_BYTES, encode};
 use serde_json::Value;
 use std::os::fd::AsRawFd;
 use std::process::Stdio;

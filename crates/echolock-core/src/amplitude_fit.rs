@@ -102,7 +102,6 @@ impl AmplitudeFit {
         }
         f
     }
-
 }
 
 impl Process<(Cf32, [Cf32; 3]), Option<f32>, ()> for AmplitudeFit {

@@ -5,8 +5,8 @@
 //! sweeps, `fig:figure3`) use it alone.
 
 use crate::coil_lag::{CoilLag, CoilLagState};
-use crate::process::Process;
 use crate::pre_emphasis::{PreEmphasis, PreEmphasisState};
+use crate::process::Process;
 use crate::sawtooth::{Sawtooth, SawtoothState, SawtoothTick};
 use crate::settings::SettingError;
 

@@ -93,7 +93,6 @@ impl ErrorDetector {
             ErrorDetectorKind::PhaseReferenced => 4.0 / 3.0,
         }
     }
-
 }
 
 impl Process<ErrorInput, f32, ErrorDetectorState> for ErrorDetector {

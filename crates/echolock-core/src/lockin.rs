@@ -41,7 +41,6 @@ impl Lockin {
     pub fn new(averaging: LockinAveraging) -> Self {
         Lockin { averaging }
     }
-
 }
 
 /// One lock-in input: the sample `y`, the reference `(sin nψ, cos nψ)`, and whether it is

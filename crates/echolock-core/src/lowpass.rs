@@ -32,7 +32,6 @@ impl Lowpass {
     pub fn alpha(&self) -> f32 {
         self.alpha
     }
-
 }
 
 impl Process<f32, f32, LowpassState> for Lowpass {

@@ -26,7 +26,6 @@ impl PeriodAverage {
             inv_n: 1.0 / samples_per_period.max(1) as f32,
         }
     }
-
 }
 
 impl Process<(f32, bool), Option<f32>, PeriodAverageState> for PeriodAverage {

@@ -67,7 +67,6 @@ impl Polarimeter {
         let nn = n as f64;
         ((kc / nn) as f32, (ks / nn) as f32, (k0 / nn) as f32)
     }
-
 }
 
 impl Process<(f32, Cf32), Polarisation, PolarimeterState> for Polarimeter {
@@ -121,6 +120,9 @@ mod tests {
         };
         let r = p.process(&mut st, (2.1, Cf32::from_polar(0.6, 0.4)));
         assert!((r.magnitude - 0.3).abs() < 1e-6 && (r.phase_rad - 0.4).abs() < 1e-6);
-        assert_eq!(p.process(&mut st, (0.05, Cf32::new(1.0, 0.0))).magnitude, 0.0);
+        assert_eq!(
+            p.process(&mut st, (0.05, Cf32::new(1.0, 0.0))).magnitude,
+            0.0
+        );
     }
 }

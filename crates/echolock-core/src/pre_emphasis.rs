@@ -61,7 +61,6 @@ impl PreEmphasis {
     pub fn scale(&self) -> f32 {
         self.scale
     }
-
 }
 
 impl Process<f32, f32, PreEmphasisState> for PreEmphasis {

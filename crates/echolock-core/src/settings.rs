@@ -60,7 +60,11 @@ impl core::fmt::Display for SettingError {
 impl core::error::Error for SettingError {}
 
 /// `Ok(())` if `value` is finite and strictly positive.
-pub fn positive(setting: &'static str, value: f32, allowed: &'static str) -> Result<(), SettingError> {
+pub fn positive(
+    setting: &'static str,
+    value: f32,
+    allowed: &'static str,
+) -> Result<(), SettingError> {
     if value.is_finite() && value > 0.0 {
         Ok(())
     } else {
@@ -82,7 +86,11 @@ pub fn non_negative(
 }
 
 /// `Ok(())` if `value` is finite.
-pub fn finite(setting: &'static str, value: f32, allowed: &'static str) -> Result<(), SettingError> {
+pub fn finite(
+    setting: &'static str,
+    value: f32,
+    allowed: &'static str,
+) -> Result<(), SettingError> {
     if value.is_finite() {
         Ok(())
     } else {
@@ -209,7 +217,7 @@ impl SettingValue for Option<f32> {
 /// What one setting is: the row of a settings struct's `KEYS` table.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Key {
-    /// The key: the field's name, with its unit (`tracking_bandwidth_hz`).
+    /// The key: the field's name, with its unit (`sawtooth_frequency_hz`).
     pub name: &'static str,
     /// The unit (`Hz`; empty for a ratio, a count or a choice).
     pub unit: &'static str,
@@ -299,7 +307,15 @@ macro_rules! __setting_range {
         )
     };
     (allowed, $unit:literal, closed($lo:literal, $hi:literal)) => {
-        concat!("must be in [", stringify!($lo), ", ", stringify!($hi), "] (", $unit, ")")
+        concat!(
+            "must be in [",
+            stringify!($lo),
+            ", ",
+            stringify!($hi),
+            "] (",
+            $unit,
+            ")"
+        )
     };
     (check, $key:expr, $v:expr, $unit:literal, open_closed($lo:literal, $hi:literal)) => {
         $crate::settings::in_open_closed(
@@ -311,7 +327,15 @@ macro_rules! __setting_range {
         )
     };
     (allowed, $unit:literal, open_closed($lo:literal, $hi:literal)) => {
-        concat!("must be in (", stringify!($lo), ", ", stringify!($hi), "] (", $unit, ")")
+        concat!(
+            "must be in (",
+            stringify!($lo),
+            ", ",
+            stringify!($hi),
+            "] (",
+            $unit,
+            ")"
+        )
     };
     (check, $key:expr, $v:expr, $unit:literal, int($lo:literal, $hi:literal)) => {
         $crate::settings::in_range(
@@ -323,7 +347,13 @@ macro_rules! __setting_range {
         )
     };
     (allowed, $unit:literal, int($lo:literal, $hi:literal)) => {
-        concat!("must be a whole number in [", stringify!($lo), ", ", stringify!($hi), "]")
+        concat!(
+            "must be a whole number in [",
+            stringify!($lo),
+            ", ",
+            stringify!($hi),
+            "]"
+        )
     };
 }
 
@@ -652,7 +682,10 @@ mod tests {
         assert_eq!(Demo::KEYS[0].doc.trim(), "A rate (Hz).");
         d.set_text("colour", " red ").unwrap();
         assert_eq!(d.colour, Colour::Red);
-        assert_eq!(d.set_text("count", "-1"), Err(SetError::BadValue("a whole number ≥ 0")));
+        assert_eq!(
+            d.set_text("count", "-1"),
+            Err(SetError::BadValue("a whole number ≥ 0"))
+        );
         assert_eq!(d.set_text("nope", "1"), Err(SetError::UnknownKey));
         d.set_text("flag", "on").unwrap();
         assert!(d.flag);

@@ -9,9 +9,7 @@
 
 use crate::export::FacilityError;
 use crate::mat::{self, MatValue};
-use crate::reduction::{
-    BeamCalibration, DyLoop, DyMeasurement, FacilityValues, RawSet,
-};
+use crate::reduction::{BeamCalibration, DyLoop, DyMeasurement, FacilityValues, RawSet};
 use std::path::Path;
 
 /// Read a dy `.mat` file.

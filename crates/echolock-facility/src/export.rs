@@ -17,9 +17,7 @@
 //! is taken from the header (`I1_A … IN_A`, `n1_A … nN_A`), any PSU name, tilt and loop count
 //! is accepted, and a truncated last loop is kept.
 
-use crate::reduction::{
-    BeamCalibration, DyLoop, DyMeasurement, FacilityValues, RawSet,
-};
+use crate::reduction::{BeamCalibration, DyLoop, DyMeasurement, FacilityValues, RawSet};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 

@@ -5,10 +5,10 @@
 //! `ECHOLOCK_REQUIRE_FACILITY_DATA=1`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use echolock_facility::reduction::{self, DyMeasurement, NoiseChoice};
-use echolock_facility::export::{self as facility, read_facility_csv, read_facility_mean_csv};
-use echolock_testdata as facility_data;
 use echolock_facility::dy_mat::{dy_from_bytes, read_dy_mat};
+use echolock_facility::export::{self as facility, read_facility_csv, read_facility_mean_csv};
+use echolock_facility::reduction::{self, DyMeasurement, NoiseChoice};
+use echolock_testdata as facility_data;
 use std::path::{Path, PathBuf};
 
 fn data(test: &str) -> Option<PathBuf> {

@@ -4,8 +4,8 @@
 //! lstsq stored in the file, from the compressed and the uncompressed variant.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use echolock_facility::reduction::{self, NoiseChoice};
 use echolock_facility::dy_mat::read_dy_mat;
+use echolock_facility::reduction::{self, NoiseChoice};
 use std::path::Path;
 
 #[test]

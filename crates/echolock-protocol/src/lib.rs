@@ -83,7 +83,6 @@ pub use frame::{
     encode,
 };
 pub use message::{
-    BoardInfo, CHANGE_KEY_CAPACITY, Change, Command, Frame, MAX_CHANGES, Message, Outcome,
-    Refusal, Reply, SettingsSource, VALUE_CAPACITY,
-    Telemetry, bounded,
+    BoardInfo, CHANGE_KEY_CAPACITY, Change, Command, Frame, MAX_CHANGES, Message, Outcome, Refusal,
+    Reply, SettingsSource, Telemetry, VALUE_CAPACITY, bounded,
 };

@@ -32,6 +32,8 @@ pub struct Frame<S, M> {
 }
 
 /// What a frame carries. The postcard enum index is the message's kind on the wire.
+// No allocator to box the large variant into: one message is decoded at a time, in place.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Message<S, M> {
     /// Board → host, every `telemetry_every_samples` samples.
@@ -132,6 +134,8 @@ pub struct BoardInfo {
 }
 
 /// Host → board.
+// No allocator to box a `Set`'s changes into: one command is handled at a time, in place.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Command {
     /// Answered with [`Outcome::Pong`].
@@ -149,7 +153,7 @@ pub enum Command {
 /// configuration files: numbers, `true`/`false`, a choice's word).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Change {
-    /// The key (`tracking_bandwidth_hz`).
+    /// The key (`hold_threshold`).
     pub key: heapless::String<CHANGE_KEY_CAPACITY>,
     /// The value (`0.02`).
     pub value: heapless::String<VALUE_CAPACITY>,

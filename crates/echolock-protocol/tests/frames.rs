@@ -3,8 +3,8 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use echolock_protocol::{
-    CRC, Change, Command, DecodeError, MAX_CHANGES, MAX_WIRE_BYTES, Outcome, PROTOCOL_VERSION,
-    Refusal, Reply, SettingsSource, Telemetry, BoardInfo, bounded, cobs, decode_raw, encode,
+    BoardInfo, CRC, Change, Command, DecodeError, MAX_CHANGES, MAX_WIRE_BYTES, Outcome,
+    PROTOCOL_VERSION, Refusal, Reply, SettingsSource, Telemetry, bounded, cobs, decode_raw, encode,
 };
 use proptest::prelude::*;
 
@@ -40,11 +40,18 @@ type Message = echolock_protocol::Message<Record, Method>;
 type FrameDecoder = echolock_protocol::FrameDecoder<Record, Method>;
 
 fn any_change() -> impl Strategy<Value = Change> {
-    ("[a-z_]{1,32}", "[ -~]{0,24}").prop_map(|(k, v): (String, String)| Change::new(&k, &v).unwrap())
+    ("[a-z_]{1,32}", "[ -~]{0,24}")
+        .prop_map(|(k, v): (String, String)| Change::new(&k, &v).unwrap())
 }
 
 fn any_settings() -> impl Strategy<Value = Record> {
-    (any_f32(), any::<u32>(), any::<bool>(), any_text::<16>(), proptest::option::of(any_f32()))
+    (
+        any_f32(),
+        any::<u32>(),
+        any::<bool>(),
+        any_text::<16>(),
+        proptest::option::of(any_f32()),
+    )
         .prop_map(|(rate_hz, periods, enabled, word, optional)| Record {
             rate_hz,
             periods,

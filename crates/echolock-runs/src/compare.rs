@@ -120,7 +120,11 @@ impl Observer for Averages {
 }
 
 /// One run of `method` on `config` with a total beam time `budget_s`.
-pub fn run_once(config: &Config, method: Method, budget_s: f64) -> Result<RunEstimate, ConfigError> {
+pub fn run_once(
+    config: &Config,
+    method: Method,
+    budget_s: f64,
+) -> Result<RunEstimate, ConfigError> {
     let mut c = config.clone();
     match method {
         Method::SpinRotator => {
@@ -320,4 +324,3 @@ pub fn compare(
     }
     Ok(rows)
 }
-

@@ -9,7 +9,6 @@
 //! 2021 Cambridge machine. A file may give only some keys; unknown keys are errors, and
 //! [`Config::validate`] checks every range, naming the key, the value and what is allowed.
 
-use crate::response::ResponseMeasurementConfig;
 use echolock_core::{FourPointSettings, SpinRotatorSettings};
 use echolock_sim::Instrument;
 use echolock_sim::config::{
@@ -131,6 +130,145 @@ impl Default for CalibrationConfig {
     }
 }
 
+/// `[response]`: the square-wave measurement of the apparatus response
+/// (`echolock response measure`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ResponseMeasurementConfig {
+    /// Square-wave frequency (Hz). Default 10.
+    pub frequency_hz: f64,
+    /// Whole cycles recorded (after settling). Default 600 (60 s at 10 Hz).
+    pub cycles: u32,
+    /// Mean of the two phase-coil currents, the operating point I_op (A). Default 0.
+    pub operating_point_a: f64,
+    /// Step between the two currents, `I_hi − I_lo` (A); non-zero. Default 0.1 (a secant
+    /// 0.8 % below the tangent slope at 8 meV; the weak default beam needs the signal).
+    pub step_a: f64,
+    /// Sampling rate of the recording (Hz); the instrument is simulated at this rate.
+    /// `sample_rate_hz / frequency_hz` must be an even whole number ≥ 8. Default 5000.
+    pub sample_rate_hz: f64,
+    /// Square wave run before recording starts (s), rounded up to whole cycles (at least
+    /// one); default (key absent): long enough for the detector, the coil and the AC
+    /// coupling to settle (see [`crate::response::auto_settle_s`]).
+    pub settle_s: Option<f64>,
+}
+
+impl Default for ResponseMeasurementConfig {
+    fn default() -> Self {
+        ResponseMeasurementConfig {
+            frequency_hz: 10.0,
+            cycles: 600,
+            operating_point_a: 0.0,
+            step_a: 0.1,
+            sample_rate_hz: 5_000.0,
+            settle_s: None,
+        }
+    }
+}
+
+impl ResponseMeasurementConfig {
+    /// Check the section against the rest of the configuration (keys `response.*`).
+    pub fn validate(&self, config: &Config) -> Result<(), ConfigError> {
+        let fs = self.sample_rate_hz;
+        if !(fs.is_finite() && fs > 0.0 && fs <= 1.0e7) {
+            return Err(ConfigError::new(
+                "response.sample_rate_hz",
+                fs,
+                "must be in (0, 1e7] Hz",
+            ));
+        }
+        let f = self.frequency_hz;
+        if !(f.is_finite() && f > 0.0) {
+            return Err(ConfigError::new(
+                "response.frequency_hz",
+                f,
+                "must be > 0 (Hz)",
+            ));
+        }
+        let n = fs / f;
+        let whole = n.round();
+        if (n - whole).abs() > 1e-9 * n || whole < 8.0 || whole % 2.0 != 0.0 {
+            return Err(ConfigError::new(
+                "response.frequency_hz",
+                f,
+                format!(
+                    "response.sample_rate_hz / frequency_hz must be an even whole number ≥ 8 (samples per cycle), but it is {n}"
+                ),
+            ));
+        }
+        if !(2..=10_000_000).contains(&self.cycles) {
+            return Err(ConfigError::new(
+                "response.cycles",
+                self.cycles,
+                "must be an integer in [2, 10000000]",
+            ));
+        }
+        if whole * self.cycles as f64 > 2.0e9 {
+            return Err(ConfigError::new(
+                "response.cycles",
+                self.cycles,
+                format!(
+                    "the recording would hold {} samples; at most 2e9",
+                    whole * self.cycles as f64
+                ),
+            ));
+        }
+        let op = self.operating_point_a;
+        if !op.is_finite() {
+            return Err(ConfigError::new(
+                "response.operating_point_a",
+                op,
+                "must be a finite number (A)",
+            ));
+        }
+        let step = self.step_a;
+        if !(step.is_finite() && step != 0.0) {
+            return Err(ConfigError::new(
+                "response.step_a",
+                step,
+                "must be finite and non-zero (A)",
+            ));
+        }
+        let limit = config.coil_driver.current_limit_a;
+        if op.abs() + 0.5 * step.abs() > limit {
+            return Err(ConfigError::new(
+                "response.step_a",
+                step,
+                format!(
+                    "operating_point_a ± step_a/2 = {} … {} A must stay within the driver's current limit ±{limit} A (`[coil_driver] current_limit_a`)",
+                    op - 0.5 * step.abs(),
+                    op + 0.5 * step.abs()
+                ),
+            ));
+        }
+        if op != 0.0 && config.coil_driver.ac_corner_hz > 0.0 {
+            return Err(ConfigError::new(
+                "response.operating_point_a",
+                op,
+                format!(
+                    "the coil driver is AC-coupled (`[coil_driver] ac_corner_hz` = {} Hz) and cannot hold a DC operating point: use 0, or set ac_corner_hz = 0 (a DC-coupled supply) for this measurement",
+                    config.coil_driver.ac_corner_hz
+                ),
+            ));
+        }
+        if let Some(s) = self.settle_s {
+            if !(s.is_finite() && (0.0..=1.0e6).contains(&s)) {
+                return Err(ConfigError::new(
+                    "response.settle_s",
+                    s,
+                    "must be in [0, 1e6] s (or left out for the automatic choice)",
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Samples per cycle, `sample_rate_hz / frequency_hz` (validated to be even and whole).
+    pub fn samples_per_cycle(&self) -> u64 {
+        (self.sample_rate_hz / self.frequency_hz).round() as u64
+    }
+}
+
 /// Names of the built-in presets.
 pub const PRESETS: [&str; 2] = ["paper", "cambridge-2021"];
 
@@ -246,7 +384,10 @@ impl Config {
             return Err(ConfigError::new(
                 "coil_driver.ac_corner_hz",
                 d.ac_corner_hz,
-                format!("must be ≤ a tenth of controller.sawtooth_frequency_hz ({} Hz)", 0.1 * f),
+                format!(
+                    "must be ≤ a tenth of controller.sawtooth_frequency_hz ({} Hz)",
+                    0.1 * f
+                ),
             ));
         }
         Ok(())
@@ -295,7 +436,9 @@ impl Config {
             return Err(ConfigError::new(
                 "controller.max_amplitude_a",
                 c.max_amplitude_a,
-                format!("must be ≤ {dac_max} A (what the DAC and the driver's current limit allow)"),
+                format!(
+                    "must be ≤ {dac_max} A (what the DAC and the driver's current limit allow)"
+                ),
             ));
         }
         if !(c.initial_amplitude_a >= c.min_amplitude_a

@@ -8,22 +8,7 @@ use echolock_core::{
     InputGuard, InstrumentSettings, ResponseModel, ResponseSource, SettingError,
     SpinRotatorSettings,
 };
-use echolock_physics::speed_m_per_s_from_energy_mev;
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn settings_widen_to_the_number_written() {
-        assert_eq!(wide(0.05), 0.05);
-        assert_eq!(wide(5.0), 5.0);
-        assert_eq!(wide(-1.0), -1.0);
-        assert_eq!(wide(6.328e-3), 6.328e-3);
-        assert!(wide(f32::NAN).is_nan());
-        assert_eq!(wide(f32::INFINITY), f64::INFINITY);
-    }
-}
+use echolock_physics::{ApparatusResponse, speed_m_per_s_from_energy_mev};
 
 /// A controller setting (`f32`, as the controller holds it) for the host's `f64`
 /// arithmetic: the number its shortest decimal form reads as, which is the value written in
@@ -64,6 +49,18 @@ pub fn converters(config: &Config) -> Result<(CoilDac, DetectorAdc), SettingErro
     Ok((dac, adc))
 }
 
+/// The controller's response model (τ, f1, f2) from a measured response (a response file's),
+/// checked as the controller checks its settings.
+pub fn measured_response(r: &ApparatusResponse) -> Result<ResponseModel, SettingError> {
+    let model = ResponseModel {
+        tau_s: r.tau_s as f32,
+        f1_hz: r.f1_hz as f32,
+        f2_hz: r.f2_hz as f32,
+    };
+    model.validate()?;
+    Ok(model)
+}
+
 /// The detector's valid input range: the ADC's rails (V).
 pub fn input_guard(adc: &DetectorAdc) -> InputGuard {
     InputGuard {
@@ -102,8 +99,7 @@ pub fn spin_rotator_settings(
         ));
     let instrument = InstrumentSettings {
         sample_rate_hz: config.run.sample_rate_hz as f32,
-        background_v: (config.detector.background_a * config.detector.electrometer_v_per_a)
-            as f32,
+        background_v: (config.detector.background_a * config.detector.electrometer_v_per_a) as f32,
         response_tau_s: model.tau_s,
         response_f1_hz: model.f1_hz,
         response_f2_hz: model.f2_hz,
@@ -114,4 +110,19 @@ pub fn spin_rotator_settings(
         coil_time_constant_s: config.phase_coil.time_constant_s as f32,
     };
     Ok((settings, instrument, input_guard(&adc)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_widen_to_the_number_written() {
+        assert_eq!(wide(0.05), 0.05);
+        assert_eq!(wide(5.0), 5.0);
+        assert_eq!(wide(-1.0), -1.0);
+        assert_eq!(wide(6.328e-3), 6.328e-3);
+        assert!(wide(f32::NAN).is_nan());
+        assert_eq!(wide(f32::INFINITY), f64::INFINITY);
+    }
 }

@@ -28,9 +28,9 @@ use echolock_analysis::cramer_rao::{self, ReadingNoise, SignalModel};
 use echolock_analysis::four_point::{
     NPointDesign, NPointFit, NPointModel, NoiseModel, PolarisationEstimate,
 };
+use echolock_core::InputGuard;
 use echolock_core::coil::{CoilDac, DetectorAdc};
 use echolock_core::four_point::{FourPointInstrument, FourPointResult, FourPointSequencer};
-use echolock_core::InputGuard;
 use echolock_sim::Instrument;
 
 /// Where the phase coil's Ω_p and σ_p come from.
@@ -271,8 +271,7 @@ fn sequencer_instrument(
         omega_rad_per_a: omega_p as f32,
         envelope_width_a: sigma_p as f32,
         response: Some(configured_response(config)),
-        background_v: (config.detector.background_a * config.detector.electrometer_v_per_a)
-            as f32,
+        background_v: (config.detector.background_a * config.detector.electrometer_v_per_a) as f32,
         ac_corner_hz: if config.controller.ac_compensation {
             config.coil_driver.ac_corner_hz as f32
         } else {
@@ -284,7 +283,11 @@ fn sequencer_instrument(
 }
 
 /// The sequencer for the configuration and the phase coil's Ω_p and σ_p.
-fn sequencer(config: &Config, omega_p: f64, sigma_p: f64) -> Result<FourPointSequencer, ConfigError> {
+fn sequencer(
+    config: &Config,
+    omega_p: f64,
+    sigma_p: f64,
+) -> Result<FourPointSequencer, ConfigError> {
     let (instrument, guard) = sequencer_instrument(config, omega_p, sigma_p)?;
     FourPointSequencer::new(&config.four_point, &instrument, guard).map_err(setting_error)
 }
@@ -376,7 +379,14 @@ pub fn run_four_point<O: FourPointObserver>(
     )
     .map_err(|e| ConfigError::new("four_point.points", points, e))?;
     let t0 = bench.inst.time_s();
-    let mut sets = measure(config, &mut bench, &mut seq, &design, meas_samples, observer)?;
+    let mut sets = measure(
+        config,
+        &mut bench,
+        &mut seq,
+        &design,
+        meas_samples,
+        observer,
+    )?;
     observer.progress(1.0);
 
     let (noise_model, noise_a) = pool_noise(config, &design, &mut sets);
@@ -540,9 +550,9 @@ fn calibrate<O: FourPointObserver>(
         )
     })?;
     // The simulator's own constants (CODATA) turn ω_in into the beam energy.
-    let beam = fit.beam_energy(b_in, &Codata).map_err(|e| {
-        ConfigError::new("solenoids.incoming_field_integral_t_m_per_a", b_in, e)
-    })?;
+    let beam = fit
+        .beam_energy(b_in, &Codata)
+        .map_err(|e| ConfigError::new("solenoids.incoming_field_integral_t_m_per_a", b_in, e))?;
     let true_omega_in = echolock_physics::precession_constant_rad_per_a(b_in, e0);
     Ok(CalibrationResult {
         scan,

@@ -362,8 +362,6 @@ impl Default for NoiseConfig {
     }
 }
 
-/// Error detector of the spin-rotator loop.
-
 /// The whole simulated instrument, and how it is sampled.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct InstrumentConfig {
@@ -551,7 +549,10 @@ impl InstrumentConfig {
             }
         }
 
-        finite("instrument.phase_offset_rad", self.geometry.phase_offset_rad)?;
+        finite(
+            "instrument.phase_offset_rad",
+            self.geometry.phase_offset_rad,
+        )?;
         range(
             "instrument.flight_path_m",
             self.geometry.flight_path_m,

@@ -22,7 +22,8 @@
 
 use crate::config::{ConfigError, InstrumentConfig, SampleModel};
 use crate::detector::DelayedTwoPole;
-use crate::noise::{NoiseSource, OrnsteinUhlenbeck, ziggurat_with_continuation};
+use crate::noise::{NoiseSource, OrnsteinUhlenbeck};
+use crate::normal::ziggurat_with_continuation;
 use crate::schedule::EnergySchedule;
 use echolock_physics::distribution::Tabulated;
 use echolock_physics::{
@@ -300,9 +301,8 @@ impl Instrument {
 
         let de = &c.detector;
         let e_min = schedule.min_energy_mev();
-        let max_delay = c.geometry.flight_path_m / speed_m_per_s_from_energy_mev(e_min)
-            + de.extra_delay_s
-            + h;
+        let max_delay =
+            c.geometry.flight_path_m / speed_m_per_s_from_energy_mev(e_min) + de.extra_delay_s + h;
 
         let n = &c.noise;
         let mean_signal = c.beam.detector_current_a + de.background_a;
@@ -610,12 +610,12 @@ impl Instrument {
                 .zip(&u_bits[..m])
                 .zip(lambda[..m].iter().zip(&sqrt_lambda[..m]).zip(&t[..m]))
             {
-                *c = crate::poisson::fast(l, s, tk, crate::poisson::uniform(ub));
+                *c = crate::poisson::fast(l, s, tk, crate::draws::uniform(ub));
             }
             // The few samples the fast path leaves (NaN), in order.
             for k in 0..m {
                 if counts[k].is_nan() {
-                    let u = crate::poisson::uniform(u_bits[k]);
+                    let u = crate::draws::uniform(u_bits[k]);
                     counts[k] = crate::poisson::finish(
                         &mut self.noise.rare_p,
                         lambda[k],

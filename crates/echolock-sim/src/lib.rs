@@ -11,9 +11,11 @@
 
 pub mod config;
 pub mod detector;
+pub mod draws;
 pub mod fastmath;
 pub mod instrument;
 pub mod noise;
+pub mod normal;
 pub mod poisson;
 pub mod schedule;
 

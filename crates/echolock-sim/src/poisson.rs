@@ -15,6 +15,7 @@
 //! product method, as `rand_distr` does. The result has exactly the Poisson distribution
 //! (tested below against the probability mass function).
 
+use crate::draws::uniform;
 use rand::{Rng, RngExt};
 use rand_distr::{Distribution, Exp1};
 use rand_xoshiro::Xoshiro256PlusPlus;
@@ -22,7 +23,7 @@ use rand_xoshiro::Xoshiro256PlusPlus;
 /// A Poisson deviate of mean `lambda` (0 for `lambda ≤ 0` or NaN), all its random numbers
 /// from `rng`: the normal of step N, the uniform of step S, then the slow steps if needed.
 pub fn poisson(rng: &mut Xoshiro256PlusPlus, lambda: f64) -> f64 {
-    let t = crate::noise::standard_normal(rng);
+    let t = crate::normal::standard_normal(rng);
     let u = uniform(rng.next_u64());
     from_draws(rng, lambda, lambda.sqrt(), t, u)
 }
@@ -43,13 +44,6 @@ pub fn from_draws(
     } else {
         k
     }
-}
-
-/// A uniform deviate on [0, 1) from the top 52 bits of a random word (an exponent-bits
-/// construction, vectorisable, unlike a conversion from a 64-bit integer).
-#[inline(always)]
-pub fn uniform(bits: u64) -> f64 {
-    f64::from_bits((bits >> 12) | 0x3FF0_0000_0000_0000) - 1.0
 }
 
 /// Steps N, I and S of method PD for mean `lambda` (√λ = `sqrt_lambda`) with the standard
@@ -102,20 +96,6 @@ fn floor_small(g: f64) -> f64 {
     use crate::fastmath::MAGIC;
     let r = (g + MAGIC) - MAGIC;
     r - if r > g { 1.0 } else { 0.0 }
-}
-
-/// Runs a rare path on a copy of the generator and writes the copy back, so that the
-/// generator of the (inlined) fast path never has its address taken and can stay in
-/// registers across a caller's sample loop.
-#[inline(always)]
-pub(crate) fn out_of_line(
-    rng: &mut Xoshiro256PlusPlus,
-    f: impl FnOnce(&mut Xoshiro256PlusPlus) -> f64,
-) -> f64 {
-    let mut copy = rng.clone();
-    let v = f(&mut copy);
-    *rng = copy;
-    v
 }
 
 /// Steps P/Q (for the candidate `k` with the uniform `u` of step S, when step N gave one)

@@ -22,8 +22,8 @@ mod hardware;
 use core::cell::RefCell;
 use critical_section::Mutex;
 use echolock_board::mcp4725::{Mcp4725, PowerDown};
+use echolock_board::wire::{Frame, FrameDecoder, Outcome};
 use echolock_board::{Board, Plan, default_settings, plan, store};
-use echolock_protocol::{FrameDecoder, Outcome};
 use hal::Clock;
 use hal::fugit::RateExtU32;
 use hal::gpio::bank0::{Gpio4, Gpio5, Gpio26};
@@ -102,7 +102,7 @@ impl SampleLoop {
 
     /// After new settings: a new sample rate takes effect from the next tick.
     fn retime(&mut self) {
-        let p = period_ns(self.board.settings().sample_rate_hz);
+        let p = period_ns(self.board.settings().instrument.sample_rate_hz);
         if p != self.period_ns {
             self.period_ns = p;
             self.next_ns = self.now_ns() + p;
@@ -134,10 +134,7 @@ fn halt() -> ! {
 
 /// Answer one received frame: validate outside the critical section, swap in inside it,
 /// store, reply.
-fn handle(
-    received: Result<echolock_protocol::Frame, echolock_protocol::DecodeError>,
-    flash: &mut flash::FlashStore,
-) {
+fn handle(received: Result<Frame, echolock_protocol::DecodeError>, flash: &mut flash::FlashStore) {
     let Some((settings, hw, info)) = with_loop(|l| {
         (
             *l.board.settings(),
@@ -239,7 +236,7 @@ fn main() -> ! {
         halt()
     };
     alarm.enable_interrupt();
-    let period = period_ns(board.settings().sample_rate_hz);
+    let period = period_ns(board.settings().instrument.sample_rate_hz);
     let mut sample_loop = SampleLoop {
         board,
         detector,

@@ -205,4 +205,3 @@ impl BodeData {
         self.used().count()
     }
 }
-

@@ -25,12 +25,12 @@
 //! when present); other keys are information for people and may grow. Non-finite numbers are
 //! written as `null`.
 
+use super::bode::BodeData;
 use super::error::ResponseError;
 use super::fit::ResponseFit;
 use super::settling::{
     DEFAULT_BIAS_REL, conservative_settling_s, four_point_settling_s, rule_of_thumb_settling_s,
 };
-use super::bode::BodeData;
 use echolock_physics::ApparatusResponse;
 use serde_json::{Value, json};
 
@@ -188,7 +188,16 @@ fn required(v: &Value, field: &str, unit: &str) -> Result<f64, ResponseError> {
     })
 }
 
-/// Read a response file (the text of its JSON).
+/// Read and parse the response file at `path`.
+pub fn read(path: &std::path::Path) -> Result<ResponseFileContents, ResponseError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ResponseError::BadFile {
+        field: None,
+        detail: format!("cannot read: {e}"),
+    })?;
+    parse(&text)
+}
+
+/// Parse a response file's text.
 pub fn parse(text: &str) -> Result<ResponseFileContents, ResponseError> {
     let v: Value = serde_json::from_str(text).map_err(|e| ResponseError::BadFile {
         field: None,

@@ -29,9 +29,9 @@
 //! the minimal-delay branch, `−1/(4f) < τ ≤ 1/(4f)`: choose the square-wave period longer
 //! than 4τ (at 10 Hz, τ < 25 ms).
 
+use super::bode::{BodeData, BodePoint};
 use super::chi2::chi2_survival;
 use super::error::ResponseError;
-use super::bode::{BodeData, BodePoint};
 use echolock_physics::{ApparatusResponse, Complex64};
 use levenberg_marquardt::{LeastSquaresProblem, LevenbergMarquardt};
 use nalgebra::storage::Owned;

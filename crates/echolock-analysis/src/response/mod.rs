@@ -58,12 +58,12 @@ pub mod spectrum;
 pub mod trace;
 pub mod trace_file;
 
+pub use bode::{BodeData, BodePoint, ComplexMean, Linearity};
 pub use error::ResponseError;
 pub use fit::{FitMethod, ResponseFit, fit, fit_joint, fit_paper, starting_values};
 pub use segments::{MIN_SAMPLES_PER_THREAD, worker_threads};
 pub use settling::{
     conservative_settling_s, four_point_settling_s, rule_of_thumb_settling_s, settling_time_s,
 };
-pub use bode::{BodeData, BodePoint, ComplexMean, Linearity};
 pub use spectrum::{AnalysisOptions, analyse};
 pub use trace::Trace;

@@ -68,7 +68,6 @@ pub const MAX_CYCLES_PER_SEGMENT: usize = 16;
 /// Fewest harmonics the fits need (four parameters).
 pub const MIN_HARMONICS: usize = 4;
 
-
 /// Options of [`analyse`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct AnalysisOptions {

@@ -132,9 +132,7 @@ impl SpinRotatorConfig {
             fixed_delay_s: response.fixed_delay_s,
             reference_amplitude_a: response.reference_amplitude_a,
             corrects_readout: s.correct_readout,
-            amplitude_fit: s
-                .amplitude_correction
-                .then(|| AmplitudeFit::new(spread)),
+            amplitude_fit: s.amplitude_correction.then(|| AmplitudeFit::new(spread)),
             harmonic_correction: response.harmonic_correction,
             sampled_response: response.sampled,
             lag_compensation: response.lag_compensation,
@@ -173,7 +171,11 @@ impl SpinRotatorConfig {
 
     /// The AC corner the drive pre-compensates (0: none).
     fn ac_corner_hz(s: &SpinRotatorSettings, i: &InstrumentSettings) -> f32 {
-        if s.ac_compensation { i.ac_corner_hz } else { 0.0 }
+        if s.ac_compensation {
+            i.ac_corner_hz
+        } else {
+            0.0
+        }
     }
 
     /// The coil L/R the drive pre-compensates (0: none).

@@ -147,11 +147,18 @@ mod tests {
 
     /// A controller for `settings` on the default instrument, with unbounded input.
     fn controller(settings: &SpinRotatorSettings) -> SpinRotator {
-        SpinRotator::new(settings, &InstrumentSettings::default(), InputGuard::UNBOUNDED)
-            .unwrap()
+        SpinRotator::new(
+            settings,
+            &InstrumentSettings::default(),
+            InputGuard::UNBOUNDED,
+        )
+        .unwrap()
     }
 
-    fn config_error(settings: &SpinRotatorSettings, instrument: &InstrumentSettings) -> SettingError {
+    fn config_error(
+        settings: &SpinRotatorSettings,
+        instrument: &InstrumentSettings,
+    ) -> SettingError {
         SpinRotatorConfig::new(settings, instrument, InputGuard::UNBOUNDED).unwrap_err()
     }
 

@@ -73,8 +73,7 @@ impl SpinRotatorConfig {
         let r = &mut st.readout;
         r.periods = r.periods.wrapping_add(1);
         r.offset = p.c;
-        let valid =
-            !st.period_invalid && p.c.is_finite() && p.x1.is_finite() && p.x2.is_finite();
+        let valid = !st.period_invalid && p.c.is_finite() && p.x1.is_finite() && p.x2.is_finite();
         st.period_invalid = false;
         r.valid = valid;
         if !valid {

@@ -3,9 +3,9 @@
 //! uncertainties, and compare with the facility's own results when the file carries them.
 
 use crate::error::CliError;
+use crate::table::CsvStream;
 use clap::Args;
-use echolock_analysis::cambridge::{self, DyMeasurement, NoiseChoice, Reduction};
-use echolock_io::table::CsvStream;
+use echolock_facility::reduction::{self, DyMeasurement, NoiseChoice, Reduction};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -60,11 +60,11 @@ fn read(a: &FourpointArgs) -> Result<(DyMeasurement, PathBuf, &'static str), Cli
                     m.display()
                 )));
             }
-            let d = echolock_io::facility_mat::read_dy_mat(m).map_err(CliError::input)?;
+            let d = echolock_facility::dy_mat::read_dy_mat(m).map_err(CliError::input)?;
             Ok((d, m.clone(), "mat"))
         }
         (None, Some(r), Some(j)) => {
-            let d = echolock_io::facility::read_dy_export(r, j).map_err(CliError::input)?;
+            let d = echolock_facility::export::read_dy_export(r, j).map_err(CliError::input)?;
             Ok((d, r.clone(), "csv"))
         }
         (None, Some(_), None) => Err(CliError::input(
@@ -190,11 +190,11 @@ pub fn run(a: FourpointArgs) -> Result<(), CliError> {
     let noise = noise_choice(&a.noise)?;
     let started = Instant::now();
     let (m, file, source) = read(&a)?;
-    let r = cambridge::reduce(&m, noise)
+    let r = reduction::reduce(&m, noise)
         .map_err(|e| CliError::input(format!("{}: {e}", file.display())))?;
     let agreement = match &m.facility {
         Some(f) => Some(
-            cambridge::compare(&r, f)
+            reduction::compare(&r, f)
                 .map_err(|e| CliError::input(format!("{}: {e}", file.display())))?,
         ),
         None => None,

@@ -2,28 +2,29 @@
 //! from simulation (PNG and SVG), plus new ones, with an index (`DIR/index.md`) that gives
 //! each figure a one-line caption. Figures are named by the paper's LaTeX labels.
 
-use crate::ConfigArgs;
+use crate::config_args::ConfigArgs;
 use crate::error::CliError;
-use crate::figs;
+use crate::plots;
 use crate::progress::Progress;
-use crate::{figs_fourpoint, figs_response};
 use clap::Args;
 use echolock_analysis::cramer_rao::{poisson_even, poisson_sawtooth};
 use echolock_analysis::response::{AnalysisOptions, FitMethod, Trace, analyse, fit};
+use echolock_core::ErrorDetectorKind;
 use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
-use echolock_sim::Config;
-use echolock_sim::closed_loop::wrap_rad;
-use echolock_sim::closed_loop::{Discard, LoopPeriod, LoopSample, Observer, run_closed_loop};
-use echolock_sim::config::{DetectorKind, ScheduleKind};
-use echolock_sim::four_point_run::{
+use echolock_runs::Config;
+use echolock_runs::closed_loop::wrap_rad;
+use echolock_runs::closed_loop::{Discard, LoopPeriod, LoopSample, Observer, run_closed_loop};
+use echolock_runs::controller::wide;
+use echolock_runs::four_point::{
     Calibration, Discard as FpDiscard, FourPointObserver, SetRecord, run_four_point,
 };
-use echolock_sim::open_loop::{harmonic_sweep, run_open_loop};
-use echolock_sim::square_wave::run_square_wave;
+use echolock_runs::open_loop::{harmonic_sweep, run_open_loop};
+use echolock_runs::response::run_square_wave;
+use echolock_sim::config::ScheduleKind;
 use std::path::{Path, PathBuf};
 
 /// The response measurement that reproduces the paper's Table I.
-const TABLE1: &str = include_str!("../../../configs/response-table1.toml");
+const TABLE1: &str = include_str!("../../../../configs/response-table1.toml");
 
 /// Keeps the last completed four-point set.
 struct LastSet(Option<SetRecord>);
@@ -84,7 +85,7 @@ fn precision_against_time(config: &Config, dir: &Path) -> Result<Vec<PathBuf>, C
         })
         .collect();
     // Four-point: its sets, with Ω_p known (the calibration is not part of this figure).
-    let omega = echolock_sim::Instrument::new(config)?.omega_p_rad_per_a();
+    let omega = config.new_instrument()?.omega_p_rad_per_a();
     let fp = run_four_point(
         config,
         Calibration::Known {
@@ -217,8 +218,8 @@ impl Observer for Keep {
     }
 }
 
-fn closed(c: &Config) -> Result<(echolock_sim::closed_loop::LoopSummary, Keep), CliError> {
-    let keep = (3.0 * c.run.sample_rate_hz / c.controller.sawtooth_frequency_hz) as usize;
+fn closed(c: &Config) -> Result<(echolock_runs::closed_loop::LoopSummary, Keep), CliError> {
+    let keep = (3.0 * c.run.sample_rate_hz / wide(c.controller.sawtooth_frequency_hz)) as usize;
     let mut k = Keep {
         periods: Vec::new(),
         last: Vec::with_capacity(keep),
@@ -253,13 +254,14 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
     // fig:figure3 — the idealised model under a sawtooth at the perfect amplitude.
     {
         let ideal = idealised(&base);
-        let a0 = echolock_sim::Instrument::new(&ideal)?.perfect_amplitude_a();
-        let n = (3.0 * ideal.run.sample_rate_hz / ideal.controller.sawtooth_frequency_hz) as usize;
+        let a0 = ideal.new_instrument()?.perfect_amplitude_a();
+        let n = (3.0 * ideal.run.sample_rate_hz / wide(ideal.controller.sawtooth_frequency_hz))
+            as usize;
         let mut window = Vec::with_capacity(n);
         run_open_loop(
             &ideal,
             a0,
-            3.0 / ideal.controller.sawtooth_frequency_hz,
+            3.0 / wide(ideal.controller.sawtooth_frequency_hz),
             |s| {
                 if window.len() < n {
                     window.push((s.t_s, s.coil_a, s.detector_a));
@@ -267,7 +269,7 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
             },
             |_| {},
         )?;
-        let p = figs::figure3(&window, a0, a0, dir)?;
+        let p = plots::closed_loop::figure3(&window, a0, a0, dir)?;
         entries.push(Entry {
             stem: stem_of(&p),
             caption: "Idealised model (no delay, no detector response): a sawtooth current at the perfect amplitude gives a sinusoidal detector signal.".into(),
@@ -278,10 +280,10 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
     // fig:perfectampcomponents — harmonic content against amplitude (idealised model).
     {
         let ideal = idealised(&base);
-        let a0 = echolock_sim::Instrument::new(&ideal)?.perfect_amplitude_a();
+        let a0 = ideal.new_instrument()?.perfect_amplitude_a();
         let hi = (1.9 * a0).min(ideal.coil_driver.current_limit_a);
         let sweep = harmonic_sweep(&ideal, 0.1 * a0, hi, 91, |_| {})?;
-        let p = figs::perfect_amp_components(&sweep, dir)?;
+        let p = crate::plots::harmonics::perfect_amp_components(&sweep, dir)?;
         entries.push(Entry {
             stem: stem_of(&p),
             caption: format!(
@@ -297,8 +299,9 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
     // closed loop from a small amplitude.
     {
         let mut c = base.clone();
-        let a0 = echolock_sim::Instrument::new(&c)?.perfect_amplitude_a();
-        c.controller.initial_amplitude_a = (0.3 * a0).max(c.controller.min_amplitude_a);
+        let a0 = c.new_instrument()?.perfect_amplitude_a();
+        c.controller.initial_amplitude_a =
+            (0.3 * a0).max(wide(c.controller.min_amplitude_a)) as f32;
         c.run.duration_s = c.run.duration_s.max(60.0);
         let (s, k) = closed(&c)?;
         // The same measurement on the virtual board (the firmware's logic, its telemetry
@@ -307,11 +310,19 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
         let mut cb = c.clone();
         cb.run.seed = c.run.seed.wrapping_add(1);
         let fs = cb.run.sample_rate_hz;
-        let board: Vec<(f64, f64)> = crate::board::run_in_process(&cb, cb.run.duration_s)?
-            .iter()
-            .map(|t| (t.sample_index as f64 / fs, t.amplitude_a as f64))
-            .collect();
-        let written = figs::closed_loop_figures(&k.periods, &k.last, &s, &c, Some(&board), dir)?;
+        let board: Vec<(f64, f64)> =
+            crate::commands::board::run_in_process(&cb, cb.run.duration_s)?
+                .iter()
+                .map(|t| (t.sample_index as f64 / fs, t.amplitude_a as f64))
+                .collect();
+        let written = plots::closed_loop::closed_loop_figures(
+            &k.periods,
+            &k.last,
+            &s,
+            &c,
+            Some(&board),
+            dir,
+        )?;
         for p in written
             .iter()
             .filter(|p| p.extension().is_some_and(|e| e == "png"))
@@ -346,11 +357,13 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
         c.beam.schedule.duration_s = 300.0;
         c.beam.schedule.nozzle_end_k = 44.1;
         c.run.duration_s = 600.0;
-        let a0 = echolock_sim::Instrument::new(&c)?.perfect_amplitude_a();
-        c.controller.initial_amplitude_a = (0.6 * a0).max(c.controller.min_amplitude_a);
+        let a0 = c.new_instrument()?.perfect_amplitude_a();
+        c.controller.initial_amplitude_a =
+            (0.6 * a0).max(wide(c.controller.min_amplitude_a)) as f32;
         let sub = dir.join(".changepol");
         let (s, k) = closed(&c)?;
-        let written = figs::closed_loop_figures(&k.periods, &k.last, &s, &c, None, &sub)?;
+        let written =
+            plots::closed_loop::closed_loop_figures(&k.periods, &k.last, &s, &c, None, &sub)?;
         for p in written {
             let name = p
                 .file_name()
@@ -376,10 +389,10 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
             let phase = k as f64 * std::f64::consts::TAU / 32.0;
             let mut out = [0.0; 4];
             for (j, (det, ratio)) in [
-                (DetectorKind::PhaseReferenced, 0.3),
-                (DetectorKind::PhaseReferenced, 1.3),
-                (DetectorKind::Paper, 0.3),
-                (DetectorKind::Paper, 1.3),
+                (ErrorDetectorKind::PhaseReferenced, 0.3),
+                (ErrorDetectorKind::PhaseReferenced, 1.3),
+                (ErrorDetectorKind::Paper, 0.3),
+                (ErrorDetectorKind::Paper, 1.3),
             ]
             .iter()
             .enumerate()
@@ -387,9 +400,11 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
                 let mut c = base.clone();
                 c.sample.phase_rad = phase;
                 c.controller.error_detector = *det;
-                let a0 = echolock_sim::Instrument::new(&c)?.perfect_amplitude_a();
-                c.controller.initial_amplitude_a =
-                    (ratio * a0).clamp(c.controller.min_amplitude_a, c.controller.max_amplitude_a);
+                let a0 = c.new_instrument()?.perfect_amplitude_a();
+                c.controller.initial_amplitude_a = (ratio * a0).clamp(
+                    wide(c.controller.min_amplitude_a),
+                    wide(c.controller.max_amplitude_a),
+                ) as f32;
                 c.run.duration_s = 60.0;
                 let s = run_closed_loop(&c, None, &mut Discard)?;
                 out[j] = s.final_amplitude_a / s.perfect_amplitude_a;
@@ -450,7 +465,7 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
 
     // fig:bodeplot — the square-wave response measurement of Table I, analysed and fitted.
     {
-        let c = echolock_io::parse(TABLE1, "configs/response-table1.toml", "paper")
+        let c = echolock_runs::parse(TABLE1, "configs/response-table1.toml", "paper")
             .map_err(CliError::input)?;
         let mut t = Vec::new();
         let mut coil = Vec::new();
@@ -468,17 +483,17 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
         let bode =
             analyse(&trace, &AnalysisOptions::new(sw.frequency_hz)).map_err(CliError::failure)?;
         let f = fit(&bode, FitMethod::Joint).map_err(CliError::failure)?;
-        let p = figs_response::bode_plot(&bode, &f, "V", dir)?;
+        let p = plots::bode::bode_plot(&bode, &f, "V", dir)?;
         let r = &f.response;
         entries.push(Entry {
             stem: stem_of(&p),
             caption: format!(
                 "Apparatus response from a 10 Hz square wave (configs/response-table1.toml, {} odd harmonics): fitted G = {} V/A, f1 = {} Hz, f2 = {} Hz, τ = {} ms (paper's Table I: −11.66 V/A, 14.61 Hz, 84.6 Hz, 6.328 ms).",
                 bode.used_count(),
-                crate::response::pm(r.dc_gain, f.dc_gain_err),
-                crate::response::pm(r.f1_hz, f.f1_hz_err),
-                crate::response::pm(r.f2_hz, f.f2_hz_err),
-                crate::response::pm(r.tau_s * 1e3, f.tau_s_err * 1e3),
+                crate::format::pm(r.dc_gain, f.dc_gain_err),
+                crate::format::pm(r.f1_hz, f.f1_hz_err),
+                crate::format::pm(r.f2_hz, f.f2_hz_err),
+                crate::format::pm(r.tau_s * 1e3, f.tau_s_err * 1e3),
             ),
         });
         tick(&progress);
@@ -491,7 +506,7 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
             c.run.duration_s = 10.0;
             c
         };
-        let omega = echolock_sim::Instrument::new(&c)?.omega_p_rad_per_a();
+        let omega = c.new_instrument()?.omega_p_rad_per_a();
         let mut last = LastSet(None);
         let s = run_four_point(
             &c,
@@ -504,8 +519,8 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
         let set = last
             .0
             .ok_or_else(|| CliError::failure("the four-point run completed no set"))?;
-        let inst = echolock_sim::Instrument::new(&c)?;
-        let p = figs_fourpoint::echo_points(&inst, &set, &s, dir)?;
+        let inst = c.new_instrument()?;
+        let p = plots::four_point::echo_points(&inst, &set, &s, dir)?;
         entries.push(Entry {
             stem: stem_of(&p),
             caption: format!(

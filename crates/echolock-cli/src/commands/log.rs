@@ -9,7 +9,7 @@
 use crate::error::CliError;
 use crate::link::{DEFAULT_BAUD, LinkStats, frame_json, open};
 use clap::Args;
-use echolock_protocol::{FrameDecoder, Message, Telemetry};
+use echolock_board::wire::{FrameDecoder, Message, Telemetry};
 use serde_json::json;
 use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Read, Write};

@@ -1,14 +1,16 @@
 //! `echolock simulate --method four-point`: a simulated calibration scan of the incoming
 //! solenoid, then repeated four-point sets through the raw-code interface
-//! (`echolock_sim::four_point_run`); the summary, the sets, the scan and the figures.
+//! (`echolock_runs::four_point`); the summary, the sets, the scan and the figures.
 
 use crate::error::CliError;
-use crate::figs_fourpoint;
+use crate::files::{RunOutput, write_json};
+use crate::format::num;
+use crate::plots;
 use crate::progress::Progress;
-use crate::simulate::num;
-use echolock_analysis::fourpoint::NoiseModel;
-use echolock_io::table::CsvStream;
-use echolock_sim::four_point_run::{
+use crate::table::CsvStream;
+use echolock_analysis::four_point::NoiseModel;
+use echolock_runs::Config;
+use echolock_runs::four_point::{
     Calibration, FourPointObserver, FourPointSample, FourPointSummary, Phase, run_four_point,
 };
 use serde_json::json;
@@ -51,24 +53,15 @@ impl FourPointObserver for Recorder {
     }
 }
 
-fn write_json(path: &Path, v: &serde_json::Value) -> Result<(), CliError> {
-    let text = serde_json::to_string_pretty(v).map_err(CliError::failure)?;
-    std::fs::write(path, text + "\n").map_err(|e| CliError::io(path, e))
-}
-
 /// Run the four-point simulation into `out`.
-pub fn run(
-    config: &echolock_sim::Config,
-    out: &Path,
-    json_out: bool,
-    no_series: bool,
-    no_figures: bool,
-) -> Result<(), CliError> {
+pub fn run(config: &Config, output: &RunOutput) -> Result<(), CliError> {
+    let out = output.dir.as_path();
+    let json_out = output.json;
     let series_path = out.join("timeseries.csv");
-    let series = if no_series {
+    let series = if !output.series {
         None
     } else {
-        Some(crate::simulate::series_csv(&series_path)?)
+        Some(crate::table::series_csv(&series_path)?)
     };
     let mut rec = Recorder {
         series,
@@ -95,11 +88,11 @@ pub fn run(
     }
     let v = summary_json(&s, wall, config);
     write_json(&out.join("summary.json"), &v)?;
-    if !no_figures {
+    if output.figures {
         if let Some(cal) = &s.calibration {
             let i: Vec<f64> = cal.scan.iter().map(|p| p.incoming_a).collect();
             let y: Vec<f64> = cal.scan.iter().map(|p| p.detector_a).collect();
-            written.extend(figs_fourpoint::calibration(
+            written.extend(plots::four_point::calibration(
                 &i,
                 &y,
                 &cal.fit,
@@ -108,7 +101,7 @@ pub fn run(
             )?);
         }
         if !s.sets.is_empty() {
-            written.extend(figs_fourpoint::sets(&s, out)?);
+            written.extend(plots::four_point::sets(&s, out)?);
         }
     }
     if json_out {
@@ -229,11 +222,7 @@ fn write_scan(s: &FourPointSummary, out: &Path) -> Result<Option<PathBuf>, CliEr
 
 /// The JSON summary of a four-point run: the spin-rotator's fields plus the calibration,
 /// the bias against the truth and the Cramér–Rao bounds.
-pub fn summary_json(
-    s: &FourPointSummary,
-    wall_seconds: f64,
-    config: &echolock_sim::Config,
-) -> serde_json::Value {
+pub fn summary_json(s: &FourPointSummary, wall_seconds: f64, config: &Config) -> serde_json::Value {
     let cal = s.calibration.as_ref().map(|c| {
         let f = &c.fit;
         json!({

@@ -1,19 +1,20 @@
 //! `echolock response measure` (a square-wave measurement on the simulated instrument) and
 //! `echolock response fit` (the apparatus response from any such trace).
 
-use crate::ConfigArgs;
+use crate::config_args::ConfigArgs;
 use crate::error::CliError;
-use crate::figs_response;
+use crate::format::num;
+use crate::format::pm;
+use crate::plots;
 use crate::progress::Progress;
-use crate::simulate::num;
+use crate::table::CsvStream;
 use clap::{Args, Subcommand};
 use echolock_analysis::response::file as response_file;
 use echolock_analysis::response::{
     AnalysisOptions, BodeData, FitMethod, ResponseFit, Trace, analyse, fit,
 };
-use echolock_io::table::CsvStream;
 use echolock_physics::ApparatusResponse;
-use echolock_sim::square_wave::{SquareWaveSummary, run_square_wave};
+use echolock_runs::response::{SquareWaveSummary, run_square_wave};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -227,6 +228,21 @@ fn measure(a: MeasureArgs) -> Result<(), CliError> {
     Ok(())
 }
 
+/// The analysis names its options by their fields; on the command line they are flags.
+fn flags(message: &str) -> String {
+    let mut m = message.to_string();
+    for (field, flag) in [
+        ("`frequency_hz`", "--frequency-hz"),
+        ("`max_frequency_hz`", "--max-frequency-hz"),
+        ("`min_snr`", "--min-snr"),
+        ("`threads`", "--threads"),
+        ("`detector_column`", "--detector-column"),
+    ] {
+        m = m.replace(field, flag);
+    }
+    m
+}
+
 fn fit_trace(a: FitArgs) -> Result<(), CliError> {
     let method = FitMethod::from_name(&a.method).ok_or_else(|| {
         CliError::input(format!(
@@ -235,10 +251,12 @@ fn fit_trace(a: FitArgs) -> Result<(), CliError> {
         ))
     })?;
     let source = a.trace.display().to_string();
-    let cols = echolock_io::response_trace::read_trace(&a.trace, a.detector_column.as_deref())
-        .map_err(CliError::input)?;
-    let in_file =
-        |e: echolock_analysis::response::ResponseError| CliError::input(format!("{source}: {e}"));
+    let cols =
+        echolock_analysis::response::trace_file::read_trace(&a.trace, a.detector_column.as_deref())
+            .map_err(|e| CliError::input(flags(&e.to_string())))?;
+    let in_file = |e: echolock_analysis::response::ResponseError| {
+        CliError::input(format!("{source}: {}", flags(&e.to_string())))
+    };
     let started = Instant::now();
     let trace = Trace::new(cols.t_s, cols.coil_a, cols.detector).map_err(in_file)?;
     let options = AnalysisOptions {
@@ -249,7 +267,9 @@ fn fit_trace(a: FitArgs) -> Result<(), CliError> {
     };
     let bode = analyse(&trace, &options).map_err(|e| match e {
         // Option errors name the flag, not the file.
-        echolock_analysis::response::ResponseError::InvalidOption { .. } => CliError::input(e),
+        echolock_analysis::response::ResponseError::InvalidOption { .. } => {
+            CliError::input(flags(&e.to_string()))
+        }
         other => in_file(other),
     })?;
     let main = fit(&bode, method).map_err(in_file)?;
@@ -274,7 +294,7 @@ fn fit_trace(a: FitArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::io(&p, e))?;
         written.push(p);
         if !a.no_figures {
-            written.extend(figs_response::bode_plot(
+            written.extend(plots::bode::bode_plot(
                 &bode,
                 &main,
                 &cols.detector_unit,
@@ -291,26 +311,6 @@ fn fit_trace(a: FitArgs) -> Result<(), CliError> {
         }
     }
     Ok(())
-}
-
-/// `v ± e` with `e` to two significant digits and `v` to the same decimal place (scientific
-/// notation for very small or large values).
-pub fn pm(v: f64, e: f64) -> String {
-    if !v.is_finite() {
-        return format!("{v}");
-    }
-    if !(e.is_finite() && e > 0.0) {
-        return format!("{v:.6} ± {e}");
-    }
-    let mag = v.abs().max(e);
-    if !(1e-3..1e5).contains(&mag) {
-        let exp = mag.log10().floor() as i32;
-        let scale = 10f64.powi(exp);
-        let digits = (exp - (e.log10().floor() as i32 - 1)).clamp(0, 12) as usize;
-        return format!("({:.d$} ± {:.d$})e{exp}", v / scale, e / scale, d = digits);
-    }
-    let digits = (1 - e.log10().floor() as i32).clamp(0, 12) as usize;
-    format!("{v:.digits$} ± {e:.digits$}")
 }
 
 fn print_summary(main: &ResponseFit, other: Option<&ResponseFit>, b: &BodeData, unit: &str) {

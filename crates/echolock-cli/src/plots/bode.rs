@@ -2,7 +2,7 @@
 //! error bars) and the fitted H(s).
 
 use crate::error::CliError;
-use crate::response::pm;
+use crate::format::pm;
 use echolock_analysis::response::fit::wrap_rad;
 use echolock_analysis::response::{BodeData, ResponseFit};
 use echolock_plot::{Figure, Mark, Panel, Series, save};

@@ -2,8 +2,7 @@
 
 use crate::error::CliError;
 use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
-use echolock_sim::closed_loop::{LoopPeriod, LoopSample, LoopSummary};
-use echolock_sim::open_loop::HarmonicSweep;
+use echolock_runs::closed_loop::{LoopPeriod, LoopSample, LoopSummary};
 use std::path::{Path, PathBuf};
 
 /// Least-squares fit of `y = c + a cos(2πf t) + b sin(2πf t)`; returns `(c, a, b)`.
@@ -75,53 +74,13 @@ pub fn figure3(
     Ok(save(&fig, dir, "figure3")?)
 }
 
-/// `fig:perfectampcomponents`: 1f, 2f (signed) and 3f components against amplitude.
-pub fn perfect_amp_components(sweep: &HarmonicSweep, dir: &Path) -> Result<Vec<PathBuf>, CliError> {
-    let pick = |f: &dyn Fn(&echolock_sim::open_loop::HarmonicRow) -> f64| {
-        sweep
-            .rows
-            .iter()
-            .map(|r| (r.amplitude_a, f(r) * 1e9))
-            .collect::<Vec<_>>()
-    };
-    let mut vlines = vec![Reference {
-        value: sweep.perfect_amplitude_a,
-        label: format!("a0 = π/Ω0 = {:.4} A", sweep.perfect_amplitude_a),
-    }];
-    if let Some(z) = sweep.zero_crossing_2f_a {
-        vlines.push(Reference {
-            value: z,
-            label: format!("2f zero = {z:.4} A"),
-        });
-    }
-    let fig = Figure::new(
-        "Harmonic content of the detector signal against sawtooth amplitude",
-        vec![Panel {
-            x_label: "sawtooth amplitude a (A)".into(),
-            y_label: "Fourier component (nA)".into(),
-            series: vec![
-                Series::line("1f |c1|", pick(&|r| r.h1), 0),
-                Series::line("2f (signed, on the 1f phase)", pick(&|r| r.h2), 1),
-                Series::line("3f |c3|", pick(&|r| r.h3), 2),
-            ],
-            hlines: vec![Reference {
-                value: 0.0,
-                label: String::new(),
-            }],
-            vlines,
-            ..Default::default()
-        }],
-    );
-    Ok(save(&fig, dir, "perfectampcomponents")?)
-}
-
 /// The closed-loop figures: `fig:imperfectresponse`, `fig:polandphasereal`,
 /// `fig:inputoutputreal` and, when the beam energy changes, `fig:changepol`.
 pub fn closed_loop_figures(
     periods: &[LoopPeriod],
     window: &[LoopSample],
     summary: &LoopSummary,
-    config: &echolock_sim::Config,
+    config: &echolock_runs::Config,
     board: Option<&[(f64, f64)]>,
     dir: &Path,
 ) -> Result<Vec<PathBuf>, CliError> {
@@ -216,7 +175,7 @@ pub fn closed_loop_figures(
             .iter()
             .map(|s| (s.t_s + dt - t0, s.detector_a * 1e9))
             .collect();
-        let f = config.controller.sawtooth_frequency_hz;
+        let f = echolock_runs::controller::wide(config.controller.sawtooth_frequency_hz);
         let mut det_panel = Panel {
             x_label: "time (s)".into(),
             y_label: "detector current (nA)".into(),

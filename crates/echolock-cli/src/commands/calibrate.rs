@@ -2,11 +2,11 @@
 //! `C + A e^{−I²/2σ²} cos(ωI + φ)` and derive the beam energy and energy spread.
 
 use crate::error::CliError;
-use crate::figs_fourpoint;
+use crate::plots;
+use crate::table::CsvStream;
 use clap::Args;
-use echolock_analysis::assa::BEFF1_T_M_PER_A;
 use echolock_analysis::calibration::{Envelope, Measured, fit_scan};
-use echolock_io::table::CsvStream;
+use echolock_facility::constants::{Assa, BEFF1_T_M_PER_A};
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -36,16 +36,16 @@ pub struct CalibrateArgs {
 fn measured(v: &mut serde_json::Map<String, serde_json::Value>, key: &str, m: Measured) {
     // A value that is not determined (σ without an envelope) is null, with its error.
     let determined = m.value.is_finite();
-    v.insert(key.into(), crate::simulate::num(Some(m.value)));
+    v.insert(key.into(), crate::format::num(Some(m.value)));
     v.insert(
         format!("{key}_err"),
-        crate::simulate::num(determined.then_some(m.err)),
+        crate::format::num(determined.then_some(m.err)),
     );
 }
 
 /// Run `echolock calibrate`.
 pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
-    let scan = echolock_io::facility::read_scan_csv(&a.scan).map_err(CliError::input)?;
+    let scan = echolock_facility::export::read_scan_csv(&a.scan).map_err(CliError::input)?;
     let b = a.field_integral_t_m_per_a.unwrap_or(BEFF1_T_M_PER_A);
     if !(b.is_finite() && b != 0.0) {
         return Err(CliError::input(format!(
@@ -60,7 +60,7 @@ pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
     let fit = fit_scan(&scan.currents_a, &scan.detector_a, envelope)
         .map_err(|e| CliError::input(format!("{}: {e}", a.scan.display())))?;
     let beam = fit
-        .beam_energy(b)
+        .beam_energy(b, &Assa)
         .map_err(|e| CliError::input(format!("--field-integral-t-m-per-a: {e}")))?;
     let mut m = serde_json::Map::new();
     m.insert("scan".into(), json!(a.scan.display().to_string()));
@@ -115,7 +115,7 @@ pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
             .file_name()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
-        written.extend(figs_fourpoint::calibration(
+        written.extend(plots::four_point::calibration(
             &scan.currents_a,
             &scan.detector_a,
             &fit,

@@ -5,15 +5,15 @@
 //! in real time (or `--speed` times faster), and speaks the wire protocol on a
 //! pseudo-terminal whose path it prints first: `pty: /dev/pts/N`.
 
-use crate::ConfigArgs;
+use crate::config_args::ConfigArgs;
 use crate::error::CliError;
 use crate::link::{DEFAULT_BAUD, fresh_seq, open, outcome_json, request, settings_json};
 use clap::{Args, Subcommand};
-use echolock_board::settings::board_settings;
-use echolock_board::{Board, Hardware, MemoryStore, SettingsStore};
-use echolock_protocol::{Command, KEYS, MAX_CHANGES, Outcome, ParseSettingError, Setting};
-use echolock_sim::Instrument;
-use echolock_sim::controller::{converters, spin_rotator_settings};
+use echolock_board::wire::{Outcome, Telemetry};
+use echolock_board::{Board, BoardOptions, BoardSettings, Hardware, MemoryStore, SettingsStore};
+use echolock_core::settings::SetError;
+use echolock_protocol::{Change, Command, MAX_CHANGES};
+use echolock_runs::controller::{converters, spin_rotator_settings};
 use serialport::SerialPort;
 use std::io::Write;
 use std::os::fd::AsRawFd;
@@ -79,7 +79,7 @@ pub struct PortArgs {
 pub struct SetArgs {
     #[command(flatten)]
     port: PortArgs,
-    /// `KEY=VALUE` pairs (up to 8), e.g. `hold_threshold=0.1 tracking_bandwidth_hz=0.02`.
+    /// `KEY=VALUE` pairs (up to 8), e.g. `hold_threshold=0.1 lock_tolerance=0.03`.
     #[arg(value_name = "KEY=VALUE", required = true)]
     changes: Vec<String>,
 }
@@ -140,36 +140,44 @@ fn report(outcome: Outcome) -> Result<(), CliError> {
     }
 }
 
-/// Parse `KEY=VALUE` into a setting, with an error that names the key and what it takes.
-pub fn parse_change(text: &str) -> Result<Setting, CliError> {
+/// Parse `KEY=VALUE` into a change, checked against the board's keys and their types, with
+/// an error that names the key and what it takes (the board checks the ranges).
+pub fn parse_change(text: &str) -> Result<Change, CliError> {
     let Some((key, value)) = text.split_once('=') else {
         return Err(CliError::input(format!(
             "`{text}`: expected KEY=VALUE (keys: {})",
             key_list()
         )));
     };
-    let key = key.trim();
-    Setting::parse(key, value).map_err(|e| match e {
-        ParseSettingError::UnknownKey => CliError::input(format!(
+    let (key, value) = (key.trim(), value.trim());
+    let mut probe = BoardSettings::default();
+    probe.set_text(key, value).map_err(|e| match e {
+        SetError::UnknownKey => CliError::input(format!(
             "unknown setting `{key}`; the board's settings are: {}",
             key_list()
         )),
-        ParseSettingError::BadValue(what) => {
-            let unit = KEYS
-                .iter()
-                .find(|(k, _)| *k == key)
-                .map(|(_, u)| *u)
-                .unwrap_or("");
-            CliError::input(format!(
-                "`{key}` = {}: must be {what}; `{key}` takes {unit}",
-                value.trim()
-            ))
+        SetError::BadValue(what) => {
+            let unit = echolock_board::settings::key(key)
+                .map(|k| k.unit)
+                .filter(|u| !u.is_empty())
+                .map(|u| format!(" ({u})"))
+                .unwrap_or_default();
+            CliError::input(format!("`{key}` = {value}: must be {what}{unit}"))
         }
+    })?;
+    Change::new(key, value).ok_or_else(|| {
+        CliError::input(format!(
+            "`{key}` = {value}: the value is longer than the {} characters a command carries",
+            echolock_protocol::VALUE_CAPACITY
+        ))
     })
 }
 
 fn key_list() -> String {
-    KEYS.iter().map(|(k, _)| *k).collect::<Vec<_>>().join(", ")
+    echolock_board::keys()
+        .map(|k| k.name)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn run_set(a: SetArgs) -> Result<(), CliError> {
@@ -179,9 +187,16 @@ fn run_set(a: SetArgs) -> Result<(), CliError> {
             a.changes.len()
         )));
     }
-    let mut changes = heapless::Vec::<Setting, MAX_CHANGES>::new();
+    let mut changes = heapless::Vec::<Change, MAX_CHANGES>::new();
     for c in &a.changes {
-        let _ = changes.push(parse_change(c)?);
+        let change = parse_change(c)?;
+        if changes.iter().any(|d| d.key == change.key) {
+            return Err(CliError::input(format!(
+                "`{}` is given twice: give each setting once",
+                change.key
+            )));
+        }
+        let _ = changes.push(change);
     }
     report(ask(&a.port, Command::Set(changes))?)
 }
@@ -241,7 +256,7 @@ impl SettingsStore for Store {
 /// A board (the firmware's logic) with the defaults the configuration gives it, for the
 /// virtual hardware of the configuration.
 fn start_board<S: SettingsStore>(
-    config: &echolock_sim::Config,
+    config: &echolock_runs::Config,
     store: &mut S,
 ) -> Result<Board, CliError> {
     let key = |prefix: &str, e: echolock_core::SettingError| {
@@ -251,14 +266,19 @@ fn start_board<S: SettingsStore>(
         ))
     };
     let (dac, adc) = converters(config).map_err(|e| key("coil_driver", e))?;
-    let controller = spin_rotator_settings(config, None).map_err(|e| key("controller", e))?;
+    let (controller, instrument, _) =
+        spin_rotator_settings(config, None).map_err(|e| key("controller", e))?;
     let hw = Hardware {
         dac,
         adc,
         name: "virtual",
         max_sample_rate_hz: 100_000.0,
     };
-    let defaults = board_settings(&controller);
+    let defaults = BoardSettings {
+        board: BoardOptions::default(),
+        controller,
+        instrument,
+    };
     Board::start(hw, store, &defaults).map_err(|r| {
         CliError::input(format!(
             "the configuration gives the board settings it refuses: {}",
@@ -272,17 +292,17 @@ fn start_board<S: SettingsStore>(
 /// bytes decoded as a host would. Returns every telemetry frame, in order; a lost or
 /// damaged frame is an error (nothing is in between to lose it).
 pub fn run_in_process(
-    config: &echolock_sim::Config,
+    config: &echolock_runs::Config,
     duration_s: f64,
-) -> Result<Vec<echolock_protocol::Telemetry>, CliError> {
-    use echolock_protocol::{FrameDecoder, Message};
+) -> Result<Vec<Telemetry>, CliError> {
+    use echolock_board::wire::{FrameDecoder, Message};
     let mut config = config.clone();
     config.validate()?;
     let mut store = MemoryStore::default();
     let mut board = start_board(&config, &mut store)?;
-    let fs_hz = board.settings().sample_rate_hz as f64;
+    let fs_hz = board.settings().instrument.sample_rate_hz as f64;
     config.run.sample_rate_hz = fs_hz;
-    let mut inst = Instrument::new(&config)?;
+    let mut inst = config.new_instrument()?;
     let mut code_in = inst.adc_code(inst.probe().detector_a);
     let mut decoder = FrameDecoder::synchronised();
     let mut chunk = [0u8; 4096];
@@ -352,9 +372,9 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
         None => Store::Memory(Box::default()),
     };
     let mut board = start_board(&config, &mut store)?;
-    let mut fs_hz = board.settings().sample_rate_hz as f64;
+    let mut fs_hz = board.settings().instrument.sample_rate_hz as f64;
     config.run.sample_rate_hz = fs_hz;
-    let mut inst = Instrument::new(&config)?;
+    let mut inst = config.new_instrument()?;
 
     let (master, slave) = serialport::TTYPort::pair()
         .map_err(|e| CliError::failure(format!("cannot open a pseudo-terminal: {e}")))?;
@@ -418,13 +438,13 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
         match nix::unistd::read(fd, &mut rx) {
             Ok(n) if n > 0 => {
                 listener = true;
-                let before = board.settings().sample_rate_hz;
+                let before = board.settings().instrument.sample_rate_hz;
                 board.receive(&rx[..n], &mut store);
-                if board.settings().sample_rate_hz != before {
+                if board.settings().instrument.sample_rate_hz != before {
                     // The simulated instrument is rebuilt at the new rate (it restarts).
-                    fs_hz = board.settings().sample_rate_hz as f64;
+                    fs_hz = board.settings().instrument.sample_rate_hz as f64;
                     config.run.sample_rate_hz = fs_hz;
-                    inst = Instrument::new(&config)?;
+                    inst = config.new_instrument()?;
                     code_in = inst.adc_code(inst.probe().detector_a);
                     clock = Instant::now();
                     done_at_clock = done;

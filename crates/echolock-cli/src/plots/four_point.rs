@@ -4,7 +4,7 @@
 use crate::error::CliError;
 use echolock_analysis::calibration::CalibrationFit;
 use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
-use echolock_sim::four_point_run::{FourPointSummary, SetRecord};
+use echolock_runs::four_point::{FourPointSummary, SetRecord};
 use std::path::{Path, PathBuf};
 
 /// `calibration`: the scan, the fitted `C + A e^{−I²/2σ²} cos(ωI + φ)` and the residuals.
@@ -80,7 +80,7 @@ pub fn calibration(
 /// `fourpointsets`: |P| and δ of every set with their uncertainties and the truth, and,
 /// when the beam energy changes, Ω_p(t)/Ω_p(calibration).
 pub fn sets(s: &FourPointSummary, dir: &Path) -> Result<Vec<PathBuf>, CliError> {
-    let t = |r: &echolock_sim::four_point_run::SetRecord| 0.5 * (r.t_start_s + r.t_end_s);
+    let t = |r: &echolock_runs::four_point::SetRecord| 0.5 * (r.t_start_s + r.t_end_s);
     let pol: Vec<(f64, f64)> = s.sets.iter().map(|r| (t(r), r.estimate.p_mag)).collect();
     let pol_err: Vec<f64> = s.sets.iter().map(|r| r.estimate.p_mag_err).collect();
     let ph: Vec<(f64, f64)> = s

@@ -3,9 +3,10 @@
 //! Numbers printed with `cargo test -p echolock-cli --test spin_rotator -- --nocapture`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use echolock_sim::Config;
-use echolock_sim::closed_loop::{Discard, LoopPeriod, LoopSummary, Observer, run_closed_loop};
-use echolock_sim::config::DetectorKind;
+use echolock_core::{Averaging, ErrorDetectorKind};
+use echolock_runs::Config;
+use echolock_runs::closed_loop::{Discard, LoopPeriod, LoopSummary, Observer, run_closed_loop};
+use echolock_runs::controller::wide;
 use std::path::PathBuf;
 
 struct Periods(Vec<LoopPeriod>);
@@ -41,7 +42,7 @@ fn default_detector_locks_for_every_phase_from_both_sides() {
             let mut c = Config::default();
             c.beam.energy_mev = energy;
             c.sample.phase_rad = phase(k);
-            c.controller.initial_amplitude_a = ratio * a0(energy);
+            c.controller.initial_amplitude_a = (ratio * a0(energy)) as f32;
             c.run.duration_s = 40.0;
             c.run.seed = 100 + k as u64;
             let s = run(&c);
@@ -76,8 +77,8 @@ fn paper_detector_fails_for_most_sample_phases() {
             c.noise.enabled = false;
             c.beam.energy_mev = 5.0;
             c.sample.phase_rad = phase(k);
-            c.controller.error_detector = DetectorKind::Paper;
-            c.controller.initial_amplitude_a = ratio * a0(5.0);
+            c.controller.error_detector = ErrorDetectorKind::Paper;
+            c.controller.initial_amplitude_a = (ratio * a0(5.0)) as f32;
             c.run.duration_s = 60.0;
             if run(&c).lock_time_s.is_some() {
                 list.push(k);
@@ -105,7 +106,7 @@ fn lock_time_with_default_noise() {
         let mut c = Config::default();
         c.run.seed = seed;
         c.run.duration_s = 40.0;
-        c.controller.initial_amplitude_a = 0.3 * a0(8.0);
+        c.controller.initial_amplitude_a = (0.3 * a0(8.0)) as f32;
         let s = run(&c);
         let lt = s.lock_time_s.expect("locks");
         assert!(lt <= 10.0, "seed {seed}: {lt} s");
@@ -140,8 +141,8 @@ fn amplitude_jitter_is_at_the_noise_floor() {
         .iter()
         .map(|q| q.amplitude_a / q.perfect_amplitude_a - 1.0)
         .collect();
-    let g = std::f64::consts::TAU * c.controller.tracking_bandwidth_hz
-        / c.controller.sawtooth_frequency_hz;
+    let g = std::f64::consts::TAU * wide(c.controller.tracking_bandwidth_hz)
+        / wide(c.controller.sawtooth_frequency_hz);
     let floor = (g / (2.0 - g)).sqrt() * sd(&e);
     // The noise per period from the counting statistics alone (PHYSICS.md §7):
     // σ_e = √(2/(N_T |P|²)) / (1 − cos 2δ / 3), N_T counts per period.
@@ -172,7 +173,7 @@ fn settles_within_a_tenth_of_a_percent_without_noise() {
     ideal.detector.f1_hz = f64::INFINITY;
     ideal.detector.f2_hz = f64::INFINITY;
     let sweep =
-        echolock_sim::open_loop::harmonic_sweep(&ideal, 0.9 * a0(8.0), 1.1 * a0(8.0), 11, |_| {})
+        echolock_runs::open_loop::harmonic_sweep(&ideal, 0.9 * a0(8.0), 1.1 * a0(8.0), 11, |_| {})
             .unwrap();
     let shift = sweep.zero_crossing_2f_a.unwrap() / sweep.perfect_amplitude_a - 1.0;
     assert!(shift < 0.0 && shift > -3e-4, "envelope shift {shift}");
@@ -222,7 +223,7 @@ fn steady_state_readout() {
     assert!((p / truth - 1.0).abs() < 0.005);
     assert!((d - 0.4).abs() < 0.005);
     let (pu, du) = runs(false);
-    let h = echolock_sim::controller::configured_response(&Config::default()).eval(5.0);
+    let h = echolock_runs::controller::configured_response(&Config::default()).eval(5.0);
     println!(
         "uncorrected read-out: |P| = {pu:.5} ({:+.2} %; |h(f)| − 1 = {:+.2} %), δ = {du:.4} rad ({:+.1} mrad; −arg h(f) = {:+.1} mrad)",
         100.0 * (pu / truth - 1.0),
@@ -238,7 +239,7 @@ fn scenario(name: &str) -> Config {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../configs")
         .join(name);
-    echolock_io::load(Some(&path), None).unwrap()
+    echolock_runs::load(Some(&path), None).unwrap()
 }
 
 /// Tracking the nozzle ramp of `configs/nozzle-ramp.toml` (36 K → 44.1 K from 150 s over
@@ -320,7 +321,7 @@ fn bad_settings_name_the_setting() {
     let cases: Vec<(Edit, &str)> = vec![
         (
             Box::new(|c| {
-                c.controller.averaging = echolock_sim::config::AveragingKind::Lowpass;
+                c.controller.averaging = Averaging::Lowpass;
                 c.controller.lowpass_time_constant_s = 0.0
             }),
             "controller.lowpass_time_constant_s",
@@ -362,7 +363,7 @@ fn bad_settings_name_the_setting() {
 #[test]
 fn lowpass_averaging_locks_and_reads_out() {
     let mut c = Config::default();
-    c.controller.averaging = echolock_sim::config::AveragingKind::Lowpass;
+    c.controller.averaging = Averaging::Lowpass;
     c.controller.lowpass_time_constant_s = 0.5;
     c.controller.acquisition_bandwidth_hz = 0.3;
     c.run.duration_s = 90.0;

@@ -2,13 +2,12 @@
 //! sawtooth amplitude (`fig:perfectampcomponents`), with the 2f zero crossing found by root
 //! bracketing.
 
-use crate::ConfigArgs;
+use crate::config_args::ConfigArgs;
 use crate::error::CliError;
-use crate::figs;
 use crate::progress::Progress;
+use crate::table::CsvStream;
 use clap::Args;
-use echolock_io::table::CsvStream;
-use echolock_sim::open_loop::harmonic_sweep;
+use echolock_runs::open_loop::harmonic_sweep;
 use serde_json::json;
 use std::path::PathBuf;
 
@@ -68,7 +67,7 @@ pub fn run(a: HarmonicsArgs) -> Result<(), CliError> {
             a.points
         )));
     }
-    let a0 = echolock_sim::Instrument::new(&config)?.perfect_amplitude_a();
+    let a0 = config.new_instrument()?.perfect_amplitude_a();
     let limit = config.coil_driver.current_limit_a;
     let lo = a.from * a0;
     let hi = (a.to * a0).min(limit);
@@ -89,8 +88,8 @@ pub fn run(a: HarmonicsArgs) -> Result<(), CliError> {
     let zero = sweep.zero_crossing_2f_a;
     let v = json!({
         "perfect_amplitude_a": sweep.perfect_amplitude_a,
-        "zero_crossing_2f_a": crate::simulate::num(zero),
-        "zero_crossing_relative_offset": crate::simulate::num(zero.map(|z| z / sweep.perfect_amplitude_a - 1.0)),
+        "zero_crossing_2f_a": crate::format::num(zero),
+        "zero_crossing_relative_offset": crate::format::num(zero.map(|z| z / sweep.perfect_amplitude_a - 1.0)),
         "units": "h1, h2, h3 in A of detector current; h2 = Re(c2 conj(c1) e^{-iΔ})/|c1| with Δ the apparatus' 1f→2f lag",
         "noise": a.with_noise && config.noise.enabled,
         "rows": rows,
@@ -113,7 +112,9 @@ pub fn run(a: HarmonicsArgs) -> Result<(), CliError> {
         )
         .map_err(|e| CliError::io(&json_path, e))?;
         written.push(json_path);
-        written.extend(figs::perfect_amp_components(&sweep, dir)?);
+        written.extend(crate::plots::harmonics::perfect_amp_components(
+            &sweep, dir,
+        )?);
     }
     if a.json {
         say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());

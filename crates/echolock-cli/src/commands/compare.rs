@@ -1,0 +1,297 @@
+//! `echolock compare`: the four-point method against the spin-rotator at equal beam time, by
+//! Monte Carlo (`echolock_runs::compare`): the JSON, the markdown table and the figure.
+
+use crate::config_args::ConfigArgs;
+use crate::error::CliError;
+use crate::progress::Progress;
+use clap::Args;
+use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
+use echolock_runs::compare::{Case, Method, Row, compare};
+use serde_json::json;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Options of `echolock compare`.
+#[derive(Args, Debug)]
+pub struct CompareArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// Total beam time per run and method (s); the four-point method spends
+    /// `[calibration] duration_s` of it on its calibration scan.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "T",
+        default_value_t = 1800.0
+    )]
+    budget_s: f64,
+    /// Monte Carlo runs per method and case.
+    #[arg(long, value_name = "N", default_value_t = 24)]
+    runs: usize,
+    /// Worker threads (default: all cores).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+    /// Print the JSON result to standard output.
+    #[arg(long)]
+    json: bool,
+    /// Write a markdown table, the JSON and a figure here.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Only this method (repeatable; default: both).
+    #[arg(long = "method", value_enum, value_name = "METHOD")]
+    methods: Vec<MethodArg>,
+    /// Only this case (repeatable; default: all three).
+    #[arg(long = "case", value_enum, value_name = "CASE")]
+    cases: Vec<CaseArg>,
+}
+
+/// The three conditions (the command line's names).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CaseArg {
+    /// Counting and electronic noise only.
+    #[value(name = "white-noise")]
+    White,
+    /// Plus a slow beam-intensity drift (1 % rms, 60 s correlation).
+    IntensityDrift,
+    /// Plus a nozzle warming by 1.5 K over the run (beam energy +4 %, Ω0 −2 %).
+    EnergyDrift,
+}
+
+impl From<CaseArg> for Case {
+    fn from(c: CaseArg) -> Case {
+        match c {
+            CaseArg::White => Case::White,
+            CaseArg::IntensityDrift => Case::IntensityDrift,
+            CaseArg::EnergyDrift => Case::EnergyDrift,
+        }
+    }
+}
+
+/// The two methods (the command line's names).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum MethodArg {
+    /// Calibration scan, then repeated four-point sets.
+    FourPoint,
+    /// The closed loop.
+    SpinRotator,
+}
+
+impl From<MethodArg> for Method {
+    fn from(m: MethodArg) -> Method {
+        match m {
+            MethodArg::FourPoint => Method::FourPoint,
+            MethodArg::SpinRotator => Method::SpinRotator,
+        }
+    }
+}
+
+fn row_json(r: &Row) -> serde_json::Value {
+    let num = |x: f64| crate::format::num(Some(x));
+    json!({
+        "method": r.method.name(),
+        "case": r.case.name(),
+        "runs": r.runs,
+        "polarisation_mean": num(r.polarisation_mean),
+        "polarisation_std": num(r.polarisation_std),
+        "polarisation_bias": num(r.polarisation_bias),
+        "phase_mean_rad": num(r.phase_mean_rad),
+        "phase_std_rad": num(r.phase_std_rad),
+        "phase_bias_rad": num(r.phase_bias_rad),
+        "polarisation_bound_std": num(r.polarisation_bound_std),
+        "phase_bound_std_rad": num(r.phase_bound_std_rad),
+        "polarisation_efficiency": num(r.polarisation_efficiency),
+        "phase_efficiency": num(r.phase_efficiency),
+        "measurement_s": num(r.measurement_s),
+        "polarisation_steady_efficiency": num(r.polarisation_steady_efficiency),
+        "phase_steady_efficiency": num(r.phase_steady_efficiency),
+    })
+}
+
+/// The markdown table.
+pub fn table(rows: &[Row], budget_s: f64, runs: usize, calibration_s: f64) -> String {
+    let mut t = format!(
+        "Equal beam time per run: {budget_s} s ({runs} runs per cell). The four-point method spends {calibration_s} s of it on its calibration scan; the spin-rotator's includes its lock-in. Efficiency = Cramér–Rao variance for the whole beam time / observed variance; steady-state efficiency = the same for the beam time the estimate is made from (the spin-rotator's locked periods, with Ω0 an unknown found from the same counts; the four-point sets' dwell time, with Ω0 from the calibration); both ± ≈ {:.0} % from the number of runs.\n\n| case | method | \\|P\\| spread | \\|P\\| bias | δ spread (rad) | δ bias (rad) | \\|P\\| efficiency | δ efficiency | measuring time (s) | \\|P\\| steady-state eff. | δ steady-state eff. |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        100.0 * (2.0 / (runs.max(2) as f64 - 1.0)).sqrt()
+    );
+    for r in rows {
+        t.push_str(&format!(
+            "| {} | {} | {:.2e} | {:+.2e} | {:.2e} | {:+.2e} | {:.3} | {:.3} | {:.0} | {:.3} | {:.3} |\n",
+            r.case.name(),
+            r.method.name(),
+            r.polarisation_std,
+            r.polarisation_bias,
+            r.phase_std_rad,
+            r.phase_bias_rad,
+            r.polarisation_efficiency,
+            r.phase_efficiency,
+            r.measurement_s,
+            r.polarisation_steady_efficiency,
+            r.phase_steady_efficiency
+        ));
+    }
+    if let Some(r) = rows.first() {
+        t.push_str(&format!(
+            "\nCramér–Rao limit for the whole beam time: σ(|P|) = {:.2e}, σ(δ) = {:.2e} rad.\n",
+            r.polarisation_bound_std, r.phase_bound_std_rad
+        ));
+    }
+    t
+}
+
+/// Run `echolock compare`.
+pub fn run(a: CompareArgs) -> Result<(), CliError> {
+    let base = a.config.load()?;
+    if !(a.budget_s.is_finite() && a.budget_s > 0.0 && a.budget_s <= 1e6) {
+        return Err(CliError::input(format!(
+            "--budget-s = {}: must be in (0, 1e6] s",
+            a.budget_s
+        )));
+    }
+    if !(2..=100_000).contains(&a.runs) {
+        return Err(CliError::input(format!(
+            "--runs = {}: must be in [2, 100000]",
+            a.runs
+        )));
+    }
+    let methods = if a.methods.is_empty() {
+        vec![Method::FourPoint, Method::SpinRotator]
+    } else {
+        dedup(&a.methods.iter().map(|&m| m.into()).collect::<Vec<Method>>())
+    };
+    let cases = if a.cases.is_empty() {
+        Case::ALL.to_vec()
+    } else {
+        dedup(&a.cases.iter().map(|&c| c.into()).collect::<Vec<Case>>())
+    };
+    let cal = base.calibration.duration_s;
+    if methods.contains(&Method::FourPoint) && !(a.budget_s > cal + 30.0) {
+        return Err(CliError::input(format!(
+            "--budget-s = {}: must exceed the four-point calibration scan (`[calibration] duration_s` = {cal} s) by at least 30 s",
+            a.budget_s
+        )));
+    }
+    let threads = match a.threads {
+        Some(0) => return Err(CliError::input("--threads = 0: must be ≥ 1")),
+        Some(n) => n,
+        None => std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
+    };
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(CliError::failure)?;
+    let progress = Progress::new("compare");
+    let started = Instant::now();
+    let rows = pool.install(|| {
+        compare(&base, a.budget_s, a.runs, &methods, &cases, &|f| {
+            progress.set(f)
+        })
+    })?;
+    progress.finish();
+    let wall = started.elapsed().as_secs_f64();
+    let v = json!({
+        "budget_s": a.budget_s,
+        "runs": a.runs,
+        "threads": threads,
+        "calibration_s": cal,
+        "count_rate_per_s": base.noise.count_rate_per_s,
+        "wall_seconds": wall,
+        "methods": rows.iter().map(row_json).collect::<Vec<_>>(),
+    });
+    let md = table(&rows, a.budget_s, a.runs, cal);
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+        let p = dir.join("compare.json");
+        std::fs::write(
+            &p,
+            serde_json::to_string_pretty(&v).unwrap_or_default() + "\n",
+        )
+        .map_err(|e| CliError::io(&p, e))?;
+        let p = dir.join("compare.md");
+        std::fs::write(&p, &md).map_err(|e| CliError::io(&p, e))?;
+        figure(&rows, dir)?;
+    }
+    if a.json {
+        say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    } else {
+        crate::out::text(&md);
+        say!(
+            "({} runs in {wall:.1} s on {threads} threads)",
+            rows.len() * a.runs
+        );
+    }
+    Ok(())
+}
+
+/// `v` without repeats, in first-seen order.
+fn dedup<T: Copy + PartialEq>(v: &[T]) -> Vec<T> {
+    let mut out = Vec::new();
+    for &x in v {
+        if !out.contains(&x) {
+            out.push(x);
+        }
+    }
+    out
+}
+
+fn figure(rows: &[Row], dir: &std::path::Path) -> Result<Vec<PathBuf>, CliError> {
+    let pick = |m: Method, f: &dyn Fn(&Row) -> f64| -> Vec<(f64, f64)> {
+        rows.iter()
+            .filter(|r| r.method == m)
+            .map(|r| {
+                let i = Case::ALL.iter().position(|&c| c == r.case).unwrap_or(0);
+                (i as f64 + 1.0, f(r))
+            })
+            .collect()
+    };
+    let bound_p = rows
+        .first()
+        .map(|r| r.polarisation_bound_std)
+        .unwrap_or(f64::NAN);
+    let bound_d = rows
+        .first()
+        .map(|r| r.phase_bound_std_rad)
+        .unwrap_or(f64::NAN);
+    let panel = |y: &str, f: &dyn Fn(&Row) -> f64, bound: f64| Panel {
+        x_label: "case: 1 white noise · 2 intensity drift · 3 energy drift".into(),
+        y_label: y.into(),
+        series: vec![
+            Series {
+                label: "four-point".into(),
+                points: pick(Method::FourPoint, f),
+                mark: Mark::Points,
+                color: 1,
+            },
+            Series {
+                label: "spin-rotator".into(),
+                points: pick(Method::SpinRotator, f),
+                mark: Mark::Points,
+                color: 0,
+            },
+        ],
+        hlines: vec![Reference {
+            value: bound,
+            label: "Cramér–Rao limit, whole beam time".into(),
+        }],
+        x_range: Some((0.5, 3.5)),
+        log_y: true,
+        ..Default::default()
+    };
+    let fig = Figure::new(
+        "Accuracy at equal beam time: rms error of the run estimates against the truth",
+        vec![
+            panel(
+                "rms error of |P| (spread and bias)",
+                &|r| r.polarisation_std.hypot(r.polarisation_bias),
+                bound_p,
+            ),
+            panel(
+                "rms error of δ (rad)",
+                &|r| r.phase_std_rad.hypot(r.phase_bias_rad),
+                bound_d,
+            ),
+        ],
+    );
+    Ok(save(&fig, dir, "compare")?)
+}
