@@ -91,6 +91,7 @@ pub enum FitError {
 }
 
 impl std::fmt::Display for FitError {
+    #[inline]
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             FitError::Model {
@@ -202,6 +203,7 @@ pub struct PolarisationEstimate {
 impl NPointDesign {
     /// Factorise the design of `currents_a` under `model`. Refuses fewer than three
     /// currents, non-finite values and singular designs.
+    #[inline]
     pub fn new(model: &NPointModel, currents_a: &[f64]) -> Result<Self, FitError> {
         Self::build(model, currents_a, None)
     }
@@ -211,6 +213,7 @@ impl NPointDesign {
     /// angle-addition formulas, `cos Ω(I − I0) = cos ΩI cos ΩI0 + sin ΩI sin ΩI0`, …, with
     /// one sine and cosine per design instead of N — for many designs that share their
     /// currents and differ in I0 (a facility file: one I0 per point).
+    #[inline]
     pub fn with_phase_factors(
         model: &NPointModel,
         currents_a: &[f64],
@@ -226,6 +229,7 @@ impl NPointDesign {
     }
 
     /// `(cos ΩI_m, sin ΩI_m)` for [`Self::with_phase_factors`].
+    #[inline]
     pub fn phase_factors(omega_rad_per_a: f64, currents_a: &[f64]) -> Vec<(f64, f64)> {
         currents_a
             .iter()
@@ -236,6 +240,7 @@ impl NPointDesign {
             .collect()
     }
 
+    #[inline]
     fn build(
         model: &NPointModel,
         currents_a: &[f64],
@@ -348,30 +353,36 @@ impl NPointDesign {
         })
     }
 
+    #[inline]
     fn rows(&self) -> &[[f64; 3]] {
         &self.data[..self.data.len() / 2]
     }
 
+    #[inline]
     fn pinv(&self) -> &[[f64; 3]] {
         &self.data[self.data.len() / 2..]
     }
 
     /// Number of currents.
+    #[inline]
     pub fn points(&self) -> usize {
         self.rows().len()
     }
 
     /// The model this design was made for.
+    #[inline]
     pub fn model(&self) -> &NPointModel {
         &self.model
     }
 
     /// (XᵀX)⁻¹.
+    #[inline]
     pub fn unit_covariance(&self) -> &[[f64; 3]; 3] {
         &self.unit_cov
     }
 
     /// Row m of the design matrix, `[w cos Ωx, w sin Ωx, 1]`.
+    #[inline]
     pub fn row(&self, m: usize) -> Option<&[f64; 3]> {
         self.rows().get(m)
     }
@@ -417,6 +428,7 @@ impl NPointDesign {
     }
 
     /// The model's prediction at current m for `(A, B, C)`.
+    #[inline]
     pub fn predict(&self, m: usize, a: f64, b: f64, c: f64) -> Option<f64> {
         self.rows().get(m).map(|x| x[0] * a + x[1] * b + x[2] * c)
     }
@@ -435,6 +447,7 @@ pub enum NoiseModel {
 
 impl NPointDesign {
     /// Leverages `h_mm = x_mᵀ (XᵀX)⁻¹ x_m` (the hat matrix's diagonal; they sum to 3).
+    #[inline]
     pub fn leverages(&self) -> Vec<f64> {
         self.rows()
             .iter()
@@ -452,6 +465,7 @@ impl NPointDesign {
 
     /// `Σ_m (1 − h_mm) μ̂_m`: under shot noise `E[RSS] = κ ×` this, so that κ is estimated,
     /// pooled over many sets, as `ΣRSS / Σ` this.
+    #[inline]
     pub fn shot_rss_scale(&self, fit: &NPointFit) -> f64 {
         self.leverages()
             .iter()
@@ -507,6 +521,7 @@ impl NPointDesign {
 impl NPointDesign {
     /// Uncertainties with the noise level estimated from the set's own residuals,
     /// `σ = √(RSS/(N − 3))` (one degree of freedom for N = 4: a very noisy estimate).
+    #[inline]
     pub fn estimate_with_residual_noise(
         &self,
         fit: &NPointFit,
@@ -524,6 +539,7 @@ impl NPointDesign {
 impl NPointFit {
     /// Noise level per reading estimated from the residuals, `√(RSS/(N − 3))`; `None` for
     /// N = 3.
+    #[inline]
     pub fn residual_sigma(&self) -> Option<f64> {
         (self.dof > 0).then(|| (self.rss / self.dof as f64).sqrt())
     }

@@ -6,8 +6,8 @@
 //! [`Observer`] as they happen and the summary is computed on line.
 
 use crate::config::{Config, ConfigError};
-use crate::controller::{converters, spin_rotator_settings, wide};
-use echolock_core::{Readout, ResponseModel, SpinRotator};
+use crate::controller::{converters, spin_rotator, wide};
+use echolock_core::{Readout, ResponseModel};
 use echolock_sim::Instrument;
 
 /// One sample of a closed-loop run.
@@ -169,10 +169,8 @@ pub fn run_closed_loop<O: Observer>(
     observer: &mut O,
 ) -> Result<LoopSummary, ConfigError> {
     let mut inst = config.new_instrument()?;
-    let (settings, instrument, guard) = spin_rotator_settings(config, response)
-        .map_err(|e| ConfigError::from_setting("controller", e))?;
-    let mut sr = SpinRotator::new(&settings, &instrument, guard)
-        .map_err(|e| ConfigError::from_setting("controller", e))?;
+    let mut sr = spin_rotator(config, response)?;
+    let initial_amplitude_a = sr.readout().amplitude_a as f64;
     let (dac, adc) = converters(config).map_err(|e| ConfigError::from_setting("coil_driver", e))?;
 
     let fs = config.run.sample_rate_hz;
@@ -196,7 +194,7 @@ pub fn run_closed_loop<O: Observer>(
     let mut code_in = inst.adc_code(inst.probe().detector_a);
 
     if observer.wants_samples() {
-        let mut last_amplitude = settings.initial_amplitude_a as f64;
+        let mut last_amplitude = initial_amplitude_a;
         for j in 0..samples {
             let y = adc.volts(code_in);
             let cmd = sr.step(y);

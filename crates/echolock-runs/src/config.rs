@@ -357,126 +357,25 @@ impl Config {
             ));
         }
         self.instrument().validate()?;
-        self.validate_drive()?;
         self.response.validate(self)?;
         self.validate_controller()?;
         self.validate_four_point()
     }
 
-    /// The controller's pre-compensation must suit the coil and the driver.
-    fn validate_drive(&self) -> Result<(), ConfigError> {
-        let c = &self.controller;
-        let pc = &self.phase_coil;
-        let fs = self.run.sample_rate_hz;
-        if c.coil_lag_compensation && pc.time_constant_s > 0.25 / fs {
-            return Err(ConfigError::new(
-                "phase_coil.time_constant_s",
-                pc.time_constant_s,
-                format!(
-                    "must be at most a quarter of the sample interval ({} s) for the L/R pre-compensation; set `[controller] coil_lag_compensation = false` for a slower coil",
-                    0.25 / fs
-                ),
-            ));
-        }
-        let d = &self.coil_driver;
-        let f = c.sawtooth_frequency_hz as f64;
-        if d.ac_corner_hz > 0.1 * f {
-            return Err(ConfigError::new(
-                "coil_driver.ac_corner_hz",
-                d.ac_corner_hz,
-                format!(
-                    "must be ≤ a tenth of controller.sawtooth_frequency_hz ({} Hz)",
-                    0.1 * f
-                ),
-            ));
-        }
-        Ok(())
-    }
-
-    /// `[controller]`: every setting against its range (`echolock-core`), then against the
-    /// run's sampling and the coil driver.
+    /// `[controller]`: every setting against its range (the rules between settings, and
+    /// against the instrument, are the controller's own: [`crate::controller::check`]).
     fn validate_controller(&self) -> Result<(), ConfigError> {
-        let c = &self.controller;
-        c.validate()
-            .map_err(|e| ConfigError::from_setting("controller", e))?;
-        let fs = self.run.sample_rate_hz;
-        let f = c.sawtooth_frequency_hz as f64;
-        if f > 0.1 * fs {
-            return Err(ConfigError::new(
-                "controller.sawtooth_frequency_hz",
-                c.sawtooth_frequency_hz,
-                format!(
-                    "must not exceed a tenth of run.sample_rate_hz ({} Hz)",
-                    0.1 * fs
-                ),
-            ));
-        }
-        if c.averaging == echolock_core::Averaging::Boxcar {
-            let n = fs / f;
-            if (n - n.round()).abs() > 1e-6 {
-                return Err(ConfigError::new(
-                    "controller.sawtooth_frequency_hz",
-                    c.sawtooth_frequency_hz,
-                    format!(
-                        "the boxcar average needs a whole number of samples per period, but run.sample_rate_hz / sawtooth_frequency_hz = {n}"
-                    ),
-                ));
-            }
-        }
-        if !(c.max_amplitude_a > c.min_amplitude_a) {
-            return Err(ConfigError::new(
-                "controller.max_amplitude_a",
-                c.max_amplitude_a,
-                "must be > controller.min_amplitude_a (A)",
-            ));
-        }
-        let d = &self.coil_driver;
-        let dac_max = (0.5 * d.dac_full_scale_v * d.amps_per_volt.abs()).min(d.current_limit_a);
-        if c.max_amplitude_a as f64 > dac_max {
-            return Err(ConfigError::new(
-                "controller.max_amplitude_a",
-                c.max_amplitude_a,
-                format!(
-                    "must be ≤ {dac_max} A (what the DAC and the driver's current limit allow)"
-                ),
-            ));
-        }
-        if !(c.initial_amplitude_a >= c.min_amplitude_a
-            && c.initial_amplitude_a <= c.max_amplitude_a)
-        {
-            return Err(ConfigError::new(
-                "controller.initial_amplitude_a",
-                c.initial_amplitude_a,
-                format!(
-                    "must lie within [{}, {}] A (controller.min_amplitude_a, max_amplitude_a)",
-                    c.min_amplitude_a, c.max_amplitude_a
-                ),
-            ));
-        }
-        Ok(())
+        self.controller
+            .validate()
+            .map_err(|e| ConfigError::from_setting("controller", e))
     }
 
-    /// `[four_point]` (against its ranges, `echolock-core`) and `[calibration]`.
+    /// `[four_point]` (against its ranges, `echolock-core`; the sequencer's own rules are
+    /// checked by [`crate::controller::check`]) and `[calibration]`.
     fn validate_four_point(&self) -> Result<(), ConfigError> {
         let f = &self.four_point;
         f.validate()
             .map_err(|e| ConfigError::from_setting("four_point", e))?;
-        if let Some(b) = f.base_current_a {
-            if !b.is_finite() {
-                return Err(ConfigError::new(
-                    "four_point.base_current_a",
-                    b,
-                    "must be a finite number (A), or absent for a set centred on zero",
-                ));
-            }
-        }
-        if !(f.settle_s.is_finite() && (f.settle_s >= 0.0 || f.settle_s == -1.0)) {
-            return Err(ConfigError::new(
-                "four_point.settle_s",
-                f.settle_s,
-                "must be ≥ 0 s, or -1 to choose it from the apparatus response",
-            ));
-        }
         let k = &self.calibration;
         positive("calibration.duration_s", k.duration_s, "s")?;
         positive("calibration.half_range_a", k.half_range_a, "A")?;
@@ -526,9 +425,16 @@ mod tests {
         assert_eq!(c.validate().unwrap_err().key, "run.sample_rate_hz");
         let mut c = Config::default();
         c.controller.sawtooth_frequency_hz = 150.0;
+        c.validate().unwrap();
         assert_eq!(
-            c.validate().unwrap_err().key,
+            crate::controller::check(&c).unwrap_err().key,
             "controller.sawtooth_frequency_hz"
+        );
+        let mut c = Config::default();
+        c.controller.max_amplitude_a = 1.5;
+        assert_eq!(
+            crate::controller::check(&c).unwrap_err().key,
+            "controller.max_amplitude_a"
         );
         let mut c = Config::default();
         c.controller.lock_periods = 0;

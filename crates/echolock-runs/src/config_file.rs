@@ -186,6 +186,7 @@ pub fn parse(text: &str, source: &str, base: &str) -> Result<Config, ConfigFileE
         }
     })?;
     config.validate().map_err(|e| from_validation(source, e))?;
+    crate::controller::check(&config).map_err(|e| from_validation(source, e))?;
     Ok(config)
 }
 
@@ -196,6 +197,7 @@ pub fn load(file: Option<&Path>, base: Option<&str>) -> Result<Config, ConfigFil
         None => {
             let c = preset(base)?;
             c.validate().map_err(|e| from_validation("<preset>", e))?;
+            crate::controller::check(&c).map_err(|e| from_validation("<preset>", e))?;
             Ok(c)
         }
         Some(path) => {

@@ -2,10 +2,11 @@
 //! firmware would be: the converters, the apparatus response, and the spin-rotator's
 //! settings (the `[controller]` section as it is) with its [`InstrumentSettings`].
 
-use crate::config::Config;
+use crate::config::{Config, ConfigError};
 use echolock_core::coil::{CoilDac, DetectorAdc};
+use echolock_core::four_point::{FourPointInstrument, FourPointSequencer};
 use echolock_core::{
-    InputGuard, InstrumentSettings, ResponseModel, ResponseSource, SettingError,
+    InputGuard, InstrumentSettings, ResponseModel, ResponseSource, SettingError, SpinRotator,
     SpinRotatorSettings,
 };
 use echolock_physics::{ApparatusResponse, speed_m_per_s_from_energy_mev};
@@ -110,6 +111,115 @@ pub fn spin_rotator_settings(
         coil_time_constant_s: config.phase_coil.time_constant_s as f32,
     };
     Ok((settings, instrument, input_guard(&adc)))
+}
+
+/// A refusal from the spin-rotator, under the configuration key its value comes from: the
+/// `[controller]` section for the controller's own settings, the instrument's sections for
+/// what the configuration tells it about the instrument.
+pub fn spin_rotator_setting_error(e: SettingError) -> ConfigError {
+    let key = match e.setting {
+        "sample_rate_hz" => "run.sample_rate_hz".to_string(),
+        "background_v" => "detector.background_a".to_string(),
+        "wavelength_spread_rel" => "beam.wavelength_spread_rel".to_string(),
+        "ac_corner_hz" => "coil_driver.ac_corner_hz".to_string(),
+        "coil_time_constant_s" => "phase_coil.time_constant_s".to_string(),
+        "input_max" => "detector.adc_full_scale_v".to_string(),
+        s if s.starts_with("response_") => "controller.response".to_string(),
+        s => format!("controller.{s}"),
+    };
+    let mut allowed = e.allowed.to_string();
+    if let Some(l) = e.limit {
+        allowed.push_str(&format!(" (limit {l})"));
+    }
+    ConfigError::new(&key, e.value, allowed)
+}
+
+/// The spin-rotator the configuration describes, in its initial state.
+pub fn spin_rotator(
+    config: &Config,
+    response: Option<ResponseModel>,
+) -> Result<SpinRotator, ConfigError> {
+    let (settings, instrument, guard) =
+        spin_rotator_settings(config, response).map_err(spin_rotator_setting_error)?;
+    SpinRotator::new(&settings, &instrument, guard).map_err(spin_rotator_setting_error)
+}
+
+/// The rules between a configuration's sections, which each section's own check cannot see:
+/// the spin-rotator is built as a run builds it, so that its refusals come before a run
+/// starts, and its sawtooth must fit the DAC and the driver. (The four-point sequencer's
+/// rules need the calibration's Ω_p and σ_p: a four-point run checks them with the nominal
+/// values before its calibration scan.)
+pub fn check(config: &Config) -> Result<(), ConfigError> {
+    spin_rotator(config, None)?;
+    let c = &config.controller;
+    let d = &config.coil_driver;
+    let dac_max = (0.5 * d.dac_full_scale_v * d.amps_per_volt.abs()).min(d.current_limit_a);
+    if wide(c.max_amplitude_a) > dac_max {
+        return Err(ConfigError::new(
+            "controller.max_amplitude_a",
+            c.max_amplitude_a,
+            format!("must be ≤ {dac_max} A (what the DAC and the driver's current limit allow)"),
+        ));
+    }
+    Ok(())
+}
+
+/// A refusal from the four-point sequencer, under the configuration key it comes from.
+pub fn four_point_setting_error(e: SettingError) -> ConfigError {
+    let key = match e.setting {
+        "points" | "base_current_a" | "settle_s" | "dwell_s" => format!("four_point.{}", e.setting),
+        "ac_corner_hz" => "coil_driver.ac_corner_hz".into(),
+        "max_command_a" => "coil_driver.current_limit_a".into(),
+        "omega_rad_per_a" | "envelope_width_a" => "calibration.points".into(),
+        other => format!("four_point.{other}"),
+    };
+    let mut allowed = e.allowed.to_string();
+    if let Some(l) = e.limit {
+        allowed.push_str(&format!(" (limit {l})"));
+    }
+    if e.setting == "base_current_a" && e.allowed.contains("AC-coupled") {
+        allowed.push_str(
+            "; omit `[four_point] base_current_a` for a centred set, or make the driver DC-coupled with `[coil_driver] ac_corner_hz = 0`",
+        );
+    }
+    ConfigError::new(&key, e.value, allowed)
+}
+
+/// What the sequencer is told about the instrument, for the phase coil's Ω_p and σ_p.
+fn sequencer_instrument(
+    config: &Config,
+    omega_p: f64,
+    sigma_p: f64,
+) -> Result<(FourPointInstrument, InputGuard), ConfigError> {
+    let (dac, adc) = converters(config).map_err(four_point_setting_error)?;
+    let max_command = dac
+        .max_current_a()
+        .min(config.coil_driver.current_limit_a as f32);
+    let instrument = FourPointInstrument {
+        sample_rate_hz: config.run.sample_rate_hz as f32,
+        omega_rad_per_a: omega_p as f32,
+        envelope_width_a: sigma_p as f32,
+        response: Some(configured_response(config)),
+        background_v: (config.detector.background_a * config.detector.electrometer_v_per_a) as f32,
+        ac_corner_hz: if config.controller.ac_compensation {
+            config.coil_driver.ac_corner_hz as f32
+        } else {
+            0.0
+        },
+        max_command_a: max_command,
+    };
+    Ok((instrument, input_guard(&adc)))
+}
+
+/// The four-point sequencer for the configuration and the phase coil's Ω_p and σ_p.
+pub fn four_point_sequencer(
+    config: &Config,
+    omega_p: f64,
+    sigma_p: f64,
+) -> Result<FourPointSequencer, ConfigError> {
+    let (instrument, guard) = sequencer_instrument(config, omega_p, sigma_p)?;
+    FourPointSequencer::new(&config.four_point, &instrument, guard)
+        .map_err(four_point_setting_error)
 }
 
 #[cfg(test)]

@@ -22,15 +22,17 @@
 
 use crate::closed_loop::wrap_rad;
 use crate::config::{Config, ConfigError};
-use crate::controller::{configured_response, converters, input_guard, wide};
+use crate::controller::{
+    configured_response, converters, four_point_sequencer as sequencer,
+    four_point_setting_error as setting_error, wide,
+};
 use echolock_analysis::calibration::{BeamEnergy, CalibrationFit, Codata, Envelope, fit_scan};
 use echolock_analysis::cramer_rao::{self, ReadingNoise, SignalModel};
 use echolock_analysis::four_point::{
     NPointDesign, NPointFit, NPointModel, NoiseModel, PolarisationEstimate,
 };
-use echolock_core::InputGuard;
 use echolock_core::coil::{CoilDac, DetectorAdc};
-use echolock_core::four_point::{FourPointInstrument, FourPointResult, FourPointSequencer};
+use echolock_core::four_point::{FourPointResult, FourPointSequencer};
 use echolock_sim::Instrument;
 
 /// Where the phase coil's Ω_p and σ_p come from.
@@ -235,62 +237,6 @@ pub trait FourPointObserver {
 /// An observer that keeps nothing.
 pub struct Discard;
 impl FourPointObserver for Discard {}
-
-fn setting_error(e: echolock_core::SettingError) -> ConfigError {
-    let key = match e.setting {
-        "points" | "base_current_a" | "settle_s" | "dwell_s" => format!("four_point.{}", e.setting),
-        "ac_corner_hz" => "coil_driver.ac_corner_hz".into(),
-        "max_command_a" => "coil_driver.current_limit_a".into(),
-        "omega_rad_per_a" | "envelope_width_a" => "calibration.points".into(),
-        other => format!("four_point.{other}"),
-    };
-    let mut allowed = e.allowed.to_string();
-    if let Some(l) = e.limit {
-        allowed.push_str(&format!(" (limit {l})"));
-    }
-    if e.setting == "base_current_a" && e.allowed.contains("AC-coupled") {
-        allowed.push_str(
-            "; omit `[four_point] base_current_a` for a centred set, or make the driver DC-coupled with `[coil_driver] ac_corner_hz = 0`",
-        );
-    }
-    ConfigError::new(&key, e.value, allowed)
-}
-
-/// What the sequencer is told about the instrument, for the phase coil's Ω_p and σ_p.
-fn sequencer_instrument(
-    config: &Config,
-    omega_p: f64,
-    sigma_p: f64,
-) -> Result<(FourPointInstrument, InputGuard), ConfigError> {
-    let (dac, adc) = converters(config).map_err(setting_error)?;
-    let max_command = dac
-        .max_current_a()
-        .min(config.coil_driver.current_limit_a as f32);
-    let instrument = FourPointInstrument {
-        sample_rate_hz: config.run.sample_rate_hz as f32,
-        omega_rad_per_a: omega_p as f32,
-        envelope_width_a: sigma_p as f32,
-        response: Some(configured_response(config)),
-        background_v: (config.detector.background_a * config.detector.electrometer_v_per_a) as f32,
-        ac_corner_hz: if config.controller.ac_compensation {
-            config.coil_driver.ac_corner_hz as f32
-        } else {
-            0.0
-        },
-        max_command_a: max_command,
-    };
-    Ok((instrument, input_guard(&adc)))
-}
-
-/// The sequencer for the configuration and the phase coil's Ω_p and σ_p.
-fn sequencer(
-    config: &Config,
-    omega_p: f64,
-    sigma_p: f64,
-) -> Result<FourPointSequencer, ConfigError> {
-    let (instrument, guard) = sequencer_instrument(config, omega_p, sigma_p)?;
-    FourPointSequencer::new(&config.four_point, &instrument, guard).map_err(setting_error)
-}
 
 /// The simulated instrument and its converters as a run goes on: the ADC code the
 /// controller reads next, and the samples done of all the run's.

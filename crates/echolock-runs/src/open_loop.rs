@@ -3,7 +3,7 @@
 //! `fig:perfectampcomponents`.
 
 use crate::config::{Config, ConfigError};
-use crate::controller::{configured_response, converters};
+use crate::controller::{configured_response, converters, spin_rotator_setting_error};
 use crate::fourier::HarmonicAccumulator;
 use echolock_core::Process;
 use echolock_core::drive::{SawtoothDrive, SawtoothDriveState};
@@ -60,7 +60,7 @@ fn drive_for(config: &Config) -> Result<SawtoothDrive, ConfigError> {
         ac,
     )
     .and_then(|d| d.with_coil_lag(lag, config.run.sample_rate_hz as f32))
-    .map_err(|e| ConfigError::from_setting("controller", e))
+    .map_err(spin_rotator_setting_error)
 }
 
 /// Run the configured instrument with a fixed sawtooth of `amplitude_a` for `duration_s`,
