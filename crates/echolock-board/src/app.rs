@@ -12,7 +12,7 @@
 use crate::hardware::{CoilOutput, DetectorInput, Hardware, SettingsStore};
 use crate::method::{Controller, Method};
 use crate::prepare::{Prepared, prepare};
-use crate::settings::{BoardSettings, default_settings, key};
+use crate::settings::{BoardSettings, default_settings, keys};
 use crate::store;
 use crate::tx::TxQueue;
 use crate::wire::{Frame, FrameDecoder, Message, Outcome, Reply, Telemetry};
@@ -140,7 +140,17 @@ pub fn plan(
 fn with_changes(current: &BoardSettings, changes: &[Change]) -> Result<BoardSettings, Refusal> {
     let mut next = *current;
     for (i, c) in changes.iter().enumerate() {
-        let k = c.key.as_str();
+        let Some(row) = keys().nth(c.key as usize) else {
+            return Err(Refusal::formatted(
+                "command",
+                format_args!(
+                    "key position {}: this board has {} settings (`echolock board get` lists them)",
+                    c.key,
+                    keys().count()
+                ),
+            ));
+        };
+        let k = row.name;
         if changes[..i].iter().any(|d| d.key == c.key) {
             return Err(Refusal::formatted(
                 k,
@@ -156,7 +166,7 @@ fn with_changes(current: &BoardSettings, changes: &[Change]) -> Result<BoardSett
                 ));
             }
             Err(SetError::BadValue(takes)) => {
-                let unit = key(k).map(|k| k.unit).unwrap_or("");
+                let unit = row.unit;
                 return Err(Refusal::formatted(
                     k,
                     format_args!(

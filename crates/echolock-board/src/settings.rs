@@ -56,6 +56,13 @@ pub fn keys() -> impl Iterator<Item = &'static Key> + Clone {
         .chain(InstrumentSettings::KEYS.iter())
 }
 
+/// The position of `name` in [`keys`] (what a change on the wire carries).
+pub fn key_index(name: &str) -> Option<u8> {
+    keys()
+        .position(|k| k.name == name)
+        .and_then(|i| u8::try_from(i).ok())
+}
+
 /// The row of `key`, if the board has it.
 pub fn key(name: &str) -> Option<&'static Key> {
     keys().find(|k| k.name == name)

@@ -16,7 +16,7 @@
 
 use crate::app::Board;
 use crate::hardware::Hardware;
-use crate::settings::default_settings;
+use crate::settings::{default_settings, key_index};
 use crate::store::MemoryStore;
 use crate::wire::{Frame, Message};
 use core::fmt::Write;
@@ -134,20 +134,24 @@ pub fn run<W: Write, C: Clock>(
         let n = match k {
             5000 => {
                 let mut v = heapless::Vec::new();
-                if let Some(c) = Change::new("tracking_bandwidth_hz", "0.02") {
+                if let Some(c) =
+                    key_index("tracking_bandwidth_hz").and_then(|k| Change::new(k, "0.02"))
+                {
                     let _ = v.push(c);
                 }
-                if let Some(c) = Change::new("hold_threshold", "0.08") {
+                if let Some(c) = key_index("hold_threshold").and_then(|k| Change::new(k, "0.08")) {
                     let _ = v.push(c);
                 }
                 command_bytes(1, Command::Set(v), &mut cmd)
             }
             6000 => {
                 let mut v = heapless::Vec::new();
-                if let Some(c) = Change::new("hold_threshold", "0.01") {
+                if let Some(c) = key_index("hold_threshold").and_then(|k| Change::new(k, "0.01")) {
                     let _ = v.push(c);
                 }
-                if let Some(c) = Change::new("acquisition_bandwidth_hz", "3") {
+                if let Some(c) =
+                    key_index("acquisition_bandwidth_hz").and_then(|k| Change::new(k, "3"))
+                {
                     let _ = v.push(c);
                 }
                 command_bytes(2, Command::Set(v), &mut cmd)

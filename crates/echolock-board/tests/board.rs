@@ -52,7 +52,11 @@ fn set(changes: &[(&str, &str)]) -> Command {
     Command::Set(
         changes
             .iter()
-            .map(|(k, v)| Change::new(k, v).unwrap())
+            .map(|(k, v)| {
+                // An unknown name goes out as a position past the table's end.
+                let i = echolock_board::settings::key_index(k).unwrap_or(200);
+                Change::new(i, v).unwrap()
+            })
             .collect(),
     )
 }
@@ -297,7 +301,7 @@ fn out_of_range_values_are_refused_by_name_with_the_limit() {
             "response_f1_hz",
             "> 0",
         ),
-        (vec![("gain", "1")], "gain", "no such setting"),
+        (vec![("gain", "1")], "command", "key position 200"),
         (
             vec![("hold_threshold", "0.2"), ("hold_threshold", "0.3")],
             "hold_threshold",
@@ -342,7 +346,7 @@ fn any_change() -> impl Strategy<Value = Change> {
         "[a-z-]{0,10}",
     ];
     let n = keys().count();
-    (0usize..n, x).prop_map(|(k, v)| Change::new(keys().nth(k).unwrap().name, &v).unwrap())
+    (0..n as u8, x).prop_map(|(k, v)| Change::new(k, &v[..v.len().min(16)]).unwrap())
 }
 
 proptest! {
@@ -371,7 +375,7 @@ proptest! {
             Outcome::Applied { settings, stored, .. } => {
                 let mut expect = default_settings();
                 for c in &changes {
-                    expect.set_text(&c.key, &c.value).unwrap();
+                    expect.set_text(keys().nth(c.key as usize).unwrap().name, &c.value).unwrap();
                 }
                 prop_assert_eq!(settings, &expect);
                 prop_assert_eq!(b.settings(), &expect);
@@ -379,7 +383,7 @@ proptest! {
                 prop_assert!(prepare(&expect, b.hardware()).is_ok());
             }
             Outcome::Refused(refusal) => {
-                prop_assert!(keys().any(|k| k.name == refusal.key.as_str()));
+                prop_assert!(keys().any(|k| k.name == refusal.key.as_str()) || refusal.key == "command");
                 prop_assert!(refusal.reason.contains(refusal.key.as_str()), "{}", refusal.reason);
                 prop_assert_eq!(b.settings(), twin.settings());
                 prop_assert_eq!(b.method(), twin.method());

@@ -12,7 +12,7 @@ use serde::de::DeserializeOwned;
 pub const CRC: crc::Crc<u32> = crc::Crc::<u32>::new(&crc::CRC_32_ISO_HDLC);
 
 /// Largest decoded frame: version, postcard body and CRC (bytes).
-pub const MAX_FRAME_BYTES: usize = 512;
+pub const MAX_FRAME_BYTES: usize = 320;
 /// Largest frame on the wire, with COBS overhead and both delimiters (bytes).
 pub const MAX_WIRE_BYTES: usize = cobs::max_encoded_len(MAX_FRAME_BYTES) + 2;
 

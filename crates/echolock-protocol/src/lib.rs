@@ -40,13 +40,13 @@
 //! | 0 | [`Message::Telemetry`] | board → host | [`Telemetry`]: sample index, ADC and DAC codes, method, amplitude (A), error, \|P\|, δ (rad), C (V), locked / holding / valid, periods, invalid samples, overruns, hardware errors, dropped frames |
 //! | 1 | [`Message::Hello`] | board → host | [`BoardInfo`], once after reset |
 //! | 2 | [`Message::Reply`] | board → host | [`Reply`]: the `seq` of the command it answers and an [`Outcome`]: `Pong`, `Settings`, `Applied { settings, restarted, stored }` or `Refused { key, reason, limit }` |
-//! | 3 | [`Message::Command`] | host → board | [`Command`]: `Ping`, `GetSettings`, `Set([Change; ≤ 8])` (each `key` and `value` as text), `RestoreDefaults` |
+//! | 3 | [`Message::Command`] | host → board | [`Command`]: `Ping`, `GetSettings`, `Set([Change; ≤ 8])` (each the key's position in the board's key table and the value as text), `RestoreDefaults` |
 //!
 //! The settings record of `Settings` and `Applied`, and the method kind of the telemetry,
 //! are the board's (`echolock-board`: the controller's settings from `echolock-core` plus
 //! the board's own), so the protocol is generic over them: `Frame<S, M>`. Version 2 (this
-//! one) carries changes as key/value text and the record as the board defines it; version 1
-//! had a fixed table of 28 typed settings.
+//! one) carries changes as a key position and a text value, and the record as the board
+//! defines it; version 1 had a fixed table of 28 typed settings.
 //!
 //! A `Set` is applied whole or not at all: the board validates the complete new settings
 //! before it uses any. An intact frame whose message the board does not know (a newer host)
@@ -83,6 +83,6 @@ pub use frame::{
     encode,
 };
 pub use message::{
-    BoardInfo, CHANGE_KEY_CAPACITY, Change, Command, Frame, MAX_CHANGES, Message, Outcome, Refusal,
-    Reply, SettingsSource, Telemetry, VALUE_CAPACITY, bounded,
+    BoardInfo, Change, Command, Frame, MAX_CHANGES, Message, Outcome, Refusal, Reply,
+    SettingsSource, Telemetry, VALUE_CAPACITY, bounded,
 };

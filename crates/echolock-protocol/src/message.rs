@@ -10,10 +10,9 @@ use serde::{Deserialize, Serialize};
 
 /// Most changes one `Set` command carries (they are applied together or not at all).
 pub const MAX_CHANGES: usize = 8;
-/// Capacity of the key of a change (bytes).
-pub const CHANGE_KEY_CAPACITY: usize = 32;
-/// Capacity of the text value of a change (bytes).
-pub const VALUE_CAPACITY: usize = 24;
+/// Capacity of the text value of a change (bytes): enough for any `f32` in its shortest form
+/// (`-1.1754944e-38`), any `u32` and any of the choices' words.
+pub const VALUE_CAPACITY: usize = 16;
 /// Capacity of the key of a refusal (bytes).
 pub const KEY_CAPACITY: usize = 40;
 /// Capacity of the reason of a refusal (bytes; longer reasons are cut at a character).
@@ -149,21 +148,24 @@ pub enum Command {
     RestoreDefaults,
 }
 
-/// One change of one setting: its key and its value as text (the text forms of the
-/// configuration files: numbers, `true`/`false`, a choice's word).
+/// One change of one setting: the key's position in the board's key table (which both
+/// ends take from the same crate, `echolock-board`, for the same protocol version) and the
+/// value as text (the text forms of the configuration files: numbers, `true`/`false`, a
+/// choice's word). A refusal names the key by name.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Change {
-    /// The key (`hold_threshold`).
-    pub key: heapless::String<CHANGE_KEY_CAPACITY>,
+    /// The key's position in the board's key table.
+    pub key: u8,
     /// The value (`0.02`).
     pub value: heapless::String<VALUE_CAPACITY>,
 }
 
 impl Change {
-    /// `key = value`, or `None` if either is longer than its capacity.
-    pub fn new(key: &str, value: &str) -> Option<Change> {
+    /// Key `key` (its position) `= value`, or `None` if the value is longer than
+    /// [`VALUE_CAPACITY`].
+    pub fn new(key: u8, value: &str) -> Option<Change> {
         Some(Change {
-            key: heapless::String::try_from(key).ok()?,
+            key,
             value: heapless::String::try_from(value).ok()?,
         })
     }

@@ -40,8 +40,7 @@ type Message = echolock_protocol::Message<Record, Method>;
 type FrameDecoder = echolock_protocol::FrameDecoder<Record, Method>;
 
 fn any_change() -> impl Strategy<Value = Change> {
-    ("[a-z_]{1,32}", "[ -~]{0,24}")
-        .prop_map(|(k, v): (String, String)| Change::new(&k, &v).unwrap())
+    (any::<u8>(), "[ -~]{0,16}").prop_map(|(k, v): (u8, String)| Change::new(k, &v).unwrap())
 }
 
 fn any_settings() -> impl Strategy<Value = Record> {

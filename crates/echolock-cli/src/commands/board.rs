@@ -165,7 +165,13 @@ pub fn parse_change(text: &str) -> Result<Change, CliError> {
             CliError::input(format!("`{key}` = {value}: must be {what}{unit}"))
         }
     })?;
-    Change::new(key, value).ok_or_else(|| {
+    // The value goes out in its shortest text form (what the board reads back to the same
+    // value), which always fits a change.
+    let mut text = String::new();
+    let _ = probe.write_text(key, &mut text);
+    let index = echolock_board::settings::key_index(key)
+        .ok_or_else(|| CliError::failure(format!("`{key}`: not in the key table")))?;
+    Change::new(index, &text).ok_or_else(|| {
         CliError::input(format!(
             "`{key}` = {value}: the value is longer than the {} characters a command carries",
             echolock_protocol::VALUE_CAPACITY
@@ -191,9 +197,12 @@ fn run_set(a: SetArgs) -> Result<(), CliError> {
     for c in &a.changes {
         let change = parse_change(c)?;
         if changes.iter().any(|d| d.key == change.key) {
+            let name = echolock_board::keys()
+                .nth(change.key as usize)
+                .map(|k| k.name)
+                .unwrap_or("?");
             return Err(CliError::input(format!(
-                "`{}` is given twice: give each setting once",
-                change.key
+                "`{name}` is given twice: give each setting once"
             )));
         }
         let _ = changes.push(change);
