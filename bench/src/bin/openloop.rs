@@ -85,7 +85,7 @@ fn main() {
             if full {
                 for c in &mut cmds[..m] {
                     let tick = drive.tick(&mut st);
-                    *c = drive.process(&mut st, (tick, a as f32)) as f64;
+                    *c = drive.process(&mut st, (tick, a as f32, 0.0)) as f64;
                 }
             } else {
                 // Whole runs of the staircase, copied.

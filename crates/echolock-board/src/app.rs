@@ -245,6 +245,13 @@ impl<const TX: usize> Board<TX> {
         code
     }
 
+    /// The work the main loop does between samples: the method's period end (outside the
+    /// sample interrupt, so that the board keeps a high sample rate). The results are the
+    /// same whenever it runs, or if it never does (the next period's end then does it).
+    pub fn idle(&mut self) -> bool {
+        self.method.idle()
+    }
+
     /// [`Self::sample`] with the hardware: convert, step, write. Failures are counted in
     /// the telemetry's `hardware_errors` (a failed conversion enters the controller as an
     /// invalid sample, which its input guard handles).

@@ -23,7 +23,8 @@ pub struct MethodStatus {
     pub offset_v: f32,
     /// Locked (spin-rotator) or settled (four-point).
     pub locked: bool,
-    /// Held because |P| is below the threshold.
+    /// The latest measurement carried almost no information on the amplitude (the
+    /// spin-rotator's estimate holds).
     pub holding: bool,
     /// The latest measurement had no invalid sample.
     pub valid: bool,
@@ -40,12 +41,21 @@ pub trait Controller {
     fn step(&mut self, detector_v: f32) -> f32;
     /// The latest read-outs.
     fn status(&self) -> MethodStatus;
+    /// Work that may run outside the sample interrupt (the spin-rotator's period end);
+    /// returns whether there was any. The results do not depend on when it runs.
+    fn idle(&mut self) -> bool {
+        false
+    }
 }
 
 impl Controller for SpinRotator {
     #[inline]
     fn step(&mut self, detector_v: f32) -> f32 {
         SpinRotator::step(self, detector_v)
+    }
+
+    fn idle(&mut self) -> bool {
+        self.finish_period()
     }
 
     fn status(&self) -> MethodStatus {
@@ -141,6 +151,12 @@ impl Controller for Method {
     fn status(&self) -> MethodStatus {
         match self {
             Method::SpinRotator(m) => Controller::status(m),
+        }
+    }
+
+    fn idle(&mut self) -> bool {
+        match self {
+            Method::SpinRotator(m) => Controller::idle(m),
         }
     }
 }

@@ -143,7 +143,7 @@ mod tests {
         let mut store = MemoryStore::default();
         assert_eq!(load(&mut store), Err(RecordError::Empty));
         let mut s = default_settings();
-        s.controller.hold_threshold = 0.123;
+        s.controller.centre_offset_rel = 0.123;
         assert!(save(&mut store, &s));
         assert_eq!(load(&mut store), Ok(s));
         for i in 0..60 {

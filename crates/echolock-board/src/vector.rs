@@ -6,13 +6,16 @@
 //!
 //! The run (at 1 kHz): lock from 0.6 A onto a perfect amplitude of 0.55 A; at 8 s the beam
 //! "changes energy" (perfect amplitude 0.58 A); from 12 s to 14 s the polarisation vanishes
-//! (the hold); commands arrive at 5 s (accepted: tracking bandwidth and hold threshold) and at
-//! 6 s (refused: an unstable acquisition bandwidth), and an unknown command at 7 s.
+//! (the hold); commands arrive at 5 s (accepted: tracking bandwidth and centre offset) and at
+//! 6 s (refused: an unstable acquisition bandwidth), and an unknown command at 7 s. The main
+//! loop's work (a period's end, [`Board::idle`]) runs between samples; when it runs does not
+//! change the text.
 //!
 //! Output lines: one per sawtooth period with the read-outs as IEEE-754 bit patterns
 //! (`p <n> a=<bits> e=<bits> P=<bits> d=<bits> C=<bits> <flags>`), and a final line with CRCs
 //! of every DAC code and every byte the board sent. A [`Clock`] measures the ticks each
-//! [`Board::sample`] takes (the firmware's per-sample cost); they are returned, not printed.
+//! [`Board::sample`] takes (the firmware's per-sample cost, in the interrupt) and each
+//! [`Board::idle`] that did work (the main loop's); they are returned, not printed.
 
 use crate::app::Board;
 use crate::hardware::Hardware;
@@ -55,6 +58,12 @@ pub struct Cost {
     pub max_ticks: u32,
     /// Ticks of the samples that also encoded a telemetry frame.
     pub telemetry_ticks: u64,
+    /// Main-loop calls of [`Board::idle`] that processed a period's end.
+    pub idle_calls: u32,
+    /// Ticks of those calls, in total and the most of one.
+    pub idle_total_ticks: u64,
+    /// See `idle_total_ticks`.
+    pub idle_max_ticks: u32,
     /// Samples that encoded a telemetry frame.
     pub telemetry_samples: u32,
 }
@@ -96,10 +105,23 @@ fn command_bytes(seq: u32, command: Command, out: &mut [u8; MAX_WIRE_BYTES]) -> 
 }
 
 /// Run `samples` samples of the vector; write the comparison text to `out`; return the cost.
+/// The main loop's work ([`Board::idle`]) runs after every sample, as in the firmware.
 pub fn run<W: Write, C: Clock>(
     samples: u32,
     out: &mut W,
     clock: &mut C,
+) -> Result<Cost, core::fmt::Error> {
+    run_with_idle(samples, out, clock, Some(1))
+}
+
+/// [`run`] with [`Board::idle`] after every `idle_every`-th sample (`None`: never, so every
+/// period's end is processed in the sample step of the next one). The text does not depend
+/// on it.
+pub fn run_with_idle<W: Write, C: Clock>(
+    samples: u32,
+    out: &mut W,
+    clock: &mut C,
+    idle_every: Option<u32>,
 ) -> Result<Cost, core::fmt::Error> {
     let hw = vector_hardware().map_err(|_| core::fmt::Error)?;
     let mut store = MemoryStore::default();
@@ -139,14 +161,14 @@ pub fn run<W: Write, C: Clock>(
                 {
                     let _ = v.push(c);
                 }
-                if let Some(c) = key_index("hold_threshold").and_then(|k| Change::new(k, "0.08")) {
+                if let Some(c) = key_index("centre_offset_rel").and_then(|k| Change::new(k, "0.2")) {
                     let _ = v.push(c);
                 }
                 command_bytes(1, Command::Set(v), &mut cmd)
             }
             6000 => {
                 let mut v = heapless::Vec::new();
-                if let Some(c) = key_index("hold_threshold").and_then(|k| Change::new(k, "0.01")) {
+                if let Some(c) = key_index("centre_offset_rel").and_then(|k| Change::new(k, "0.1")) {
                     let _ = v.push(c);
                 }
                 if let Some(c) =
@@ -186,6 +208,16 @@ pub fn run<W: Write, C: Clock>(
             cost.telemetry_samples += 1;
         }
         dac_crc.update(&dac_code.to_le_bytes());
+        if idle_every.is_some_and(|n| n > 0 && k % n == 0) {
+            let t0 = clock.now();
+            let worked = board.idle();
+            let dt = clock.now().wrapping_sub(t0);
+            if worked {
+                cost.idle_calls += 1;
+                cost.idle_total_ticks += dt as u64;
+                cost.idle_max_ticks = cost.idle_max_ticks.max(dt);
+            }
+        }
         loop {
             let m = board.poll_output(&mut tx);
             if m == 0 {
@@ -238,13 +270,13 @@ pub fn run<W: Write, C: Clock>(
     }
     writeln!(
         out,
-        "end samples={} dac_crc={:08x} wire_crc={:08x} wire_bytes={} rx_errors={} hold_threshold={:08x}",
+        "end samples={} dac_crc={:08x} wire_crc={:08x} wire_bytes={} rx_errors={} centre_offset_rel={:08x}",
         samples,
         dac_crc.finalize(),
         wire_crc.finalize(),
         wire_bytes,
         board.rx_errors(),
-        board.settings().controller.hold_threshold.to_bits(),
+        board.settings().controller.centre_offset_rel.to_bits(),
     )?;
     Ok(cost)
 }

@@ -118,7 +118,7 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
         &command(
             41,
             set(&[
-                ("hold_threshold", "0.1"),
+                ("centre_offset_rel", "0.1"),
                 ("tracking_bandwidth_hz", "0.02"),
                 ("telemetry_every_samples", "5"),
             ]),
@@ -137,7 +137,7 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
         panic!("{:?}", r[0])
     };
     assert!(!restarted && stored);
-    assert_eq!(settings.controller.hold_threshold, 0.1);
+    assert_eq!(settings.controller.centre_offset_rel, 0.1);
     assert_eq!(settings.controller.tracking_bandwidth_hz, 0.02);
     assert_eq!(b.settings(), &settings);
     // Gains changed: the controller kept its state (amplitude, lock, averages).
@@ -163,7 +163,7 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
     let again = board(&mut store);
     assert_eq!(again.info().settings_source, SettingsSource::Stored);
     assert_eq!(again.settings().controller.sawtooth_frequency_hz, 4.0);
-    assert_eq!(again.settings().controller.hold_threshold, 0.1);
+    assert_eq!(again.settings().controller.centre_offset_rel, 0.1);
     assert_eq!(again.settings().board.telemetry_every_samples, 5);
 
     // Restore defaults, stored too.
@@ -182,7 +182,7 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
 fn a_damaged_or_invalid_stored_record_falls_back_to_defaults() {
     let mut store = MemoryStore::default();
     let mut b = board(&mut store);
-    b.receive(&command(1, set(&[("hold_threshold", "0.2")])), &mut store);
+    b.receive(&command(1, set(&[("centre_offset_rel", "0.2")])), &mut store);
     store.bytes[20] ^= 0x40;
     let b = board(&mut store);
     assert_eq!(b.info().settings_source, SettingsSource::StoredInvalid);
@@ -206,7 +206,7 @@ fn a_failing_store_is_reported_but_the_change_applies() {
     };
     let mut b = board(&mut store);
     let mut d = FrameDecoder::new();
-    b.receive(&command(7, set(&[("hold_threshold", "0.2")])), &mut store);
+    b.receive(&command(7, set(&[("centre_offset_rel", "0.2")])), &mut store);
     let r = replies(&frames_out(&mut b, &mut d));
     assert!(matches!(
         r[0].outcome,
@@ -268,7 +268,7 @@ fn out_of_range_values_are_refused_by_name_with_the_limit() {
             "acquisition_bandwidth_hz",
             "unstable",
         ),
-        (vec![("hold_threshold", "1.5")], "hold_threshold", "[0, 1]"),
+        (vec![("centre_offset_rel", "1.5")], "centre_offset_rel", "[0, 0.5]"),
         (vec![("sample_rate_hz", "NaN")], "sample_rate_hz", "NaN"),
         (
             vec![("sample_rate_hz", "2e5")],
@@ -297,14 +297,14 @@ fn out_of_range_values_are_refused_by_name_with_the_limit() {
         ),
         // The first change alone is fine; together with the second it is refused whole.
         (
-            vec![("hold_threshold", "0.2"), ("response_f1_hz", "-3")],
+            vec![("centre_offset_rel", "0.2"), ("response_f1_hz", "-3")],
             "response_f1_hz",
             "> 0",
         ),
         (vec![("gain", "1")], "command", "key position 200"),
         (
-            vec![("hold_threshold", "0.2"), ("hold_threshold", "0.3")],
-            "hold_threshold",
+            vec![("centre_offset_rel", "0.2"), ("centre_offset_rel", "0.3")],
+            "centre_offset_rel",
             "twice",
         ),
         (vec![], "command", "without any setting"),
@@ -545,11 +545,11 @@ fn the_vector_locks_holds_and_takes_commands() {
     );
     let end = lines[100];
     assert!(end.starts_with("end samples=20000"));
-    // The accepted command set hold_threshold = 0.08; the refused one (0.01 with an unstable
+    // The accepted command set centre_offset_rel = 0.2; the refused one (0.01 with an unstable
     // bandwidth) changed nothing; two frames were not understood (the unknown command was
     // answered, the refusal counted nothing as damaged).
     assert!(
-        end.contains(&format!("hold_threshold={:08x}", 0.08f32.to_bits())),
+        end.contains(&format!("centre_offset_rel={:08x}", 0.2f32.to_bits())),
         "{end}"
     );
     assert!(end.contains("rx_errors=0"), "{end}");

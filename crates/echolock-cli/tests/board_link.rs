@@ -145,7 +145,7 @@ fn board_set_applies_whole_or_refuses_with_the_reason() {
         "set",
         "--port",
         &pty,
-        "hold_threshold=0.1",
+        "centre_offset_rel=0.1",
         "lock_periods=4",
     ]);
     assert!(
@@ -155,7 +155,7 @@ fn board_set_applies_whole_or_refuses_with_the_reason() {
     );
     let v: Value = serde_json::from_slice(&ok.stdout).unwrap();
     assert_eq!(v["outcome"], "applied");
-    assert_eq!(v["settings"]["hold_threshold"], 0.1);
+    assert_eq!(v["settings"]["centre_offset_rel"], 0.1);
     assert_eq!(v["settings"]["lock_periods"], 4);
 
     // Refused by the board: named, with its limit; the valid change beside it is not applied.
@@ -164,7 +164,7 @@ fn board_set_applies_whole_or_refuses_with_the_reason() {
         "set",
         "--port",
         &pty,
-        "hold_threshold=0.2",
+        "centre_offset_rel=0.2",
         "acquisition_bandwidth_hz=3",
     ]);
     assert_eq!(bad.status.code(), Some(2));
@@ -185,7 +185,7 @@ fn board_set_applies_whole_or_refuses_with_the_reason() {
     assert!(get.status.success());
     let s: Value = serde_json::from_slice(&get.stdout).unwrap();
     assert_eq!(
-        s["hold_threshold"], 0.1,
+        s["centre_offset_rel"], 0.1,
         "the refused command changed nothing"
     );
     assert_eq!(s["lock_periods"], 4);

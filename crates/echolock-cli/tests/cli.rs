@@ -169,8 +169,8 @@ fn bad_input_names_the_key_and_exits_2() {
             "[noise] count_rate_per_s",
         ),
         (
-            "[controller]\nhold_threshold = 1.5\n",
-            "[controller] hold_threshold",
+            "[controller]\ncentre_offset_rel = 1.5\n",
+            "[controller] centre_offset_rel",
         ),
     ];
     for (i, (text, key)) in cases.iter().enumerate() {

@@ -1,8 +1,10 @@
 //! Open-loop sawtooth drive of the phase coil: the sawtooth generator times an amplitude,
 //! with the optional pre-compensation of the coil's L/R lag ([`crate::coil_lag`]) and of an
 //! AC-coupled driver ([`crate::pre_emphasis`]), applied in the reverse of the physical order
-//! (DAC → AC coupling → coil): the wanted staircase is first un-lagged, then pre-emphasised. The spin-rotator uses it; open-loop measurements (harmonic
-//! sweeps, `fig:figure3`) use it alone.
+//! (DAC → AC coupling → coil): the wanted staircase is first un-lagged, then pre-emphasised.
+//! The ramp may be centred on an offset current (the spin-rotator's centre offset). The
+//! spin-rotator uses it; open-loop measurements (harmonic sweeps, `fig:figure3`) use it
+//! alone.
 
 use crate::coil_lag::{CoilLag, CoilLagState};
 use crate::pre_emphasis::{PreEmphasis, PreEmphasisState};
@@ -93,17 +95,18 @@ impl SawtoothDrive {
     }
 }
 
-impl Process<(SawtoothTick, f32), f32, SawtoothDriveState> for SawtoothDrive {
-    /// Command (A) for the ramp value of `tick` at `amplitude_a`, pre-emphasised.
+impl Process<(SawtoothTick, f32, f32), f32, SawtoothDriveState> for SawtoothDrive {
+    /// Command (A) for the ramp value of `tick` at `amplitude_a` about the centre
+    /// `offset_a`, pre-emphasised.
     #[inline]
     fn process(
         &self,
         state: &mut SawtoothDriveState,
-        (tick, amplitude_a): (SawtoothTick, f32),
+        (tick, amplitude_a, offset_a): (SawtoothTick, f32, f32),
     ) -> f32 {
         let wanted = self
             .coil_lag
-            .process(&mut state.coil_lag, amplitude_a * tick.ramp);
+            .process(&mut state.coil_lag, amplitude_a * tick.ramp + offset_a);
         self.pre_emphasis.process(&mut state.pre_emphasis, wanted)
     }
 }
@@ -126,7 +129,7 @@ mod tests {
         let mut worst = 0.0f64;
         for _ in 0..20_000 {
             let t = d.tick(&mut st);
-            let u = d.process(&mut st, (t, 0.7)) as f64;
+            let u = d.process(&mut st, (t, 0.7, 0.0)) as f64;
             let avg = (u - z) * (1.0 - decay) / w; // mean output over the interval
             worst = worst.max((avg - 0.7 * t.ramp as f64).abs());
             z = u + (z - u) * decay;

@@ -38,7 +38,8 @@ extern crate self as echolock_core;
 #[doc(hidden)]
 pub use serde as __serde;
 
-pub mod amplitude_fit;
+pub mod amplitude_estimate;
+pub mod amplitude_tracker;
 pub mod coil;
 pub mod coil_lag;
 pub mod complex;
@@ -46,19 +47,19 @@ pub mod drive;
 pub mod error_detector;
 pub mod four_point;
 pub mod guard;
-pub mod hold;
 pub mod integrator;
 pub mod lockin;
 pub mod lowpass;
 pub mod period_average;
-pub mod polarimeter;
 pub mod pre_emphasis;
 pub mod process;
 pub mod response;
 pub mod sawtooth;
+pub mod sawtooth_model;
 pub mod settings;
 pub mod spin_rotator;
 pub mod trig;
+pub mod window;
 
 pub use complex::Cf32;
 pub use error_detector::ErrorDetectorKind;
@@ -70,7 +71,9 @@ pub use guard::InputGuard;
 pub use process::Process;
 pub use response::{ResponseModel, ResponseSource};
 pub use settings::{Key, SetError, SettingError, SettingValue};
+pub use sawtooth_model::{Harmonics, SawtoothModel};
 pub use spin_rotator::{
     Averaging, InstrumentSettings, Readout, SpinRotator, SpinRotatorConfig, SpinRotatorSettings,
     SpinRotatorState,
 };
+pub use window::{PeriodStatistics, Window, WindowEstimate};

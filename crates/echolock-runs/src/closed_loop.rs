@@ -7,7 +7,9 @@
 
 use crate::config::{Config, ConfigError};
 use crate::controller::{converters, spin_rotator, wide};
-use echolock_core::{Readout, ResponseModel};
+use echolock_core::{
+    PeriodStatistics, Readout, ResponseModel, SawtoothModel, SpinRotator, Window, WindowEstimate,
+};
 use echolock_sim::Instrument;
 
 /// One sample of a closed-loop run.
@@ -27,16 +29,24 @@ pub struct LoopSample {
     pub adc_code: u16,
 }
 
-/// One sawtooth period of a closed-loop run (the controller's read-outs at its end).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+/// One sawtooth period of a closed-loop run (the controller's read-outs of it).
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LoopPeriod {
     /// Time at the end of the period (s).
     pub t_s: f64,
     /// Sawtooth amplitude during the period (A).
     pub amplitude_a: f64,
+    /// Centre offset of the sawtooth during the period (A).
+    pub centre_offset_a: f64,
     /// π/Ω0 at the middle of the period (A).
     pub perfect_amplitude_a: f64,
-    /// Error estimate (≈ −(a/a0 − 1)).
+    /// The controller's estimate of π/Ω0 after the period (A).
+    pub amplitude_estimate_a: f64,
+    /// Its relative standard deviation (∞ while acquiring).
+    pub amplitude_uncertainty_rel: f64,
+    /// The period's relative amplitude error as the controller measured it.
+    pub amplitude_error: f64,
+    /// The acquisition detector's error (≈ −(a/a0 − 1); 0 while tracking).
     pub error: f64,
     /// |P| read-out.
     pub polarisation: f64,
@@ -44,9 +54,11 @@ pub struct LoopPeriod {
     pub phase_rad: f64,
     /// DC level C (V at the ADC).
     pub offset_v: f64,
+    /// The tracking estimator runs.
+    pub tracking: bool,
     /// Locked flag.
     pub locked: bool,
-    /// Holding flag.
+    /// Holding flag (the period carried almost no information on the amplitude).
     pub holding: bool,
     /// No NaN or saturated sample in the period.
     pub valid: bool,
@@ -54,6 +66,10 @@ pub struct LoopPeriod {
     pub energy_mev: f64,
     /// Nozzle temperature at the middle of the period (K).
     pub nozzle_k: f64,
+    /// What the window read-out takes from the period.
+    pub statistics: PeriodStatistics,
+    /// The statistics' model the controller used.
+    pub model: SawtoothModel,
 }
 
 /// Receives a run's samples and periods as they happen.
@@ -96,16 +112,26 @@ pub struct LoopSummary {
     pub amplitude_bias: f64,
     /// Largest |a/a0 − 1| after `lock_time_s`.
     pub max_amplitude_error: f64,
-    /// Mean |P| read-out over the last quarter (valid, not holding).
+    /// |P| read out from the last quarter's window ([`echolock_core::window`]).
     pub polarisation: f64,
+    /// Its standard deviation, as the window's fit gives it.
+    pub polarisation_uncertainty: f64,
     /// Spread (standard deviation) of the per-period |P| read-outs over the last quarter.
     pub polarisation_std: f64,
-    /// Mean δ read-out over the last quarter (rad).
+    /// δ read out from the last quarter's window (rad).
     pub phase_rad: f64,
+    /// Its standard deviation (rad).
+    pub phase_uncertainty_rad: f64,
     /// Spread of the per-period δ read-outs over the last quarter (rad).
     pub phase_std_rad: f64,
-    /// Periods averaged in the last quarter.
+    /// The window's common amplitude error (the estimator's mean error in the quarter).
+    pub window_amplitude_error: f64,
+    /// The window fit's χ² per degree of freedom.
+    pub window_chi2_per_dof: f64,
+    /// Periods in the last quarter's window.
     pub quarter_periods: u64,
+    /// The centre offset of the last period (A).
+    pub centre_offset_a: f64,
     /// |P| the simulator was given (beam × sample, × solenoid envelope).
     pub true_polarisation: f64,
     /// δ the simulator produces (sample phase + instrument offset − solenoid phase) (rad).
@@ -170,7 +196,6 @@ pub fn run_closed_loop<O: Observer>(
 ) -> Result<LoopSummary, ConfigError> {
     let mut inst = config.new_instrument()?;
     let mut sr = spin_rotator(config, response)?;
-    let initial_amplitude_a = sr.readout().amplitude_a as f64;
     let (dac, adc) = converters(config).map_err(|e| ConfigError::from_setting("coil_driver", e))?;
 
     let fs = config.run.sample_rate_hz;
@@ -184,6 +209,7 @@ pub fn run_closed_loop<O: Observer>(
         amp_stats: Welford::default(),
         pol_stats: Welford::default(),
         phase_stats: Welford::default(),
+        window: Window::new(),
         phase_ref: None,
         last_out_of_band_s: Some(0.0),
         last_unlocked_s: Some(0.0),
@@ -194,10 +220,11 @@ pub fn run_closed_loop<O: Observer>(
     let mut code_in = inst.adc_code(inst.probe().detector_a);
 
     if observer.wants_samples() {
-        let mut last_amplitude = initial_amplitude_a;
         for j in 0..samples {
             let y = adc.volts(code_in);
             let cmd = sr.step(y);
+            // The period's end at once (a board does it in its main loop; the same result).
+            sr.finish_period();
             let code = dac.code(cmd);
             code_in = inst.step_raw(code);
             let p = *inst.probe();
@@ -210,21 +237,11 @@ pub fn run_closed_loop<O: Observer>(
                 detector_a: p.detector_a,
                 adc_code: code_in,
             });
-            let r = sr.readout();
-            if r.periods != book.last_periods {
+            if sr.readout().periods != book.last_periods {
                 // The period that just ended ran from period_start_s to the start of this
                 // sample plus one interval.
-                book.period(
-                    r,
-                    last_amplitude,
-                    (j + 1) as f64 * dt,
-                    &inst,
-                    config,
-                    observer,
-                );
+                book.period(&sr, (j + 1) as f64 * dt, &inst, config, observer);
             }
-            // The amplitude the controller will use for the next period.
-            last_amplitude = r.amplitude_a as f64;
             if j % progress_every == 0 {
                 observer.progress(j as f64 / samples as f64);
             }
@@ -250,7 +267,6 @@ pub fn run_closed_loop<O: Observer>(
         while j < samples {
             let room = ((samples - j) as usize).min(BLOCK);
             let n = sr.plan(&mut ticks[..room], &mut cmds[..room]);
-            let amplitude = sr.readout().amplitude_a as f64;
             for i in 0..n {
                 physical[i] = inst.command_of_code(dac.code(cmds[i]));
             }
@@ -260,10 +276,10 @@ pub fn run_closed_loop<O: Observer>(
                 code_in = inst.adc_code(out[i]);
             }
             sr.absorb(&ticks[..n], &ys[..n]);
+            sr.finish_period();
             j += n as u64;
-            let r = sr.readout();
-            if r.periods != book.last_periods {
-                book.period(r, amplitude, j as f64 * dt, &inst, config, observer);
+            if sr.readout().periods != book.last_periods {
+                book.period(&sr, j as f64 * dt, &inst, config, observer);
             }
             if j >= next_progress {
                 observer.progress(j as f64 / samples as f64);
@@ -282,6 +298,16 @@ pub fn run_closed_loop<O: Observer>(
         .last_unlocked_s
         .and_then(|t| (t + period_s <= end_s + 1e-9).then_some(t));
     let r = *sr.readout();
+    let w = book.window.estimate().unwrap_or(WindowEstimate {
+        polarisation: f64::NAN,
+        phase_rad: f64::NAN,
+        polarisation_std: f64::NAN,
+        phase_std_rad: f64::NAN,
+        amplitude_error: f64::NAN,
+        amplitude_error_std: f64::NAN,
+        chi2_per_dof: f64::NAN,
+        periods: 0,
+    });
     Ok(LoopSummary {
         perfect_amplitude_a: inst.perfect_amplitude_a(),
         final_amplitude_a: r.amplitude_a as f64,
@@ -290,11 +316,16 @@ pub fn run_closed_loop<O: Observer>(
         amplitude_jitter: book.amp_stats.std(),
         amplitude_bias: book.amp_stats.mean(),
         max_amplitude_error: book.max_err_since,
-        polarisation: book.pol_stats.mean(),
+        polarisation: w.polarisation,
+        polarisation_uncertainty: w.polarisation_std,
         polarisation_std: book.pol_stats.std(),
-        phase_rad: wrap_rad(book.phase_stats.mean()),
+        phase_rad: wrap_rad(w.phase_rad),
+        phase_uncertainty_rad: w.phase_std_rad,
         phase_std_rad: book.phase_stats.std(),
-        quarter_periods: book.pol_stats.count(),
+        window_amplitude_error: w.amplitude_error,
+        window_chi2_per_dof: w.chi2_per_dof,
+        quarter_periods: w.periods,
+        centre_offset_a: r.centre_offset_a as f64,
         true_polarisation: truth.norm(),
         true_phase_rad: truth.arg(),
         samples,
@@ -312,6 +343,7 @@ struct Book {
     amp_stats: Welford,
     pol_stats: Welford,
     phase_stats: Welford,
+    window: Window,
     phase_ref: Option<f64>,
     last_out_of_band_s: Option<f64>,
     last_unlocked_s: Option<f64>,
@@ -320,18 +352,19 @@ struct Book {
 }
 
 impl Book {
-    /// The period of amplitude `amplitude_a` that ended at `t_end` with read-out `r`.
+    /// The period of the controller's latest read-out, which ended at `t_end`.
     fn period<O: Observer>(
         &mut self,
-        r: &Readout,
-        amplitude_a: f64,
+        sr: &SpinRotator,
         t_end: f64,
         inst: &Instrument,
         config: &Config,
         observer: &mut O,
     ) {
+        let r: &Readout = sr.readout();
         self.last_periods = r.periods;
         self.periods += 1;
+        let amplitude_a = r.amplitude_a as f64;
         let t_mid = 0.5 * (self.period_start_s + t_end);
         let e_mid = inst.energy_mev_at(t_mid);
         let omega = echolock_physics::precession_constant_rad_per_a(
@@ -340,20 +373,28 @@ impl Book {
         );
         let a0 = echolock_physics::perfect_amplitude_a(omega);
         let rel = amplitude_a / a0 - 1.0;
-        observer.period(&LoopPeriod {
+        let period = LoopPeriod {
             t_s: t_end,
             amplitude_a,
+            centre_offset_a: r.centre_offset_a as f64,
             perfect_amplitude_a: a0,
+            amplitude_estimate_a: r.amplitude_estimate_a as f64,
+            amplitude_uncertainty_rel: r.amplitude_uncertainty_rel as f64,
+            amplitude_error: r.amplitude_error as f64,
             error: r.error as f64,
             polarisation: r.polarisation as f64,
             phase_rad: r.phase_rad as f64,
             offset_v: r.offset as f64,
+            tracking: r.tracking,
             locked: r.locked,
             holding: r.holding,
             valid: r.valid,
             energy_mev: e_mid,
             nozzle_k: echolock_physics::nozzle_k_from_energy_mev(e_mid),
-        });
+            statistics: r.statistics,
+            model: *sr.model(),
+        };
+        observer.period(&period);
         if rel.abs() > 0.01 {
             self.last_out_of_band_s = Some(t_end);
             self.max_err_since = 0.0;
@@ -365,12 +406,13 @@ impl Book {
         }
         if self.period_start_s >= self.quarter_from_s - 1e-12 {
             self.amp_stats.push(rel);
-            if r.valid && !r.holding {
+            if r.valid && r.tracking {
                 self.pol_stats.push(r.polarisation as f64);
                 let ph = r.phase_rad as f64;
                 let reference = *self.phase_ref.get_or_insert(ph);
                 self.phase_stats.push(reference + wrap_rad(ph - reference));
             }
+            self.window.add(&r.statistics, sr.model());
         }
         self.period_start_s = t_end;
     }

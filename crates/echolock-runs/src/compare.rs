@@ -8,7 +8,8 @@
 //! and lock-in all cost efficiency. The runs are spread over rayon's threads; the results do
 //! not depend on how many.
 
-use crate::closed_loop::{LoopPeriod, Observer, Welford, run_closed_loop, wrap_rad};
+use crate::closed_loop::{LoopPeriod, Observer, run_closed_loop, wrap_rad};
+use echolock_core::Window;
 use crate::config::{Config, ConfigError};
 use crate::controller::wide;
 use crate::four_point::{Calibration, Discard as FpDiscard, run_four_point};
@@ -99,11 +100,10 @@ pub struct RunEstimate {
     pub measurement_s: f64,
 }
 
-/// Mean |P| and δ over the valid, locked, non-holding periods of a spin-rotator run.
+/// The window read-out of a spin-rotator run: every period the controller marks usable
+/// (tracking, its estimate to better than 1 %; never selected by its own |P|).
 struct Averages {
-    p: Welford,
-    d: Welford,
-    reference: Option<f64>,
+    window: Window,
 }
 
 impl Observer for Averages {
@@ -111,11 +111,7 @@ impl Observer for Averages {
         false
     }
     fn period(&mut self, q: &LoopPeriod) {
-        if q.valid && q.locked && !q.holding {
-            self.p.push(q.polarisation);
-            let r = *self.reference.get_or_insert(q.phase_rad);
-            self.d.push(r + wrap_rad(q.phase_rad - r));
-        }
+        self.window.add(&q.statistics, &q.model);
     }
 }
 
@@ -133,17 +129,20 @@ pub fn run_once(
                 c.beam.schedule.duration_s = budget_s;
             }
             let mut o = Averages {
-                p: Welford::default(),
-                d: Welford::default(),
-                reference: None,
+                window: Window::new(),
             };
             let s = run_closed_loop(&c, None, &mut o)?;
+            let (p, d) = o
+                .window
+                .estimate()
+                .map_or((f64::NAN, f64::NAN), |w| (w.polarisation, w.phase_rad));
             Ok(RunEstimate {
-                polarisation: o.p.mean(),
-                phase_rad: wrap_rad(o.d.mean()),
+                polarisation: p,
+                phase_rad: wrap_rad(d),
                 true_polarisation: s.true_polarisation,
                 true_phase_rad: s.true_phase_rad,
-                measurement_s: o.p.count() as f64 / wide(c.controller.sawtooth_frequency_hz),
+                measurement_s: o.window.periods() as f64
+                    / wide(c.controller.sawtooth_frequency_hz),
             })
         }
         Method::FourPoint => {

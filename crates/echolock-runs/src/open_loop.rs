@@ -101,7 +101,7 @@ pub fn run_open_loop(
     let mut last_progress = 0u64;
     for j in 0..samples {
         let tick = drive.tick(&mut st);
-        let cmd = drive.process(&mut st, (tick, amplitude_a as f32));
+        let cmd = drive.process(&mut st, (tick, amplitude_a as f32, 0.0));
         let code = dac.code(cmd);
         let adc_code = inst.step_raw(code);
         let p = *inst.probe();
@@ -171,7 +171,7 @@ pub fn harmonics_at(
     let mut acc = HarmonicAccumulator::new(n, 4);
     for j in 0..(settle_periods + analyse_periods) * n {
         let tick = drive.tick(&mut st);
-        let cmd = drive.process(&mut st, (tick, amplitude_a as f32)) as f64;
+        let cmd = drive.process(&mut st, (tick, amplitude_a as f32, 0.0)) as f64;
         let y = inst.step_physical(cmd);
         if j >= settle_periods * n {
             acc.push(y);

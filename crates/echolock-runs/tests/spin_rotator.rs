@@ -327,12 +327,12 @@ fn bad_settings_name_the_setting() {
             "controller.lowpass_time_constant_s",
         ),
         (
-            Box::new(|c| c.controller.hold_threshold = 1.5),
-            "controller.hold_threshold",
+            Box::new(|c| c.controller.centre_offset_rel = 1.5),
+            "controller.centre_offset_rel",
         ),
         (
-            Box::new(|c| c.controller.hold_threshold = -0.1),
-            "controller.hold_threshold",
+            Box::new(|c| c.controller.centre_offset_rel = -0.1),
+            "controller.centre_offset_rel",
         ),
         (
             Box::new(|c| c.run.sample_rate_hz = 1003.0),

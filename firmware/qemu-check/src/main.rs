@@ -79,13 +79,16 @@ fn report(out: &mut hio::HostStream, clock: &mut SysTickClock) -> Result<(), cor
     let cost = run(STANDARD_SAMPLES, out, clock)?;
     writeln!(
         out,
-        "cost samples={} total_ticks={} min_ticks={} max_ticks={} telemetry_samples={} telemetry_ticks={}",
+        "cost samples={} total_ticks={} min_ticks={} max_ticks={} telemetry_samples={} telemetry_ticks={} idle_calls={} idle_total_ticks={} idle_max_ticks={}",
         cost.samples,
         cost.total_ticks,
         cost.min_ticks,
         cost.max_ticks,
         cost.telemetry_samples,
-        cost.telemetry_ticks
+        cost.telemetry_ticks,
+        cost.idle_calls,
+        cost.idle_total_ticks,
+        cost.idle_max_ticks
     )?;
     let small = measure_spin(clock, 1_000);
     let large = measure_spin(clock, 101_000);

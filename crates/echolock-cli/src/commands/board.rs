@@ -79,7 +79,7 @@ pub struct PortArgs {
 pub struct SetArgs {
     #[command(flatten)]
     port: PortArgs,
-    /// `KEY=VALUE` pairs (up to 8), e.g. `hold_threshold=0.1 lock_tolerance=0.03`.
+    /// `KEY=VALUE` pairs (up to 8), e.g. `centre_offset_rel=0.1 lock_tolerance=0.03`.
     #[arg(value_name = "KEY=VALUE", required = true)]
     changes: Vec<String>,
 }

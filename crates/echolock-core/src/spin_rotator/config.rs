@@ -1,20 +1,20 @@
 //! The spin-rotator's coefficients, derived once from its settings by named steps: the
 //! sampling (drive and averaging), the amplitude limits, the lock rules, the detector
-//! levels, the apparatus response, and the loop gains with their stability limit.
+//! levels, the apparatus response, the statistics' model, and the acquisition gain and the
+//! tracking estimator's process noise.
 
 use super::settings::{Averaging, InstrumentSettings, SpinRotatorSettings};
-use crate::amplitude_fit::AmplitudeFit;
+use crate::amplitude_tracker::AmplitudeTracker;
 use crate::coil::CoilDac;
 use crate::complex::Cf32;
 use crate::drive::SawtoothDrive;
 use crate::error_detector::ErrorDetector;
 use crate::guard::InputGuard;
-use crate::hold::SampleHold;
 use crate::lockin::{Lockin, LockinAveraging};
 use crate::lowpass::Lowpass;
 use crate::period_average::PeriodAverage;
-use crate::polarimeter::Polarimeter;
 use crate::response::{ResponseModel, ResponseSource};
+use crate::sawtooth_model::SawtoothModel;
 use crate::settings::SettingError;
 
 /// Coefficients of the spin-rotator, derived once from [`SpinRotatorSettings`] and
@@ -28,16 +28,21 @@ pub struct SpinRotatorConfig {
     pub(super) averaging: LockinAveraging,
     pub(super) lockin: Lockin,
     pub(super) detector: ErrorDetector,
-    pub(super) polarimeter: Polarimeter,
-    pub(super) hold: SampleHold,
     pub(super) guard: InputGuard,
     pub(super) initial_amplitude_a: f32,
     pub(super) min_amplitude_a: f32,
     pub(super) max_amplitude_a: f32,
     pub(super) gain_acquisition: f32,
     pub(super) gain_tracking: f32,
+    pub(super) tracker: AmplitudeTracker,
     pub(super) lock_tolerance: f32,
     pub(super) lock_periods: u32,
+    pub(super) lock_uncertainty: f32,
+    pub(super) centre_offset_rel: f32,
+    /// The detector's background (detector units).
+    pub(super) background: f32,
+    /// The statistics' model without a centre offset.
+    pub(super) model: SawtoothModel,
     pub(super) frequency_hz: f32,
     pub(super) period_s: f32,
     /// The response the drive leaves (the coil's compensated lag removed), its part that
@@ -48,14 +53,13 @@ pub struct SpinRotatorConfig {
     pub(super) reference_amplitude_a: f32,
     /// The read-out corrects for the response at f.
     pub(super) corrects_readout: bool,
-    /// The read-out's amplitude correction and its response corrections at 2f, 3f, 4f.
-    pub(super) amplitude_fit: Option<AmplitudeFit>,
-    pub(super) harmonic_correction: [Cf32; 3],
+    /// The response corrections `1/conj(h(n f))` of the 1f–4f harmonics at the configured
+    /// delay (the 1f one is 1 without `correct_readout`).
+    pub(super) harmonic_correction: [Cf32; 4],
     /// The sampled response at f, 2f, 3f, 4f for the configured delay.
     pub(super) sampled_response: [Cf32; 4],
-    /// `h(f)/h(2f)` and `1/conj(h(f))` (or 1) at the configured delay.
+    /// `h(f)/h(2f)` at the configured delay.
     pub(super) lag_compensation: Cf32,
-    pub(super) response_correction: Cf32,
     /// cos and sin of the reference's phase step per sample.
     pub(super) ref_cos: f32,
     pub(super) ref_sin: f32,
@@ -74,8 +78,7 @@ struct Response {
     reference_amplitude_a: f32,
     sampled: [Cf32; 4],
     lag_compensation: Cf32,
-    response_correction: Cf32,
-    harmonic_correction: [Cf32; 3],
+    harmonic_correction: [Cf32; 4],
 }
 
 impl SpinRotatorConfig {
@@ -92,7 +95,6 @@ impl SpinRotatorConfig {
         i.validate()?;
         let sampling = Self::sampling(s, i)?;
         Self::check_amplitudes(s)?;
-        let hold = SampleHold::new(s.hold_threshold)?;
         Self::check_guard(guard)?;
         let response = Self::response(s, i)?;
         let detector = ErrorDetector {
@@ -100,43 +102,42 @@ impl SpinRotatorConfig {
             normalise_slope: s.normalise_slope,
         };
         let spread = Self::wavelength_spread(s, i);
-        let (k_cos, k_sin, k_dc) = Polarimeter::envelope_factors(spread);
-        let polarimeter = Polarimeter {
-            background: i.background_v,
-            k_cos,
-            k_sin,
-            k_dc,
-        };
         let (gain_acquisition, gain_tracking) = Self::loop_gains(s, &sampling, &detector)?;
         let drive = sampling.drive;
         let step = drive.sawtooth.step_turns();
+        let n = drive.sawtooth.samples_per_period();
+        // q = (g_trk · 1 %)²: the steady-state gain √(q/R) is g_trk at a per-period noise of 1 %.
+        let q = gain_tracking * 0.01;
         Ok(SpinRotatorConfig {
             drive,
-            inv_n: 1.0 / drive.sawtooth.samples_per_period(),
+            inv_n: 1.0 / n,
             averaging: sampling.averaging,
             lockin: Lockin::new(sampling.averaging),
             detector,
-            polarimeter,
-            hold,
             guard,
             initial_amplitude_a: s.initial_amplitude_a,
             min_amplitude_a: s.min_amplitude_a,
             max_amplitude_a: s.max_amplitude_a,
             gain_acquisition,
             gain_tracking,
+            tracker: AmplitudeTracker {
+                process_noise: q * q,
+            },
             lock_tolerance: s.lock_tolerance,
             lock_periods: s.lock_periods,
+            lock_uncertainty: s.lock_uncertainty_rel,
+            centre_offset_rel: s.centre_offset_rel,
+            background: i.background_v,
+            model: SawtoothModel::new(n, spread, 0.0),
             frequency_hz: s.sawtooth_frequency_hz,
             period_s: 1.0 / s.sawtooth_frequency_hz,
             response: response.model,
             fixed_delay_s: response.fixed_delay_s,
             reference_amplitude_a: response.reference_amplitude_a,
             corrects_readout: s.correct_readout,
-            amplitude_fit: s.amplitude_correction.then(|| AmplitudeFit::new(spread)),
             harmonic_correction: response.harmonic_correction,
             sampled_response: response.sampled,
             lag_compensation: response.lag_compensation,
-            response_correction: response.response_correction,
             ref_cos: libm::cos(core::f64::consts::TAU * step) as f32,
             ref_sin: libm::sin(core::f64::consts::TAU * step) as f32,
         })
@@ -280,12 +281,12 @@ impl SpinRotatorConfig {
             reference_amplitude_a,
             sampled,
             lag_compensation: h1 / h2,
-            response_correction: if s.correct_readout {
-                Cf32::ONE / h1.conj()
-            } else {
-                Cf32::ONE
-            },
             harmonic_correction: [
+                if s.correct_readout {
+                    Cf32::ONE / h1.conj()
+                } else {
+                    Cf32::ONE
+                },
                 Cf32::ONE / sampled[1].conj(),
                 Cf32::ONE / sampled[2].conj(),
                 Cf32::ONE / sampled[3].conj(),
@@ -293,8 +294,12 @@ impl SpinRotatorConfig {
         })
     }
 
-    /// Loop gains per period `(acquisition, tracking)`, refused at or beyond the stability
-    /// limit `g · k_max < limit` (2 for the boxcar, 1 with the low-pass's extra pole).
+    /// Gains per period `(acquisition, tracking)`, `g = 2π B/f`. The acquisition estimates
+    /// `ln a0` by `θ̂ ← θ̂ + g (ln a − x̂ − θ̂)` and drives `a = e^θ̂` two periods later;
+    /// with a detector of slope `k` (`x̂ = k x`) the error obeys
+    /// `ε' = (1 − g) ε + g (1 − k) ε_{−2}`, stable for `g < 1` at every `k` in `(0, 2)`, so
+    /// gains are refused at or beyond `g = 1` (a full Newton step); with the low-pass, whose
+    /// lag mixes periods, at or beyond `g k_max = 1` as before.
     fn loop_gains(
         s: &SpinRotatorSettings,
         sampling: &Sampling,
@@ -302,11 +307,10 @@ impl SpinRotatorConfig {
     ) -> Result<(f32, f32), SettingError> {
         let f = s.sawtooth_frequency_hz;
         let limit = match sampling.averaging {
-            LockinAveraging::Period(_) => 2.0,
-            LockinAveraging::Lowpass(_) => 1.0,
+            LockinAveraging::Period(_) => 1.0,
+            LockinAveraging::Lowpass(_) => 1.0 / detector.max_slope(),
         };
-        let k_max = detector.max_slope();
-        let max_bw = limit * f / (core::f32::consts::TAU * k_max);
+        let max_bw = limit * f / core::f32::consts::TAU;
         for (name, bw) in [
             ("acquisition_bandwidth_hz", s.acquisition_bandwidth_hz),
             ("tracking_bandwidth_hz", s.tracking_bandwidth_hz),
@@ -315,7 +319,7 @@ impl SpinRotatorConfig {
                 return Err(SettingError::new(
                     name,
                     bw,
-                    "makes the amplitude loop unstable (gain × detector slope ≥ stability limit)",
+                    "makes the amplitude loop unstable (its gain per period 2π B/f must stay below 1, and below 1/(detector slope) with the low-pass)",
                 )
                 .with_limit(max_bw));
             }

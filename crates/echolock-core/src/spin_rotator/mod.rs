@@ -1,35 +1,57 @@
 //! The spin-rotator controller (paper `fig:blockdiagram`, `fig:modelfirstlevel`):
 //! a sawtooth drive of the phase coil whose amplitude is held at one spin rotation per period
-//! by feedback from the 2f content of the detector signal, and a continuous read-out of |P|,
-//! δ and C from the 1f lock-in and the DC level.
+//! by an estimator of the perfect amplitude a0 from the detector's harmonics, and a
+//! continuous read-out of |P|, δ and C from the DC level and the 1f–4f lock-ins.
 //!
 //! One [`SpinRotator::step`] per detector sample returns the coil command for the next sample
-//! interval; work per step is bounded (a few dozen flops, plus a fixed amount once per
-//! period) and nothing is allocated.
+//! interval; the work per sample is bounded (the lock-ins), and the work of a period's end
+//! can run outside the sample interrupt ([`SpinRotator::finish_period`]); nothing is
+//! allocated.
 //!
 //! # The loop
 //!
-//! Once per period the error detector ([`crate::error_detector`]) estimates the relative
-//! amplitude error `e ≈ −(a/a0 − 1)` and the amplitude is updated multiplicatively,
-//! `a ← a (1 + g e + r)`, `r ← r + g_i e` (an integrator in `ln a`, so the loop gain does not
-//! depend on the beam energy), clamped to `[min_amplitude_a, max_amplitude_a]` with
-//! anti-windup. The gain is scheduled:
+//! The amplitude is the estimate of a0: `a = e^θ̂` with `θ̂` the estimate of `ln a0`.
 //!
-//! * **acquisition**: `g = 2π B_acq / f`, no rate term, until `|e| < lock_tolerance` for
-//!   `lock_periods` periods in a row;
-//! * **tracking**: `g` falls as `1/(m + 1/g_acq)` with the periods `m` since lock (which
-//!   averages all measurements since lock, the fastest way to beat down the noise) until it
-//!   reaches `g_trk = 2π B_trk / f`; from then on a rate term `g_i = g_trk²/2` (a PI loop
-//!   with damping ≈ 0.7) follows beam-energy ramps without lag. Four periods in a row with `|e|` above four times
-//!   the lock tolerance return the loop to acquisition.
+//! * **Acquisition**: each period's error from the error detector
+//!   ([`crate::error_detector`], the universal curve: `x̂` from anywhere in `0 < a < 2 a0`)
+//!   gives `z = ln a − ln(1 + x̂)`, and `θ̂ ← θ̂ + g (z − θ̂)` with `g = 2π B_acq / f` (a
+//!   damped Newton step). When the n-th harmonic dominates the first (the spin turns n
+//!   times per period, as after a large beam-energy step), `θ̂ = ln(a/n)` at once. After
+//!   `lock_periods` periods in a row within `lock_tolerance` the tracking estimator takes
+//!   over, starting from the acquisition's estimate.
+//! * **Tracking**: each period's amplitude error `x̂` by least squares from all its
+//!   statistics, DC and 1f–4f ([`crate::amplitude_estimate`], linear in the period's noise,
+//!   with its variance `R` from the measured noise), is a measurement `z = ln a − x̂` of
+//!   `ln a0` for a Kalman filter ([`crate::amplitude_tracker`]). Its gain follows the
+//!   information: fast at high |P|, slow and steady at low |P|, frozen as |P| → 0, with no
+//!   threshold. A CUSUM test of the innovations returns the loop to acquisition at once when
+//!   they stop being consistent with the model (a beam-energy step).
+//! * **Lock** is the estimator's own state: tracking, the estimate's standard deviation at
+//!   most `lock_uncertainty_rel`, and the period's amplitude within 1 % of it. **Hold**
+//!   (reported, nothing is switched) is a period whose measurement carries less than 1 % of
+//!   the information the estimate already has. No period is dropped because of its own |P|.
 //!
-//! Stability: with `e = −k x` per period the loop is `x ← (1 − g k) x`, stable for `g k < 2`;
-//! the paper's low-pass lock-in adds a pole and the limit becomes `g k < 1`. `k` is at most
-//! 4/3 (1 for the slope-normalised phase-referenced detector), so `B_acq` must stay below
-//! `limit · f / (2π k_max)`; settings beyond that are refused.
+//! The update from period `k` sets the amplitude of period `k + 2`: the processing of a
+//! period may run any time before the end of the next one, on the board in its main loop,
+//! with results that do not depend on when it ran.
 //!
-//! Once the loop has locked, it is frozen while |P| is below `hold_threshold`
-//! (sample/hold).
+//! # The centre offset
+//!
+//! How much a calibration-free measurement learns about |P| and δ depends on the spin phase
+//! at the ramp's centre, `δ − φ` (docs/physics-notes.md §1): at `δ − φ = 0` only 53 % of what
+//! a known Ω0 would give, at ±1 rad 96–99 %. Once tracking, the controller offsets the
+//! sawtooth's centre by the current `c` (within `centre_offset_rel` of the amplitude and the
+//! drive's range) so that `φ = π c / a0` puts `δ − φ` at the nearer of ±1 rad, computed from
+//! the running δ, and chooses it again only when δ moves by more than 0.35 rad. The model of
+//! the statistics includes the offset, so the read-out is referred to the sample; the
+//! period at whose start the offset changes is left out of the estimate and the window.
+//!
+//! # The read-out
+//!
+//! Each period reports its |P|, δ (corrected for the prior amplitude error) for plots, and
+//! its statistics for the window read-out ([`crate::window`]), which forms |P| and δ from a
+//! whole window at once with the window's common amplitude error estimated from the same
+//! data; the magnitude is taken once.
 //!
 //! # Where things are
 //!
@@ -113,9 +135,34 @@ impl SpinRotator {
         self.config.absorb(&mut self.state, ticks, samples)
     }
 
-    /// Latest read-outs.
+    /// Latest read-outs (those of the last period processed).
     pub fn readout(&self) -> &Readout {
         &self.state.readout
+    }
+
+    /// Process the period that has ended, if it is still pending: the work of a period's end
+    /// (the estimator, the read-out), which a board runs outside the sample interrupt. If it
+    /// is not called, [`Self::step`] does it at the end of the next period; the results are
+    /// the same either way, since a period's update takes effect at the start of the period
+    /// after next. Returns whether there was a period to process.
+    pub fn finish_period(&mut self) -> bool {
+        match self.state.pending.take() {
+            Some(p) => {
+                self.config.process_period(&mut self.state, &p);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Whether a period's end waits for [`Self::finish_period`].
+    pub fn period_pending(&self) -> bool {
+        self.state.pending.is_some()
+    }
+
+    /// The statistics' model of the last period processed (for [`crate::window::Window`]).
+    pub fn model(&self) -> &crate::sawtooth_model::SawtoothModel {
+        self.state.model()
     }
 
     /// Take new coefficients but keep the run-time state (amplitude, lock, averages): for
@@ -125,9 +172,7 @@ impl SpinRotator {
     pub fn retune(&mut self, config: SpinRotatorConfig) {
         self.config = config;
         self.state.take_corrections(&config);
-        if self.state.readout.locked {
-            config.follow_time_of_flight(&mut self.state);
-        }
+        config.follow_time_of_flight(&mut self.state);
     }
 }
 
@@ -269,11 +314,11 @@ mod tests {
             ),
             (
                 SpinRotatorSettings {
-                    hold_threshold: 1.2,
+                    centre_offset_rel: 0.6,
                     ..s
                 },
                 i,
-                "hold_threshold",
+                "centre_offset_rel",
             ),
             (
                 s,
@@ -328,9 +373,9 @@ mod tests {
             let e = config_error(&settings, &instrument);
             assert_eq!(e.setting, name, "{e}");
         }
-        // The stability limit is computed: 2 f / (2π k) with k = 1.
+        // The stability limit is computed: a gain of 1 per period, f / 2π.
         let e = config_error(&cases[3].0, &i);
-        assert!((e.limit.unwrap() - 2.0 * 5.0 / core::f32::consts::TAU).abs() < 1e-4);
+        assert!((e.limit.unwrap() - 5.0 / core::f32::consts::TAU).abs() < 1e-4);
         // A non-whole period is fine with the low-pass.
         let lp = SpinRotatorSettings {
             averaging: Averaging::Lowpass,
@@ -374,6 +419,9 @@ mod tests {
         assert!(r.polarisation.is_finite() && r.error.is_finite());
     }
 
+    /// While |P| = 0 the amplitude stays where it was (the measurements carry no
+    /// information and the estimator says so), and the loop is locked again within two
+    /// periods of the polarisation's return.
     #[test]
     fn holds_while_polarisation_is_absent() {
         let mut sr = controller(&ideal_settings());
@@ -381,23 +429,31 @@ mod tests {
         let omega = core::f32::consts::PI / a0;
         let mut y = 1.0;
         let mut held_amplitude = 0.0;
+        let mut relocked_at = None;
         for k in 0..200 * 120 {
             let i = sr.step(y);
+            sr.finish_period();
             let p = if (200 * 40..200 * 80).contains(&k) {
                 0.0
             } else {
                 0.36
             };
             y = ideal_sample(&sr, i, omega, p, 0.4);
-            if k == 200 * 41 {
+            if k == 200 * 40 {
+                assert!(sr.readout().locked);
                 held_amplitude = sr.readout().amplitude_a;
-                assert!(sr.readout().holding);
             }
-            if k == 200 * 79 {
-                assert_eq!(sr.readout().amplitude_a, held_amplitude);
+            if (200 * 41..200 * 80).contains(&k) {
+                let drift = sr.readout().amplitude_a / held_amplitude - 1.0;
+                assert!(drift.abs() < 1e-3, "{k}: {drift}");
+            }
+            if k >= 200 * 80 && relocked_at.is_none() && sr.readout().locked {
+                relocked_at = Some(k);
             }
         }
-        assert!(!sr.readout().holding);
+        // The read-out of a period lags its end by up to a period (it is processed
+        // afterwards): two periods of polarisation, plus that.
+        assert!(relocked_at.unwrap() <= 200 * 80 + 3 * 200, "{relocked_at:?}");
         assert!((sr.readout().amplitude_a / a0 - 1.0).abs() < 2e-3);
     }
 }

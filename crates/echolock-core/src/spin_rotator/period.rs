@@ -1,281 +1,408 @@
-//! The spin-rotator's work once per period, in its steps: the period's averages, the
-//! read-out (polarimeter, the amplitude fit's correction, the projection of |P|), the
-//! error, the hold, the lock detector, the gain schedule and the amplitude update, and the
-//! time-of-flight following.
+//! The spin-rotator's work once per period, on the pending period's averages, in its steps:
+//! the corrected statistics, the period's polarisation, then either an acquisition step
+//! (the universal curve's Newton step, with the hand-over to tracking) or a tracking step
+//! (the period's least-squares amplitude error into the Kalman filter, whose innovations
+//! can send the loop back to acquisition), the references for the next periods, the choice
+//! of the centre offset and the time-of-flight following.
 
 use super::config::SpinRotatorConfig;
-use super::state::SpinRotatorState;
-use crate::amplitude_fit::{AmplitudeFit, MAX_CORRECTED};
+use super::state::{Mode, Pending, SpinRotatorState};
+use crate::amplitude_estimate::{PeriodFit, RESIDUAL_DOF, fit_period, level_columns};
+use crate::amplitude_tracker::{AmplitudeTrackerState, TrackerOutcome};
 use crate::complex::Cf32;
-use crate::lockin::LockinAveraging;
-use crate::polarimeter::Polarisation;
 use crate::process::Process;
+use crate::sawtooth_model::Harmonics;
 use crate::trig::sin_cos_turns;
+use crate::window::PeriodStatistics;
 
-/// The averages of one period: DC level and the 1f–4f lock-in outputs.
-struct PeriodAverages {
-    c: f32,
-    x1: Cf32,
-    x2: Cf32,
-    x3: Cf32,
-    x4: Cf32,
+/// The sample-referred phases at the ramp centre the offset aims at, `δ − φ = ±1.0 rad`:
+/// there a calibration-free measurement loses at most 2–4 % of the information on |P| and
+/// δ that a known Ω0 would give, at every |P| (`echolock_analysis::sawtooth_bounds`).
+const TARGET_CENTRE_PHASE_RAD: f32 = 1.0;
+/// The running δ must move this far (rad) from the δ the offset was chosen for before the
+/// offset is chosen again (each change costs a period).
+const OFFSET_HYSTERESIS_RAD: f32 = 0.35;
+/// Periods the polarisation reference must have averaged before an offset is chosen.
+const OFFSET_MIN_PERIODS: u32 = 8;
+/// Periods the running references average at most: polarisation, level, noise.
+const P_REF_PERIODS: u32 = 64;
+const C_REF_PERIODS: u32 = 16;
+const NOISE_PERIODS: u32 = 32;
+/// Estimator uncertainty (relative) below which a period enters the window read-out.
+const WINDOW_UNCERTAINTY: f32 = 0.01;
+
+/// The period's polarisation from its DC level and 1f value.
+struct PeriodPolarisation {
+    /// `p = |P| e^{iδ}`, sample-referred.
+    p: Cf32,
+    /// `C′` (detector units).
+    c_prime: f32,
+    /// `W` (lock-in frame, detector units).
+    w: Cf32,
 }
 
 impl SpinRotatorConfig {
-    /// Once per period: read-outs, error, loop update. `dc_mean` is the boxcar's mean DC
-    /// deviation of the period (the low-pass mode keeps its own sums).
-    pub(super) fn end_period(&self, st: &mut SpinRotatorState, dc_mean: Option<f32>) {
-        let Some(p) = self.period_averages(st, dc_mean) else {
-            return;
-        };
-        let pol = self.readout(st, &p);
-        let e = self.error(st, &pol, &p);
-        if self.held(st, pol.magnitude) || self.faded(st, pol.magnitude) {
-            return;
-        }
-        self.detect_lock(st, e);
-        self.update_amplitude(st, e);
-        if st.readout.locked {
-            self.follow_time_of_flight(st);
-        }
-    }
-
-    /// The period's averages, if every sample of it was valid; counts the period and
-    /// moves the DC estimate to the period's mean.
-    fn period_averages(
-        &self,
-        st: &mut SpinRotatorState,
-        dc_mean: Option<f32>,
-    ) -> Option<PeriodAverages> {
-        let n = self.inv_n;
-        let p = match self.averaging {
-            LockinAveraging::Period(_) => PeriodAverages {
-                c: st.dc_estimate + dc_mean.unwrap_or(f32::NAN),
-                x1: st.lockin1.output,
-                x2: st.lockin2.output,
-                x3: st.lockin3.output,
-                x4: st.lockin4.output,
-            },
-            LockinAveraging::Lowpass(_) => {
-                let l = &st.lp_sums;
-                let z = |k: usize| Cf32::new(l[k] * n, l[k + 1] * n);
-                let p = PeriodAverages {
-                    c: st.dc_estimate + l[0] * n,
-                    x1: z(1),
-                    x2: z(3),
-                    x3: z(5),
-                    x4: z(7),
-                };
-                st.lp_sums = [0.0; 9];
-                p
-            }
-        };
+    /// Process a pending period (see [`super::SpinRotator::finish_period`]).
+    pub(super) fn process_period(&self, st: &mut SpinRotatorState, p: &Pending) {
         let r = &mut st.readout;
         r.periods = r.periods.wrapping_add(1);
-        r.offset = p.c;
-        let valid = !st.period_invalid && p.c.is_finite() && p.x1.is_finite() && p.x2.is_finite();
-        st.period_invalid = false;
-        r.valid = valid;
-        if !valid {
+        r.offset = p.averages.c;
+        r.valid = p.valid;
+        r.amplitude_a = p.amplitude_a;
+        r.centre_offset_a = p.offset_a;
+        r.statistics.usable = false;
+        if !p.valid || !(p.amplitude_a > 0.0) {
+            if st.mode == Mode::Tracking {
+                st.tracker.predict(&self.tracker);
+            }
+            self.report_estimate(st);
+            return;
+        }
+        let log_a = libm::logf(p.amplitude_a);
+        if p.offset_a != st.model_offset_a {
+            let a0 = libm::expf(self.log_estimate(st));
+            st.model
+                .set_centre_phase(core::f32::consts::PI * p.offset_a / a0);
+            st.model_offset_a = p.offset_a;
+        }
+        let phi = core::f32::consts::PI * p.offset_a / p.amplitude_a;
+        let h = self.corrected(st, p);
+        match st.mode {
+            Mode::Acquiring => self.acquire(st, p, &h, phi, log_a),
+            Mode::Tracking => self.track(st, p, &h, phi, log_a),
+        }
+        if st.mode == Mode::Tracking {
+            self.follow_time_of_flight(st);
+        }
+        self.report_estimate(st);
+    }
+
+    /// The statistics: DC above background, harmonics corrected for the response.
+    fn corrected(&self, st: &SpinRotatorState, p: &Pending) -> Harmonics {
+        let hc = &st.harmonic_correction;
+        let x = &p.averages.x;
+        Harmonics {
+            dc: p.averages.c - self.background,
+            z: [x[0] * hc[0], x[1] * hc[1], x[2] * hc[2], x[3] * hc[3]],
+        }
+    }
+
+    /// The current estimate of ln a0.
+    fn log_estimate(&self, st: &SpinRotatorState) -> f32 {
+        match st.mode {
+            Mode::Acquiring => st.acquisition_log_amplitude,
+            Mode::Tracking => st.tracker.log_amplitude,
+        }
+    }
+
+    /// The period's `p`, `C′` and `W` from its DC level and 1f value alone (the envelope
+    /// removed, no amplitude correction: the acquisition's); `None` if degenerate.
+    fn period_polarisation(
+        &self,
+        st: &SpinRotatorState,
+        h: &Harmonics,
+        phi: f32,
+    ) -> Option<PeriodPolarisation> {
+        let w = st.model.solve_first_harmonic(h.z[0])?;
+        let c_prime = h.dc - (w.conj() * st.model.envelope_moment(1)).re;
+        if !(c_prime > 0.0) {
             return None;
         }
-        // In low-pass mode the DC low-pass holds the deviation from the DC estimate, which
-        // moves; keep the low-pass C lane consistent when the estimate changes.
-        if let LockinAveraging::Lowpass(_) = self.averaging {
-            st.dc_lowpass.y -= p.c - st.dc_estimate;
-        }
-        st.dc_estimate = p.c;
-        Some(p)
+        Some(PeriodPolarisation {
+            p: (w * Cf32::from_polar(1.0, phi)).scale(1.0 / c_prime),
+            c_prime,
+            w,
+        })
     }
 
-    /// |P|, δ and `A1 + iA2` of the period, corrected for the response, the envelope and
-    /// (while locked) the amplitude error the 2f–4f fit estimates.
-    fn readout(&self, st: &mut SpinRotatorState, p: &PeriodAverages) -> Polarisation {
-        let mut pol = self.polarimeter.process(&mut st.polarimeter, (p.c, p.x1));
-        let locked = st.readout.locked;
-        // A running mean of the 1f value over ~16 periods once locked (the period's own value
-        // before that): the direction |P| is projected on, and the reference of the
-        // amplitude correction.
-        if locked {
-            st.w_smooth_n = st.w_smooth_n.saturating_add(1);
-            let k = 1.0 / (st.w_smooth_n.min(16) as f32);
-            st.w_smooth = st.w_smooth + (pol.a - st.w_smooth).scale(k);
-        } else {
-            st.w_smooth = pol.a;
-            st.w_smooth_n = 0;
-        }
-        st.readout.amplitude_corrected = false;
-        if let Some(fit) = &self.amplitude_fit {
-            // The harmonics in the same convention as the 1f value: Z_n = X_n + iY_n divided
-            // by conj(h(n f)). The sensitivities, the envelope template and the correction
-            // terms use the running mean: with the period's own noisy value, the products of
-            // its noise with the harmonics' (correlated under Poisson statistics) would bias
-            // x̂ and the correction.
-            let hc = &st.harmonic_correction;
-            let z = [p.x2 * hc[0], p.x3 * hc[1], p.x4 * hc[2]];
-            if let Some(x) = fit.process(&mut (), (st.w_smooth, z)) {
-                st.readout.amplitude_error_fit = x;
-                if locked && x.abs() < MAX_CORRECTED {
-                    let (a, c_prime) =
-                        AmplitudeFit::correct_with(pol.a, pol.c_prime, st.w_smooth, x);
-                    pol = Polarisation {
-                        magnitude: pol.magnitude,
-                        phase_rad: a.arg(),
-                        a,
-                        c_prime,
-                    };
-                    st.readout.amplitude_corrected = true;
-                }
-            }
-        }
-        // |P| once locked: the projection of the 1f value on the running mean's direction.
-        // The magnitude of a noisy vector is biased by σ²/(2|A|) (Rice), +4e-5 in |P| per
-        // period at the default count rate, which averaging over periods does not remove;
-        // the projection is linear in the noise and has no such bias.
-        let w = st.w_smooth;
-        let wn = w.norm();
-        pol.magnitude = if !(pol.c_prime > 0.0) {
-            0.0
-        } else if locked && wn > 0.0 {
-            (pol.a.re * w.re + pol.a.im * w.im) / (wn * pol.c_prime)
-        } else {
-            pol.a.norm() / pol.c_prime
-        };
-        let r = &mut st.readout;
-        r.polarisation = pol.magnitude;
-        r.phase_rad = pol.phase_rad;
-        r.a = pol.a;
-        pol
-    }
-
-    /// The error detector's output for the period, clamped to ±0.8 (0 if not finite).
-    fn error(&self, st: &mut SpinRotatorState, pol: &Polarisation, p: &PeriodAverages) -> f32 {
-        let e = self.detector.process(
-            &mut st.detector,
-            (pol.c_prime, p.x1, p.x2, cos_2delta(pol.a)),
+    /// The least-squares fit of the period at the references.
+    fn fit(&self, st: &SpinRotatorState, h: &Harmonics, phi: f32, c_ref: f32) -> Option<PeriodFit> {
+        let m = &st.model;
+        let level = level_columns(
+            &m.mean(Cf32::new(0.0, 0.0)),
+            &m.mean(Cf32::new(1.0, 0.0)),
+            &m.mean(Cf32::new(0.0, 1.0)),
         );
+        let w = st.p_ref * Cf32::from_polar(1.0, -phi);
+        fit_period(&h.to_array(), &level, &m.x_column(w, phi), c_ref)
+    }
+
+    /// The level reference, or the period's own level before there is one.
+    fn level_reference(st: &SpinRotatorState, h: &Harmonics) -> f32 {
+        if st.c_ref_n > 0 && st.c_ref > 0.0 {
+            st.c_ref
+        } else {
+            h.dc
+        }
+    }
+
+    /// An acquisition step: the detector's error, the Newton step on `ln a0` with the
+    /// acquisition gain (or a jump to `a/n` when the n-th harmonic dominates, the spin turning
+    /// n times per period), and the hand-over to tracking after `lock_periods` periods within
+    /// `lock_tolerance`.
+    fn acquire(
+        &self,
+        st: &mut SpinRotatorState,
+        p: &Pending,
+        h: &Harmonics,
+        phi: f32,
+        log_a: f32,
+    ) {
+        let c_ref = Self::level_reference(st, h);
+        let pol = self.period_polarisation(st, h, phi);
+        let (c_prime, w) = pol.as_ref().map_or((0.0, Cf32::default()), |q| (q.c_prime, q.w));
+        // The detector takes the measured 1f and 2f values (it compensates the 1f → 2f lag
+        // itself) and the coil-side phase.
+        let x = &p.averages.x;
+        let e = self
+            .detector
+            .process(&mut st.detector, (c_prime, x[0], x[1], cos_2delta(w)));
         let e = if e.is_finite() {
             e.clamp(-0.8, 0.8)
         } else {
             0.0
         };
         st.readout.error = e;
-        e
-    }
-
-    /// Whether the loop is frozen this period by the hold. The hold only applies once the
-    /// loop has locked: while acquiring, a small |P| reading may just mean a wrong amplitude
-    /// (at a ≪ a0 the spin hardly turns and the 1f component is weak), and freezing then
-    /// would never let the loop find the signal.
-    fn held(&self, st: &mut SpinRotatorState, polarisation: f32) -> bool {
-        if st.ever_locked && self.hold.process(&mut st.readout.holding, polarisation) {
+        st.readout.amplitude_error = -e;
+        let z1 = h.z[0].norm();
+        let dominant = (2..=4)
+            .filter(|&n| h.z[n - 1].norm() > 2.0 * z1)
+            .max_by(|&a, &b| h.z[a - 1].norm().total_cmp(&h.z[b - 1].norm()));
+        if let Some(n) = dominant {
+            st.acquisition_log_amplitude = log_a - libm::logf(n as f32);
             st.lock_count = 0;
-            return true;
-        }
-        false
-    }
-
-    /// Whether the period is skipped because, once locked, its |P| has fallen to less than
-    /// half of its running mean: its error is then dominated by noise (the error is
-    /// normalised by |c1|²), and a large step would follow (it happens as the polarisation
-    /// fades into a hold). Updates the running mean otherwise.
-    fn faded(&self, st: &mut SpinRotatorState, polarisation: f32) -> bool {
-        if st.readout.locked {
-            if polarisation < 0.5 * st.polarisation_mean {
-                return true;
+        } else {
+            let z = log_a - libm::logf(1.0 - e);
+            st.acquisition_log_amplitude += self.gain_acquisition * (z - st.acquisition_log_amplitude);
+            if e.abs() < self.lock_tolerance {
+                st.lock_count = st.lock_count.saturating_add(1);
+            } else {
+                st.lock_count = 0;
             }
-            st.polarisation_mean += 0.1 * (polarisation - st.polarisation_mean);
-        } else {
-            st.polarisation_mean = polarisation;
         }
-        false
-    }
-
-    /// Lock after `lock_periods` periods in a row within the tolerance; unlock after four
-    /// in a row beyond four times the tolerance.
-    fn detect_lock(&self, st: &mut SpinRotatorState, e: f32) {
-        if e.abs() < self.lock_tolerance {
-            st.lock_count = st.lock_count.saturating_add(1);
-        } else {
+        st.amplitude_new_a = self.clamp_amplitude(libm::expf(st.acquisition_log_amplitude));
+        let fit = self.fit(st, h, phi, c_ref);
+        if let Some(q) = &pol {
+            Self::update_references(st, q.p, q.c_prime);
+        }
+        let near = e.abs() < self.lock_tolerance;
+        if let (Some(f), true) = (&fit, near) {
+            Self::update_noise(st, f.residual, c_ref);
+        }
+        self.readout_polarisation(st, pol.as_ref(), false);
+        if st.lock_count >= self.lock_periods {
+            // Hand over: the acquisition's estimate, with a variance of at least the
+            // tolerance squared and at least what the acquisition's gain leaves of the noise.
+            let g = self.gain_acquisition;
+            let r = fit.map_or(0.0, |f| st.noise_var * f.variance_per_noise);
+            let p0 = (self.lock_tolerance * self.lock_tolerance).max(g / (2.0 - g) * r);
+            st.tracker = AmplitudeTrackerState::start(st.acquisition_log_amplitude, p0);
+            st.mode = Mode::Tracking;
+            st.p_ref_n = st.p_ref_n.min(4);
             st.lock_count = 0;
         }
-        let r = &mut st.readout;
-        if r.locked {
-            if e.abs() > 4.0 * self.lock_tolerance {
-                st.unlock_count += 1;
-                if st.unlock_count >= 4 {
-                    r.locked = false;
-                    st.rate = 0.0;
-                    st.lock_count = 0;
-                }
-            } else {
-                st.unlock_count = 0;
-            }
-        } else if st.lock_count >= self.lock_periods {
-            r.locked = true;
-            st.ever_locked = true;
-            st.unlock_count = 0;
-            st.periods_since_lock = 0;
-        }
     }
 
-    /// The gains `(g, g_i)` of this period: the acquisition gain until lock, then
-    /// `1/(m + 1/g_acq)` down to the tracking gain, which brings the rate term `g²/2`.
-    fn gain_schedule(&self, st: &mut SpinRotatorState) -> (f32, f32) {
-        if st.readout.locked {
-            st.periods_since_lock = st.periods_since_lock.saturating_add(1);
-            let m = st.periods_since_lock as f32;
-            let g = 1.0 / (m + 1.0 / self.gain_acquisition);
-            if g > self.gain_tracking {
-                (g, 0.0)
-            } else {
-                let g = self.gain_tracking;
-                (g, 0.5 * g * g)
-            }
-        } else {
-            (self.gain_acquisition, 0.0)
-        }
-    }
-
-    /// A step of `g` along `ln a` towards the period's estimate `a/(1 − e)` of a0 (exact,
-    /// Newton, for `g = 1` with the linearised detector; `a(1 + g e)` to first order), plus
-    /// the rate term, within the amplitude limits (anti-windup). Once locked, a single
-    /// period moves the amplitude by at most `g · 4 ×` the lock tolerance.
-    fn update_amplitude(&self, st: &mut SpinRotatorState, e: f32) {
-        let e = if st.readout.locked {
-            e.clamp(-4.0 * self.lock_tolerance, 4.0 * self.lock_tolerance)
-        } else {
-            e
+    /// A tracking step: the period's amplitude error by least squares into the tracker; an
+    /// inconsistent innovation unlocks at once (and the period becomes an acquisition step).
+    fn track(
+        &self,
+        st: &mut SpinRotatorState,
+        p: &Pending,
+        h: &Harmonics,
+        phi: f32,
+        log_a: f32,
+    ) {
+        let c_ref = Self::level_reference(st, h);
+        let x_prior = log_a - st.tracker.log_amplitude;
+        let prior_var = st.tracker.variance;
+        let fit = self.fit(st, h, phi, c_ref);
+        let r = match (&fit, st.noise_n > 0) {
+            (Some(f), true) => st.noise_var * f.variance_per_noise,
+            _ => f32::INFINITY,
         };
-        let (g, gi) = self.gain_schedule(st);
-        st.rate = (st.rate + gi * e).clamp(-0.05, 0.05);
-        let step = libm::expf(-g * libm::logf(1.0 - e));
-        let a = st.amplitude_a * step * (1.0 + st.rate);
-        if a.is_finite() {
-            if a <= self.min_amplitude_a || a >= self.max_amplitude_a {
-                st.rate = 0.0;
+        st.readout.error = 0.0;
+        st.readout.amplitude_error = fit.map_or(f32::NAN, |f| f.amplitude_error);
+        if p.offset_changed {
+            st.tracker.predict(&self.tracker);
+        } else {
+            let z = fit.map_or(f32::NAN, |f| log_a - f.amplitude_error);
+            if let TrackerOutcome::Inconsistent = self.tracker.process(&mut st.tracker, (z, r)) {
+                st.mode = Mode::Acquiring;
+                st.lock_count = 0;
+                st.acquisition_log_amplitude = st.tracker.log_amplitude;
+                st.readout.holding = false;
+                self.acquire(st, p, h, phi, log_a);
+                return;
             }
-            st.amplitude_a = a.clamp(self.min_amplitude_a, self.max_amplitude_a);
+        }
+        st.amplitude_new_a = self.clamp_amplitude(libm::expf(st.tracker.log_amplitude));
+        st.readout.holding = r > 100.0 * prior_var;
+        st.readout.locked = libm::sqrtf(st.tracker.variance) <= self.lock_uncertainty
+            && x_prior.abs() <= 0.01;
+        let rot = Cf32::from_polar(1.0, phi);
+        let pol = fit.and_then(|f| {
+            (f.c_prime > 0.0).then(|| PeriodPolarisation {
+                p: (f.w * rot).scale(1.0 / f.c_prime),
+                c_prime: f.c_prime,
+                w: f.w,
+            })
+        });
+        st.readout.statistics = PeriodStatistics {
+            harmonics: *h,
+            centre_phase_rad: phi,
+            prior_amplitude_error: x_prior,
+            reference_polarisation: st.p_ref,
+            reference_level: c_ref,
+            background_rel: self.background / c_ref,
+            noise_variance: st.noise_var,
+            usable: !p.offset_changed
+                && fit.is_some()
+                && st.noise_n > 0
+                && prior_var <= WINDOW_UNCERTAINTY * WINDOW_UNCERTAINTY,
+        };
+        self.readout_polarisation(st, pol.as_ref(), true);
+        if !p.offset_changed {
+            if let Some(q) = &pol {
+                Self::update_references(st, q.p, q.c_prime);
+            }
+            if let Some(f) = &fit {
+                Self::update_noise(st, f.residual, c_ref);
+            }
+            self.choose_offset(st);
         }
     }
 
-    /// Rescale the flight part of the response delay to the locked amplitude (∝ beam speed)
-    /// when it has moved by more than 0.1 % since the last update.
+    /// The amplitude within its limits.
+    fn clamp_amplitude(&self, a: f32) -> f32 {
+        if a.is_finite() {
+            a.clamp(self.min_amplitude_a, self.max_amplitude_a)
+        } else {
+            self.min_amplitude_a
+        }
+    }
+
+    /// Running means of the polarisation and the level.
+    fn update_references(st: &mut SpinRotatorState, p: Cf32, c_prime: f32) {
+        if p.is_finite() {
+            st.p_ref_n = (st.p_ref_n + 1).min(P_REF_PERIODS);
+            st.p_ref = st.p_ref + (p - st.p_ref).scale(1.0 / st.p_ref_n as f32);
+        }
+        if c_prime.is_finite() && c_prime > 0.0 {
+            st.c_ref_n = (st.c_ref_n + 1).min(C_REF_PERIODS);
+            st.c_ref += (c_prime - st.c_ref) / st.c_ref_n as f32;
+        }
+    }
+
+    /// Running mean of the noise variance of a harmonic's component, from a period's
+    /// weighted residual; at least the rounding of the lock-in sums (`(2e-6 C′)²`), so that
+    /// a noise-free instrument does not claim infinite precision.
+    fn update_noise(st: &mut SpinRotatorState, residual: f32, c_ref: f32) {
+        let floor = 2e-6 * c_ref;
+        let s2 = (residual / RESIDUAL_DOF).max(floor * floor);
+        if s2.is_finite() && s2 > 0.0 {
+            st.noise_n = (st.noise_n + 1).min(NOISE_PERIODS);
+            st.noise_var += (s2 - st.noise_var) / st.noise_n as f32;
+        }
+    }
+
+    /// The period's |P|, δ and `A1 + iA2` for the read-out series: while tracking, |P| is
+    /// the projection of the period's `p` on the reference's direction (linear in the
+    /// noise, so without the Rice bias of a noisy vector's length).
+    fn readout_polarisation(
+        &self,
+        st: &mut SpinRotatorState,
+        pol: Option<&PeriodPolarisation>,
+        tracking: bool,
+    ) {
+        let Some(q) = pol else {
+            st.readout.polarisation = 0.0;
+            return;
+        };
+        let rn = st.p_ref.norm();
+        st.readout.polarisation = if tracking && rn > 0.0 {
+            (q.p.re * st.p_ref.re + q.p.im * st.p_ref.im) / rn
+        } else {
+            q.p.norm()
+        };
+        st.readout.phase_rad = q.p.arg();
+        st.readout.a = q.p.scale(q.c_prime);
+    }
+
+    /// Choose the centre offset once the polarisation reference has settled, and again when
+    /// the running δ has moved by more than the hysteresis: `δ − φ` at the nearer of
+    /// `±TARGET_CENTRE_PHASE_RAD`, within `centre_offset_rel` of the amplitude and the
+    /// drive's range.
+    fn choose_offset(&self, st: &mut SpinRotatorState) {
+        if !(self.centre_offset_rel > 0.0) {
+            st.offset_new_a = 0.0;
+            return;
+        }
+        if st.p_ref_n < OFFSET_MIN_PERIODS || !(st.p_ref.norm() > 0.0) {
+            return;
+        }
+        let delta = st.p_ref.arg();
+        if !st.offset_for_phase_rad.is_nan()
+            && wrap(delta - st.offset_for_phase_rad).abs() < OFFSET_HYSTERESIS_RAD
+        {
+            return;
+        }
+        st.offset_for_phase_rad = delta;
+        let (up, down) = (
+            wrap(delta - TARGET_CENTRE_PHASE_RAD),
+            wrap(delta + TARGET_CENTRE_PHASE_RAD),
+        );
+        let phi = if up.abs() <= down.abs() { up } else { down };
+        let phi_max = core::f32::consts::PI * self.centre_offset_rel;
+        let phi = phi.clamp(-phi_max, phi_max);
+        let a0 = libm::expf(st.tracker.log_amplitude);
+        let room = (self.max_amplitude_a - 1.02 * a0).max(0.0);
+        let c = (phi * a0 / core::f32::consts::PI).clamp(-room, room);
+        if (c - st.offset_new_a).abs() > 0.03 * a0 / core::f32::consts::PI {
+            st.offset_new_a = c;
+        }
+    }
+
+    /// The estimate and the lock flags in the read-out.
+    fn report_estimate(&self, st: &mut SpinRotatorState) {
+        let r = &mut st.readout;
+        match st.mode {
+            Mode::Acquiring => {
+                r.tracking = false;
+                r.locked = false;
+                r.holding = false;
+                r.amplitude_estimate_a = libm::expf(st.acquisition_log_amplitude);
+                r.amplitude_uncertainty_rel = f32::INFINITY;
+            }
+            Mode::Tracking => {
+                r.tracking = true;
+                r.amplitude_estimate_a = libm::expf(st.tracker.log_amplitude);
+                r.amplitude_uncertainty_rel = libm::sqrtf(st.tracker.variance);
+            }
+        }
+    }
+
+    /// Rescale the flight part of the response delay to the estimated perfect amplitude
+    /// (∝ beam speed) when it has moved by more than 0.1 % since the last update.
     pub(super) fn follow_time_of_flight(&self, st: &mut SpinRotatorState) {
         let reference = self.reference_amplitude_a;
         let Some(model) = self.response else {
             return;
         };
-        if !(reference > 0.0) || (st.amplitude_a / st.response_amplitude_a - 1.0).abs() < 1e-3 {
+        let a0 = match st.mode {
+            Mode::Tracking => libm::expf(st.tracker.log_amplitude),
+            Mode::Acquiring => return,
+        };
+        if !(reference > 0.0) || (a0 / st.response_amplitude_a - 1.0).abs() < 1e-3 {
             return;
         }
-        st.response_amplitude_a = st.amplitude_a;
+        st.response_amplitude_a = a0;
         let fixed = self.fixed_delay_s;
         // The sampled responses at the configured delay, turned by the change of delay: a
-        // few polynomial sines, cheap enough for the sample interrupt of a microcontroller
-        // without FPU (exact for the continuous response; for the sampled one the change of
-        // the aliased terms with the delay is of second order and below 1e-6 here).
-        let tau = fixed + (model.tau_s - fixed) * reference / st.amplitude_a;
+        // few polynomial sines, cheap enough for a microcontroller without FPU (exact for
+        // the continuous response; for the sampled one the change of the aliased terms with
+        // the delay is of second order and below 1e-6 here).
+        let tau = fixed + (model.tau_s - fixed) * reference / a0;
         let dtau = tau - model.tau_s;
         let f = self.frequency_hz;
         let h: [Cf32; 4] = core::array::from_fn(|k| {
@@ -284,13 +411,15 @@ impl SpinRotatorConfig {
         });
         st.detector.lag_compensation = h[0] / h[1];
         st.harmonic_correction = [
+            if self.corrects_readout {
+                Cf32::ONE / h[0].conj()
+            } else {
+                Cf32::ONE
+            },
             Cf32::ONE / h[1].conj(),
             Cf32::ONE / h[2].conj(),
             Cf32::ONE / h[3].conj(),
         ];
-        if self.corrects_readout {
-            st.polarimeter.response_correction = Cf32::ONE / h[0].conj();
-        }
     }
 }
 
@@ -303,4 +432,10 @@ fn cos_2delta(a: Cf32) -> f32 {
     } else {
         0.0
     }
+}
+
+/// An angle wrapped into (−π, π].
+#[inline]
+fn wrap(x: f32) -> f32 {
+    libm::remainderf(x, core::f32::consts::TAU)
 }

@@ -1,9 +1,10 @@
 //! The spin-rotator's work per sample: the drive's tick and command, the input guard, the
-//! lock-in references and products, and at a period's last sample the period's end
-//! ([`super::period`]).
+//! lock-in references and products, and at a period's last sample the period's averages,
+//! which wait for their processing ([`super::period`]).
 
 use super::config::SpinRotatorConfig;
-use super::state::SpinRotatorState;
+use super::state::{PeriodAverages, Pending, SpinRotatorState};
+use crate::complex::Cf32;
 use crate::lockin::LockinAveraging;
 use crate::process::Process;
 use crate::sawtooth::SawtoothTick;
@@ -16,19 +17,26 @@ impl Process<f32, f32, SpinRotatorState> for SpinRotatorConfig {
     fn process(&self, st: &mut SpinRotatorState, y: f32) -> f32 {
         let tick = self.next_tick(st);
         self.analyse(st, &tick, y);
-        self.drive
-            .process(&mut st.drive, (tick, st.period_amplitude_a))
+        self.drive.process(
+            &mut st.drive,
+            (tick, st.period_amplitude_a, st.period_offset_a),
+        )
     }
 }
 
 impl SpinRotatorConfig {
-    /// The drive's next tick, latching the amplitude at the start of a period.
+    /// The drive's next tick, latching the amplitude and the centre offset at the start of
+    /// a period. The offset is kept within the drive's range (`|a| + |c| ≤ max_amplitude_a`).
     #[inline]
     fn next_tick(&self, st: &mut SpinRotatorState) -> SawtoothTick {
         let tick = self.drive.tick(&mut st.drive);
         if tick.period_start {
-            st.period_amplitude_a = st.amplitude_a;
-            st.readout.amplitude_a = st.amplitude_a;
+            let a = st.amplitude_a;
+            let room = (self.max_amplitude_a - a).max(0.0);
+            let c = st.offset_a.clamp(-room, room);
+            st.period_offset_changed = (c - st.period_offset_a).abs() > 1e-4 * a;
+            st.period_amplitude_a = a;
+            st.period_offset_a = c;
         }
         tick
     }
@@ -43,9 +51,10 @@ impl SpinRotatorConfig {
         let n = ticks.len().min(commands.len());
         for i in 0..n {
             let tick = self.next_tick(st);
-            commands[i] = self
-                .drive
-                .process(&mut st.drive, (tick, st.period_amplitude_a));
+            commands[i] = self.drive.process(
+                &mut st.drive,
+                (tick, st.period_amplitude_a, st.period_offset_a),
+            );
             ticks[i] = tick;
             if tick.period_end {
                 return i + 1;
@@ -62,27 +71,22 @@ impl SpinRotatorConfig {
     }
 
     /// The analysis of one detector sample read at `tick`: guard, lock-ins, and at the end
-    /// of a period the read-out and the loop update.
+    /// of a period its averages.
     #[inline]
     fn analyse(&self, st: &mut SpinRotatorState, tick: &SawtoothTick, y: f32) {
         let v = self.guarded(st, y);
         let (s1, c1) = self.reference(st, tick);
         let s2 = 2.0 * s1 * c1;
         let c2 = c1 * c1 - s1 * s1;
+        let (s3, c3) = (s2 * c1 + c2 * s1, c2 * c1 - s2 * s1);
+        let (s4, c4) = (2.0 * s2 * c2, c2 * c2 - s2 * s2);
         let d = v - st.dc_estimate;
         let end = tick.period_end;
-        let o1 = self.lockin.process(&mut st.lockin1, (d, (s1, c1), end));
-        let o2 = self.lockin.process(&mut st.lockin2, (d, (s2, c2), end));
-        let (o3, o4) = if self.amplitude_fit.is_some() {
-            let (s3, c3) = (s2 * c1 + c2 * s1, c2 * c1 - s2 * s1);
-            let (s4, c4) = (2.0 * s2 * c2, c2 * c2 - s2 * s2);
-            (
-                self.lockin.process(&mut st.lockin3, (d, (s3, c3), end)),
-                self.lockin.process(&mut st.lockin4, (d, (s4, c4), end)),
-            )
-        } else {
-            (None, None)
-        };
+        let [l1, l2, l3, l4] = &mut st.lockin;
+        let o1 = self.lockin.process(l1, (d, (s1, c1), end));
+        let o2 = self.lockin.process(l2, (d, (s2, c2), end));
+        let o3 = self.lockin.process(l3, (d, (s3, c3), end));
+        let o4 = self.lockin.process(l4, (d, (s4, c4), end));
         let dc_mean = match self.averaging {
             LockinAveraging::Period(pa) => pa.process(&mut st.dc, (d, end)),
             LockinAveraging::Lowpass(lp) => {
@@ -90,18 +94,17 @@ impl SpinRotatorConfig {
                 // at f, 2f, … averages out exactly, and the error computed from the averages
                 // has no ripple-product bias (averaging the error of rippling outputs would).
                 let dev = lp.process(&mut st.dc_lowpass, d);
-                if let (Some(x1), Some(x2)) = (o1, o2) {
-                    st.lp_sums[0] += dev;
-                    st.lp_sums[1] += x1.re;
-                    st.lp_sums[2] += x1.im;
-                    st.lp_sums[3] += x2.re;
-                    st.lp_sums[4] += x2.im;
-                }
-                if let (Some(x3), Some(x4)) = (o3, o4) {
-                    st.lp_sums[5] += x3.re;
-                    st.lp_sums[6] += x3.im;
-                    st.lp_sums[7] += x4.re;
-                    st.lp_sums[8] += x4.im;
+                if let (Some(x1), Some(x2), Some(x3), Some(x4)) = (o1, o2, o3, o4) {
+                    let l = &mut st.lp_sums;
+                    l[0] += dev;
+                    l[1] += x1.re;
+                    l[2] += x1.im;
+                    l[3] += x2.re;
+                    l[4] += x2.im;
+                    l[5] += x3.re;
+                    l[6] += x3.im;
+                    l[7] += x4.re;
+                    l[8] += x4.im;
                 }
                 None
             }
@@ -109,6 +112,63 @@ impl SpinRotatorConfig {
         if end {
             self.end_period(st, dc_mean);
         }
+    }
+
+    /// At a period's last sample: its averages become the pending period, after the
+    /// processing of the one before if it has not run yet; the amplitude and offset the
+    /// processed period asked for are taken for the next period.
+    #[inline]
+    fn end_period(&self, st: &mut SpinRotatorState, dc_mean: Option<f32>) {
+        let (averages, valid) = self.period_averages(st, dc_mean);
+        if let Some(p) = st.pending.take() {
+            self.process_period(st, &p);
+        }
+        st.amplitude_a = st.amplitude_new_a;
+        st.offset_a = st.offset_new_a;
+        st.pending = Some(Pending {
+            averages,
+            valid,
+            amplitude_a: st.period_amplitude_a,
+            offset_a: st.period_offset_a,
+            offset_changed: st.period_offset_changed,
+        });
+    }
+
+    /// The period's averages and whether every sample of it was valid; moves the DC
+    /// estimate to the period's mean.
+    fn period_averages(
+        &self,
+        st: &mut SpinRotatorState,
+        dc_mean: Option<f32>,
+    ) -> (PeriodAverages, bool) {
+        let n = self.inv_n;
+        let p = match self.averaging {
+            LockinAveraging::Period(_) => PeriodAverages {
+                c: st.dc_estimate + dc_mean.unwrap_or(f32::NAN),
+                x: st.lockin.map(|l| l.output),
+            },
+            LockinAveraging::Lowpass(_) => {
+                let l = &st.lp_sums;
+                let z = |k: usize| Cf32::new(l[k] * n, l[k + 1] * n);
+                let p = PeriodAverages {
+                    c: st.dc_estimate + l[0] * n,
+                    x: [z(1), z(3), z(5), z(7)],
+                };
+                st.lp_sums = [0.0; 9];
+                p
+            }
+        };
+        let valid = !st.period_invalid && p.c.is_finite() && p.x.iter().all(|x| x.is_finite());
+        st.period_invalid = false;
+        if valid {
+            // In low-pass mode the DC low-pass holds the deviation from the DC estimate,
+            // which moves; keep the low-pass C lane consistent when the estimate changes.
+            if let LockinAveraging::Lowpass(_) = self.averaging {
+                st.dc_lowpass.y -= p.c - st.dc_estimate;
+            }
+            st.dc_estimate = p.c;
+        }
+        (p, valid)
     }
 
     /// The sample itself if the guard passes it; otherwise the current DC estimate, with the

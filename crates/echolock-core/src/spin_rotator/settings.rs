@@ -31,26 +31,36 @@ crate::settings! {
         /// Low-pass time constant T (s), used with `averaging = lowpass` (a change restarts
         /// the controller only then).
         lowpass_time_constant_s: f32 = 1.0, "s", positive;
-        /// Error detector of the amplitude loop: `phase-referenced` (default) or `paper`.
+        /// Error detector of the acquisition: `phase-referenced` (default) or `paper`.
         error_detector: ErrorDetectorKind = ErrorDetectorKind::PhaseReferenced, "", any;
-        /// Divide the phase-referenced error by its phase-dependent slope.
+        /// Divide the phase-referenced error by its phase-dependent slope (acquisition).
         normalise_slope: bool = true, "", any;
         /// Sawtooth amplitude at start (A).
         initial_amplitude_a: f32 = 0.6, "A", positive;
         /// Lower clamp of the amplitude (A).
         min_amplitude_a: f32 = 0.02, "A", positive, restart;
-        /// Upper clamp of the amplitude (A): at most what the DAC can command.
+        /// Largest coil current the drive commands (A): the sawtooth's peak, amplitude plus
+        /// centre offset, stays within it; at most what the DAC can command.
         max_amplitude_a: f32 = 1.0, "A", positive, restart;
-        /// Loop bandwidth during acquisition (Hz).
+        /// Gain of the acquisition, as a loop bandwidth (Hz): the fraction `2π B/f` of each
+        /// period's Newton step that is taken.
         acquisition_bandwidth_hz: f32 = 0.5, "Hz", positive;
-        /// Loop bandwidth once locked (Hz), at most the acquisition bandwidth.
+        /// The tracking estimator's bandwidth at a per-period amplitude noise of 1 % (Hz):
+        /// its process noise is `q = (2π B/f · 1 %)²` per period, and its bandwidth scales
+        /// with the square root of the information (faster at high |P|, frozen at |P| = 0).
         tracking_bandwidth_hz: f32 = 0.01, "Hz", positive;
-        /// |e| (relative amplitude error) below which a period counts towards lock.
+        /// |e| (relative amplitude error) below which an acquisition period counts towards
+        /// handing over to the tracking estimator.
         lock_tolerance: f32 = 0.05, "relative amplitude error", open_closed(0, 1);
-        /// Consecutive periods within tolerance that declare lock.
+        /// Consecutive acquisition periods within tolerance that hand over to tracking.
         lock_periods: u32 = 3, "periods", int(1, 10000);
-        /// Freeze the loop while |P| is below this (a polarisation; 0 disables the hold).
-        hold_threshold: f32 = 0.05, "a polarisation", closed(0, 1);
+        /// The tracking estimator's uncertainty of a0 at and below which the loop reports lock
+        /// (relative; with the period's amplitude within 1 % of the estimate).
+        lock_uncertainty_rel: f32 = 0.0033, "relative", open_closed(0, 0.1);
+        /// Largest offset of the sawtooth's centre, as a fraction of the amplitude, that the
+        /// controller may use to move the spin phase at the ramp centre to where the counts
+        /// carry the most information on |P| and δ (0: no offset).
+        centre_offset_rel: f32 = 0.35, "of the amplitude", closed(0, 0.5);
         /// Compensate the apparatus response (the 1f → 2f lag of the error detector and,
         /// with `correct_readout`, the read-out): `configured` (default) or `none`.
         response: ResponseSource = ResponseSource::Configured, "", any;
@@ -66,10 +76,6 @@ crate::settings! {
         /// coil current over each sample interval is the wanted staircase even across the
         /// flyback.
         coil_lag_compensation: bool = true, "", any, restart;
-        /// Correct the read-out for the loop's residual amplitude error, estimated afresh
-        /// each period from the 2f, 3f and 4f harmonics ([`crate::amplitude_fit`]); applied
-        /// while locked. Adds two lock-ins (3f, 4f).
-        amplitude_correction: bool = true, "", any, restart;
         /// Correct the read-out for the Gaussian envelope (`wavelength_spread_rel`).
         envelope_correction: bool = true, "", any;
     }
@@ -158,11 +164,11 @@ mod tests {
         };
         assert!(a.needs_restart(&b));
         assert!(a.needs_restart(&SpinRotatorSettings {
-            amplitude_correction: false,
+            max_amplitude_a: 0.9,
             ..a
         }));
         assert!(!a.needs_restart(&SpinRotatorSettings {
-            hold_threshold: 0.1,
+            centre_offset_rel: 0.1,
             ..a
         }));
     }

@@ -1,82 +1,135 @@
-//! What changes as the spin-rotator runs: the drive's phase, the lock-in sums, the
-//! amplitude and its loop, the lock, and the corrections that follow the time of flight.
+//! What changes as the spin-rotator runs: the drive's phase, the lock-in sums, the period
+//! waiting to be processed, the amplitude and centre offset, the acquisition and the tracking
+//! estimator, the references the estimator uses, and the corrections that follow the time of
+//! flight.
 
 use super::config::SpinRotatorConfig;
+use crate::amplitude_tracker::AmplitudeTrackerState;
 use crate::complex::Cf32;
 use crate::drive::SawtoothDriveState;
 use crate::error_detector::ErrorDetectorState;
 use crate::lockin::LockinState;
 use crate::lowpass::LowpassState;
 use crate::period_average::PeriodAverageState;
-use crate::polarimeter::PolarimeterState;
+use crate::sawtooth_model::SawtoothModel;
+use crate::window::PeriodStatistics;
 
-/// Latest read-outs of the controller.
+/// Latest read-outs of the controller: those of the last period processed.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Readout {
-    /// Sawtooth amplitude of the current period (A).
+    /// Sawtooth amplitude of the period (A).
     pub amplitude_a: f32,
-    /// Amplitude error of the last valid period (≈ −(a/a0 − 1)).
+    /// Centre offset of the period (A).
+    pub centre_offset_a: f32,
+    /// The acquisition detector's error of the period (≈ −(a/a0 − 1)).
     pub error: f32,
-    /// |P| of the last valid period.
+    /// The period's relative amplitude error: the tracking estimator's measurement `x̂`, or
+    /// `−error` while acquiring.
+    pub amplitude_error: f32,
+    /// The estimate of the perfect amplitude a0 after the period (A).
+    pub amplitude_estimate_a: f32,
+    /// The estimate's relative standard deviation (∞ while acquiring).
+    pub amplitude_uncertainty_rel: f32,
+    /// |P| of the period (sample-referred, corrected for the prior amplitude error).
     pub polarisation: f32,
-    /// δ of the last valid period (rad).
+    /// δ of the period (rad, sample-referred).
     pub phase_rad: f32,
-    /// DC level C of the last period (detector units).
+    /// DC level C of the period (detector units).
     pub offset: f32,
-    /// `A1 + iA2` of the last valid period (detector units, corrected).
+    /// `A1 + iA2` of the period (detector units, sample-referred, corrected).
     pub a: Cf32,
-    /// The amplitude error `x = a/a0 − 1` estimated from the 2f–4f harmonics of the last
-    /// valid period (0 without the amplitude correction).
-    pub amplitude_error_fit: f32,
-    /// The read-out of the last valid period was corrected for it.
-    pub amplitude_corrected: bool,
-    /// The loop is locked (tracking gains).
+    /// The tracking estimator runs (the acquisition has handed over).
+    pub tracking: bool,
+    /// Locked: tracking, with the estimate of a0 to `lock_uncertainty_rel` and the period's
+    /// amplitude within 1 % of it.
     pub locked: bool,
-    /// The loop is frozen because |P| is below the hold threshold.
+    /// The period carried almost no information on the amplitude (its measurement variance
+    /// exceeds 100 times the estimate's): the amplitude holds.
     pub holding: bool,
-    /// The last period was valid (no NaN or saturated sample).
+    /// The period was valid (no NaN or saturated sample).
     pub valid: bool,
-    /// Completed periods.
+    /// Periods processed.
     pub periods: u32,
     /// Invalid (NaN or saturated) samples so far.
     pub invalid_samples: u32,
+    /// What the window read-out ([`crate::window::Window`]) takes from the period.
+    pub statistics: PeriodStatistics,
+}
+
+/// The averages of one period: DC level and the 1f–4f lock-in outputs, as measured.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(super) struct PeriodAverages {
+    pub(super) c: f32,
+    pub(super) x: [Cf32; 4],
+}
+
+/// A period whose end has been reached but whose processing is pending.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub(super) struct Pending {
+    pub(super) averages: PeriodAverages,
+    pub(super) valid: bool,
+    pub(super) amplitude_a: f32,
+    pub(super) offset_a: f32,
+    /// The centre offset changed at the period's start (its first samples see the old one).
+    pub(super) offset_changed: bool,
+}
+
+/// Acquiring (the universal-curve Newton steps) or tracking (the Kalman filter).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(super) enum Mode {
+    #[default]
+    Acquiring,
+    Tracking,
 }
 
 /// Run-time state of the spin-rotator.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SpinRotatorState {
     pub(super) drive: SawtoothDriveState,
     /// DC level (deviation from the estimate): boxcar sum or low-pass output.
     pub(super) dc: PeriodAverageState,
     pub(super) dc_lowpass: LowpassState,
-    /// Lock-ins at 1f and 2f (the outputs of the last period or sample).
-    pub(super) lockin1: LockinState,
-    pub(super) lockin2: LockinState,
-    /// Lock-ins at 3f and 4f (amplitude correction only).
-    pub(super) lockin3: LockinState,
-    pub(super) lockin4: LockinState,
+    /// Lock-ins at 1f–4f (the outputs of the last period or sample).
+    pub(super) lockin: [LockinState; 4],
     /// Low-pass mode: per-period sums of the low-pass outputs C, X1, Y1, … X4, Y4.
     pub(super) lp_sums: [f32; 9],
+    /// The amplitude and centre offset the next period starts with (A).
     pub(super) amplitude_a: f32,
+    pub(super) offset_a: f32,
+    /// Those of the current period, latched at its start.
     pub(super) period_amplitude_a: f32,
-    pub(super) rate: f32,
+    pub(super) period_offset_a: f32,
+    pub(super) period_offset_changed: bool,
+    /// What the last processed period asks for; they become `amplitude_a`, `offset_a` at the
+    /// next period end (so that when the processing runs does not matter).
+    pub(super) amplitude_new_a: f32,
+    pub(super) offset_new_a: f32,
+    pub(super) pending: Option<Pending>,
     pub(super) dc_estimate: f32,
     pub(super) period_invalid: bool,
-    pub(super) lock_count: u32,
-    pub(super) unlock_count: u32,
-    pub(super) periods_since_lock: u32,
     pub(super) initialised: bool,
-    pub(super) ever_locked: bool,
+    pub(super) mode: Mode,
+    pub(super) lock_count: u32,
+    /// The acquisition's estimate of ln a0.
+    pub(super) acquisition_log_amplitude: f32,
+    pub(super) tracker: AmplitudeTrackerState,
+    /// Running references: the polarisation (sample-referred) and the level C′, with the
+    /// periods they average; the noise variance of a harmonic's component.
+    pub(super) p_ref: Cf32,
+    pub(super) p_ref_n: u32,
+    pub(super) c_ref: f32,
+    pub(super) c_ref_n: u32,
+    pub(super) noise_var: f32,
+    pub(super) noise_n: u32,
+    /// The δ the centre offset was chosen for (NaN: none chosen).
+    pub(super) offset_for_phase_rad: f32,
+    /// The statistics' model at the current centre offset, and the offset (A) it is for.
+    pub(super) model: SawtoothModel,
+    pub(super) model_offset_a: f32,
     /// The lag compensation and the response corrections at the current time of flight.
     pub(super) detector: ErrorDetectorState,
-    pub(super) polarimeter: PolarimeterState,
-    pub(super) harmonic_correction: [Cf32; 3],
-    /// Smoothed 1f value for the amplitude correction, and periods it has averaged.
-    pub(super) w_smooth: Cf32,
-    pub(super) w_smooth_n: u32,
+    pub(super) harmonic_correction: [Cf32; 4],
     pub(super) response_amplitude_a: f32,
-    /// Running mean of |P| while locked.
-    pub(super) polarisation_mean: f32,
     /// Lock-in reference (sin ψ, cos ψ) of the last sample and samples since it was exact.
     pub(super) reference: (f32, f32),
     pub(super) ref_age: u32,
@@ -86,13 +139,48 @@ pub struct SpinRotatorState {
 impl SpinRotatorState {
     /// Initial state for `config`.
     pub fn new(config: &SpinRotatorConfig) -> Self {
+        let a = config.initial_amplitude_a;
         let mut s = SpinRotatorState {
-            amplitude_a: config.initial_amplitude_a,
-            period_amplitude_a: config.initial_amplitude_a,
-            ..Default::default()
+            drive: SawtoothDriveState::default(),
+            dc: PeriodAverageState::default(),
+            dc_lowpass: LowpassState::default(),
+            lockin: [LockinState::default(); 4],
+            lp_sums: [0.0; 9],
+            amplitude_a: a,
+            offset_a: 0.0,
+            period_amplitude_a: a,
+            period_offset_a: 0.0,
+            period_offset_changed: false,
+            amplitude_new_a: a,
+            offset_new_a: 0.0,
+            pending: None,
+            dc_estimate: 0.0,
+            period_invalid: false,
+            initialised: false,
+            mode: Mode::Acquiring,
+            lock_count: 0,
+            acquisition_log_amplitude: libm::logf(a),
+            tracker: AmplitudeTrackerState::default(),
+            p_ref: Cf32::default(),
+            p_ref_n: 0,
+            c_ref: 0.0,
+            c_ref_n: 0,
+            noise_var: 0.0,
+            noise_n: 0,
+            offset_for_phase_rad: f32::NAN,
+            model: config.model,
+            model_offset_a: 0.0,
+            detector: ErrorDetectorState::default(),
+            harmonic_correction: [Cf32::ONE; 4],
+            response_amplitude_a: 0.0,
+            reference: (0.0, 0.0),
+            ref_age: 0,
+            readout: Readout::default(),
         };
         s.take_corrections(config);
-        s.readout.amplitude_a = config.initial_amplitude_a;
+        s.readout.amplitude_a = a;
+        s.readout.amplitude_estimate_a = a;
+        s.readout.amplitude_uncertainty_rel = f32::INFINITY;
         s
     }
 
@@ -102,15 +190,20 @@ impl SpinRotatorState {
         self.detector = ErrorDetectorState {
             lag_compensation: config.lag_compensation,
         };
-        self.polarimeter = PolarimeterState {
-            response_correction: config.response_correction,
-        };
         self.harmonic_correction = config.harmonic_correction;
         self.response_amplitude_a = config.reference_amplitude_a;
+        self.model = config.model;
+        // The envelope moments are recomputed for the current offset at the next period.
+        self.model_offset_a = f32::NAN;
     }
 
     /// Latest read-outs.
     pub fn readout(&self) -> &Readout {
         &self.readout
+    }
+
+    /// The statistics' model the last period was processed with (for the window read-out).
+    pub fn model(&self) -> &SawtoothModel {
+        &self.model
     }
 }

@@ -1,0 +1,368 @@
+//! The model of one period's lock-in statistics, to first order in the amplitude error: what
+//! the spin-rotator's estimator ([`crate::amplitude_estimate`]) and its window read-out
+//! ([`crate::window`]) fit.
+//!
+//! # The signal
+//!
+//! Over one period of a sawtooth of amplitude `a = a0 (1 + x)` whose centre is offset by the
+//! current `c` (spin phase `φ = π c / a` in the controller's terms, `π c / a0 = φ (1 + x)`
+//! in truth), the detector sample `i` (lock-in phase `ψ_i = π (2i/N − 1)`, crate
+//! conventions) is, after the response correction,
+//!
+//! ```text
+//! y_i = b + C′ [1 + e(ψ_i) Re(w̄ e^{i(1 + x)(ψ_i + φ)} e^{−iφ})·…],   w = p e^{−iφ}
+//! ```
+//!
+//! precisely `y = b + C′ + C′ e(ψ) |P| cos((1 + x)(ψ + φ) − δ)` with `p = |P| e^{iδ}` the
+//! sample's polarisation (sample-referred), `b` the background, `e(ψ) = exp(−s²(ψ + φ)²/2)`
+//! the Gaussian envelope of a relative wavelength spread `s` (centred where the coil current
+//! is zero), and `w = p e^{−iφ}` the polarisation as the lock-in frame sees it.
+//!
+//! # The statistics
+//!
+//! `Z_0 = ⟨y⟩ − b` and `Z_n = 2⟨y e^{inψ}⟩` (n = 1 … 4), the period's DC level above
+//! background and its 1f–4f harmonics (`X_n + iY_n`), as nine reals
+//! `[Z_0, Re Z_1, Im Z_1, …, Re Z_4, Im Z_4]`. With the discrete moments
+//! `E_k = (1/N) Σ e(ψ_i) e^{ikψ_i}` and `m_k = (1/N) Σ ψ_i e^{ikψ_i}`, per unit `C′`:
+//!
+//! ```text
+//! at x = 0:      Z_0 = 1 + Re(w̄ E_1),   Z_n = w̄ E_{n+1} + w E_{n−1}
+//! ∂/∂x:          Z_0: Re(i w̄ m_1),      Z_n: i w̄ (m_{n+1} + φ δ_{n+1,0}) − i w (m_{n−1} + φ δ_{n−1,0})
+//! ```
+//!
+//! (the derivative from `∂y/∂x = −C′(ψ + φ) Im(w̄ e^{iψ})`; the envelope's own first-order
+//! dependence on `x`, of order `x s²`, is left out). The sums over the actual lock-in phases
+//! make the model exact for the sampled lock-in: `m_0 = −π/N`, not 0. In the continuous
+//! limit `m_k = i(−1)^{k+1}/k`, and the derivative is the familiar
+//! `Z_1: w̄/2 − iφw`, `Z_n: (−1)^n [w/(n − 1) − w̄/(n + 1)]`, `Z_0: −Re w`.
+//!
+//! The model is linear in `w` (so in `p`), which the estimator and the window use.
+
+use crate::complex::Cf32;
+
+/// Number of reals in a period's statistics.
+pub const STATISTICS: usize = 9;
+
+/// One period's statistics: DC level above background and the 1f–4f harmonics
+/// (response-corrected, lock-in frame).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Harmonics {
+    /// `Z_0 = ⟨y⟩ − background` (detector units).
+    pub dc: f32,
+    /// `Z_1 … Z_4`, `X_n + iY_n` (detector units).
+    pub z: [Cf32; 4],
+}
+
+impl Harmonics {
+    /// As nine reals `[Z_0, Re Z_1, Im Z_1, …]`.
+    #[inline]
+    pub fn to_array(&self) -> [f32; STATISTICS] {
+        let z = &self.z;
+        [
+            self.dc, z[0].re, z[0].im, z[1].re, z[1].im, z[2].re, z[2].im, z[3].re, z[3].im,
+        ]
+    }
+
+    /// From nine reals.
+    #[inline]
+    pub fn from_array(v: &[f32; STATISTICS]) -> Self {
+        Harmonics {
+            dc: v[0],
+            z: [
+                Cf32::new(v[1], v[2]),
+                Cf32::new(v[3], v[4]),
+                Cf32::new(v[5], v[6]),
+                Cf32::new(v[7], v[8]),
+            ],
+        }
+    }
+
+    /// Whether every number is finite.
+    pub fn is_finite(&self) -> bool {
+        self.dc.is_finite() && self.z.iter().all(|z| z.is_finite())
+    }
+}
+
+/// Least-squares weights of the statistics for white noise: the DC level of a period has
+/// half the variance of each component of a harmonic (`var Z_0 = v/N`, `var X_n = 2v/N`).
+pub const WHITE_WEIGHTS: [f32; STATISTICS] = [2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
+
+/// The moments of the lock-in phases and of the envelope that the model needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SawtoothModel {
+    /// `E_0 … E_5` at the centre phase the model was made for.
+    envelope: [Cf32; 6],
+    /// `m_0 … m_5`.
+    ramp: [Cf32; 6],
+    /// The centre phase the envelope moments are for (rad).
+    envelope_phase_rad: f32,
+    /// Samples per period and relative wavelength spread.
+    samples: u32,
+    spread_rel: f32,
+}
+
+impl SawtoothModel {
+    /// The model for a period of `samples_per_period` samples (rounded; at least 10), a
+    /// relative wavelength spread `spread_rel` (0: no envelope) and the centre phase
+    /// `centre_phase_rad` (the envelope's centre). Sums in f64, `6 N` complex terms.
+    pub fn new(samples_per_period: f32, spread_rel: f32, centre_phase_rad: f32) -> Self {
+        let n = libm::roundf(samples_per_period).max(10.0) as u32;
+        let mut m = SawtoothModel {
+            envelope: [Cf32::default(); 6],
+            ramp: [Cf32::default(); 6],
+            envelope_phase_rad: f32::NAN,
+            samples: n,
+            spread_rel,
+        };
+        let mut ramp = [(0.0f64, 0.0f64); 6];
+        for_each_phase(n, |psi, powers| {
+            for (k, r) in ramp.iter_mut().enumerate() {
+                r.0 += psi * powers[k].0;
+                r.1 += psi * powers[k].1;
+            }
+        });
+        let nn = n as f64;
+        m.ramp = ramp.map(|(re, im)| Cf32::new((re / nn) as f32, (im / nn) as f32));
+        m.set_centre_phase(centre_phase_rad);
+        m
+    }
+
+    /// Recompute the envelope moments for a new centre phase (rad); nothing to do if it is
+    /// the one they are for, or without an envelope.
+    pub fn set_centre_phase(&mut self, centre_phase_rad: f32) {
+        if centre_phase_rad == self.envelope_phase_rad {
+            return;
+        }
+        self.envelope_phase_rad = centre_phase_rad;
+        let s2 = self.spread_rel as f64 * self.spread_rel as f64;
+        let phi = centre_phase_rad as f64;
+        let mut e = [(0.0f64, 0.0f64); 6];
+        for_each_phase(self.samples, |psi, powers| {
+            let u = psi + phi;
+            let env = if s2 > 0.0 {
+                libm::exp(-0.5 * s2 * u * u)
+            } else {
+                1.0
+            };
+            for (k, v) in e.iter_mut().enumerate() {
+                v.0 += env * powers[k].0;
+                v.1 += env * powers[k].1;
+            }
+        });
+        let nn = self.samples as f64;
+        self.envelope = e.map(|(re, im)| Cf32::new((re / nn) as f32, (im / nn) as f32));
+    }
+
+    /// The centre phase the envelope moments are for (rad).
+    pub fn centre_phase_rad(&self) -> f32 {
+        self.envelope_phase_rad
+    }
+
+    /// `E_k` (k = 0 … 5).
+    pub fn envelope_moment(&self, k: usize) -> Cf32 {
+        self.envelope[k]
+    }
+
+    /// `m_k` (k = 0 … 5).
+    pub fn ramp_moment(&self, k: usize) -> Cf32 {
+        self.ramp[k]
+    }
+
+    /// The statistics per unit `C′` at `x = 0` for the lock-in-frame polarisation `w`.
+    #[inline]
+    pub fn mean(&self, w: Cf32) -> [f32; STATISTICS] {
+        let e = &self.envelope;
+        let wc = w.conj();
+        let z = |n: usize| wc * e[n + 1] + w * e[n - 1];
+        let z1 = z(1);
+        let z2 = z(2);
+        let z3 = z(3);
+        let z4 = z(4);
+        [
+            1.0 + (wc * e[1]).re,
+            z1.re,
+            z1.im,
+            z2.re,
+            z2.im,
+            z3.re,
+            z3.im,
+            z4.re,
+            z4.im,
+        ]
+    }
+
+    /// `∂/∂x` of the statistics per unit `C′` at `x = 0`, for the lock-in-frame polarisation
+    /// `w` and the controller's centre phase `φ = π c / a` (rad).
+    #[inline]
+    pub fn x_column(&self, w: Cf32, centre_phase_rad: f32) -> [f32; STATISTICS] {
+        let m = &self.ramp;
+        let i = Cf32::new(0.0, 1.0);
+        let iwc = i * w.conj();
+        let iw = i * w;
+        let phi = centre_phase_rad;
+        // n ≥ 1: i w̄ m_{n+1} − i w (m_{n−1} + φ δ_{n−1,0}).
+        let z1 = iwc * m[2] - iw * (m[0] + Cf32::new(phi, 0.0));
+        let z = |n: usize| iwc * m[n + 1] - iw * m[n - 1];
+        let z2 = z(2);
+        let z3 = z(3);
+        let z4 = z(4);
+        [
+            (iwc * m[1]).re,
+            z1.re,
+            z1.im,
+            z2.re,
+            z2.im,
+            z3.re,
+            z3.im,
+            z4.re,
+            z4.im,
+        ]
+    }
+
+    /// The lock-in-frame polarisation times `C′`, `W`, from a measured (response-corrected)
+    /// 1f value `Z_1 = W E_0 + W̄ E_2` (the envelope removed); `None` if singular.
+    #[inline]
+    pub fn solve_first_harmonic(&self, z1: Cf32) -> Option<Cf32> {
+        // Z = W E0 + W̄ E2 in reals: [Re Z; Im Z] = [[a + c, d − b]; [b + d, a − c]] [Re W; Im W]
+        // with E0 = a + ib, E2 = c + id.
+        let (a, b) = (self.envelope[0].re, self.envelope[0].im);
+        let (c, d) = (self.envelope[2].re, self.envelope[2].im);
+        let (m00, m01, m10, m11) = (a + c, d - b, b + d, a - c);
+        let det = m00 * m11 - m01 * m10;
+        if !(det.abs() > 1e-6) {
+            return None;
+        }
+        Some(Cf32::new(
+            (m11 * z1.re - m01 * z1.im) / det,
+            (m00 * z1.im - m10 * z1.re) / det,
+        ))
+    }
+}
+
+/// For each lock-in phase `ψ_i = π(2i/N − 1)` of a period: `f(ψ_i, [e^{ikψ_i}, k = 0 … 5])`,
+/// in f64 (the powers by repeated multiplication from one sine and cosine).
+fn for_each_phase(n: u32, mut f: impl FnMut(f64, &[(f64, f64); 6])) {
+    for i in 0..n {
+        let psi = core::f64::consts::PI * (2.0 * i as f64 / n as f64 - 1.0);
+        let (s, c) = (libm::sin(psi), libm::cos(psi));
+        let mut p = [(1.0f64, 0.0f64); 6];
+        for k in 1..6 {
+            let (r, q) = p[k - 1];
+            p[k] = (r * c - q * s, r * s + q * c);
+        }
+        f(psi, &p);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The statistics of one period of `y = b + C′ + C′ e(ψ) P cos((1+x)(ψ+φ) − δ)` computed
+    /// sample by sample in f64, exactly as the lock-ins sum them.
+    fn direct(
+        n: u32,
+        c_prime: f64,
+        p: f64,
+        delta: f64,
+        x: f64,
+        phi: f64,
+        spread: f64,
+    ) -> [f64; STATISTICS] {
+        let mut s = [0.0f64; STATISTICS];
+        for i in 0..n {
+            let psi = core::f64::consts::PI * (2.0 * i as f64 / n as f64 - 1.0);
+            let env = (-0.5 * spread * spread * (psi + phi).powi(2)).exp();
+            let y = c_prime * (1.0 + env * p * ((1.0 + x) * (psi + phi) - delta).cos());
+            s[0] += y / n as f64;
+            for h in 1..=4 {
+                s[2 * h - 1] += 2.0 * y * (h as f64 * psi).cos() / n as f64;
+                s[2 * h] += 2.0 * y * (h as f64 * psi).sin() / n as f64;
+            }
+        }
+        s
+    }
+
+    #[test]
+    fn mean_and_x_column_match_direct_sums() {
+        let spread = 0.0105f32;
+        for &n in &[200u32, 37] {
+            for &phi in &[0.0f32, 0.7, -1.1] {
+                let model = SawtoothModel::new(n as f32, spread, phi);
+                for k in 0..8 {
+                    let delta = k as f64 * 0.8 - 2.5;
+                    let (c, p) = (1.7, 0.358);
+                    let w = Cf32::from_polar(p as f32, (delta - phi as f64) as f32);
+                    let base = direct(n, c, p, delta, 0.0, phi as f64, spread as f64);
+                    let mean = model.mean(w);
+                    for j in 0..STATISTICS {
+                        assert!(
+                            (base[j] - c * mean[j] as f64).abs() < 2e-6,
+                            "n {n} φ {phi} δ {delta} [{j}]: {} vs {}",
+                            base[j],
+                            c * mean[j] as f64
+                        );
+                    }
+                    // The x column against a central difference (no envelope: the model
+                    // leaves out its x dependence).
+                    let model0 = SawtoothModel::new(n as f32, 0.0, phi);
+                    let h = 1e-5;
+                    let up = direct(n, c, p, delta, h, phi as f64, 0.0);
+                    let dn = direct(n, c, p, delta, -h, phi as f64, 0.0);
+                    let col = model0.x_column(w, phi);
+                    for j in 0..STATISTICS {
+                        let fd = (up[j] - dn[j]) / (2.0 * h);
+                        assert!(
+                            (fd - c * col[j] as f64).abs() < 1e-5,
+                            "n {n} φ {phi} δ {delta} ∂[{j}]: {fd} vs {}",
+                            c * col[j] as f64
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn continuous_limits_of_the_moments() {
+        let m = SawtoothModel::new(4000.0, 0.0, 0.0);
+        // m_0 = −π/N, m_k → i(−1)^{k+1}/k.
+        assert!((m.ramp_moment(0).re + core::f32::consts::PI / 4000.0).abs() < 1e-6);
+        for k in 1..6 {
+            let want = if k % 2 == 1 { 1.0 } else { -1.0 } / k as f32;
+            let got = m.ramp_moment(k);
+            assert!((got.im - want).abs() < 2e-3, "{k}: {got:?}");
+        }
+        // No envelope: E_0 = 1, E_k = 0.
+        assert!((m.envelope_moment(0).re - 1.0).abs() < 1e-6);
+        for k in 1..6 {
+            assert!(m.envelope_moment(k).norm() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn first_harmonic_inverts_the_envelope() {
+        let model = SawtoothModel::new(200.0, 0.05, 0.9);
+        let w = Cf32::from_polar(0.4, 2.1);
+        let mean = model.mean(w);
+        let back = model
+            .solve_first_harmonic(Cf32::new(mean[1], mean[2]))
+            .unwrap();
+        assert!((back - w).norm() < 1e-6, "{back:?}");
+    }
+
+    #[test]
+    fn statistics_round_trip() {
+        let h = Harmonics {
+            dc: 1.0,
+            z: [
+                Cf32::new(2.0, 3.0),
+                Cf32::new(4.0, 5.0),
+                Cf32::new(6.0, 7.0),
+                Cf32::new(8.0, 9.0),
+            ],
+        };
+        assert_eq!(Harmonics::from_array(&h.to_array()), h);
+        assert!(h.is_finite());
+    }
+}
