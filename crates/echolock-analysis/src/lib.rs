@@ -1,6 +1,7 @@
 //! Analysis of measurements, simulated or recorded, independent of any facility's file
 //! formats: the N-point (four-point) least-squares reduction ([`four_point`]), the
-//! calibration-scan fit ([`calibration`]), the apparatus response function from
+//! calibration-scan fit ([`calibration`]), the ISF fits, jump model and Arrhenius law
+//! ([`isf`]), the apparatus response function from
 //! square-wave traces ([`response`]), and Cramér–Rao bounds for polarisation measurements
 //! ([`cramer_rao`], PHYSICS.md §7).
 //!
@@ -10,4 +11,5 @@
 pub mod calibration;
 pub mod cramer_rao;
 pub mod four_point;
+pub mod isf;
 pub mod response;

@@ -7,6 +7,9 @@
 //!   with its JSON sidecar, the facility's own results, calibration scans;
 //! * [`reduction`]: the facility's four-point reduction of a `dy` measurement, reproduced
 //!   exactly, with uncertainties (on `echolock-analysis`'s N-point fit);
+//! * [`isf_files`]: an ISF scan (P against spin-echo time) from a raw dy file
+//!   ([`isf_raw`]: reduced here, `.mat` or the CSV export) or a processed ISF file
+//!   ([`isf_processed`]), the reader chosen from the file;
 //! * [`constants`]: the facility's rounded constants and relations (E0, FWHM, spin-echo
 //!   time), which reproduce its stored numbers to the last bits.
 //!
@@ -16,6 +19,9 @@
 pub mod constants;
 pub mod dy_mat;
 pub mod export;
+pub mod isf_files;
+pub mod isf_processed;
+pub mod isf_raw;
 pub mod mat;
 pub mod reduction;
 

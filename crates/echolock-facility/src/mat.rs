@@ -595,6 +595,22 @@ fn matrix(
     let class = (flags & 0xff) as u8;
     let complex = flags & 0x0800 != 0;
     let logical = flags & 0x0200 != 0;
+    if class == 17 {
+        // mxOPAQUE_CLASS (a MATLAB class object such as a stored `cfit`): flags, name, type
+        // and class names and the object's data, with no dimensions. Not decoded; the
+        // enclosing miMATRIX's length already bounds it.
+        let name = cur
+            .element(parent)
+            .ok()
+            .filter(|e| matches!(e.kind, MI_INT8 | MI_UINT8 | MI_UTF8))
+            .map(|e| {
+                String::from_utf8_lossy(e.data)
+                    .trim_end_matches('\0')
+                    .to_string()
+            })
+            .unwrap_or_default();
+        return Ok((name, MatValue::Unsupported { class }));
+    }
 
     let dims_el = cur.element(parent)?;
     if dims_el.kind != MI_INT32 || dims_el.data.len() < 8 || dims_el.data.len() % 4 != 0 {
@@ -989,6 +1005,39 @@ pub(crate) mod tests {
                 assert_eq!(f.get("x").unwrap().numbers(), Some(&[1.5, -2.5][..]));
             }
         }
+    }
+
+    #[test]
+    fn an_opaque_field_is_unsupported_not_an_error() {
+        // A struct field holding a MATLAB object (class 17): flags, name, type and class
+        // names, then the object's data, without dimensions.
+        let w = Writer { big_endian: false };
+        let mut flags = Vec::new();
+        flags.extend(17u32.to_le_bytes());
+        flags.extend(0u32.to_le_bytes());
+        let mut body = w.element(MI_UINT32, &flags);
+        body.extend(w.element(MI_INT8, b""));
+        body.extend(w.element(MI_INT8, b"MCOS"));
+        body.extend(w.element(MI_INT8, b"cfit"));
+        body.extend(w.doubles("", &[1, 2], &[1.0, 2.0]));
+        let opaque = w.element(MI_MATRIX, &body);
+        let data = w.structure(
+            "data",
+            &[1, 1],
+            &["dK", "fitresult", "cutoff"],
+            &[vec![
+                w.doubles("", &[1, 1], &[-0.5]),
+                opaque,
+                w.doubles("", &[1, 1], &[6.0]),
+            ]],
+        );
+        let f = parse(&w.file(&[data], true)).unwrap();
+        let d = f.get("data").unwrap();
+        assert_eq!(
+            d.field("fitresult"),
+            Some(&MatValue::Unsupported { class: 17 })
+        );
+        assert_eq!(d.field("cutoff").unwrap().numbers(), Some(&[6.0][..]));
     }
 
     #[test]
