@@ -18,7 +18,7 @@ mod table;
 
 use clap::{Parser, Subcommand};
 use commands::{
-    board, calibrate, compare, figures, four_point, harmonics, log, response, simulate,
+    board, calibrate, compare, figures, four_point, harmonics, isf, log, response, simulate,
 };
 use config_args::ConfigArgs;
 use error::CliError;
@@ -57,6 +57,9 @@ enum Command {
     Fourpoint(four_point::FourpointArgs),
     /// Fit a calibration scan: ω, σ, amplitude, offset, phase, beam energy and spread.
     Calibrate(calibrate::CalibrateArgs),
+    /// Intermediate scattering functions: fit P(t) per file, the jump model per
+    /// temperature and the Arrhenius law (raw dy files reduced here, or processed ISF files).
+    Isf(isf::IsfArgs),
     /// Configuration files.
     Config {
         #[command(subcommand)]
@@ -84,6 +87,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Response(a) => response::run(a),
         Command::Fourpoint(a) => four_point::run(a),
         Command::Calibrate(a) => calibrate::run(a),
+        Command::Isf(a) => isf::run(a),
         Command::Config {
             command: ConfigCommand::Show { config },
         } => {

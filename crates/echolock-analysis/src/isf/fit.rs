@@ -117,6 +117,9 @@ pub enum IsfError {
     Undetermined {
         /// Parameter name.
         name: &'static str,
+        /// Parameters on a bound at the optimum, with their values (often the cause: α on
+        /// 0 makes a and c interchangeable).
+        at_bound: Vec<(&'static str, f64)>,
     },
     /// The minimisation failed.
     Fit(bounded::BoundedError),
@@ -176,10 +179,18 @@ impl std::fmt::Display for IsfError {
                 f,
                 "no uncertainties of P in this file: weighting by σ needs them (use --weights none)"
             ),
-            IsfError::Undetermined { name } => write!(
-                f,
-                "the data do not determine `{name}` (singular covariance): fix it or change its bounds"
-            ),
+            IsfError::Undetermined { name, at_bound } => {
+                let on: Vec<String> = at_bound.iter().map(|(n, v)| format!("{n} = {v}")).collect();
+                write!(
+                    f,
+                    "the data do not determine `{name}` (singular covariance{}): fix it or change its bounds",
+                    if on.is_empty() {
+                        String::new()
+                    } else {
+                        format!("; on a bound: {}", on.join(", "))
+                    }
+                )
+            }
             IsfError::Fit(e) => write!(f, "the fit failed: {e}"),
         }
     }
@@ -303,6 +314,12 @@ impl IsfFitOptions {
             SettingKind::Fixed => s.fixed = Some(value),
         }
         Ok(())
+    }
+
+    /// Check the settings that do not depend on the data (bounds in order, starts inside
+    /// them), so that a caller can refuse them before reading any file.
+    pub fn check(&self) -> Result<(), IsfError> {
+        self.resolve(0.0).map(|_| ())
     }
 
     /// Bounds, starts and fixed flags for data whose smallest fitted P is `p_min`.
@@ -512,8 +529,13 @@ pub fn fit_isf(
                         out.normal_matrix[a * np + a].total_cmp(&out.normal_matrix[b * np + b])
                     })
                     .unwrap_or(0);
+                let at_bound = (0..np)
+                    .filter(|&j| matches!(out.state[j], BoundState::AtLower | BoundState::AtUpper))
+                    .map(|j| (options.model.parameters()[j].name, out.x[j]))
+                    .collect();
                 return Err(IsfError::Undetermined {
                     name: options.model.parameters()[k].name,
+                    at_bound,
                 });
             }
         }

@@ -7,6 +7,7 @@ pub mod compare;
 pub mod figures;
 pub mod four_point;
 pub mod harmonics;
+pub mod isf;
 pub mod log;
 pub mod response;
 pub mod simulate;

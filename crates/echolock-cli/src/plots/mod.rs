@@ -5,3 +5,4 @@ pub mod bode;
 pub mod closed_loop;
 pub mod four_point;
 pub mod harmonics;
+pub mod isf;
