@@ -28,6 +28,11 @@ pub fn dy_from_bytes(path: &Path, bytes: &[u8]) -> Result<DyMeasurement, Facilit
             err.in_field(e.path)
         }
     })?;
+    dy_from_mat(path, &file)
+}
+
+/// A dy measurement from a parsed `.mat` file (`path` is used in messages only).
+pub fn dy_from_mat(path: &Path, file: &mat::MatFile) -> Result<DyMeasurement, FacilityError> {
     let Some(meas) = file.get("meas") else {
         let names: Vec<&str> = file.variables.iter().map(|(n, _)| n.as_str()).collect();
         return Err(FacilityError::new(

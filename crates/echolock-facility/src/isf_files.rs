@@ -46,7 +46,7 @@ pub fn read_isf(path: &Path) -> Result<IsfData, FacilityError> {
                 }
             })?;
             if file.get("meas").is_some() {
-                isf_from_dy_mat(path, &bytes, &file)
+                isf_from_dy_mat(path, &file)
             } else if file.get("data").is_some() {
                 isf_from_processed_mat(path, &file)
             } else {

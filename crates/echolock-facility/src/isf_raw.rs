@@ -23,7 +23,7 @@
 //! The same from the CSV export (`dy/<name>_raw.csv` has `setime_ps`; ΔK is the sidecar's
 //! `dK_invA`, the temperature its `sample.tSample`).
 
-use crate::dy_mat::dy_from_bytes;
+use crate::dy_mat::dy_from_mat;
 use crate::export::{FacilityError, read_dy_meta, read_raw_csv};
 use crate::mat::{self, MatValue};
 use crate::reduction::{DyMeasurement, NoiseChoice, Reduction, reduce};
@@ -202,14 +202,9 @@ fn reduce_to_isf(path: &Path, m: &DyMeasurement, axes: &IsfAxes) -> Result<IsfDa
     Ok(isf_from_reduction(&file_name(path), m, &r, axes))
 }
 
-/// The ISF of a raw dy `.mat` file: `bytes` its contents, `file` the same parsed (the dy
-/// reader parses `bytes` once more for the four-point readings).
-pub fn isf_from_dy_mat(
-    path: &Path,
-    bytes: &[u8],
-    file: &mat::MatFile,
-) -> Result<IsfData, FacilityError> {
-    let m = dy_from_bytes(path, bytes)?;
+/// The ISF of a parsed raw dy `.mat` file.
+pub fn isf_from_dy_mat(path: &Path, file: &mat::MatFile) -> Result<IsfData, FacilityError> {
+    let m = dy_from_mat(path, file)?;
     let axes = axes_from_mat(path, file, m.ibase_a.len())?;
     reduce_to_isf(path, &m, &axes)
 }
