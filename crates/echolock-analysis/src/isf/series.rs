@@ -307,3 +307,74 @@ pub fn analyse_series(fits: &[ScanFit], options: &SeriesOptions) -> SeriesResult
         arrhenius,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::isf::data::IsfSource;
+    use crate::isf::model::IsfModel;
+
+    fn scan(name: &str, dk: f64, t: Option<f64>, alpha: f64) -> IsfData {
+        let times: Vec<f64> = (0..50).map(|k| 2.0 * 1.1f64.powi(k)).collect();
+        let polarisation = times
+            .iter()
+            .enumerate()
+            .map(|(k, &x)| 0.3 * (-alpha * x).exp() + 0.2 + 0.002 * ((k % 3) as f64 - 1.0))
+            .collect();
+        IsfData {
+            name: name.into(),
+            source: IsfSource::Processed,
+            dk_per_angstrom: dk,
+            temperature_k: t,
+            times_ps: times,
+            polarisation,
+            sigma_counts: None,
+            sigma_scatter: None,
+            cutoff_ps: None,
+        }
+    }
+
+    #[test]
+    fn groups_jump_fits_and_arrhenius_across_temperatures() {
+        let mut o = SeriesOptions::new(IsfFitOptions::new(IsfModel::Exp));
+        o.arrhenius_dk_per_angstrom = vec![1.0, 2.0];
+        let data = [
+            scan("a", 0.5, Some(125.0), 0.005),
+            scan("b", -1.004, Some(125.6), 0.01),
+            scan("c", 0.5, Some(140.0), 0.012),
+            scan("d", 1.0, Some(139.4), 0.025),
+            scan("e", 1.0, None, 0.02),
+        ];
+        let fits: Vec<ScanFit> = data.iter().map(|d| fit_scan(d, &o).unwrap()).collect();
+        let s = analyse_series(&fits, &o);
+        // 125.0 and 125.6 within 1 K; 139.4 and 140.0; "e" apart.
+        assert_eq!(s.groups.len(), 2);
+        assert_eq!(s.groups[0].members, vec![0, 1]);
+        assert_eq!(s.groups[1].members, vec![2, 3]);
+        assert!((s.groups[0].temperature_k - 125.3).abs() < 1e-12);
+        assert_eq!(s.without_temperature, vec![4]);
+        assert!(s.jump.iter().all(|j| j.result.is_ok()));
+        // |ΔK| = 1.004 is within 0.01 of 1.0; nothing is near 2.0.
+        let a = &s.arrhenius[0];
+        assert_eq!(a.chosen.len(), 2);
+        assert_eq!(a.chosen[0].name, "b");
+        let f = a.result.as_ref().unwrap();
+        assert!(f.activation_energy_mev > 0.0);
+        assert!(s.arrhenius[1].result.is_err() && s.arrhenius[1].skipped.len() == 2);
+        // A group of one file: no jump fit, a clear reason.
+        let one = analyse_series(
+            &fits[4..],
+            &SeriesOptions {
+                assumed_temperature_k: Some(100.0),
+                ..o.clone()
+            },
+        );
+        assert!(one.groups.is_empty());
+        let mut o1 = o.clone();
+        o1.assumed_temperature_k = Some(100.0);
+        let f1 = vec![fit_scan(&data[4], &o1).unwrap()];
+        let s1 = analyse_series(&f1, &o1);
+        let e = s1.jump[0].result.as_ref().unwrap_err().to_string();
+        assert!(e.contains("needs at least 2 files"), "{e}");
+    }
+}
