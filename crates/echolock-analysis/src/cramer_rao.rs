@@ -23,6 +23,9 @@
 //! `var(δ) ≥ 1/[N_tot (1 − √(1−P²))]`.
 //!
 //! An estimator's *efficiency* is bound variance / observed variance.
+//!
+//! The spin-rotator's sawtooth count model in general (centre offsets, background, Ω0
+//! unknown, the lock-in harmonics' share, the lock time) is [`crate::sawtooth_bounds`].
 
 /// The signal model's known constants and the true parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -223,84 +226,67 @@ pub fn poisson_even(n_total: f64, polarisation: f64) -> [f64; 2] {
 }
 
 /// Poisson counts from a sawtooth drive (the spin-rotator's measurement): `N_tot` expected
-/// counts at rate `∝ 1 + P cos(θ(1 + x) − δ)`, `θ` uniform over `(−π, π)` (one ramp), at
-/// `x = 0`. With `rotation_known` the rotation per period is exactly 2π (Ω0 known, the
-/// bound of PHYSICS.md §7, [`poisson_even`]); without, the relative amplitude error `x` is a
-/// fourth unknown estimated from the same counts, as a calibration-free method must: the
-/// spin-rotator finds Ω0 from the data it measures |P| with, and `x` is correlated with
-/// |P| (a mismatched rotation changes the 1f amplitude and the mean count rate to first
-/// order in `x`). Returns `(var P, var δ)` (rad²), from the Fisher information computed by
-/// midpoint quadrature (4096 points; relative error < 1e-6).
+/// counts at rate `∝ 1 + P cos(θ(1 + x) − δ)`, `θ` uniform over `(−π, π)` (one ramp, no
+/// centre offset, no background), at `x = 0`. With `rotation_known` the rotation per period
+/// is exactly 2π (Ω0 known, the bound of PHYSICS.md §7, [`poisson_even`]); without, the
+/// relative amplitude error `x` is a fourth unknown estimated from the same counts, as a
+/// calibration-free method must. Returns `(var P, var δ)` (rad²).
+///
+/// A thin wrapper of [`crate::sawtooth_bounds`], which has the general case (centre
+/// offsets and mixtures of them, background, the lock-in harmonics' information, `var(x)`
+/// and the lock time) and its conventions. NaN for `polarisation` outside `[0, 1)` or
+/// non-finite input; at `P = 0`, `var P` is its limit and `var δ` is `+∞`.
 pub fn poisson_sawtooth(
     n_total: f64,
     polarisation: f64,
     phase_rad: f64,
     rotation_known: bool,
 ) -> [f64; 2] {
-    let (p, d) = (polarisation, phase_rad);
-    let m = 4096;
-    let dim = if rotation_known { 3 } else { 4 };
-    let mut f = [[0.0f64; 4]; 4];
-    for k in 0..m {
-        let th = core::f64::consts::PI * (2.0 * (k as f64 + 0.5) / m as f64 - 1.0);
-        let (sn, cs) = (th - d).sin_cos();
-        let lam = 1.0 + p * cs;
-        // ∂λ/∂(C, P, δ, x) at C = 1, x = 0.
-        let g = [lam, cs, p * sn, -p * th * sn];
-        for i in 0..dim {
-            for j in 0..dim {
-                f[i][j] += g[i] * g[j] / lam;
-            }
-        }
+    let m = crate::sawtooth_bounds::SawtoothMeasurement {
+        rotation_known,
+        ..crate::sawtooth_bounds::SawtoothMeasurement::new(polarisation, phase_rad)
+    };
+    match m.bounds() {
+        Ok(b) => [b.polarisation_var / n_total, b.phase_var_rad2 / n_total],
+        Err(_) => [f64::NAN, f64::NAN],
     }
-    let scale = n_total / m as f64;
-    let mut a = [[0.0f64; 4]; 4];
-    for i in 0..dim {
-        for j in 0..dim {
-            a[i][j] = f[i][j] * scale;
-        }
-    }
-    match invert(&a, dim) {
-        Some(inv) => [inv[1][1], inv[2][2]],
-        None => [f64::INFINITY, f64::INFINITY],
-    }
-}
-
-/// Inverse of the leading `dim × dim` block of `a` (Gauss–Jordan, partial pivoting).
-fn invert(a: &[[f64; 4]; 4], dim: usize) -> Option<[[f64; 4]; 4]> {
-    let mut m = *a;
-    let mut inv = [[0.0f64; 4]; 4];
-    for (i, row) in inv.iter_mut().enumerate().take(dim) {
-        row[i] = 1.0;
-    }
-    for col in 0..dim {
-        let piv = (col..dim).max_by(|&r, &s| m[r][col].abs().total_cmp(&m[s][col].abs()))?;
-        if !(m[piv][col].abs() > 0.0) {
-            return None;
-        }
-        m.swap(col, piv);
-        inv.swap(col, piv);
-        let p = m[col][col];
-        for j in 0..dim {
-            m[col][j] /= p;
-            inv[col][j] /= p;
-        }
-        for r in 0..dim {
-            if r != col {
-                let fct = m[r][col];
-                for j in 0..dim {
-                    m[r][j] -= fct * m[col][j];
-                    inv[r][j] -= fct * inv[col][j];
-                }
-            }
-        }
-    }
-    Some(inv)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Inverse of the leading `dim × dim` block of `a` (Gauss–Jordan, partial pivoting).
+    fn invert(a: &[[f64; 4]; 4], dim: usize) -> Option<[[f64; 4]; 4]> {
+        let mut m = *a;
+        let mut inv = [[0.0f64; 4]; 4];
+        for (i, row) in inv.iter_mut().enumerate().take(dim) {
+            row[i] = 1.0;
+        }
+        for col in 0..dim {
+            let piv = (col..dim).max_by(|&r, &s| m[r][col].abs().total_cmp(&m[s][col].abs()))?;
+            if !(m[piv][col].abs() > 0.0) {
+                return None;
+            }
+            m.swap(col, piv);
+            inv.swap(col, piv);
+            let p = m[col][col];
+            for j in 0..dim {
+                m[col][j] /= p;
+                inv[col][j] /= p;
+            }
+            for r in 0..dim {
+                if r != col {
+                    let fct = m[r][col];
+                    for j in 0..dim {
+                        m[r][j] -= fct * m[col][j];
+                        inv[r][j] -= fct * inv[col][j];
+                    }
+                }
+            }
+        }
+        Some(inv)
+    }
 
     fn model(p: f64) -> SignalModel {
         SignalModel {
@@ -591,5 +577,42 @@ mod tests {
                 assert!(vp / cp > 1.15 && vp / cp < 1.35, "{}", vp / cp);
             }
         }
+    }
+
+    /// The wrapper against the implementation it replaced (midpoint rule, 4096 points, its
+    /// own Gauss–Jordan inverse), kept here: they agree to that quadrature's own error
+    /// (≈ 1e-6; the module's 16384 points are ≈ 16 times closer to the integral).
+    #[test]
+    fn poisson_sawtooth_reproduces_the_former_quadrature() {
+        let former = |n_total: f64, p: f64, d: f64, known: bool| {
+            let m = 4096;
+            let dim = if known { 3 } else { 4 };
+            let mut f = [[0.0f64; 4]; 4];
+            for k in 0..m {
+                let th = core::f64::consts::PI * (2.0 * (k as f64 + 0.5) / m as f64 - 1.0);
+                let (sn, cs) = (th - d).sin_cos();
+                let lam = 1.0 + p * cs;
+                let g = [lam, cs, p * sn, -p * th * sn];
+                for i in 0..dim {
+                    for j in 0..dim {
+                        f[i][j] += g[i] * g[j] / lam * n_total / m as f64;
+                    }
+                }
+            }
+            let inv = invert(&f, dim).unwrap();
+            [inv[1][1], inv[2][2]]
+        };
+        for p in [0.05, 0.3582, 0.6] {
+            for d in [0.0, 0.4, 2.0] {
+                for known in [true, false] {
+                    let [a, b] = poisson_sawtooth(1e6, p, d, known);
+                    let [fa, fb] = former(1e6, p, d, known);
+                    assert!((a / fa - 1.0).abs() < 2e-6, "{p} {d} {known}: {a} vs {fa}");
+                    assert!((b / fb - 1.0).abs() < 2e-6, "{p} {d} {known}: {b} vs {fb}");
+                }
+            }
+        }
+        // Outside the model's domain: NaN, not a panic.
+        assert!(poisson_sawtooth(1e6, 1.2, 0.4, false)[0].is_nan());
     }
 }
