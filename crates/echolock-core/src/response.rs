@@ -89,16 +89,7 @@ impl ResponseModel {
 /// interval just ended).
 fn section_zoh(omega: f64, h: f64, d: f64, theta: f64, phi: f64) -> (f64, f64) {
     let (zr, zi) = (libm::cos(phi), libm::sin(phi));
-    let (a0, a1, p) = if omega.is_finite() {
-        let e_h = libm::exp(-omega * h);
-        let e_r = libm::exp(-omega * (h - theta));
-        (1.0 - e_r, e_r - e_h, e_h)
-    } else if theta > 0.0 {
-        (1.0, 0.0, 0.0)
-    } else {
-        // τ a whole number of samples: the last level before the delayed boundary.
-        (1.0, 0.0, 0.0)
-    };
+    let (a0, a1, p) = section_coefficients(omega, h, theta);
     // numerator a0 + a1 z^{−1} = a0 + a1 (zr − i zi)
     let (nr, ni) = (a0 + a1 * zr, -a1 * zi);
     // denominator z − p
@@ -110,7 +101,82 @@ fn section_zoh(omega: f64, h: f64, d: f64, theta: f64, phi: f64) -> (f64, f64) {
     (qr * cr - qi * ci, qr * ci + qi * cr)
 }
 
+/// The coefficients `(a0, a1, p)` of [`section_zoh`]'s section.
+fn section_coefficients(omega: f64, h: f64, theta: f64) -> (f64, f64, f64) {
+    if omega.is_finite() {
+        let e_h = libm::exp(-omega * h);
+        let e_r = libm::exp(-omega * (h - theta));
+        (1.0 - e_r, e_r - e_h, e_h)
+    } else {
+        // The delay alone: the last level before the delayed boundary.
+        (1.0, 0.0, 0.0)
+    }
+}
+
+/// The sampled response as a difference equation: the system [`ResponseModel::eval_sampled`]
+/// evaluates, in the time domain. Level `u_i` is the detector intensity over sample interval
+/// `i`; the reading at the end of interval `m − 1` (the start of interval `m`) is
+/// `y_m = Σ_s w_s y_{s,m}`, `y_{s,m} = p_s y_{s,m−1} + a0_s u_{m−1−d} + a1_s u_{m−2−d}`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SampledFilter {
+    delay: usize,
+    sections: [(f64, f64, f64, f64); 2],
+    count: usize,
+}
+
+impl SampledFilter {
+    /// Run the filter from rest over the levels `u`, writing the readings `y_m`
+    /// (`m = 0 … u.len() − 1`) to `y` (the shorter of the two).
+    pub fn run(&self, u: &[f64], y: &mut [f64]) {
+        let n = u.len().min(y.len());
+        let mut state = [0.0f64; 2];
+        let level = |i: isize| if i >= 0 { u[i as usize] } else { 0.0 };
+        for m in 0..n {
+            let i = m as isize - 1 - self.delay as isize;
+            let (u1, u2) = (level(i), level(i - 1));
+            let mut out = 0.0;
+            for (s, st) in self.sections[..self.count].iter().zip(state.iter_mut()) {
+                let (a0, a1, p, w) = *s;
+                *st = p * *st + a0 * u1 + a1 * u2;
+                out += w * *st;
+            }
+            y[m] = out;
+        }
+    }
+}
+
 impl ResponseModel {
+    /// The difference equation of [`Self::eval_sampled`] at `sample_rate_hz`.
+    pub fn sampled_filter(&self, sample_rate_hz: f32) -> SampledFilter {
+        let h = 1.0 / sample_rate_hz as f64;
+        let tau = self.tau_s as f64;
+        let d = libm::floor(tau / h);
+        let theta = tau - d * h;
+        let w1 = core::f64::consts::TAU * self.f1_hz as f64;
+        let mut w2 = core::f64::consts::TAU * self.f2_hz as f64;
+        let sec = |w: f64, weight: f64| {
+            let (a0, a1, p) = section_coefficients(w, h, theta);
+            (a0, a1, p, weight)
+        };
+        let (sections, count) = match (w1.is_finite(), w2.is_finite()) {
+            (true, true) => {
+                if (w2 - w1).abs() < 1e-6 * w1 {
+                    w2 = w1 * (1.0 + 1e-6);
+                }
+                let k = 1.0 / (w2 - w1);
+                ([sec(w1, w2 * k), sec(w2, -w1 * k)], 2)
+            }
+            (true, false) => ([sec(w1, 1.0), sec(w1, 0.0)], 1),
+            (false, true) => ([sec(w2, 1.0), sec(w2, 0.0)], 1),
+            (false, false) => ([sec(f64::INFINITY, 1.0), sec(f64::INFINITY, 0.0)], 1),
+        };
+        SampledFilter {
+            delay: d as usize,
+            sections,
+            count,
+        }
+    }
+
     /// The response the controller sees at `f_hz` when it samples at `sample_rate_hz`: see
     /// the module documentation. Equals [`Self::eval`] up to `O((f_pole/fs)²)` aliasing and
     /// the `sinc(πf/fs)` of the staircase for slow detectors.
@@ -242,6 +308,53 @@ mod tests {
             "{h:?}"
         );
         assert!((h.norm() - 1.0).abs() < 1e-6);
+    }
+
+    /// The difference equation has the frequency response `eval_sampled` describes: a
+    /// sinusoidal staircase of mid-interval values, read at the interval ends and correlated
+    /// with the reference there.
+    #[test]
+    fn sampled_filter_is_eval_sampled_in_the_time_domain() {
+        const N: usize = 4000;
+        let fs = 1000.0f32;
+        for r in [
+            ResponseModel {
+                tau_s: 6.328e-3,
+                f1_hz: 14.61,
+                f2_hz: 84.6,
+            },
+            ResponseModel {
+                tau_s: 1.5e-3,
+                f1_hz: 300.0,
+                f2_hz: f32::INFINITY,
+            },
+            ResponseModel::IDENTITY,
+        ] {
+            let filter = r.sampled_filter(fs);
+            for f in [5.0f64, 20.0] {
+                let w = core::f64::consts::TAU * f / fs as f64;
+                let mut u = [0.0f64; N];
+                for (i, v) in u.iter_mut().enumerate() {
+                    *v = libm::cos(w * (i as f64 + 0.5));
+                }
+                let mut y = [0.0f64; N];
+                filter.run(&u, &mut y);
+                // Whole periods after the transient.
+                let per = (fs as f64 / f) as usize;
+                let (start, count) = (N - 10 * per, 10 * per);
+                let (mut sr, mut si) = (0.0, 0.0);
+                for m in start..start + count {
+                    sr += 2.0 * y[m] * libm::cos(w * m as f64);
+                    si += 2.0 * y[m] * libm::sin(w * m as f64);
+                }
+                let got = (sr / count as f64, -si / count as f64);
+                let want = r.eval_sampled(f as f32, fs);
+                assert!(
+                    (got.0 - want.re as f64).abs() < 1e-6 && (got.1 - want.im as f64).abs() < 1e-6,
+                    "{r:?} at {f} Hz: {got:?} vs {want:?}"
+                );
+            }
+        }
     }
 
     #[test]

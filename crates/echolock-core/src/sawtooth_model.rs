@@ -36,12 +36,29 @@
 //! limit `m_k = i(−1)^{k+1}/k`, and the derivative is the familiar
 //! `Z_1: w̄/2 − iφw`, `Z_n: (−1)^n [w/(n − 1) − w̄/(n + 1)]`, `Z_0: −Re w`.
 //!
+//! # The alternating centre offset
+//!
+//! The spin-rotator alternates the offset's sign from period to period (`φ_k = ±φ`), so
+//! that the signal is periodic over two periods, not one. The detector's memory (the delay
+//! and the poles) carries the end of period `k − 1`, with the other offset, into the start
+//! of period `k`: to the model of a one-period-periodic signal at `φ_k` it adds the
+//! response to the difference of the levels of the earlier periods, `Δu_i = C′ Re(v̄ e^{iψ})`
+//! with `v = w (e^{i(φ_k − φ_{k−1})} − 1)`, which is linear in `w`: the statistics get the
+//! transient term `T(v)` ([`SawtoothModel::set_transient`], from the sampled response's
+//! difference equation over the three periods before; the envelope and `x` are neglected
+//! in it). Without an offset change `v = 0`.
+//!
 //! The model is linear in `w` (so in `p`), which the estimator and the window use.
 
 use crate::complex::Cf32;
+use crate::response::SampledFilter;
 
 /// Number of reals in a period's statistics.
 pub const STATISTICS: usize = 9;
+
+/// Most samples per period for which the transient of an offset change is modelled (the
+/// work buffers are on the stack; beyond, the transient is taken as zero).
+pub const MAX_SAMPLES: usize = 500;
 
 /// One period's statistics: DC level above background and the 1f–4f harmonics
 /// (response-corrected, lock-in frame).
@@ -87,14 +104,17 @@ impl Harmonics {
 /// half the variance of each component of a harmonic (`var Z_0 = v/N`, `var X_n = 2v/N`).
 pub const WHITE_WEIGHTS: [f32; STATISTICS] = [2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
 
-/// The moments of the lock-in phases and of the envelope that the model needs.
+/// The moments of the lock-in phases and of the envelope, and the transient of an offset
+/// change, that the model needs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SawtoothModel {
-    /// `E_0 … E_5` at the centre phase the model was made for.
-    envelope: [Cf32; 6],
+    /// `E_0 … E_5` at the centre phases `+φ` and `−φ` the model was made for.
+    envelope: [[Cf32; 6]; 2],
     /// `m_0 … m_5`.
     ramp: [Cf32; 6],
-    /// The centre phase the envelope moments are for (rad).
+    /// The statistics of the transient per unit `C′` for `v = 1` and `v = i`.
+    transient: [[f32; STATISTICS]; 2],
+    /// The centre phase magnitude `φ ≥ 0` the envelope moments are for (rad).
     envelope_phase_rad: f32,
     /// Samples per period and relative wavelength spread.
     samples: u32,
@@ -108,8 +128,9 @@ impl SawtoothModel {
     pub fn new(samples_per_period: f32, spread_rel: f32, centre_phase_rad: f32) -> Self {
         let n = libm::roundf(samples_per_period).max(10.0) as u32;
         let mut m = SawtoothModel {
-            envelope: [Cf32::default(); 6],
+            envelope: [[Cf32::default(); 6]; 2],
             ramp: [Cf32::default(); 6],
+            transient: [[0.0; STATISTICS]; 2],
             envelope_phase_rad: f32::NAN,
             samples: n,
             spread_rel,
@@ -127,40 +148,42 @@ impl SawtoothModel {
         m
     }
 
-    /// Recompute the envelope moments for a new centre phase (rad); nothing to do if it is
-    /// the one they are for, or without an envelope.
+    /// Recompute the envelope moments for the centre phases `±φ` (`φ` = the magnitude of
+    /// `centre_phase_rad`); nothing to do if they are the ones the moments are for.
     pub fn set_centre_phase(&mut self, centre_phase_rad: f32) {
-        if centre_phase_rad == self.envelope_phase_rad {
+        let phi0 = centre_phase_rad.abs();
+        if phi0 == self.envelope_phase_rad {
             return;
         }
-        self.envelope_phase_rad = centre_phase_rad;
+        self.envelope_phase_rad = phi0;
         let s2 = self.spread_rel as f64 * self.spread_rel as f64;
-        let phi = centre_phase_rad as f64;
-        let mut e = [(0.0f64, 0.0f64); 6];
-        for_each_phase(self.samples, |psi, powers| {
-            let u = psi + phi;
-            let env = if s2 > 0.0 {
-                libm::exp(-0.5 * s2 * u * u)
-            } else {
-                1.0
-            };
-            for (k, v) in e.iter_mut().enumerate() {
-                v.0 += env * powers[k].0;
-                v.1 += env * powers[k].1;
-            }
-        });
         let nn = self.samples as f64;
-        self.envelope = e.map(|(re, im)| Cf32::new((re / nn) as f32, (im / nn) as f32));
+        for (side, phi) in [(0usize, phi0 as f64), (1, -(phi0 as f64))] {
+            let mut e = [(0.0f64, 0.0f64); 6];
+            for_each_phase(self.samples, |psi, powers| {
+                let u = psi + phi;
+                let env = if s2 > 0.0 {
+                    libm::exp(-0.5 * s2 * u * u)
+                } else {
+                    1.0
+                };
+                for (k, v) in e.iter_mut().enumerate() {
+                    v.0 += env * powers[k].0;
+                    v.1 += env * powers[k].1;
+                }
+            });
+            self.envelope[side] = e.map(|(re, im)| Cf32::new((re / nn) as f32, (im / nn) as f32));
+        }
     }
 
-    /// The centre phase the envelope moments are for (rad).
+    /// The centre phase magnitude the envelope moments are for (rad).
     pub fn centre_phase_rad(&self) -> f32 {
         self.envelope_phase_rad
     }
 
-    /// `E_k` (k = 0 … 5).
-    pub fn envelope_moment(&self, k: usize) -> Cf32 {
-        self.envelope[k]
+    /// `E_k` (k = 0 … 5) at the centre phase `+φ` (`negative`: at `−φ`).
+    pub fn envelope_moment(&self, k: usize, negative: bool) -> Cf32 {
+        self.envelope[negative as usize][k]
     }
 
     /// `m_k` (k = 0 … 5).
@@ -168,17 +191,65 @@ impl SawtoothModel {
         self.ramp[k]
     }
 
-    /// The statistics per unit `C′` at `x = 0` for the lock-in-frame polarisation `w`.
+    /// Compute the transient of an offset change for the response `filter` (the sampled
+    /// response's difference equation) and the response corrections `1/conj(h(n f))` of the
+    /// harmonics (`correction[n − 1]`; the DC gain is 1). In f64: `8 N` filter steps.
+    pub fn set_transient(&mut self, filter: &SampledFilter, correction: &[Cf32; 4]) {
+        const MAX: usize = 4 * MAX_SAMPLES;
+        let n = self.samples as usize;
+        if 4 * n > MAX {
+            self.transient = [[0.0; STATISTICS]; 2];
+            return;
+        }
+        let mut u = [0.0f64; MAX];
+        let mut y = [0.0f64; MAX];
+        for (b, v) in [(1.0f64, 0.0f64), (0.0, 1.0)].into_iter().enumerate() {
+            // Levels of periods k−3 and k−1 (mid-interval phases): Re(v̄ e^{iψ}).
+            for i in 0..n {
+                let psi = core::f64::consts::PI * (2.0 * (i as f64 + 0.5) / n as f64 - 1.0);
+                let level = v.0 * libm::cos(psi) + v.1 * libm::sin(psi);
+                u[i] = level;
+                u[n + i] = 0.0;
+                u[2 * n + i] = level;
+                u[3 * n + i] = 0.0;
+            }
+            filter.run(&u[..4 * n], &mut y[..4 * n]);
+            let mut z = [(0.0f64, 0.0f64); 5];
+            for j in 0..n {
+                let yj = y[3 * n + j];
+                let psi = core::f64::consts::PI * (2.0 * j as f64 / n as f64 - 1.0);
+                z[0].0 += yj;
+                for (h, zh) in z.iter_mut().enumerate().skip(1) {
+                    let a = h as f64 * psi;
+                    zh.0 += 2.0 * yj * libm::cos(a);
+                    zh.1 += 2.0 * yj * libm::sin(a);
+                }
+            }
+            let nn = n as f64;
+            let mut out = [0.0f32; STATISTICS];
+            out[0] = (z[0].0 / nn) as f32;
+            for h in 1..=4 {
+                let zc = Cf32::new((z[h].0 / nn) as f32, (z[h].1 / nn) as f32) * correction[h - 1];
+                out[2 * h - 1] = zc.re;
+                out[2 * h] = zc.im;
+            }
+            self.transient[b] = out;
+        }
+    }
+
+    /// The statistics per unit `C′` at `x = 0` for the lock-in-frame polarisation `w` in a
+    /// period of centre phase `centre_phase_rad` (its sign picks the envelope moments) after
+    /// one of centre phase `centre_phase_rad − offset_change_rad`.
     #[inline]
-    pub fn mean(&self, w: Cf32) -> [f32; STATISTICS] {
-        let e = &self.envelope;
+    pub fn mean(&self, w: Cf32, centre_phase_rad: f32, offset_change_rad: f32) -> [f32; STATISTICS] {
+        let e = &self.envelope[(centre_phase_rad < 0.0) as usize];
         let wc = w.conj();
         let z = |n: usize| wc * e[n + 1] + w * e[n - 1];
         let z1 = z(1);
         let z2 = z(2);
         let z3 = z(3);
         let z4 = z(4);
-        [
+        let mut out = [
             1.0 + (wc * e[1]).re,
             z1.re,
             z1.im,
@@ -188,7 +259,14 @@ impl SawtoothModel {
             z3.im,
             z4.re,
             z4.im,
-        ]
+        ];
+        if offset_change_rad != 0.0 {
+            let v = w * (Cf32::from_polar(1.0, offset_change_rad) - Cf32::ONE);
+            for (k, o) in out.iter_mut().enumerate() {
+                *o += v.re * self.transient[0][k] + v.im * self.transient[1][k];
+            }
+        }
+        out
     }
 
     /// `∂/∂x` of the statistics per unit `C′` at `x = 0`, for the lock-in-frame polarisation
@@ -220,13 +298,15 @@ impl SawtoothModel {
     }
 
     /// The lock-in-frame polarisation times `C′`, `W`, from a measured (response-corrected)
-    /// 1f value `Z_1 = W E_0 + W̄ E_2` (the envelope removed); `None` if singular.
+    /// 1f value `Z_1 = W E_0 + W̄ E_2` (the envelope removed; no transient) in a period of
+    /// centre phase `centre_phase_rad`; `None` if singular.
     #[inline]
-    pub fn solve_first_harmonic(&self, z1: Cf32) -> Option<Cf32> {
+    pub fn solve_first_harmonic(&self, z1: Cf32, centre_phase_rad: f32) -> Option<Cf32> {
         // Z = W E0 + W̄ E2 in reals: [Re Z; Im Z] = [[a + c, d − b]; [b + d, a − c]] [Re W; Im W]
         // with E0 = a + ib, E2 = c + id.
-        let (a, b) = (self.envelope[0].re, self.envelope[0].im);
-        let (c, d) = (self.envelope[2].re, self.envelope[2].im);
+        let e = &self.envelope[(centre_phase_rad < 0.0) as usize];
+        let (a, b) = (e[0].re, e[0].im);
+        let (c, d) = (e[2].re, e[2].im);
         let (m00, m01, m10, m11) = (a + c, d - b, b + d, a - c);
         let det = m00 * m11 - m01 * m10;
         if !(det.abs() > 1e-6) {
@@ -294,7 +374,7 @@ mod tests {
                     let (c, p) = (1.7, 0.358);
                     let w = Cf32::from_polar(p as f32, (delta - phi as f64) as f32);
                     let base = direct(n, c, p, delta, 0.0, phi as f64, spread as f64);
-                    let mean = model.mean(w);
+                    let mean = model.mean(w, phi, 0.0);
                     for j in 0..STATISTICS {
                         assert!(
                             (base[j] - c * mean[j] as f64).abs() < 2e-6,
@@ -334,9 +414,9 @@ mod tests {
             assert!((got.im - want).abs() < 2e-3, "{k}: {got:?}");
         }
         // No envelope: E_0 = 1, E_k = 0.
-        assert!((m.envelope_moment(0).re - 1.0).abs() < 1e-6);
+        assert!((m.envelope_moment(0, false).re - 1.0).abs() < 1e-6);
         for k in 1..6 {
-            assert!(m.envelope_moment(k).norm() < 1e-6);
+            assert!(m.envelope_moment(k, true).norm() < 1e-6);
         }
     }
 
@@ -344,11 +424,82 @@ mod tests {
     fn first_harmonic_inverts_the_envelope() {
         let model = SawtoothModel::new(200.0, 0.05, 0.9);
         let w = Cf32::from_polar(0.4, 2.1);
-        let mean = model.mean(w);
+        let mean = model.mean(w, 0.9, 0.0);
         let back = model
-            .solve_first_harmonic(Cf32::new(mean[1], mean[2]))
+            .solve_first_harmonic(Cf32::new(mean[1], mean[2]), 0.9)
             .unwrap();
         assert!((back - w).norm() < 1e-6, "{back:?}");
+        let mean = model.mean(w, -0.9, 0.0);
+        let back = model
+            .solve_first_harmonic(Cf32::new(mean[1], mean[2]), -0.9)
+            .unwrap();
+        assert!((back - w).norm() < 1e-6, "{back:?}");
+    }
+
+    /// The model with its transient against the sampled system itself: a signal whose
+    /// centre offset alternates every period, as mid-interval levels through the sampled
+    /// response's difference equation, read at the interval ends; each period's lock-in
+    /// statistics, response-corrected, equal the model's.
+    #[test]
+    fn alternating_offsets_match_the_sampled_system() {
+        use crate::response::ResponseModel;
+        const N: usize = 200;
+        const PERIODS: usize = 12;
+        let r = ResponseModel {
+            tau_s: 6.328e-3,
+            f1_hz: 14.61,
+            f2_hz: 84.6,
+        };
+        let (fs, f) = (1000.0f32, 5.0f32);
+        let filter = r.sampled_filter(fs);
+        let correction: [Cf32; 4] =
+            core::array::from_fn(|k| Cf32::ONE / r.eval_sampled((k + 1) as f32 * f, fs).conj());
+        let phi0 = core::f32::consts::FRAC_PI_4;
+        let mut model = SawtoothModel::new(N as f32, 0.0, phi0);
+        model.set_transient(&filter, &correction);
+        let (c, p, delta) = (1.3f64, 0.358f64, 0.4f64);
+        let mut u = [0.0f64; N * PERIODS];
+        for k in 0..PERIODS {
+            let phi = if k % 2 == 0 { phi0 } else { -phi0 } as f64;
+            for i in 0..N {
+                let psi = core::f64::consts::PI * (2.0 * (i as f64 + 0.5) / N as f64 - 1.0);
+                u[k * N + i] = c * (1.0 + p * libm::cos(psi + phi - delta));
+            }
+        }
+        let mut y = [0.0f64; N * PERIODS];
+        filter.run(&u, &mut y);
+        for k in 8..PERIODS {
+            let phi = if k % 2 == 0 { phi0 } else { -phi0 };
+            let mut z = [(0.0f64, 0.0f64); 5];
+            for j in 0..N {
+                let yj = y[k * N + j];
+                let psi = core::f64::consts::PI * (2.0 * j as f64 / N as f64 - 1.0);
+                z[0].0 += yj / N as f64;
+                for (h, zh) in z.iter_mut().enumerate().skip(1) {
+                    zh.0 += 2.0 * yj * libm::cos(h as f64 * psi) / N as f64;
+                    zh.1 += 2.0 * yj * libm::sin(h as f64 * psi) / N as f64;
+                }
+            }
+            let mut got = [0.0f32; STATISTICS];
+            got[0] = z[0].0 as f32;
+            for h in 1..=4 {
+                let zc = Cf32::new(z[h].0 as f32, z[h].1 as f32) * correction[h - 1];
+                got[2 * h - 1] = zc.re;
+                got[2 * h] = zc.im;
+            }
+            let w = Cf32::from_polar(p as f32, delta as f32 - phi);
+            let want = model.mean(w, phi, 2.0 * phi);
+            let plain = model.mean(w, phi, 0.0);
+            let mut worst = 0.0f32;
+            let mut transient = 0.0f32;
+            for j in 0..STATISTICS {
+                worst = worst.max((got[j] as f64 / c) as f32 - want[j]).max(want[j] - (got[j] as f64 / c) as f32);
+                transient = transient.max((want[j] - plain[j]).abs());
+            }
+            assert!(worst < 2e-5, "period {k}: {worst} ({got:?} vs {want:?})");
+            // Not a trivial check: the transient itself is large.
+            assert!(transient > 1e-2, "{transient}");
+        }
     }
 
     #[test]

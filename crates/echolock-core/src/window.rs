@@ -39,6 +39,8 @@ pub struct PeriodStatistics {
     pub harmonics: Harmonics,
     /// The controller's centre phase `φ = π c / a` of the period (rad).
     pub centre_phase_rad: f32,
+    /// Its change since the period before (rad).
+    pub offset_change_rad: f32,
     /// The prior amplitude error `x̃ = ln a − θ̂⁻` of the period.
     pub prior_amplitude_error: f32,
     /// The reference polarisation `p_ref` (sample-referred).
@@ -115,10 +117,11 @@ impl Window {
         let anchor = *self.anchor.get_or_insert((pr.re as f64, pr.im as f64));
         let rot = Cf32::from_polar(1.0, -phi);
         let w = pr * rot;
-        let m = wide(&model.mean(w));
-        let zero = wide(&model.mean(Cf32::new(0.0, 0.0)));
-        let mre = wide(&model.mean(rot));
-        let mim = wide(&model.mean(Cf32::new(0.0, 1.0) * rot));
+        let dphi = stats.offset_change_rad;
+        let m = wide(&model.mean(w, phi, dphi));
+        let zero = wide(&model.mean(Cf32::new(0.0, 0.0), phi, dphi));
+        let mre = wide(&model.mean(rot, phi, dphi));
+        let mim = wide(&model.mean(Cf32::new(0.0, 1.0) * rot, phi, dphi));
         let j = wide(&model.x_column(w, phi));
         let c = stats.reference_level as f64;
         let xt = stats.prior_amplitude_error as f64;
@@ -395,12 +398,13 @@ mod tests {
             let xt = 0.001 * (k as f32 * 0.7).cos();
             let x = xt + xi;
             let w = p_true * Cf32::from_polar(1.0, -phi);
-            let mean = model.mean(w);
+            let mean = model.mean(w, phi, 0.0);
             let col = model.x_column(w, phi);
             let z: [f32; STATISTICS] = core::array::from_fn(|j| c_k * (mean[j] + x * col[j]));
             let stats = PeriodStatistics {
                 harmonics: Harmonics::from_array(&z),
                 centre_phase_rad: phi,
+                offset_change_rad: 0.0,
                 prior_amplitude_error: xt,
                 reference_polarisation: p_true * Cf32::from_polar(1.0 + 0.002, 0.003),
                 reference_level: 2.0,

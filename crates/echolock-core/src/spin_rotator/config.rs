@@ -41,9 +41,10 @@ pub struct SpinRotatorConfig {
     pub(super) centre_offset_rel: f32,
     /// The detector's background (detector units).
     pub(super) background: f32,
-    /// The statistics' model without a centre offset.
+    /// The statistics' model at the configured centre offset and response.
     pub(super) model: SawtoothModel,
     pub(super) frequency_hz: f32,
+    pub(super) sample_rate_hz: f32,
     pub(super) period_s: f32,
     /// The response the drive leaves (the coil's compensated lag removed), its part that
     /// does not scale with the time of flight, and the amplitude at which its delay holds
@@ -128,8 +129,17 @@ impl SpinRotatorConfig {
             lock_uncertainty: s.lock_uncertainty_rel,
             centre_offset_rel: s.centre_offset_rel,
             background: i.background_v,
-            model: SawtoothModel::new(n, spread, 0.0),
+            model: {
+                let mut m = SawtoothModel::new(n, spread, core::f32::consts::PI * s.centre_offset_rel);
+                let filter = response
+                    .model
+                    .unwrap_or(ResponseModel::IDENTITY)
+                    .sampled_filter(i.sample_rate_hz);
+                m.set_transient(&filter, &response.harmonic_correction);
+                m
+            },
             frequency_hz: s.sawtooth_frequency_hz,
+            sample_rate_hz: i.sample_rate_hz,
             period_s: 1.0 / s.sawtooth_frequency_hz,
             response: response.model,
             fixed_delay_s: response.fixed_delay_s,

@@ -269,7 +269,8 @@ mod tests {
             k += n as u32;
         }
         assert_eq!(a.state, b.state);
-        assert!(a.readout().locked);
+        // Acquired and tracking (the instrument is not the configured one: no response).
+        assert!(a.readout().tracking, "{:?}", a.readout());
     }
 
     #[test]

@@ -2,8 +2,8 @@
 //! the corrected statistics, the period's polarisation, then either an acquisition step
 //! (the universal curve's Newton step, with the hand-over to tracking) or a tracking step
 //! (the period's least-squares amplitude error into the Kalman filter, whose innovations
-//! can send the loop back to acquisition), the references for the next periods, the choice
-//! of the centre offset and the time-of-flight following.
+//! can send the loop back to acquisition), the references for the next periods, and the
+//! time-of-flight following.
 
 use super::config::SpinRotatorConfig;
 use super::state::{Mode, Pending, SpinRotatorState};
@@ -11,25 +11,24 @@ use crate::amplitude_estimate::{PeriodFit, RESIDUAL_DOF, fit_period, level_colum
 use crate::amplitude_tracker::{AmplitudeTrackerState, TrackerOutcome};
 use crate::complex::Cf32;
 use crate::process::Process;
+use crate::response::ResponseModel;
 use crate::sawtooth_model::Harmonics;
 use crate::trig::sin_cos_turns;
 use crate::window::PeriodStatistics;
 
-/// The sample-referred phases at the ramp centre the offset aims at, `δ − φ = ±1.0 rad`:
-/// there a calibration-free measurement loses at most 2–4 % of the information on |P| and
-/// δ that a known Ω0 would give, at every |P| (`echolock_analysis::sawtooth_bounds`).
-const TARGET_CENTRE_PHASE_RAD: f32 = 1.0;
-/// The running δ must move this far (rad) from the δ the offset was chosen for before the
-/// offset is chosen again (each change costs a period).
-const OFFSET_HYSTERESIS_RAD: f32 = 0.35;
-/// Periods the polarisation reference must have averaged before an offset is chosen.
-const OFFSET_MIN_PERIODS: u32 = 8;
 /// Periods the running references average at most: polarisation, level, noise.
 const P_REF_PERIODS: u32 = 64;
 const C_REF_PERIODS: u32 = 16;
 const NOISE_PERIODS: u32 = 32;
 /// Estimator uncertainty (relative) below which a period enters the window read-out.
 const WINDOW_UNCERTAINTY: f32 = 0.01;
+
+/// A period's centre phase `φ = π c / a` and its change since the period before (rad).
+#[derive(Clone, Copy, Debug)]
+struct Offset {
+    phase_rad: f32,
+    change_rad: f32,
+}
 
 /// The period's polarisation from its DC level and 1f value.
 struct PeriodPolarisation {
@@ -59,21 +58,22 @@ impl SpinRotatorConfig {
             return;
         }
         let log_a = libm::logf(p.amplitude_a);
-        if p.offset_a != st.model_offset_a {
-            let a0 = libm::expf(self.log_estimate(st));
-            st.model
-                .set_centre_phase(core::f32::consts::PI * p.offset_a / a0);
-            st.model_offset_a = p.offset_a;
+        let offset = Offset {
+            phase_rad: core::f32::consts::PI * p.offset_a / p.amplitude_a,
+            change_rad: core::f32::consts::PI * p.offset_change_a / p.amplitude_a,
+        };
+        if (offset.phase_rad.abs() - st.model.centre_phase_rad()).abs() > 1e-3 {
+            st.model.set_centre_phase(offset.phase_rad);
         }
-        let phi = core::f32::consts::PI * p.offset_a / p.amplitude_a;
         let h = self.corrected(st, p);
         match st.mode {
-            Mode::Acquiring => self.acquire(st, p, &h, phi, log_a),
-            Mode::Tracking => self.track(st, p, &h, phi, log_a),
+            Mode::Acquiring => self.acquire(st, p, &h, offset, log_a),
+            Mode::Tracking => self.track(st, p, &h, offset, log_a),
         }
         if st.mode == Mode::Tracking {
             self.follow_time_of_flight(st);
         }
+        st.offset_on_new = st.mode == Mode::Tracking;
         self.report_estimate(st);
     }
 
@@ -87,14 +87,6 @@ impl SpinRotatorConfig {
         }
     }
 
-    /// The current estimate of ln a0.
-    fn log_estimate(&self, st: &SpinRotatorState) -> f32 {
-        match st.mode {
-            Mode::Acquiring => st.acquisition_log_amplitude,
-            Mode::Tracking => st.tracker.log_amplitude,
-        }
-    }
-
     /// The period's `p`, `C′` and `W` from its DC level and 1f value alone (the envelope
     /// removed, no amplitude correction: the acquisition's); `None` if degenerate.
     fn period_polarisation(
@@ -103,8 +95,8 @@ impl SpinRotatorConfig {
         h: &Harmonics,
         phi: f32,
     ) -> Option<PeriodPolarisation> {
-        let w = st.model.solve_first_harmonic(h.z[0])?;
-        let c_prime = h.dc - (w.conj() * st.model.envelope_moment(1)).re;
+        let w = st.model.solve_first_harmonic(h.z[0], phi)?;
+        let c_prime = h.dc - (w.conj() * st.model.envelope_moment(1, phi < 0.0)).re;
         if !(c_prime > 0.0) {
             return None;
         }
@@ -116,12 +108,13 @@ impl SpinRotatorConfig {
     }
 
     /// The least-squares fit of the period at the references.
-    fn fit(&self, st: &SpinRotatorState, h: &Harmonics, phi: f32, c_ref: f32) -> Option<PeriodFit> {
+    fn fit(&self, st: &SpinRotatorState, h: &Harmonics, o: Offset, c_ref: f32) -> Option<PeriodFit> {
         let m = &st.model;
+        let (phi, dphi) = (o.phase_rad, o.change_rad);
         let level = level_columns(
-            &m.mean(Cf32::new(0.0, 0.0)),
-            &m.mean(Cf32::new(1.0, 0.0)),
-            &m.mean(Cf32::new(0.0, 1.0)),
+            &m.mean(Cf32::new(0.0, 0.0), phi, dphi),
+            &m.mean(Cf32::new(1.0, 0.0), phi, dphi),
+            &m.mean(Cf32::new(0.0, 1.0), phi, dphi),
         );
         let w = st.p_ref * Cf32::from_polar(1.0, -phi);
         fit_period(&h.to_array(), &level, &m.x_column(w, phi), c_ref)
@@ -145,11 +138,11 @@ impl SpinRotatorConfig {
         st: &mut SpinRotatorState,
         p: &Pending,
         h: &Harmonics,
-        phi: f32,
+        o: Offset,
         log_a: f32,
     ) {
         let c_ref = Self::level_reference(st, h);
-        let pol = self.period_polarisation(st, h, phi);
+        let pol = self.period_polarisation(st, h, o.phase_rad);
         let (c_prime, w) = pol.as_ref().map_or((0.0, Cf32::default()), |q| (q.c_prime, q.w));
         // The detector takes the measured 1f and 2f values (it compensates the 1f → 2f lag
         // itself) and the coil-side phase.
@@ -181,7 +174,7 @@ impl SpinRotatorConfig {
             }
         }
         st.amplitude_new_a = self.clamp_amplitude(libm::expf(st.acquisition_log_amplitude));
-        let fit = self.fit(st, h, phi, c_ref);
+        let fit = self.fit(st, h, o, c_ref);
         if let Some(q) = &pol {
             Self::update_references(st, q.p, q.c_prime);
         }
@@ -210,37 +203,35 @@ impl SpinRotatorConfig {
         st: &mut SpinRotatorState,
         p: &Pending,
         h: &Harmonics,
-        phi: f32,
+        o: Offset,
         log_a: f32,
     ) {
         let c_ref = Self::level_reference(st, h);
         let x_prior = log_a - st.tracker.log_amplitude;
         let prior_var = st.tracker.variance;
-        let fit = self.fit(st, h, phi, c_ref);
+        let fit = self.fit(st, h, o, c_ref);
         let r = match (&fit, st.noise_n > 0) {
             (Some(f), true) => st.noise_var * f.variance_per_noise,
             _ => f32::INFINITY,
         };
         st.readout.error = 0.0;
         st.readout.amplitude_error = fit.map_or(f32::NAN, |f| f.amplitude_error);
-        if p.offset_changed {
-            st.tracker.predict(&self.tracker);
-        } else {
-            let z = fit.map_or(f32::NAN, |f| log_a - f.amplitude_error);
-            if let TrackerOutcome::Inconsistent = self.tracker.process(&mut st.tracker, (z, r)) {
-                st.mode = Mode::Acquiring;
-                st.lock_count = 0;
-                st.acquisition_log_amplitude = st.tracker.log_amplitude;
-                st.readout.holding = false;
-                self.acquire(st, p, h, phi, log_a);
-                return;
-            }
+        let z = fit.map_or(f32::NAN, |f| log_a - f.amplitude_error);
+        if let TrackerOutcome::Inconsistent = self.tracker.process(&mut st.tracker, (z, r)) {
+            st.mode = Mode::Acquiring;
+            st.lock_count = 0;
+            st.acquisition_log_amplitude = st.tracker.log_amplitude;
+            st.readout.holding = false;
+            self.acquire(st, p, h, o, log_a);
+            return;
         }
         st.amplitude_new_a = self.clamp_amplitude(libm::expf(st.tracker.log_amplitude));
-        st.readout.holding = r > 100.0 * prior_var;
+        // Holding: the period's gain is below a tenth of the steady state's for its own
+        // noise, K < 0.1 √(q/R), i.e. q R > 100 P⁻² (|P| has all but vanished).
+        st.readout.holding = self.tracker.process_noise * r > 100.0 * prior_var * prior_var;
         st.readout.locked = libm::sqrtf(st.tracker.variance) <= self.lock_uncertainty
             && x_prior.abs() <= 0.01;
-        let rot = Cf32::from_polar(1.0, phi);
+        let rot = Cf32::from_polar(1.0, o.phase_rad);
         let pol = fit.and_then(|f| {
             (f.c_prime > 0.0).then(|| PeriodPolarisation {
                 p: (f.w * rot).scale(1.0 / f.c_prime),
@@ -250,26 +241,23 @@ impl SpinRotatorConfig {
         });
         st.readout.statistics = PeriodStatistics {
             harmonics: *h,
-            centre_phase_rad: phi,
+            centre_phase_rad: o.phase_rad,
+            offset_change_rad: o.change_rad,
             prior_amplitude_error: x_prior,
             reference_polarisation: st.p_ref,
             reference_level: c_ref,
             background_rel: self.background / c_ref,
             noise_variance: st.noise_var,
-            usable: !p.offset_changed
-                && fit.is_some()
+            usable: fit.is_some()
                 && st.noise_n > 0
                 && prior_var <= WINDOW_UNCERTAINTY * WINDOW_UNCERTAINTY,
         };
         self.readout_polarisation(st, pol.as_ref(), true);
-        if !p.offset_changed {
-            if let Some(q) = &pol {
-                Self::update_references(st, q.p, q.c_prime);
-            }
-            if let Some(f) = &fit {
-                Self::update_noise(st, f.residual, c_ref);
-            }
-            self.choose_offset(st);
+        if let Some(q) = &pol {
+            Self::update_references(st, q.p, q.c_prime);
+        }
+        if let Some(f) = &fit {
+            Self::update_noise(st, f.residual, c_ref);
         }
     }
 
@@ -329,40 +317,6 @@ impl SpinRotatorConfig {
         st.readout.a = q.p.scale(q.c_prime);
     }
 
-    /// Choose the centre offset once the polarisation reference has settled, and again when
-    /// the running δ has moved by more than the hysteresis: `δ − φ` at the nearer of
-    /// `±TARGET_CENTRE_PHASE_RAD`, within `centre_offset_rel` of the amplitude and the
-    /// drive's range.
-    fn choose_offset(&self, st: &mut SpinRotatorState) {
-        if !(self.centre_offset_rel > 0.0) {
-            st.offset_new_a = 0.0;
-            return;
-        }
-        if st.p_ref_n < OFFSET_MIN_PERIODS || !(st.p_ref.norm() > 0.0) {
-            return;
-        }
-        let delta = st.p_ref.arg();
-        if !st.offset_for_phase_rad.is_nan()
-            && wrap(delta - st.offset_for_phase_rad).abs() < OFFSET_HYSTERESIS_RAD
-        {
-            return;
-        }
-        st.offset_for_phase_rad = delta;
-        let (up, down) = (
-            wrap(delta - TARGET_CENTRE_PHASE_RAD),
-            wrap(delta + TARGET_CENTRE_PHASE_RAD),
-        );
-        let phi = if up.abs() <= down.abs() { up } else { down };
-        let phi_max = core::f32::consts::PI * self.centre_offset_rel;
-        let phi = phi.clamp(-phi_max, phi_max);
-        let a0 = libm::expf(st.tracker.log_amplitude);
-        let room = (self.max_amplitude_a - 1.02 * a0).max(0.0);
-        let c = (phi * a0 / core::f32::consts::PI).clamp(-room, room);
-        if (c - st.offset_new_a).abs() > 0.03 * a0 / core::f32::consts::PI {
-            st.offset_new_a = c;
-        }
-    }
-
     /// The estimate and the lock flags in the read-out.
     fn report_estimate(&self, st: &mut SpinRotatorState) {
         let r = &mut st.readout;
@@ -420,6 +374,8 @@ impl SpinRotatorConfig {
             Cf32::ONE / h[2].conj(),
             Cf32::ONE / h[3].conj(),
         ];
+        let filter = ResponseModel { tau_s: tau, ..model }.sampled_filter(self.sample_rate_hz);
+        st.model.set_transient(&filter, &st.harmonic_correction);
     }
 }
 
@@ -432,10 +388,4 @@ fn cos_2delta(a: Cf32) -> f32 {
     } else {
         0.0
     }
-}
-
-/// An angle wrapped into (−π, π].
-#[inline]
-fn wrap(x: f32) -> f32 {
-    libm::remainderf(x, core::f32::consts::TAU)
 }

@@ -26,15 +26,26 @@ impl Process<f32, f32, SpinRotatorState> for SpinRotatorConfig {
 
 impl SpinRotatorConfig {
     /// The drive's next tick, latching the amplitude and the centre offset at the start of
-    /// a period. The offset is kept within the drive's range (`|a| + |c| ≤ max_amplitude_a`).
+    /// a period: while tracking the offset alternates in sign, `±centre_offset_rel · a`,
+    /// within the drive's range (`a + |c| ≤ max_amplitude_a`); while acquiring it is 0.
     #[inline]
     fn next_tick(&self, st: &mut SpinRotatorState) -> SawtoothTick {
         let tick = self.drive.tick(&mut st.drive);
         if tick.period_start {
             let a = st.amplitude_a;
             let room = (self.max_amplitude_a - a).max(0.0);
-            let c = st.offset_a.clamp(-room, room);
-            st.period_offset_changed = (c - st.period_offset_a).abs() > 1e-4 * a;
+            let magnitude = if st.offset_on {
+                (self.centre_offset_rel * a).min(room)
+            } else {
+                0.0
+            };
+            let c = if st.next_offset_positive {
+                magnitude
+            } else {
+                -magnitude
+            };
+            st.next_offset_positive = !st.next_offset_positive;
+            st.period_offset_change_a = c - st.period_offset_a;
             st.period_amplitude_a = a;
             st.period_offset_a = c;
         }
@@ -115,8 +126,8 @@ impl SpinRotatorConfig {
     }
 
     /// At a period's last sample: its averages become the pending period, after the
-    /// processing of the one before if it has not run yet; the amplitude and offset the
-    /// processed period asked for are taken for the next period.
+    /// processing of the one before if it has not run yet; the amplitude the processed
+    /// period asked for is taken for the next period.
     #[inline]
     fn end_period(&self, st: &mut SpinRotatorState, dc_mean: Option<f32>) {
         let (averages, valid) = self.period_averages(st, dc_mean);
@@ -124,13 +135,13 @@ impl SpinRotatorConfig {
             self.process_period(st, &p);
         }
         st.amplitude_a = st.amplitude_new_a;
-        st.offset_a = st.offset_new_a;
+        st.offset_on = st.offset_on_new;
         st.pending = Some(Pending {
             averages,
             valid,
             amplitude_a: st.period_amplitude_a,
             offset_a: st.period_offset_a,
-            offset_changed: st.period_offset_changed,
+            offset_change_a: st.period_offset_change_a,
         });
     }
 

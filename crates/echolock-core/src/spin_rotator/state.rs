@@ -70,8 +70,8 @@ pub(super) struct Pending {
     pub(super) valid: bool,
     pub(super) amplitude_a: f32,
     pub(super) offset_a: f32,
-    /// The centre offset changed at the period's start (its first samples see the old one).
-    pub(super) offset_changed: bool,
+    /// The change of the centre offset at the period's start (A).
+    pub(super) offset_change_a: f32,
 }
 
 /// Acquiring (the universal-curve Newton steps) or tracking (the Kalman filter).
@@ -93,17 +93,20 @@ pub struct SpinRotatorState {
     pub(super) lockin: [LockinState; 4],
     /// Low-pass mode: per-period sums of the low-pass outputs C, X1, Y1, … X4, Y4.
     pub(super) lp_sums: [f32; 9],
-    /// The amplitude and centre offset the next period starts with (A).
+    /// The amplitude the next period starts with (A).
     pub(super) amplitude_a: f32,
-    pub(super) offset_a: f32,
-    /// Those of the current period, latched at its start.
+    /// The amplitude and centre offset of the current period, latched at its start, the
+    /// change of the offset then, and the sign the next period's offset takes.
     pub(super) period_amplitude_a: f32,
     pub(super) period_offset_a: f32,
-    pub(super) period_offset_changed: bool,
-    /// What the last processed period asks for; they become `amplitude_a`, `offset_a` at the
-    /// next period end (so that when the processing runs does not matter).
+    pub(super) period_offset_change_a: f32,
+    pub(super) next_offset_positive: bool,
+    /// What the last processed period asks for, the amplitude and whether to offset the
+    /// centre (tracking); they take effect at the next period end (so that when the
+    /// processing runs does not matter).
     pub(super) amplitude_new_a: f32,
-    pub(super) offset_new_a: f32,
+    pub(super) offset_on_new: bool,
+    pub(super) offset_on: bool,
     pub(super) pending: Option<Pending>,
     pub(super) dc_estimate: f32,
     pub(super) period_invalid: bool,
@@ -121,11 +124,8 @@ pub struct SpinRotatorState {
     pub(super) c_ref_n: u32,
     pub(super) noise_var: f32,
     pub(super) noise_n: u32,
-    /// The δ the centre offset was chosen for (NaN: none chosen).
-    pub(super) offset_for_phase_rad: f32,
-    /// The statistics' model at the current centre offset, and the offset (A) it is for.
+    /// The statistics' model at the current centre phase and time of flight.
     pub(super) model: SawtoothModel,
-    pub(super) model_offset_a: f32,
     /// The lag compensation and the response corrections at the current time of flight.
     pub(super) detector: ErrorDetectorState,
     pub(super) harmonic_correction: [Cf32; 4],
@@ -147,12 +147,13 @@ impl SpinRotatorState {
             lockin: [LockinState::default(); 4],
             lp_sums: [0.0; 9],
             amplitude_a: a,
-            offset_a: 0.0,
             period_amplitude_a: a,
             period_offset_a: 0.0,
-            period_offset_changed: false,
+            period_offset_change_a: 0.0,
+            next_offset_positive: true,
             amplitude_new_a: a,
-            offset_new_a: 0.0,
+            offset_on_new: false,
+            offset_on: false,
             pending: None,
             dc_estimate: 0.0,
             period_invalid: false,
@@ -167,9 +168,7 @@ impl SpinRotatorState {
             c_ref_n: 0,
             noise_var: 0.0,
             noise_n: 0,
-            offset_for_phase_rad: f32::NAN,
             model: config.model,
-            model_offset_a: 0.0,
             detector: ErrorDetectorState::default(),
             harmonic_correction: [Cf32::ONE; 4],
             response_amplitude_a: 0.0,
@@ -193,8 +192,6 @@ impl SpinRotatorState {
         self.harmonic_correction = config.harmonic_correction;
         self.response_amplitude_a = config.reference_amplitude_a;
         self.model = config.model;
-        // The envelope moments are recomputed for the current offset at the next period.
-        self.model_offset_a = f32::NAN;
     }
 
     /// Latest read-outs.
