@@ -39,6 +39,9 @@ pub struct SpinRotatorConfig {
     pub(super) lock_periods: u32,
     pub(super) lock_uncertainty: f32,
     pub(super) centre_offset_rel: f32,
+    /// The largest `a + |c|` whose command, with the drive's L/R and AC compensation,
+    /// stays within `max_amplitude_a` (A): an offset beyond it would clip the flyback.
+    pub(super) peak_limit_a: f32,
     /// The detector's background (detector units).
     pub(super) background: f32,
     /// The statistics' model at the configured centre offset and response.
@@ -107,6 +110,7 @@ impl SpinRotatorConfig {
         let drive = sampling.drive;
         let step = drive.sawtooth.step_turns();
         let n = drive.sawtooth.samples_per_period();
+        let peak_limit_a = s.max_amplitude_a / Self::command_margin(&drive, n);
         // q = (g_trk · 1 %)²: the steady-state gain √(q/R) is g_trk at a per-period noise of 1 %.
         let q = gain_tracking * 0.01;
         Ok(SpinRotatorConfig {
@@ -128,6 +132,7 @@ impl SpinRotatorConfig {
             lock_periods: s.lock_periods,
             lock_uncertainty: s.lock_uncertainty_rel,
             centre_offset_rel: s.centre_offset_rel,
+            peak_limit_a,
             background: i.background_v,
             model: {
                 let mut m = SawtoothModel::new(n, spread, core::f32::consts::PI * s.centre_offset_rel);
@@ -368,8 +373,14 @@ impl SpinRotatorConfig {
         // The ramp's extreme values are ±(1 − 1/N) of the amplitude; the L/R compensation
         // overshoots them at the flyback, the AC pre-emphasis adds its integral (at most a
         // quarter period's worth, a conservative sum of the two).
-        let n = self.samples_per_period();
-        let margin = (1.0 - 1.0 / n) * self.drive.lag_headroom() + self.drive.ac_gain() * n * 0.25;
-        dac.max_current_a() / margin
+        dac.max_current_a() / Self::command_margin(&self.drive, self.samples_per_period())
+    }
+
+    /// The largest command per ampere of `a + |c|`: the ramp's extreme values are ±(1 − 1/N)
+    /// of the amplitude; the L/R compensation overshoots them at the flyback, the AC
+    /// pre-emphasis adds its integral (at most a quarter period's worth; a conservative sum
+    /// of the two).
+    fn command_margin(drive: &SawtoothDrive, n: f32) -> f32 {
+        (1.0 - 1.0 / n) * drive.lag_headroom() + drive.ac_gain() * n * 0.25
     }
 }

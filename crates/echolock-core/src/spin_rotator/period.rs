@@ -191,7 +191,7 @@ impl SpinRotatorConfig {
             let p0 = (self.lock_tolerance * self.lock_tolerance).max(g / (2.0 - g) * r);
             st.tracker = AmplitudeTrackerState::start(st.acquisition_log_amplitude, p0);
             st.mode = Mode::Tracking;
-            st.p_ref_n = st.p_ref_n.min(4);
+            st.p_ref_n = st.p_ref_n.min(1);
             st.lock_count = 0;
         }
     }

@@ -27,13 +27,14 @@ impl Process<f32, f32, SpinRotatorState> for SpinRotatorConfig {
 impl SpinRotatorConfig {
     /// The drive's next tick, latching the amplitude and the centre offset at the start of
     /// a period: while tracking the offset alternates in sign, `±centre_offset_rel · a`,
-    /// within the drive's range (`a + |c| ≤ max_amplitude_a`); while acquiring it is 0.
+    /// within the drive's range (`a + |c|` at most the peak whose command fits
+    /// `max_amplitude_a`); while acquiring it is 0.
     #[inline]
     fn next_tick(&self, st: &mut SpinRotatorState) -> SawtoothTick {
         let tick = self.drive.tick(&mut st.drive);
         if tick.period_start {
             let a = st.amplitude_a;
-            let room = (self.max_amplitude_a - a).max(0.0);
+            let room = (self.peak_limit_a - a).max(0.0);
             let magnitude = if st.offset_on {
                 (self.centre_offset_rel * a).min(room)
             } else {

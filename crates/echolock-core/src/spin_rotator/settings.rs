@@ -60,7 +60,7 @@ crate::settings! {
         /// Largest offset of the sawtooth's centre, as a fraction of the amplitude, that the
         /// controller may use to move the spin phase at the ramp centre to where the counts
         /// carry the most information on |P| and δ (0: no offset).
-        centre_offset_rel: f32 = 0.35, "of the amplitude", closed(0, 0.5);
+        centre_offset_rel: f32 = 0.25, "of the amplitude", closed(0, 0.5);
         /// Compensate the apparatus response (the 1f → 2f lag of the error detector and,
         /// with `correct_readout`, the read-out): `configured` (default) or `none`.
         response: ResponseSource = ResponseSource::Configured, "", any;
