@@ -161,14 +161,16 @@ pub fn run_with_idle<W: Write, C: Clock>(
                 {
                     let _ = v.push(c);
                 }
-                if let Some(c) = key_index("centre_offset_rel").and_then(|k| Change::new(k, "0.2")) {
+                if let Some(c) = key_index("centre_offset_rel").and_then(|k| Change::new(k, "0.2"))
+                {
                     let _ = v.push(c);
                 }
                 command_bytes(1, Command::Set(v), &mut cmd)
             }
             6000 => {
                 let mut v = heapless::Vec::new();
-                if let Some(c) = key_index("centre_offset_rel").and_then(|k| Change::new(k, "0.1")) {
+                if let Some(c) = key_index("centre_offset_rel").and_then(|k| Change::new(k, "0.1"))
+                {
                     let _ = v.push(c);
                 }
                 if let Some(c) =

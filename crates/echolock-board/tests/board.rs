@@ -182,7 +182,10 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
 fn a_damaged_or_invalid_stored_record_falls_back_to_defaults() {
     let mut store = MemoryStore::default();
     let mut b = board(&mut store);
-    b.receive(&command(1, set(&[("centre_offset_rel", "0.2")])), &mut store);
+    b.receive(
+        &command(1, set(&[("centre_offset_rel", "0.2")])),
+        &mut store,
+    );
     store.bytes[20] ^= 0x40;
     let b = board(&mut store);
     assert_eq!(b.info().settings_source, SettingsSource::StoredInvalid);
@@ -206,7 +209,10 @@ fn a_failing_store_is_reported_but_the_change_applies() {
     };
     let mut b = board(&mut store);
     let mut d = FrameDecoder::new();
-    b.receive(&command(7, set(&[("centre_offset_rel", "0.2")])), &mut store);
+    b.receive(
+        &command(7, set(&[("centre_offset_rel", "0.2")])),
+        &mut store,
+    );
     let r = replies(&frames_out(&mut b, &mut d));
     assert!(matches!(
         r[0].outcome,
@@ -268,7 +274,11 @@ fn out_of_range_values_are_refused_by_name_with_the_limit() {
             "acquisition_bandwidth_hz",
             "unstable",
         ),
-        (vec![("centre_offset_rel", "1.5")], "centre_offset_rel", "[0, 0.5]"),
+        (
+            vec![("centre_offset_rel", "1.5")],
+            "centre_offset_rel",
+            "[0, 0.5]",
+        ),
         (vec![("sample_rate_hz", "NaN")], "sample_rate_hz", "NaN"),
         (
             vec![("sample_rate_hz", "2e5")],

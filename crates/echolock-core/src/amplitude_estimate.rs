@@ -40,6 +40,8 @@ pub struct PeriodFit {
     pub amplitude_error: f32,
     /// `var(x̂) / σ²` (σ²: the variance of a harmonic's component).
     pub variance_per_noise: f32,
+    /// The variance of a component of `W`, per `σ²` (the mean of the two).
+    pub polarisation_variance_per_noise: f32,
     /// The weighted residual `rᵀWr` (detector units²).
     pub residual: f32,
 }
@@ -104,10 +106,13 @@ pub fn fit_period(
         w: Cf32::new(beta[1], beta[2]),
         amplitude_error: beta[3],
         variance_per_noise: inv[3][3],
+        polarisation_variance_per_noise: 0.5 * (inv[1][1] + inv[2][2]),
         residual: rss,
     };
-    (fit.amplitude_error.is_finite() && fit.variance_per_noise > 0.0 && fit.variance_per_noise.is_finite())
-        .then_some(fit)
+    (fit.amplitude_error.is_finite()
+        && fit.variance_per_noise > 0.0
+        && fit.variance_per_noise.is_finite())
+    .then_some(fit)
 }
 
 /// Inverse of a symmetric positive-definite 4×4 matrix (Cholesky, scaled to unit diagonal
@@ -120,7 +125,8 @@ fn invert4(a: &[[f32; 4]; 4]) -> Option<[[f32; 4]; 4]> {
         }
         d[i] = 1.0 / libm::sqrtf(a[i][i]);
     }
-    let s: [[f32; 4]; 4] = core::array::from_fn(|i| core::array::from_fn(|j| a[i][j] * d[i] * d[j]));
+    let s: [[f32; 4]; 4] =
+        core::array::from_fn(|i| core::array::from_fn(|j| a[i][j] * d[i] * d[j]));
     let mut l = [[0.0f32; 4]; 4];
     for i in 0..4 {
         for j in 0..=i {

@@ -241,7 +241,12 @@ impl SawtoothModel {
     /// period of centre phase `centre_phase_rad` (its sign picks the envelope moments) after
     /// one of centre phase `centre_phase_rad − offset_change_rad`.
     #[inline]
-    pub fn mean(&self, w: Cf32, centre_phase_rad: f32, offset_change_rad: f32) -> [f32; STATISTICS] {
+    pub fn mean(
+        &self,
+        w: Cf32,
+        centre_phase_rad: f32,
+        offset_change_rad: f32,
+    ) -> [f32; STATISTICS] {
         let e = &self.envelope[(centre_phase_rad < 0.0) as usize];
         let wc = w.conj();
         let z = |n: usize| wc * e[n + 1] + w * e[n - 1];
@@ -493,7 +498,9 @@ mod tests {
             let mut worst = 0.0f32;
             let mut transient = 0.0f32;
             for j in 0..STATISTICS {
-                worst = worst.max((got[j] as f64 / c) as f32 - want[j]).max(want[j] - (got[j] as f64 / c) as f32);
+                worst = worst
+                    .max((got[j] as f64 / c) as f32 - want[j])
+                    .max(want[j] - (got[j] as f64 / c) as f32);
                 transient = transient.max((want[j] - plain[j]).abs());
             }
             assert!(worst < 2e-5, "period {k}: {worst} ({got:?} vs {want:?})");

@@ -163,7 +163,8 @@ impl Window {
             }
             out
         };
-        let cols: [[f64; STATISTICS]; 3] = core::array::from_fn(|q| core::array::from_fn(|k| a[k][q]));
+        let cols: [[f64; STATISTICS]; 3] =
+            core::array::from_fn(|q| core::array::from_fn(|k| a[k][q]));
         let pcols = cols.map(|col| pmul(&col));
         let py = pmul(&y);
         for q in 0..3 {
@@ -318,7 +319,8 @@ fn invert_spd(a: &[[f64; STATISTICS]; STATISTICS]) -> Option<[[f64; STATISTICS];
 
 /// Inverse of a symmetric 3×3 matrix (cofactors); `None` if singular.
 fn invert3(m: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
-    let c = |r0: usize, r1: usize, c0: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
+    let c =
+        |r0: usize, r1: usize, c0: usize, c1: usize| m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0];
     let cof = [
         [c(1, 2, 1, 2), -c(1, 2, 0, 2), c(1, 2, 0, 1)],
         [-c(0, 2, 1, 2), c(0, 2, 0, 2), -c(0, 2, 0, 1)],

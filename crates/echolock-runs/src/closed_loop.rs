@@ -308,6 +308,12 @@ pub fn run_closed_loop<O: Observer>(
         chi2_per_dof: f64::NAN,
         periods: 0,
     });
+    // Referred as the controller's read-out is (the uncorrected 1f without `correct_readout`).
+    let referral = sr.readout_referral();
+    let (w_polarisation, w_phase_rad) = (
+        w.polarisation * referral.norm() as f64,
+        w.phase_rad + referral.arg() as f64,
+    );
     Ok(LoopSummary {
         perfect_amplitude_a: inst.perfect_amplitude_a(),
         final_amplitude_a: r.amplitude_a as f64,
@@ -316,10 +322,10 @@ pub fn run_closed_loop<O: Observer>(
         amplitude_jitter: book.amp_stats.std(),
         amplitude_bias: book.amp_stats.mean(),
         max_amplitude_error: book.max_err_since,
-        polarisation: w.polarisation,
-        polarisation_uncertainty: w.polarisation_std,
+        polarisation: w_polarisation,
+        polarisation_uncertainty: w.polarisation_std * referral.norm() as f64,
         polarisation_std: book.pol_stats.std(),
-        phase_rad: wrap_rad(w.phase_rad),
+        phase_rad: wrap_rad(w_phase_rad),
         phase_uncertainty_rad: w.phase_std_rad,
         phase_std_rad: book.phase_stats.std(),
         window_amplitude_error: w.amplitude_error,

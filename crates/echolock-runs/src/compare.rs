@@ -9,11 +9,11 @@
 //! not depend on how many.
 
 use crate::closed_loop::{LoopPeriod, Observer, run_closed_loop, wrap_rad};
-use echolock_core::Window;
 use crate::config::{Config, ConfigError};
 use crate::controller::wide;
 use crate::four_point::{Calibration, Discard as FpDiscard, run_four_point};
 use echolock_analysis::cramer_rao::{poisson_even, poisson_sawtooth};
+use echolock_core::Window;
 use echolock_sim::config::{RampShape, ScheduleKind};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -141,8 +141,7 @@ pub fn run_once(
                 phase_rad: wrap_rad(d),
                 true_polarisation: s.true_polarisation,
                 true_phase_rad: s.true_phase_rad,
-                measurement_s: o.window.periods() as f64
-                    / wide(c.controller.sawtooth_frequency_hz),
+                measurement_s: o.window.periods() as f64 / wide(c.controller.sawtooth_frequency_hz),
             })
         }
         Method::FourPoint => {

@@ -65,10 +65,12 @@ fn default_detector_locks_for_every_phase_from_both_sides() {
 }
 
 /// The paper's detector (`fig:modelfirstlevel`: the larger of the 2f sin and cos outputs)
-/// locks only for some sample phases. Without noise (so that the outcome is deterministic),
-/// it never locks from 0.3 a0, and from 1.7 a0 only for the phases asserted here.
+/// as the acquisition's error: without noise (so that the outcome is deterministic), from
+/// 0.3 a0 it fails for some sample phases (7 of 16 when written), where the phase-referenced
+/// detector locks for all (`default_detector_locks_for_every_phase_from_both_sides`). From 1.7 a0 the
+/// harmonic-dominance jump of the acquisition brings it in at every phase.
 #[test]
-fn paper_detector_fails_for_most_sample_phases() {
+fn paper_detector_fails_for_some_sample_phases() {
     let mut locked_from_below = Vec::new();
     let mut locked_from_above = Vec::new();
     for (ratio, list) in [(0.3, &mut locked_from_below), (1.7, &mut locked_from_above)] {
@@ -88,13 +90,8 @@ fn paper_detector_fails_for_most_sample_phases() {
     println!(
         "paper detector locks from 0.3 a0 for phases {locked_from_below:?}, from 1.7 a0 for {locked_from_above:?} (of 0..16, δ = k·2π/16)"
     );
-    assert_eq!(locked_from_below, Vec::<usize>::new());
-    // Phases 11…14 lock robustly; a neighbour on the edge of the basin (phase 1 with the
-    // L/R-compensated drive, none without) may join them. Most phases never lock.
-    for k in [11, 12, 13, 14] {
-        assert!(locked_from_above.contains(&k), "{locked_from_above:?}");
-    }
-    assert!(locked_from_above.len() <= 5, "{locked_from_above:?}");
+    assert!(locked_from_below.len() <= 12, "{locked_from_below:?}");
+    assert!(locked_from_above.len() >= 14, "{locked_from_above:?}");
 }
 
 /// Lock time with the default tuning and the default (real-instrument) noise: ≤ 10 s for
@@ -121,43 +118,88 @@ fn lock_time_with_default_noise() {
     assert!(median <= 3.0, "median lock time {median} s");
 }
 
-/// The amplitude jitter once locked agrees with the noise floor computed from the
-/// per-period error noise and the loop gain: var(x) = g σ_e² / (2 − g) for a first-order
-/// loop of gain g per period (the tracking loop adds a small rate term).
+/// Once tracking, each period's amplitude error x̂ scatters as the count model's bound for
+/// one period's lock-in statistics says (`sawtooth_bounds`, harmonics 0–4, at the period's
+/// centre phase ±π/4), less efficiently only by what the fixed white-noise weights and the
+/// response correction's noise amplification cost; and the amplitude's jitter is what the
+/// Kalman filter claims (its reported uncertainty).
 #[test]
 fn amplitude_jitter_is_at_the_noise_floor() {
+    use echolock_analysis::sawtooth_bounds::{CentrePhase, Information, SawtoothMeasurement};
     let mut c = Config::default();
     c.run.duration_s = 1200.0;
     c.noise.intensity_drift_rel = 0.0;
     let mut p = Periods(Vec::new());
     run_closed_loop(&c, None, &mut p).unwrap();
-    let locked: Vec<&LoopPeriod> = p.0.iter().filter(|q| q.t_s > 100.0).collect();
+    let locked: Vec<&LoopPeriod> = p.0.iter().filter(|q| q.t_s > 100.0 && q.tracking).collect();
+    assert!(locked.len() > 5000);
     let sd = |v: &[f64]| {
         let m = v.iter().sum::<f64>() / v.len() as f64;
         (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / (v.len() - 1) as f64).sqrt()
     };
-    let e: Vec<f64> = locked.iter().map(|q| q.error).collect();
+    let xhat: Vec<f64> = locked.iter().map(|q| q.amplitude_error).collect();
     let x: Vec<f64> = locked
         .iter()
         .map(|q| q.amplitude_a / q.perfect_amplitude_a - 1.0)
         .collect();
+    let claimed = locked
+        .iter()
+        .map(|q| q.amplitude_uncertainty_rel)
+        .sum::<f64>()
+        / locked.len() as f64;
+    // The bound for one period's statistics, the mean of the two centre phases' variances.
+    let counts = c.noise.count_rate_per_s / wide(c.controller.sawtooth_frequency_hz);
+    let phi = std::f64::consts::PI * wide(c.controller.centre_offset_rel);
+    let var_bound = [phi, -phi]
+        .iter()
+        .map(|&phase_rad| {
+            let m = SawtoothMeasurement {
+                centre_phases: vec![CentrePhase {
+                    phase_rad,
+                    weight: 1.0,
+                }],
+                information: Information::Harmonics(4),
+                ..SawtoothMeasurement::new(0.6 * 0.597, 0.4)
+            };
+            m.bounds().unwrap().amplitude_error_var.unwrap() / counts
+        })
+        .sum::<f64>()
+        / 2.0;
+    let efficiency = var_bound / (sd(&xhat) * sd(&xhat));
+    println!(
+        "per-period x̂: sd {:.3} % (bound {:.3} %, efficiency {efficiency:.3}); amplitude jitter {:.4} %, claimed {:.4} %",
+        100.0 * sd(&xhat),
+        100.0 * var_bound.sqrt(),
+        100.0 * sd(&x),
+        100.0 * claimed
+    );
+    // 5500 periods: the efficiency is known to ±4 %.
+    assert!(efficiency < 1.08 && efficiency > 0.6, "{efficiency}");
+    // The filter's steady state: P⁻ from q and R (P⁻² − qP⁻ − qR = 0, q = (g·1 %)², g the
+    // tracking gain per period), K = P⁻/(P⁻ + R). It claims √P⁻, the right figure for a
+    // beam whose a0 wanders by q per period; this beam's a0 is fixed, so the amplitude's
+    // error is the filtered noise alone, var = K R/(2 − K) (≈ P⁻/2).
     let g = std::f64::consts::TAU * wide(c.controller.tracking_bandwidth_hz)
         / wide(c.controller.sawtooth_frequency_hz);
-    let floor = (g / (2.0 - g)).sqrt() * sd(&e);
-    // The noise per period from the counting statistics alone (PHYSICS.md §7):
-    // σ_e = √(2/(N_T |P|²)) / (1 − cos 2δ / 3), N_T counts per period.
-    let counts = c.noise.count_rate_per_s * 0.2;
-    let p_mag: f64 = 0.3582;
-    let counting = (2.0 / (counts * p_mag * p_mag)).sqrt() / (1.0 - (0.8f64).cos() / 3.0);
-    println!(
-        "per-period error noise {:.2} % (counting statistics predict {:.2} %), amplitude jitter {:.3} %, first-order floor {:.3} %",
-        100.0 * sd(&e),
-        100.0 * counting,
-        100.0 * sd(&x),
-        100.0 * floor
+    let q = (g * 0.01).powi(2);
+    let r = sd(&xhat).powi(2);
+    let p_prior = 0.5 * (q + (q * q + 4.0 * q * r).sqrt());
+    let k = p_prior / (p_prior + r);
+    assert!(
+        (p_prior.sqrt() / claimed - 1.0).abs() < 0.1,
+        "{p_prior} vs {claimed}"
     );
-    assert!((sd(&e) / counting - 1.0).abs() < 0.1);
-    assert!(sd(&x) < 1.4 * floor && sd(&x) > 0.8 * floor);
+    let expected = (k * r / (2.0 - k)).sqrt();
+    println!(
+        "amplitude jitter expected from the filter {:.4} %",
+        100.0 * expected
+    );
+    // The jitter's correlation time is ~1/K ≈ 100 periods: ~50 independent values, ±10 %.
+    assert!(
+        (sd(&x) / expected - 1.0).abs() < 0.3,
+        "{} vs {expected}",
+        sd(&x)
+    );
 }
 
 /// Without noise the loop settles within 0.1 % of a0, less the envelope's (computable) shift
@@ -349,12 +391,13 @@ fn bad_settings_name_the_setting() {
         let e = run_closed_loop(&c, None, &mut Discard).unwrap_err();
         assert_eq!(e.key, key, "{e}");
     }
-    // The stability limit is computed: 2 f / (2π) for the normalised detector at 5 Hz.
+    // The stability limit is computed: f / (2π) at 5 Hz (the acquisition's gain per period
+    // below 1, so that it never overshoots).
     let mut c = Config::default();
-    c.controller.acquisition_bandwidth_hz = 1.6;
+    c.controller.acquisition_bandwidth_hz = 0.8;
     let e = run_closed_loop(&c, None, &mut Discard).unwrap_err();
     assert!(e.allowed.contains("unstable"), "{e}");
-    assert!(e.allowed.contains("1.59"), "{e}");
+    assert!(e.allowed.contains("0.795"), "{e}");
 }
 
 /// The paper's first-order low-pass lock-ins (`averaging = "lowpass"`) also lock with the

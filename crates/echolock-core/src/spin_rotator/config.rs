@@ -42,6 +42,13 @@ pub struct SpinRotatorConfig {
     /// The largest `a + |c|` whose command, with the drive's L/R and AC compensation,
     /// stays within `max_amplitude_a` (A): an offset beyond it would clip the flyback.
     pub(super) peak_limit_a: f32,
+    /// Whether the centre offset alternates while tracking: with boxcar lock-ins and a
+    /// `centre_offset_rel` > 0 (low-pass lock-ins would mix the two signs' periods).
+    pub(super) alternates_offset: bool,
+    /// The factor by which the low-pass lock-ins' correlation between periods inflates the
+    /// variance of an average over many periods (1 for boxcar lock-ins): `1/(1 − (τ/T)(1 −
+    /// e^{−T/τ}))` for a first-order low-pass of time constant τ averaged over periods T.
+    pub(super) noise_correlation: f32,
     /// The detector's background (detector units).
     pub(super) background: f32,
     /// The statistics' model at the configured centre offset and response.
@@ -58,7 +65,8 @@ pub struct SpinRotatorConfig {
     /// The read-out corrects for the response at f.
     pub(super) corrects_readout: bool,
     /// The response corrections `1/conj(h(n f))` of the 1f–4f harmonics at the configured
-    /// delay (the 1f one is 1 without `correct_readout`).
+    /// delay (the estimator always uses corrected statistics; `correct_readout = false` only
+    /// refers the reported |P| and δ back to the uncorrected 1f, for comparison).
     pub(super) harmonic_correction: [Cf32; 4],
     /// The sampled response at f, 2f, 3f, 4f for the configured delay.
     pub(super) sampled_response: [Cf32; 4],
@@ -133,9 +141,19 @@ impl SpinRotatorConfig {
             lock_uncertainty: s.lock_uncertainty_rel,
             centre_offset_rel: s.centre_offset_rel,
             peak_limit_a,
+            alternates_offset: s.centre_offset_rel > 0.0
+                && matches!(sampling.averaging, LockinAveraging::Period(_)),
+            noise_correlation: match sampling.averaging {
+                LockinAveraging::Period(_) => 1.0,
+                LockinAveraging::Lowpass(_) => {
+                    let r = (s.lowpass_time_constant_s * s.sawtooth_frequency_hz) as f64;
+                    (1.0 / (1.0 + r * libm::expm1(-1.0 / r))) as f32
+                }
+            },
             background: i.background_v,
             model: {
-                let mut m = SawtoothModel::new(n, spread, core::f32::consts::PI * s.centre_offset_rel);
+                let mut m =
+                    SawtoothModel::new(n, spread, core::f32::consts::PI * s.centre_offset_rel);
                 let filter = response
                     .model
                     .unwrap_or(ResponseModel::IDENTITY)
@@ -297,11 +315,7 @@ impl SpinRotatorConfig {
             sampled,
             lag_compensation: h1 / h2,
             harmonic_correction: [
-                if s.correct_readout {
-                    Cf32::ONE / h1.conj()
-                } else {
-                    Cf32::ONE
-                },
+                Cf32::ONE / h1.conj(),
                 Cf32::ONE / sampled[1].conj(),
                 Cf32::ONE / sampled[2].conj(),
                 Cf32::ONE / sampled[3].conj(),

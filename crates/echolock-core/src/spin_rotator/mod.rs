@@ -160,6 +160,12 @@ impl SpinRotator {
         self.state.pending.is_some()
     }
 
+    /// The factor to multiply a polarisation estimated from the statistics by to report it
+    /// as the read-out does (1 unless `correct_readout` is off).
+    pub fn readout_referral(&self) -> crate::complex::Cf32 {
+        self.config.readout_referral(&self.state)
+    }
+
     /// The statistics' model of the last period processed (for [`crate::window::Window`]).
     pub fn model(&self) -> &crate::sawtooth_model::SawtoothModel {
         self.state.model()
@@ -454,7 +460,10 @@ mod tests {
         }
         // The read-out of a period lags its end by up to a period (it is processed
         // afterwards): two periods of polarisation, plus that.
-        assert!(relocked_at.unwrap() <= 200 * 80 + 3 * 200, "{relocked_at:?}");
+        assert!(
+            relocked_at.unwrap() <= 200 * 80 + 3 * 200,
+            "{relocked_at:?}"
+        );
         assert!((sr.readout().amplitude_a / a0 - 1.0).abs() < 2e-3);
     }
 }

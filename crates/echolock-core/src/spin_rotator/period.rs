@@ -20,6 +20,13 @@ use crate::window::PeriodStatistics;
 const P_REF_PERIODS: u32 = 64;
 const C_REF_PERIODS: u32 = 16;
 const NOISE_PERIODS: u32 = 32;
+/// CUSUM of the periods' departures from the polarisation reference, `g ← max(0, g + v −
+/// 2)` with `v = |p − p_ref|² / (2 var)` (mean 1 while the sample is unchanged: an
+/// exponential variable), restarts the reference at `g > 20`: a false restart about once in
+/// 10⁷ periods, a vanished or changed polarisation found within a period or a few. The
+/// reference shapes the amplitude error's column, so a stale one would keep claiming
+/// information on `x` that a vanished |P| no longer gives.
+const POLARISATION_CUSUM_LIMIT: f32 = 20.0;
 /// Estimator uncertainty (relative) below which a period enters the window read-out.
 const WINDOW_UNCERTAINTY: f32 = 0.01;
 
@@ -73,7 +80,7 @@ impl SpinRotatorConfig {
         if st.mode == Mode::Tracking {
             self.follow_time_of_flight(st);
         }
-        st.offset_on_new = st.mode == Mode::Tracking;
+        st.offset_on_new = st.mode == Mode::Tracking && self.alternates_offset;
         self.report_estimate(st);
     }
 
@@ -108,7 +115,13 @@ impl SpinRotatorConfig {
     }
 
     /// The least-squares fit of the period at the references.
-    fn fit(&self, st: &SpinRotatorState, h: &Harmonics, o: Offset, c_ref: f32) -> Option<PeriodFit> {
+    fn fit(
+        &self,
+        st: &SpinRotatorState,
+        h: &Harmonics,
+        o: Offset,
+        c_ref: f32,
+    ) -> Option<PeriodFit> {
         let m = &st.model;
         let (phi, dphi) = (o.phase_rad, o.change_rad);
         let level = level_columns(
@@ -143,7 +156,9 @@ impl SpinRotatorConfig {
     ) {
         let c_ref = Self::level_reference(st, h);
         let pol = self.period_polarisation(st, h, o.phase_rad);
-        let (c_prime, w) = pol.as_ref().map_or((0.0, Cf32::default()), |q| (q.c_prime, q.w));
+        let (c_prime, w) = pol
+            .as_ref()
+            .map_or((0.0, Cf32::default()), |q| (q.c_prime, q.w));
         // The detector takes the measured 1f and 2f values (it compensates the 1f → 2f lag
         // itself) and the coil-side phase.
         let x = &p.averages.x;
@@ -166,7 +181,8 @@ impl SpinRotatorConfig {
             st.lock_count = 0;
         } else {
             let z = log_a - libm::logf(1.0 - e);
-            st.acquisition_log_amplitude += self.gain_acquisition * (z - st.acquisition_log_amplitude);
+            st.acquisition_log_amplitude +=
+                self.gain_acquisition * (z - st.acquisition_log_amplitude);
             if e.abs() < self.lock_tolerance {
                 st.lock_count = st.lock_count.saturating_add(1);
             } else {
@@ -187,31 +203,40 @@ impl SpinRotatorConfig {
             // Hand over: the acquisition's estimate, with a variance of at least the
             // tolerance squared and at least what the acquisition's gain leaves of the noise.
             let g = self.gain_acquisition;
-            let r = fit.map_or(0.0, |f| st.noise_var * f.variance_per_noise);
+            let r = fit.map_or(0.0, |f| {
+                st.noise_var * f.variance_per_noise * self.noise_correlation
+            });
             let p0 = (self.lock_tolerance * self.lock_tolerance).max(g / (2.0 - g) * r);
             st.tracker = AmplitudeTrackerState::start(st.acquisition_log_amplitude, p0);
             st.mode = Mode::Tracking;
             st.p_ref_n = st.p_ref_n.min(1);
+            st.p_ref_cusum = 0.0;
             st.lock_count = 0;
         }
     }
 
     /// A tracking step: the period's amplitude error by least squares into the tracker; an
     /// inconsistent innovation unlocks at once (and the period becomes an acquisition step).
-    fn track(
-        &self,
-        st: &mut SpinRotatorState,
-        p: &Pending,
-        h: &Harmonics,
-        o: Offset,
-        log_a: f32,
-    ) {
+    fn track(&self, st: &mut SpinRotatorState, p: &Pending, h: &Harmonics, o: Offset, log_a: f32) {
         let c_ref = Self::level_reference(st, h);
         let x_prior = log_a - st.tracker.log_amplitude;
         let prior_var = st.tracker.variance;
-        let fit = self.fit(st, h, o, c_ref);
-        let r = match (&fit, st.noise_n > 0) {
-            (Some(f), true) => st.noise_var * f.variance_per_noise,
+        let mut fit = self.fit(st, h, o, c_ref);
+        // A polarisation that has changed (or vanished) restarts the reference, and the
+        // period is fitted again with the amplitude error's column of its own polarisation;
+        // it gives no measurement of the amplitude (the change may have come within it).
+        let rot = Cf32::from_polar(1.0, o.phase_rad);
+        let mut changed = false;
+        if let Some(f) = fit
+            && let Some(q) = Self::fitted_polarisation(&f, rot)
+            && self.polarisation_changed(st, &q, &f)
+        {
+            st.p_ref = q.p;
+            fit = self.fit(st, h, o, c_ref);
+            changed = true;
+        }
+        let r = match (&fit, st.noise_n > 0 && !changed) {
+            (Some(f), true) => st.noise_var * f.variance_per_noise * self.noise_correlation,
             _ => f32::INFINITY,
         };
         st.readout.error = 0.0;
@@ -229,16 +254,9 @@ impl SpinRotatorConfig {
         // Holding: the period's gain is below a tenth of the steady state's for its own
         // noise, K < 0.1 √(q/R), i.e. q R > 100 P⁻² (|P| has all but vanished).
         st.readout.holding = self.tracker.process_noise * r > 100.0 * prior_var * prior_var;
-        st.readout.locked = libm::sqrtf(st.tracker.variance) <= self.lock_uncertainty
-            && x_prior.abs() <= 0.01;
-        let rot = Cf32::from_polar(1.0, o.phase_rad);
-        let pol = fit.and_then(|f| {
-            (f.c_prime > 0.0).then(|| PeriodPolarisation {
-                p: (f.w * rot).scale(1.0 / f.c_prime),
-                c_prime: f.c_prime,
-                w: f.w,
-            })
-        });
+        st.readout.locked =
+            libm::sqrtf(st.tracker.variance) <= self.lock_uncertainty && x_prior.abs() <= 0.01;
+        let pol = fit.and_then(|f| Self::fitted_polarisation(&f, rot));
         st.readout.statistics = PeriodStatistics {
             harmonics: *h,
             centre_phase_rad: o.phase_rad,
@@ -268,6 +286,43 @@ impl SpinRotatorConfig {
         } else {
             self.min_amplitude_a
         }
+    }
+
+    /// The period's polarisation from its fit (`rot` = `e^{iφ}`, the centre phase).
+    fn fitted_polarisation(f: &PeriodFit, rot: Cf32) -> Option<PeriodPolarisation> {
+        (f.c_prime > 0.0).then(|| PeriodPolarisation {
+            p: (f.w * rot).scale(1.0 / f.c_prime),
+            c_prime: f.c_prime,
+            w: f.w,
+        })
+    }
+
+    /// The CUSUM test of the period's polarisation against the reference: on an alarm the
+    /// reference restarts (its count is set to 0, so that the period's polarisation is all
+    /// of it) and the result is `true`.
+    fn polarisation_changed(
+        &self,
+        st: &mut SpinRotatorState,
+        q: &PeriodPolarisation,
+        f: &PeriodFit,
+    ) -> bool {
+        if st.p_ref_n == 0 || st.noise_n == 0 {
+            return false;
+        }
+        let var = st.noise_var * f.polarisation_variance_per_noise / (q.c_prime * q.c_prime)
+            * (1.0 + 1.0 / st.p_ref_n as f32)
+            * self.noise_correlation;
+        let v = (q.p - st.p_ref).norm_sqr() / (2.0 * var);
+        if !v.is_finite() {
+            return false;
+        }
+        st.p_ref_cusum = (st.p_ref_cusum + v - 2.0).max(0.0);
+        if st.p_ref_cusum > POLARISATION_CUSUM_LIMIT {
+            st.p_ref_n = 0;
+            st.p_ref_cusum = 0.0;
+            return true;
+        }
+        false
     }
 
     /// Running means of the polarisation and the level.
@@ -308,13 +363,25 @@ impl SpinRotatorConfig {
             return;
         };
         let rn = st.p_ref.norm();
-        st.readout.polarisation = if tracking && rn > 0.0 {
+        let referral = self.readout_referral(st);
+        let projected = if tracking && rn > 0.0 {
             (q.p.re * st.p_ref.re + q.p.im * st.p_ref.im) / rn
         } else {
             q.p.norm()
         };
-        st.readout.phase_rad = q.p.arg();
-        st.readout.a = q.p.scale(q.c_prime);
+        st.readout.polarisation = projected * referral.norm();
+        st.readout.phase_rad = (q.p * referral).arg();
+        st.readout.a = (q.p * referral).scale(q.c_prime);
+    }
+
+    /// The factor the reported polarisation is multiplied by: 1, or without
+    /// `correct_readout` the apparatus response at f (`h*(f)`, as the uncorrected 1f sees it).
+    pub(super) fn readout_referral(&self, st: &SpinRotatorState) -> Cf32 {
+        if self.corrects_readout {
+            Cf32::ONE
+        } else {
+            Cf32::ONE / st.harmonic_correction[0]
+        }
     }
 
     /// The estimate and the lock flags in the read-out.
@@ -365,16 +432,16 @@ impl SpinRotatorConfig {
         });
         st.detector.lag_compensation = h[0] / h[1];
         st.harmonic_correction = [
-            if self.corrects_readout {
-                Cf32::ONE / h[0].conj()
-            } else {
-                Cf32::ONE
-            },
+            Cf32::ONE / h[0].conj(),
             Cf32::ONE / h[1].conj(),
             Cf32::ONE / h[2].conj(),
             Cf32::ONE / h[3].conj(),
         ];
-        let filter = ResponseModel { tau_s: tau, ..model }.sampled_filter(self.sample_rate_hz);
+        let filter = ResponseModel {
+            tau_s: tau,
+            ..model
+        }
+        .sampled_filter(self.sample_rate_hz);
         st.model.set_transient(&filter, &st.harmonic_correction);
     }
 }

@@ -3,7 +3,7 @@
 //! which wait for their processing ([`super::period`]).
 
 use super::config::SpinRotatorConfig;
-use super::state::{PeriodAverages, Pending, SpinRotatorState};
+use super::state::{Pending, PeriodAverages, SpinRotatorState};
 use crate::complex::Cf32;
 use crate::lockin::LockinAveraging;
 use crate::process::Process;

@@ -120,6 +120,9 @@ pub struct SpinRotatorState {
     /// periods they average; the noise variance of a harmonic's component.
     pub(super) p_ref: Cf32,
     pub(super) p_ref_n: u32,
+    /// CUSUM of the periods' departures from the polarisation reference (see
+    /// `period::POLARISATION_CUSUM_LIMIT`).
+    pub(super) p_ref_cusum: f32,
     pub(super) c_ref: f32,
     pub(super) c_ref_n: u32,
     pub(super) noise_var: f32,
@@ -164,6 +167,7 @@ impl SpinRotatorState {
             tracker: AmplitudeTrackerState::default(),
             p_ref: Cf32::default(),
             p_ref_n: 0,
+            p_ref_cusum: 0.0,
             c_ref: 0.0,
             c_ref_n: 0,
             noise_var: 0.0,
@@ -191,7 +195,12 @@ impl SpinRotatorState {
         };
         self.harmonic_correction = config.harmonic_correction;
         self.response_amplitude_a = config.reference_amplitude_a;
+        // The new model, at the centre phase the state's periods run at.
+        let phase_rad = self.model.centre_phase_rad();
         self.model = config.model;
+        if (self.model.centre_phase_rad() - phase_rad).abs() > 1e-3 {
+            self.model.set_centre_phase(phase_rad);
+        }
     }
 
     /// Latest read-outs.
