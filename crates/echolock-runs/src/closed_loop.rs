@@ -106,6 +106,10 @@ pub struct LoopSummary {
     pub lock_time_s: Option<f64>,
     /// Time the controller declared lock and kept it to the end (s).
     pub controller_lock_time_s: Option<f64>,
+    /// The time an efficient estimator needs, from all the counts at the final beam
+    /// energy and the true |P| and δ, for σ(a/a0) ≤ `lock_uncertainty_rel`
+    /// ([`information_lock_time_s`]); None where the counts hold no information (|P| = 0).
+    pub information_lock_time_s: Option<f64>,
     /// Standard deviation of a/a0 over the last quarter.
     pub amplitude_jitter: f64,
     /// Mean of a/a0 − 1 over the last quarter.
@@ -178,6 +182,47 @@ impl Welford {
             0.0
         }
     }
+}
+
+/// The time (s) an efficient estimator needs for σ(x) ≤ `lock_uncertainty_rel` from all the
+/// counts (`echolock_analysis::sawtooth_bounds::information_lock_time_s`), for the true
+/// `polarisation` (sample-referred, at the detector) and the ramp-centre phases `±phi_rad`
+/// the controller alternates while tracking (each half of the time); None at |P| = 0 or
+/// where the bound is singular.
+pub fn information_lock_time_s(
+    config: &Config,
+    polarisation: echolock_physics::Complex64,
+    phi_rad: f64,
+) -> Option<f64> {
+    use echolock_analysis::sawtooth_bounds::{self as sb, CentrePhase, SawtoothMeasurement};
+    let centre_phases = if phi_rad > 0.0 {
+        vec![
+            CentrePhase {
+                phase_rad: phi_rad,
+                weight: 0.5,
+            },
+            CentrePhase {
+                phase_rad: -phi_rad,
+                weight: 0.5,
+            },
+        ]
+    } else {
+        vec![CentrePhase {
+            phase_rad: 0.0,
+            weight: 1.0,
+        }]
+    };
+    let m = SawtoothMeasurement {
+        centre_phases,
+        ..SawtoothMeasurement::new(polarisation.norm(), polarisation.arg())
+    };
+    sb::information_lock_time_s(
+        &m,
+        config.noise.count_rate_per_s,
+        wide(config.controller.lock_uncertainty_rel),
+    )
+    .ok()
+    .filter(|t| t.is_finite())
 }
 
 /// Wrap an angle into (−π, π].
@@ -314,7 +359,11 @@ pub fn run_closed_loop<O: Observer>(
         w.polarisation * referral.norm() as f64,
         w.phase_rad + referral.arg() as f64,
     );
+    let a0 = inst.perfect_amplitude_a();
+    let information_lock_time_s =
+        information_lock_time_s(config, truth, sr.centre_phase_rad(a0 as f32) as f64);
     Ok(LoopSummary {
+        information_lock_time_s,
         perfect_amplitude_a: inst.perfect_amplitude_a(),
         final_amplitude_a: r.amplitude_a as f64,
         lock_time_s,

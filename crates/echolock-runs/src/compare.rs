@@ -172,7 +172,7 @@ pub fn run_once(
 }
 
 /// Statistics of one method under one case.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Row {
     /// Method.
     pub method: Method,

@@ -43,6 +43,35 @@ pub struct CompareArgs {
     /// Only this case (repeatable; default: all three).
     #[arg(long = "case", value_enum, value_name = "CASE")]
     cases: Vec<CaseArg>,
+    /// Sweep the true |P| at the detector over these values (comma-separated, each in
+    /// (0, beam polarisation]); `[sample] polarisation` is set to |P| / `[beam]
+    /// polarisation` for each. Default: the configuration's own.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "LIST",
+        allow_negative_numbers = true
+    )]
+    polarisation: Vec<f64>,
+    /// Sweep the sample phase δ over these values (rad, comma-separated). Default: the
+    /// configuration's own.
+    #[arg(
+        long = "phase-rad",
+        value_delimiter = ',',
+        value_name = "LIST",
+        allow_negative_numbers = true
+    )]
+    phase_rad: Vec<f64>,
+}
+
+/// One point of a sweep: the configuration's true |P| and δ, and its rows.
+pub struct Point {
+    /// True |P| at the detector.
+    pub polarisation: f64,
+    /// Sample phase δ (rad).
+    pub phase_rad: f64,
+    /// The rows of the point (one per case and method).
+    pub rows: Vec<Row>,
 }
 
 /// The three conditions (the command line's names).
@@ -88,6 +117,9 @@ impl From<MethodArg> for Method {
 fn row_json(r: &Row) -> serde_json::Value {
     let num = |x: f64| crate::format::num(Some(x));
     json!({
+        "true_polarisation": num(r.polarisation_mean - r.polarisation_bias),
+        "polarisation_bias_sigma": num(r.polarisation_bias / r.polarisation_bound_std),
+        "phase_bias_sigma": num(r.phase_bias_rad / r.phase_bound_std_rad),
         "method": r.method.name(),
         "case": r.case.name(),
         "runs": r.runs,
@@ -105,6 +137,36 @@ fn row_json(r: &Row) -> serde_json::Value {
         "polarisation_steady_efficiency": num(r.polarisation_steady_efficiency),
         "phase_steady_efficiency": num(r.phase_steady_efficiency),
     })
+}
+
+/// The markdown table of a sweep: one line per point, case and method, with the biases
+/// also in units of the Cramér–Rao σ of the whole beam time.
+pub fn sweep_table(points: &[Point], budget_s: f64, runs: usize) -> String {
+    let mut t = format!(
+        "Equal beam time per run: {budget_s} s ({runs} runs per cell); bias in units of the Cramér–Rao σ for the whole beam time (its own Monte Carlo error ±{:.2}); efficiency ± ≈ {:.0} %.\n\n| true \\|P\\| | δ (rad) | case | method | \\|P\\| spread | \\|P\\| bias | \\|P\\| bias / σ | δ spread (rad) | δ bias (rad) | δ bias / σ | \\|P\\| efficiency | δ efficiency |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        1.0 / (runs.max(1) as f64).sqrt(),
+        100.0 * (2.0 / (runs.max(2) as f64 - 1.0)).sqrt()
+    );
+    for p in points {
+        for r in &p.rows {
+            t.push_str(&format!(
+                "| {:.4} | {:.2} | {} | {} | {:.2e} | {:+.2e} | {:+.2} | {:.2e} | {:+.2e} | {:+.2} | {:.3} | {:.3} |\n",
+                p.polarisation,
+                p.phase_rad,
+                r.case.name(),
+                r.method.name(),
+                r.polarisation_std,
+                r.polarisation_bias,
+                r.polarisation_bias / r.polarisation_bound_std,
+                r.phase_std_rad,
+                r.phase_bias_rad,
+                r.phase_bias_rad / r.phase_bound_std_rad,
+                r.polarisation_efficiency,
+                r.phase_efficiency,
+            ));
+        }
+    }
+    t
 }
 
 /// The markdown table.
@@ -181,15 +243,66 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         .num_threads(threads)
         .build()
         .map_err(CliError::failure)?;
+    let sweeping = !a.polarisation.is_empty() || !a.phase_rad.is_empty();
+    let beam = base.beam.polarisation;
+    for &p in &a.polarisation {
+        if !(p > 0.0 && p <= beam) {
+            return Err(CliError::input(format!(
+                "--polarisation = {p}: each value must be in (0, {beam}] (the true |P| at the detector, at most `[beam] polarisation`)"
+            )));
+        }
+    }
+    for &d in &a.phase_rad {
+        if !d.is_finite() || d.abs() > 100.0 {
+            return Err(CliError::input(format!(
+                "--phase-rad = {d}: each value must be finite and within ±100 rad"
+            )));
+        }
+    }
+    let truth_p: Vec<Option<f64>> = if a.polarisation.is_empty() {
+        vec![None]
+    } else {
+        a.polarisation.iter().map(|&p| Some(p)).collect()
+    };
+    let truth_d: Vec<Option<f64>> = if a.phase_rad.is_empty() {
+        vec![None]
+    } else {
+        a.phase_rad.iter().map(|&d| Some(d)).collect()
+    };
+    let grid: Vec<(Option<f64>, Option<f64>)> = truth_p
+        .iter()
+        .flat_map(|&p| truth_d.iter().map(move |&d| (p, d)))
+        .collect();
     let progress = Progress::new("compare");
     let started = Instant::now();
-    let rows = pool.install(|| {
-        compare(&base, a.budget_s, a.runs, &methods, &cases, &|f| {
-            progress.set(f)
-        })
-    })?;
+    let mut points = Vec::with_capacity(grid.len());
+    for (i, &(p, d)) in grid.iter().enumerate() {
+        let mut c = base.clone();
+        if let Some(p) = p {
+            c.sample.polarisation = p / beam;
+        }
+        if let Some(d) = d {
+            c.sample.phase_rad = d;
+        }
+        let n = grid.len() as f64;
+        let rows = pool.install(|| {
+            compare(&c, a.budget_s, a.runs, &methods, &cases, &|f| {
+                progress.set((i as f64 + f) / n)
+            })
+        })?;
+        let truth = rows
+            .first()
+            .map(|r| r.polarisation_mean - r.polarisation_bias)
+            .unwrap_or(f64::NAN);
+        points.push(Point {
+            polarisation: truth,
+            phase_rad: c.sample.phase_rad,
+            rows,
+        });
+    }
     progress.finish();
     let wall = started.elapsed().as_secs_f64();
+    let rows: Vec<Row> = points.iter().flat_map(|p| p.rows.iter().copied()).collect();
     let v = json!({
         "budget_s": a.budget_s,
         "runs": a.runs,
@@ -199,7 +312,11 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         "wall_seconds": wall,
         "methods": rows.iter().map(row_json).collect::<Vec<_>>(),
     });
-    let md = table(&rows, a.budget_s, a.runs, cal);
+    let md = if sweeping {
+        sweep_table(&points, a.budget_s, a.runs)
+    } else {
+        table(&rows, a.budget_s, a.runs, cal)
+    };
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
         let p = dir.join("compare.json");
@@ -210,7 +327,11 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::io(&p, e))?;
         let p = dir.join("compare.md");
         std::fs::write(&p, &md).map_err(|e| CliError::io(&p, e))?;
-        figure(&rows, dir)?;
+        if sweeping {
+            sweep_figure(&points, dir)?;
+        } else {
+            figure(&rows, dir)?;
+        }
     }
     if a.json {
         say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
@@ -291,6 +412,88 @@ fn figure(rows: &[Row], dir: &std::path::Path) -> Result<Vec<PathBuf>, CliError>
                 &|r| r.phase_std_rad.hypot(r.phase_bias_rad),
                 bound_d,
             ),
+        ],
+    );
+    Ok(save(&fig, dir, "compare")?)
+}
+
+/// The sweep's figure: efficiency and bias (in Cramér–Rao σ) of both methods against the
+/// true |P| (the white-noise case; the first phase of the sweep where there are several:
+/// each phase is its own series).
+fn sweep_figure(points: &[Point], dir: &std::path::Path) -> Result<Vec<PathBuf>, CliError> {
+    let mut phases: Vec<f64> = Vec::new();
+    for p in points {
+        if !phases.iter().any(|&d| (d - p.phase_rad).abs() < 1e-12) {
+            phases.push(p.phase_rad);
+        }
+    }
+    let series = |f: &dyn Fn(&Row) -> f64| -> Vec<Series> {
+        let mut out = Vec::new();
+        for (m, name) in [
+            (Method::FourPoint, "four-point"),
+            (Method::SpinRotator, "spin-rotator"),
+        ] {
+            for (k, &d) in phases.iter().enumerate() {
+                let pts: Vec<(f64, f64)> = points
+                    .iter()
+                    .filter(|p| (p.phase_rad - d).abs() < 1e-12)
+                    .flat_map(|p| {
+                        p.rows
+                            .iter()
+                            .filter(|r| r.method == m && r.case == Case::White)
+                            .map(|r| (p.polarisation, f(r)))
+                    })
+                    .collect();
+                if pts.is_empty() {
+                    continue;
+                }
+                out.push(Series {
+                    label: format!("{name}, δ = {d:.2} rad"),
+                    points: pts,
+                    mark: Mark::Points,
+                    color: if m == Method::SpinRotator {
+                        k
+                    } else {
+                        k + phases.len()
+                    },
+                });
+            }
+        }
+        out
+    };
+    let fig = Figure::new(
+        "Against the true |P| at equal beam time (white noise)",
+        vec![
+            Panel {
+                x_label: "true |P|".into(),
+                y_label: "|P| efficiency (Cramér–Rao variance / observed)".into(),
+                series: series(&|r| r.polarisation_efficiency),
+                hlines: vec![Reference {
+                    value: 1.0,
+                    label: "the bound".into(),
+                }],
+                ..Default::default()
+            },
+            Panel {
+                x_label: "true |P|".into(),
+                y_label: "|P| bias / Cramér–Rao σ".into(),
+                series: series(&|r| r.polarisation_bias / r.polarisation_bound_std),
+                hlines: vec![Reference {
+                    value: 0.0,
+                    label: "unbiased".into(),
+                }],
+                ..Default::default()
+            },
+            Panel {
+                x_label: "true |P|".into(),
+                y_label: "δ bias / Cramér–Rao σ".into(),
+                series: series(&|r| r.phase_bias_rad / r.phase_bound_std_rad),
+                hlines: vec![Reference {
+                    value: 0.0,
+                    label: "unbiased".into(),
+                }],
+                ..Default::default()
+            },
         ],
     );
     Ok(save(&fig, dir, "compare")?)

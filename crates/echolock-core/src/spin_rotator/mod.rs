@@ -160,6 +160,12 @@ impl SpinRotator {
         self.state.pending.is_some()
     }
 
+    /// The ramp-centre phase magnitude `|φ| = π|c|/a` (rad) the controller alternates while
+    /// tracking at amplitude `amplitude_a` (0 when it does not offset).
+    pub fn centre_phase_rad(&self, amplitude_a: f32) -> f32 {
+        core::f32::consts::PI * self.config.centre_offset_magnitude_a(amplitude_a) / amplitude_a
+    }
+
     /// The factor to multiply a polarisation estimated from the statistics by to report it
     /// as the read-out does (1 unless `correct_readout` is off).
     pub fn readout_referral(&self) -> crate::complex::Cf32 {

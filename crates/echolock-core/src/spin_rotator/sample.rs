@@ -34,9 +34,8 @@ impl SpinRotatorConfig {
         let tick = self.drive.tick(&mut st.drive);
         if tick.period_start {
             let a = st.amplitude_a;
-            let room = (self.peak_limit_a - a).max(0.0);
             let magnitude = if st.offset_on {
-                (self.centre_offset_rel * a).min(room)
+                self.centre_offset_magnitude_a(a)
             } else {
                 0.0
             };
@@ -51,6 +50,16 @@ impl SpinRotatorConfig {
             st.period_offset_a = c;
         }
         tick
+    }
+
+    /// The centre offset's magnitude while tracking at amplitude `a`: `centre_offset_rel · a`
+    /// within the drive's range (0 if the offset does not alternate).
+    pub(super) fn centre_offset_magnitude_a(&self, a: f32) -> f32 {
+        if self.alternates_offset {
+            (self.centre_offset_rel * a).min((self.peak_limit_a - a).max(0.0))
+        } else {
+            0.0
+        }
     }
 
     /// See [`super::SpinRotator::plan`].

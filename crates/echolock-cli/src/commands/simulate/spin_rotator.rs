@@ -192,11 +192,15 @@ pub fn run(
     }
     report(out.json, &v, &written, || {
         format!(
-            "spin-rotator: lock {} · a = {:.4} A (a0 {:.4} A, jitter {:.2} %) · |P| = {:.4} ± {:.4} (true {:.4}) · δ = {:.4} ± {:.4} rad (true {:.4}) · {} samples, {:.1} s simulated in {:.3} s",
+            "spin-rotator: lock {}{} · a = {:.4} A (a0 {:.4} A, jitter {:.2} %) · |P| = {:.4} ± {:.4} (true {:.4}) · δ = {:.4} ± {:.4} rad (true {:.4}) · {} samples, {:.1} s simulated in {:.3} s",
             summary
                 .lock_time_s
                 .map(|t| format!("after {t:.1} s"))
                 .unwrap_or_else(|| "never".into()),
+            summary
+                .information_lock_time_s
+                .map(|t| format!(" (information limit {t:.1} s)"))
+                .unwrap_or_default(),
             summary.final_amplitude_a,
             summary.perfect_amplitude_a,
             100.0 * summary.amplitude_jitter,
@@ -223,6 +227,7 @@ pub fn summary_json(s: &LoopSummary, wall_seconds: f64, config: &Config) -> serd
         "final_amplitude_a": s.final_amplitude_a,
         "lock_time_s": num(s.lock_time_s),
         "controller_lock_time_s": num(s.controller_lock_time_s),
+        "information_lock_time_s": num(s.information_lock_time_s),
         "amplitude_jitter": s.amplitude_jitter,
         "amplitude_bias": s.amplitude_bias,
         "max_amplitude_error_after_lock": s.max_amplitude_error,
