@@ -185,19 +185,15 @@ fn with_changes(current: &BoardSettings, changes: &[Change]) -> Result<BoardSett
 impl<const TX: usize> Board<TX> {
     /// Start the board on `hw`: the settings stored in `store` if they are intact and valid,
     /// else `defaults`. Fails only if `defaults` themselves are refused. Queues a `Hello`.
+    // Not inlined: its temporaries (a whole controller being built) would otherwise share
+    // the caller's frame, which on a 16 kB Cortex-M0 does not leave room for the rest.
+    #[inline(never)]
     pub fn start<S: SettingsStore>(
         hw: Hardware,
         store: &mut S,
         defaults: &BoardSettings,
     ) -> Result<Self, Refusal> {
-        let (prepared, source) = match store::load(store) {
-            Ok(s) => match prepare(&s, &hw) {
-                Ok(p) => (p, SettingsSource::Stored),
-                Err(_) => (prepare(defaults, &hw)?, SettingsSource::StoredInvalid),
-            },
-            Err(store::RecordError::Empty) => (prepare(defaults, &hw)?, SettingsSource::Defaults),
-            Err(_) => (prepare(defaults, &hw)?, SettingsSource::StoredInvalid),
-        };
+        let (prepared, source) = Self::initial(store, &hw, defaults)?;
         let info = BoardInfo {
             protocol_version: PROTOCOL_VERSION,
             firmware: bounded(FIRMWARE),
@@ -221,6 +217,27 @@ impl<const TX: usize> Board<TX> {
         };
         board.send(Message::Hello(board.info.clone()));
         Ok(board)
+    }
+
+    /// The settings to start with, prepared: the stored ones if they are intact and valid,
+    /// else `defaults` (one prepared controller on the stack at a time).
+    #[inline(never)]
+    fn initial<S: SettingsStore>(
+        store: &mut S,
+        hw: &Hardware,
+        defaults: &BoardSettings,
+    ) -> Result<(Prepared, SettingsSource), Refusal> {
+        let (settings, source) = match store::load(store) {
+            Ok(s) => {
+                if let Ok(p) = prepare(&s, hw) {
+                    return Ok((p, SettingsSource::Stored));
+                }
+                (*defaults, SettingsSource::StoredInvalid)
+            }
+            Err(store::RecordError::Empty) => (*defaults, SettingsSource::Defaults),
+            Err(_) => (*defaults, SettingsSource::StoredInvalid),
+        };
+        Ok((prepare(&settings, hw)?, source))
     }
 
     /// One sample: the ADC code just converted (`None` if the conversion failed) → the DAC
@@ -248,6 +265,9 @@ impl<const TX: usize> Board<TX> {
     /// The work the main loop does between samples: the method's period end (outside the
     /// sample interrupt, so that the board keeps a high sample rate). The results are the
     /// same whenever it runs, or if it never does (the next period's end then does it).
+    // Not inlined: its temporaries (a whole controller being built) would otherwise share
+    // the caller's frame, which on a 16 kB Cortex-M0 does not leave room for the rest.
+    #[inline(never)]
     pub fn idle(&mut self) -> bool {
         self.method.idle()
     }
@@ -316,6 +336,9 @@ impl<const TX: usize> Board<TX> {
 
     /// Bytes received from the host: decode and handle every complete frame (the simple
     /// path, for boards where a command may delay a sample).
+    // Not inlined: its temporaries (a whole controller being built) would otherwise share
+    // the caller's frame, which on a 16 kB Cortex-M0 does not leave room for the rest.
+    #[inline(never)]
     pub fn receive<S: SettingsStore>(&mut self, bytes: &[u8], store: &mut S) {
         for &b in bytes {
             if let Some(r) = self.rx.push(b) {

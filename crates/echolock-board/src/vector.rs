@@ -128,7 +128,9 @@ pub fn run_with_idle<W: Write, C: Clock>(
     let defaults = default_settings();
     // A small output queue: the vector reads the link after every sample, and the emulated
     // Cortex-M0 has 16 kB of RAM.
-    let mut board = match Board::<1024>::start(hw, &mut store, &defaults) {
+    // Borrowed where it was started, not moved out of the result: one copy on the stack.
+    let mut started = Board::<512>::start(hw, &mut store, &defaults);
+    let board = match &mut started {
         Ok(b) => b,
         Err(_) => return Err(core::fmt::Error),
     };

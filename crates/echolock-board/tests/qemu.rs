@@ -162,9 +162,31 @@ fn emulated_cortex_m0_matches_the_host_bit_for_bit() {
     let telemetry = per(field(cost, "telemetry_ticks") / field(cost, "telemetry_samples"));
     let max = per(field(cost, "max_ticks"));
     let min = per(field(cost, "min_ticks"));
+    let idle_calls = field(cost, "idle_calls");
+    let idle_mean = per(field(cost, "idle_total_ticks") / idle_calls);
+    let idle_max = per(field(cost, "idle_max_ticks"));
     eprintln!(
         "per-sample cost of Board::sample on ARMv6-M (instructions): mean {mean:.0}, min {min:.0}, \
-         with a telemetry frame {telemetry:.0}, max {max:.0} ({cal})"
+         with a telemetry frame {telemetry:.0}, max {max:.0}; main-loop period work: {idle_calls} \
+         calls, mean {idle_mean:.0}, max {idle_max:.0} ({cal})"
     );
     assert!(mean > min && max >= telemetry && telemetry > mean);
+    // The vector's 100 periods, each processed once in the main loop.
+    assert!((99.0..=101.0).contains(&idle_calls), "{cost}");
+    // 2 kHz on the RP2040 (125 MHz): 62 500 cycles per sample. The worst interrupt, at two
+    // cycles per instruction (ARMv6-M loads, branches and the soft-float calls; flash-cache
+    // misses are not modelled), must leave half of that for the main loop and USB.
+    let cycles_per_sample_2khz = 125e6 / 2000.0;
+    assert!(
+        2.0 * max < 0.5 * cycles_per_sample_2khz,
+        "worst sample {max:.0} instructions: too slow for 2 kHz"
+    );
+    // The period's work (in the main loop here) is not yet within 2 kHz: its mean (0.83 M
+    // instructions when written) would fit, its worst (13.5 M) would not; the firmware still
+    // runs it at the period's end (README, "What does not work yet"). A guard against it
+    // growing further:
+    assert!(
+        idle_max < 2.0e7 && idle_mean < 1.5e6,
+        "period work mean {idle_mean:.0}, max {idle_max:.0} instructions"
+    );
 }

@@ -23,6 +23,9 @@
 //! only scales it. As |P| → 0, `j → 0` and the variance grows without bound: the estimate
 //! carries no information, and says so.
 
+// Index loops read as the matrix algebra they implement (normal equations, Cholesky).
+#![allow(clippy::needless_range_loop)]
+
 use crate::complex::Cf32;
 use crate::sawtooth_model::{STATISTICS, WHITE_WEIGHTS};
 

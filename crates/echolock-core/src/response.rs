@@ -129,18 +129,32 @@ impl SampledFilter {
     /// (`m = 0 … u.len() − 1`) to `y` (the shorter of the two).
     pub fn run(&self, u: &[f64], y: &mut [f64]) {
         let n = u.len().min(y.len());
+        self.run_with(n, |i| u[i], |m, v| y[m] = v);
+    }
+
+    /// [`Self::run`] without buffers: `n` readings from rest, the level of interval `i`
+    /// from `level(i)` (called once for each `i`, in order), each reading `y_m` passed to
+    /// `reading(m, y_m)` (a microcontroller has no room for periods of samples in f64).
+    pub fn run_with(
+        &self,
+        n: usize,
+        mut level: impl FnMut(usize) -> f64,
+        mut reading: impl FnMut(usize, f64),
+    ) {
         let mut state = [0.0f64; 2];
-        let level = |i: isize| if i >= 0 { u[i as usize] } else { 0.0 };
+        let mut previous = 0.0f64;
         for m in 0..n {
             let i = m as isize - 1 - self.delay as isize;
-            let (u1, u2) = (level(i), level(i - 1));
+            let u1 = if i >= 0 { level(i as usize) } else { 0.0 };
+            let u2 = previous;
+            previous = u1;
             let mut out = 0.0;
             for (s, st) in self.sections[..self.count].iter().zip(state.iter_mut()) {
                 let (a0, a1, p, w) = *s;
                 *st = p * *st + a0 * u1 + a1 * u2;
                 out += w * *st;
             }
-            y[m] = out;
+            reading(m, out);
         }
     }
 }
@@ -343,9 +357,9 @@ mod tests {
                 let per = (fs as f64 / f) as usize;
                 let (start, count) = (N - 10 * per, 10 * per);
                 let (mut sr, mut si) = (0.0, 0.0);
-                for m in start..start + count {
-                    sr += 2.0 * y[m] * libm::cos(w * m as f64);
-                    si += 2.0 * y[m] * libm::sin(w * m as f64);
+                for (m, ym) in y.iter().enumerate().skip(start).take(count) {
+                    sr += 2.0 * ym * libm::cos(w * m as f64);
+                    si += 2.0 * ym * libm::sin(w * m as f64);
                 }
                 let got = (sr / count as f64, -si / count as f64);
                 let want = r.eval_sampled(f as f32, fs);

@@ -193,38 +193,56 @@ impl SawtoothModel {
 
     /// Compute the transient of an offset change for the response `filter` (the sampled
     /// response's difference equation) and the response corrections `1/conj(h(n f))` of the
-    /// harmonics (`correction[n − 1]`; the DC gain is 1). In f64: `8 N` filter steps.
+    /// harmonics (`correction[n − 1]`; the DC gain is 1). In f64: `8 N` filter steps, with
+    /// the phases by rotation.
     pub fn set_transient(&mut self, filter: &SampledFilter, correction: &[Cf32; 4]) {
-        const MAX: usize = 4 * MAX_SAMPLES;
         let n = self.samples as usize;
-        if 4 * n > MAX {
+        if n > MAX_SAMPLES {
             self.transient = [[0.0; STATISTICS]; 2];
             return;
         }
-        let mut u = [0.0f64; MAX];
-        let mut y = [0.0f64; MAX];
+        // e^{iψ} by rotation (no trigonometry per sample: soft-float on the board).
+        let step = (
+            libm::cos(core::f64::consts::TAU / n as f64),
+            libm::sin(core::f64::consts::TAU / n as f64),
+        );
+        let rotate = |a: (f64, f64), b: (f64, f64)| (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0);
+        let mid0 = core::f64::consts::PI * (1.0 / n as f64 - 1.0);
+        let mid0 = (libm::cos(mid0), libm::sin(mid0));
         for (b, v) in [(1.0f64, 0.0f64), (0.0, 1.0)].into_iter().enumerate() {
-            // Levels of periods k−3 and k−1 (mid-interval phases): Re(v̄ e^{iψ}).
-            for i in 0..n {
-                let psi = core::f64::consts::PI * (2.0 * (i as f64 + 0.5) / n as f64 - 1.0);
-                let level = v.0 * libm::cos(psi) + v.1 * libm::sin(psi);
-                u[i] = level;
-                u[n + i] = 0.0;
-                u[2 * n + i] = level;
-                u[3 * n + i] = 0.0;
-            }
-            filter.run(&u[..4 * n], &mut y[..4 * n]);
-            let mut z = [(0.0f64, 0.0f64); 5];
-            for j in 0..n {
-                let yj = y[3 * n + j];
-                let psi = core::f64::consts::PI * (2.0 * j as f64 / n as f64 - 1.0);
-                z[0].0 += yj;
-                for (h, zh) in z.iter_mut().enumerate().skip(1) {
-                    let a = h as f64 * psi;
-                    zh.0 += 2.0 * yj * libm::cos(a);
-                    zh.1 += 2.0 * yj * libm::sin(a);
+            // Levels of periods k−3 and k−1 (mid-interval phases): Re(v̄ e^{iψ}); the
+            // readings of period k (the fourth) summed into its harmonics as they come.
+            let mut mid = mid0;
+            let level = |i: usize| {
+                let e = mid;
+                mid = if (i + 1) % n == 0 {
+                    mid0
+                } else {
+                    rotate(mid, step)
+                };
+                if (i / n) % 2 == 1 {
+                    0.0
+                } else {
+                    v.0 * e.0 + v.1 * e.1
                 }
-            }
+            };
+            let mut z = [(0.0f64, 0.0f64); 5];
+            let mut at = (-1.0f64, 0.0f64);
+            filter.run_with(4 * n, level, |m, yj| {
+                if m < 3 * n {
+                    return;
+                }
+                // ψ_j = π(2j/n − 1): e^{iψ_0} = −1, then one step per reading.
+                let e1 = at;
+                at = rotate(at, step);
+                z[0].0 += yj;
+                let mut e = e1;
+                for zh in z.iter_mut().skip(1) {
+                    zh.0 += 2.0 * yj * e.0;
+                    zh.1 += 2.0 * yj * e.1;
+                    e = rotate(e, e1);
+                }
+            });
             let nn = n as f64;
             let mut out = [0.0f32; STATISTICS];
             out[0] = (z[0].0 / nn) as f32;

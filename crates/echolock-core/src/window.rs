@@ -29,6 +29,9 @@
 //! The magnitude is taken once, of the window's `p̂`: its Rice bias is that of the window's
 //! noise, not of a period's.
 
+// Index loops read as the matrix algebra they implement (normal equations, Cholesky).
+#![allow(clippy::needless_range_loop)]
+
 use crate::complex::Cf32;
 use crate::sawtooth_model::{Harmonics, STATISTICS, SawtoothModel};
 
@@ -237,7 +240,7 @@ pub fn poisson_covariance(rho: (f64, f64)) -> [[f64; STATISTICS]; STATISTICS] {
         if i == 0 {
             (0, false)
         } else {
-            (((i + 1) / 2) as i32, i % 2 == 0)
+            (i.div_ceil(2) as i32, i % 2 == 0)
         }
     };
     let mut c = [[0.0f64; STATISTICS]; STATISTICS];
@@ -421,8 +424,10 @@ mod tests {
         assert!((e.phase_rad - 0.4).abs() < 5e-5, "{e:?}");
         assert!((e.amplitude_error - xi as f64).abs() < 5e-5, "{e:?}");
         assert_eq!(e.periods, 40);
-        let mut unusable = PeriodStatistics::default();
-        unusable.usable = false;
+        let unusable = PeriodStatistics {
+            usable: false,
+            ..Default::default()
+        };
         win.add(&unusable, &model);
         assert_eq!(win.periods(), 40);
     }

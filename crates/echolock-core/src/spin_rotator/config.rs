@@ -51,8 +51,10 @@ pub struct SpinRotatorConfig {
     pub(super) noise_correlation: f32,
     /// The detector's background (detector units).
     pub(super) background: f32,
-    /// The statistics' model at the configured centre offset and response.
-    pub(super) model: SawtoothModel,
+    /// The wavelength spread of the statistics' model ([`Self::new_model`]; the model itself
+    /// lives in the state only: a microcontroller's stack holds several copies of a
+    /// configuration while it prepares one).
+    pub(super) model_spread_rel: f32,
     pub(super) frequency_hz: f32,
     pub(super) sample_rate_hz: f32,
     pub(super) period_s: f32,
@@ -151,16 +153,7 @@ impl SpinRotatorConfig {
                 }
             },
             background: i.background_v,
-            model: {
-                let mut m =
-                    SawtoothModel::new(n, spread, core::f32::consts::PI * s.centre_offset_rel);
-                let filter = response
-                    .model
-                    .unwrap_or(ResponseModel::IDENTITY)
-                    .sampled_filter(i.sample_rate_hz);
-                m.set_transient(&filter, &response.harmonic_correction);
-                m
-            },
+            model_spread_rel: spread,
             frequency_hz: s.sawtooth_frequency_hz,
             sample_rate_hz: i.sample_rate_hz,
             period_s: 1.0 / s.sawtooth_frequency_hz,
@@ -374,6 +367,21 @@ impl SpinRotatorConfig {
     /// Sawtooth period (s).
     pub fn period_s(&self) -> f32 {
         self.period_s
+    }
+
+    /// The statistics' model at the configured centre offset and response.
+    pub(super) fn new_model(&self) -> SawtoothModel {
+        let mut m = SawtoothModel::new(
+            self.drive.sawtooth.samples_per_period(),
+            self.model_spread_rel,
+            core::f32::consts::PI * self.centre_offset_rel,
+        );
+        let filter = self
+            .response
+            .unwrap_or(ResponseModel::IDENTITY)
+            .sampled_filter(self.sample_rate_hz);
+        m.set_transient(&filter, &self.harmonic_correction);
+        m
     }
 
     /// Loop gains per period `(acquisition, tracking)`.

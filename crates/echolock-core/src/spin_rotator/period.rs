@@ -437,12 +437,19 @@ impl SpinRotatorConfig {
             Cf32::ONE / h[2].conj(),
             Cf32::ONE / h[3].conj(),
         ];
-        let filter = ResponseModel {
-            tau_s: tau,
-            ..model
+        // The offset transient (8 N filter steps in f64, costly on the board) follows the
+        // delay more coarsely: at 0.3 % of a0 the flight delay moves by ~11 µs, the 4f phase
+        // by 1.4 mrad, the transient (≈ 3 % of the 1f) by ≈ 4e-5 of it.
+        if !(st.transient_amplitude_a > 0.0) || (a0 / st.transient_amplitude_a - 1.0).abs() >= 3e-3
+        {
+            st.transient_amplitude_a = a0;
+            let filter = ResponseModel {
+                tau_s: tau,
+                ..model
+            }
+            .sampled_filter(self.sample_rate_hz);
+            st.model.set_transient(&filter, &st.harmonic_correction);
         }
-        .sampled_filter(self.sample_rate_hz);
-        st.model.set_transient(&filter, &st.harmonic_correction);
     }
 }
 

@@ -133,6 +133,9 @@ pub struct SpinRotatorState {
     pub(super) detector: ErrorDetectorState,
     pub(super) harmonic_correction: [Cf32; 4],
     pub(super) response_amplitude_a: f32,
+    /// The amplitude the model's offset transient was last computed at (A; 0: at the
+    /// configured delay).
+    pub(super) transient_amplitude_a: f32,
     /// Lock-in reference (sin ψ, cos ψ) of the last sample and samples since it was exact.
     pub(super) reference: (f32, f32),
     pub(super) ref_age: u32,
@@ -172,10 +175,11 @@ impl SpinRotatorState {
             c_ref_n: 0,
             noise_var: 0.0,
             noise_n: 0,
-            model: config.model,
+            model: config.new_model(),
             detector: ErrorDetectorState::default(),
             harmonic_correction: [Cf32::ONE; 4],
             response_amplitude_a: 0.0,
+            transient_amplitude_a: 0.0,
             reference: (0.0, 0.0),
             ref_age: 0,
             readout: Readout::default(),
@@ -195,9 +199,10 @@ impl SpinRotatorState {
         };
         self.harmonic_correction = config.harmonic_correction;
         self.response_amplitude_a = config.reference_amplitude_a;
+        self.transient_amplitude_a = config.reference_amplitude_a;
         // The new model, at the centre phase the state's periods run at.
         let phase_rad = self.model.centre_phase_rad();
-        self.model = config.model;
+        self.model = config.new_model();
         if (self.model.centre_phase_rad() - phase_rad).abs() > 1e-3 {
             self.model.set_centre_phase(phase_rad);
         }
