@@ -27,6 +27,8 @@ const NOISE_PERIODS: u32 = 32;
 /// reference shapes the amplitude error's column, so a stale one would keep claiming
 /// information on `x` that a vanished |P| no longer gives.
 const POLARISATION_CUSUM_LIMIT: f32 = 20.0;
+/// Decision limit of the residual's CUSUM (see `SpinRotatorConfig::model_misfit`).
+const RESIDUAL_CUSUM_LIMIT: f32 = 20.0;
 /// Estimator uncertainty (relative) below which a period enters the window read-out.
 const WINDOW_UNCERTAINTY: f32 = 0.01;
 
@@ -211,6 +213,7 @@ impl SpinRotatorConfig {
             st.mode = Mode::Tracking;
             st.p_ref_n = st.p_ref_n.min(1);
             st.p_ref_cusum = 0.0;
+            st.residual_cusum = 0.0;
             st.lock_count = 0;
         }
     }
@@ -242,7 +245,15 @@ impl SpinRotatorConfig {
         st.readout.error = 0.0;
         st.readout.amplitude_error = fit.map_or(f32::NAN, |f| f.amplitude_error);
         let z = fit.map_or(f32::NAN, |f| log_a - f.amplitude_error);
-        if let TrackerOutcome::Inconsistent = self.tracker.process(&mut st.tracker, (z, r)) {
+        // (A period in which the polarisation changed is not tested: the change may have
+        // come within it.)
+        let misfit = !changed && fit.is_some_and(|f| self.model_misfit(st, &f));
+        if misfit
+            || matches!(
+                self.tracker.process(&mut st.tracker, (z, r)),
+                TrackerOutcome::Inconsistent
+            )
+        {
             st.mode = Mode::Acquiring;
             st.lock_count = 0;
             st.acquisition_log_amplitude = st.tracker.log_amplitude;
@@ -254,8 +265,11 @@ impl SpinRotatorConfig {
         // Holding: the period's gain is below a tenth of the steady state's for its own
         // noise, K < 0.1 √(q/R), i.e. q R > 100 P⁻² (|P| has all but vanished).
         st.readout.holding = self.tracker.process_noise * r > 100.0 * prior_var * prior_var;
-        st.readout.locked =
-            libm::sqrtf(st.tracker.variance) <= self.lock_uncertainty && x_prior.abs() <= 0.01;
+        // Locked: the estimate is precise, the amplitude at it, and the period informative
+        // (a hold has no evidence that a0 is still where it was).
+        st.readout.locked = libm::sqrtf(st.tracker.variance) <= self.lock_uncertainty
+            && x_prior.abs() <= 0.01
+            && !st.readout.holding;
         let pol = fit.and_then(|f| Self::fitted_polarisation(&f, rot));
         st.readout.statistics = PeriodStatistics {
             harmonics: *h,
@@ -286,6 +300,26 @@ impl SpinRotatorConfig {
         } else {
             self.min_amplitude_a
         }
+    }
+
+    /// The CUSUM test of the fit's residual against the measured noise: `v = rᵀWr/(5σ²)`
+    /// (mean 1, χ²₅/5 while the model holds), `g ← max(0, g + v − 2)`, alarm at `g > 20`
+    /// (a false alarm far less than once in 10⁹ periods; an amplitude two rotations off,
+    /// as after a step to a quarter of the beam energy, within a period). `true` on an alarm.
+    fn model_misfit(&self, st: &mut SpinRotatorState, f: &PeriodFit) -> bool {
+        if st.noise_n < NOISE_PERIODS || !(st.noise_var > 0.0) {
+            return false;
+        }
+        let v = f.residual / (RESIDUAL_DOF * st.noise_var);
+        if !v.is_finite() {
+            return false;
+        }
+        st.residual_cusum = (st.residual_cusum + v - 2.0).max(0.0);
+        if st.residual_cusum > RESIDUAL_CUSUM_LIMIT {
+            st.residual_cusum = 0.0;
+            return true;
+        }
+        false
     }
 
     /// The period's polarisation from its fit (`rot` = `e^{iφ}`, the centre phase).
@@ -342,7 +376,13 @@ impl SpinRotatorConfig {
     /// a noise-free instrument does not claim infinite precision.
     fn update_noise(st: &mut SpinRotatorState, residual: f32, c_ref: f32) {
         let floor = 2e-6 * c_ref;
-        let s2 = (residual / RESIDUAL_DOF).max(floor * floor);
+        let mut s2 = (residual / RESIDUAL_DOF).max(floor * floor);
+        // Winsorised once the estimate stands: a period the model does not describe (an
+        // energy step) must not inflate the noise for the next minutes. χ²₅/5 exceeds 9
+        // once in 10⁸ periods, so the cap does not bias the estimate.
+        if st.noise_n >= NOISE_PERIODS {
+            s2 = s2.min(9.0 * st.noise_var);
+        }
         if s2.is_finite() && s2 > 0.0 {
             st.noise_n = (st.noise_n + 1).min(NOISE_PERIODS);
             st.noise_var += (s2 - st.noise_var) / st.noise_n as f32;

@@ -123,6 +123,8 @@ pub struct SpinRotatorState {
     /// CUSUM of the periods' departures from the polarisation reference (see
     /// `period::POLARISATION_CUSUM_LIMIT`).
     pub(super) p_ref_cusum: f32,
+    /// CUSUM of the fits' residuals against the measured noise.
+    pub(super) residual_cusum: f32,
     pub(super) c_ref: f32,
     pub(super) c_ref_n: u32,
     pub(super) noise_var: f32,
@@ -171,6 +173,7 @@ impl SpinRotatorState {
             p_ref: Cf32::default(),
             p_ref_n: 0,
             p_ref_cusum: 0.0,
+            residual_cusum: 0.0,
             c_ref: 0.0,
             c_ref_n: 0,
             noise_var: 0.0,
