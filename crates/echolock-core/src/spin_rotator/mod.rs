@@ -27,9 +27,12 @@
 //!   threshold. A CUSUM test of the innovations returns the loop to acquisition at once when
 //!   they stop being consistent with the model (a beam-energy step).
 //! * **Lock** is the estimator's own state: tracking, the estimate's standard deviation at
-//!   most `lock_uncertainty_rel`, and the period's amplitude within 1 % of it. **Hold**
-//!   (reported, nothing is switched) is a period whose measurement carries less than 1 % of
-//!   the information the estimate already has. No period is dropped because of its own |P|.
+//!   most `lock_uncertainty_rel`, the period's amplitude within 1 % of it, and not holding.
+//!   **Hold** (reported, nothing is switched) is a period whose measurement carries less
+//!   than 1 % of the information the estimate already has. A CUSUM of the fits' residuals
+//!   returns the loop to acquisition when the model no longer fits (an amplitude two
+//!   rotations off); a CUSUM of the periods' polarisation restarts its reference when the
+//!   sample changes. No period is dropped because of its own |P|.
 //!
 //! The update from period `k` sets the amplitude of period `k + 2`: the processing of a
 //! period may run any time before the end of the next one, on the board in its main loop,
@@ -38,13 +41,14 @@
 //! # The centre offset
 //!
 //! How much a calibration-free measurement learns about |P| and δ depends on the spin phase
-//! at the ramp's centre, `δ − φ` (docs/physics-notes.md §1): at `δ − φ = 0` only 53 % of what
-//! a known Ω0 would give, at ±1 rad 96–99 %. Once tracking, the controller offsets the
-//! sawtooth's centre by the current `c` (within `centre_offset_rel` of the amplitude and the
-//! drive's range) so that `φ = π c / a0` puts `δ − φ` at the nearer of ±1 rad, computed from
-//! the running δ, and chooses it again only when δ moves by more than 0.35 rad. The model of
-//! the statistics includes the offset, so the read-out is referred to the sample; the
-//! period at whose start the offset changes is left out of the estimate and the window.
+//! at the ramp's centre, `δ − φ` (docs/physics-notes.md §1). While tracking, the controller
+//! alternates the sawtooth's centre by `±c = ±centre_offset_rel · a` from period to period
+//! (an AC-coupled driver cannot hold a constant offset), within the drive's range with the
+//! L/R overshoot (`a + |c|` at most the peak whose command fits `max_amplitude_a`):
+//! alternating ±π/4 keeps ≥ 98 % of the best information for every δ. The model of the
+//! statistics includes the offset and the transient its change leaves in the detector's
+//! response, so the read-out is referred to the sample. Low-pass lock-ins do not alternate
+//! (they would mix the two signs' periods).
 //!
 //! # The read-out
 //!
