@@ -4,24 +4,13 @@
 //! one-line message naming what was wrong; 1 any other failure (e.g. a file that cannot be
 //! written).
 
-#[macro_use]
-mod out;
-mod commands;
-mod config_args;
-mod error;
-mod files;
-mod format;
-mod link;
-mod plots;
-mod progress;
-mod table;
-
 use clap::{Parser, Subcommand};
-use commands::{
+use echolock_cli::commands::{
     board, calibrate, compare, figures, four_point, harmonics, isf, log, response, simulate,
 };
-use config_args::ConfigArgs;
-use error::CliError;
+use echolock_cli::config_args::ConfigArgs;
+use echolock_cli::error::CliError;
+use echolock_cli::out;
 
 /// Spin polarisation in spin-echo experiments: four-point and spin-rotator (lock-in) methods,
 /// an instrument simulator, the apparatus response, and the board link.

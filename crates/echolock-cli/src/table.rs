@@ -65,21 +65,32 @@ impl CsvStream {
     }
 }
 
+/// The columns of `timeseries.csv`, one row per recorded sample.
+pub const SAMPLE_COLUMNS: [&str; 6] = [
+    "t_s",
+    "coil_a",
+    "detector_a",
+    "command_a",
+    "dac_code",
+    "adc_code",
+];
+
+/// A row of `timeseries.csv` ([`SAMPLE_COLUMNS`]).
+pub fn sample_row(s: &echolock_runs::closed_loop::LoopSample) -> [f64; SAMPLE_COLUMNS.len()] {
+    [
+        s.t_s,
+        s.coil_a,
+        s.detector_a,
+        s.command_a,
+        s.dac_code as f64,
+        s.adc_code as f64,
+    ]
+}
+
 /// The per-sample time series of a simulated run, `timeseries.csv`: one row per sample,
 /// streamed.
 pub fn series_csv(path: &Path) -> Result<CsvStream, crate::error::CliError> {
-    CsvStream::create(
-        path,
-        &[
-            "t_s",
-            "coil_a",
-            "detector_a",
-            "command_a",
-            "dac_code",
-            "adc_code",
-        ],
-    )
-    .map_err(|e| crate::error::CliError::io(path, e))
+    CsvStream::create(path, &SAMPLE_COLUMNS).map_err(|e| crate::error::CliError::io(path, e))
 }
 
 #[cfg(test)]

@@ -90,108 +90,115 @@ fn mean_path(out: &Path) -> PathBuf {
     out.with_file_name(format!("{stem}_mean.csv"))
 }
 
+/// A table as named columns, in order.
+pub type Columns = Vec<(&'static str, Vec<f64>)>;
+
+/// The per-set table (`--out RESULTS.csv`): one row per loop and point.
+pub fn set_columns(r: &Reduction) -> Columns {
+    let col = |f: &dyn Fn(&reduction::SetResult) -> f64| r.sets.iter().map(f).collect::<Vec<f64>>();
+    vec![
+        ("loop", col(&|s| s.loop_number as f64)),
+        ("point", col(&|s| s.point as f64)),
+        ("A", col(&|s| s.estimate.a)),
+        ("B", col(&|s| s.estimate.b)),
+        ("C", col(&|s| s.estimate.c)),
+        ("Preal", col(&|s| s.estimate.p_re)),
+        ("Pimag", col(&|s| s.estimate.p_im)),
+        ("Pmag", col(&|s| s.estimate.p_mag)),
+        ("A_err", col(&|s| s.estimate.a_err)),
+        ("B_err", col(&|s| s.estimate.b_err)),
+        ("C_err", col(&|s| s.estimate.c_err)),
+        ("Preal_err", col(&|s| s.estimate.p_re_err)),
+        ("Pimag_err", col(&|s| s.estimate.p_im_err)),
+        ("Pmag_err", col(&|s| s.estimate.p_mag_err)),
+        ("deltaPhase_rad", col(&|s| s.estimate.phase_rad)),
+        ("deltaPhase_err_rad", col(&|s| s.estimate.phase_err_rad)),
+        ("I0_A", col(&|s| s.reference_a)),
+        ("bkg_A", col(&|s| s.background_a)),
+    ]
+}
+
+/// The loop means (`<stem>_mean.csv`): one row per point; the loop-scatter columns only
+/// when every point has them.
+pub fn mean_columns(r: &Reduction) -> Columns {
+    let col =
+        |f: &dyn Fn(&reduction::MeanResult) -> f64| r.means.iter().map(f).collect::<Vec<f64>>();
+    let mut columns = vec![
+        ("point", col(&|m| m.point as f64)),
+        ("ibase_A", col(&|m| m.ibase_a)),
+        ("loops", col(&|m| m.loops as f64)),
+        ("A", col(&|m| m.a)),
+        ("B", col(&|m| m.b)),
+        ("C", col(&|m| m.c)),
+        ("Preal", col(&|m| m.preal)),
+        ("Pimag", col(&|m| m.pimag)),
+        ("Pmag", col(&|m| m.pmag)),
+    ];
+    for (k, name) in [
+        "A_err",
+        "B_err",
+        "C_err",
+        "Preal_err",
+        "Pimag_err",
+        "Pmag_err",
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        columns.push((name, col(&|m| m.err[k])));
+    }
+    if r.means.iter().all(|m| m.scatter_err.is_some()) {
+        for (k, name) in ["Preal_scatter_err", "Pimag_scatter_err"]
+            .into_iter()
+            .enumerate()
+        {
+            columns.push((name, col(&|m| m.scatter_err.map_or(f64::NAN, |s| s[k]))));
+        }
+    }
+    columns
+}
+
+/// Write a table of columns as CSV.
+fn write_columns(path: &Path, columns: &Columns) -> Result<(), CliError> {
+    let header: Vec<&str> = columns.iter().map(|(n, _)| *n).collect();
+    let mut c = CsvStream::create(path, &header).map_err(|e| CliError::io(path, e))?;
+    let rows = columns.first().map_or(0, |(_, v)| v.len());
+    let mut row = Vec::with_capacity(columns.len());
+    for k in 0..rows {
+        row.clear();
+        row.extend(columns.iter().map(|(_, v)| v[k]));
+        c.row(&row).map_err(|e| CliError::io(path, e))?;
+    }
+    c.finish().map_err(|e| CliError::io(path, e))?;
+    Ok(())
+}
+
 fn write_results(r: &Reduction, out: &Path) -> Result<Vec<PathBuf>, CliError> {
     if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(parent).map_err(|e| CliError::io(parent, e))?;
     }
-    let header = [
-        "loop",
-        "point",
-        "A",
-        "B",
-        "C",
-        "Preal",
-        "Pimag",
-        "Pmag",
-        "A_err",
-        "B_err",
-        "C_err",
-        "Preal_err",
-        "Pimag_err",
-        "Pmag_err",
-        "deltaPhase_rad",
-        "deltaPhase_err_rad",
-        "I0_A",
-        "bkg_A",
-    ];
-    let mut c = CsvStream::create(out, &header).map_err(|e| CliError::io(out, e))?;
-    for s in &r.sets {
-        let e = &s.estimate;
-        c.row(&[
-            s.loop_number as f64,
-            s.point as f64,
-            e.a,
-            e.b,
-            e.c,
-            e.p_re,
-            e.p_im,
-            e.p_mag,
-            e.a_err,
-            e.b_err,
-            e.c_err,
-            e.p_re_err,
-            e.p_im_err,
-            e.p_mag_err,
-            e.phase_rad,
-            e.phase_err_rad,
-            s.reference_a,
-            s.background_a,
-        ])
-        .map_err(|e| CliError::io(out, e))?;
-    }
-    c.finish().map_err(|e| CliError::io(out, e))?;
+    write_columns(out, &set_columns(r))?;
     let mp = mean_path(out);
-    let scatter = r.means.iter().all(|m| m.scatter_err.is_some());
-    let mut header: Vec<&str> = vec![
-        "point",
-        "ibase_A",
-        "loops",
-        "A",
-        "B",
-        "C",
-        "Preal",
-        "Pimag",
-        "Pmag",
-        "A_err",
-        "B_err",
-        "C_err",
-        "Preal_err",
-        "Pimag_err",
-        "Pmag_err",
-    ];
-    if scatter {
-        header.extend(["Preal_scatter_err", "Pimag_scatter_err"]);
-    }
-    let mut c = CsvStream::create(&mp, &header).map_err(|e| CliError::io(&mp, e))?;
-    for m in &r.means {
-        let mut row = vec![
-            m.point as f64,
-            m.ibase_a,
-            m.loops as f64,
-            m.a,
-            m.b,
-            m.c,
-            m.preal,
-            m.pimag,
-            m.pmag,
-        ];
-        row.extend(m.err);
-        if let (true, Some(s)) = (scatter, m.scatter_err) {
-            row.extend(s);
-        }
-        c.row(&row).map_err(|e| CliError::io(&mp, e))?;
-    }
-    c.finish().map_err(|e| CliError::io(&mp, e))?;
+    write_columns(&mp, &mean_columns(r))?;
     Ok(vec![out.to_path_buf(), mp])
+}
+
+/// What `echolock fourpoint` reduces: the measurement read as the options say, its
+/// reduction, the file named in messages and the format read (`mat` or `csv`).
+pub fn reduce(
+    a: &FourpointArgs,
+) -> Result<(DyMeasurement, Reduction, PathBuf, &'static str), CliError> {
+    let noise = noise_choice(&a.noise)?;
+    let (m, file, source) = read(a)?;
+    let r = reduction::reduce(&m, noise)
+        .map_err(|e| CliError::input(format!("{}: {e}", file.display())))?;
+    Ok((m, r, file, source))
 }
 
 /// Run `echolock fourpoint`.
 pub fn run(a: FourpointArgs) -> Result<(), CliError> {
-    let noise = noise_choice(&a.noise)?;
     let started = Instant::now();
-    let (m, file, source) = read(&a)?;
-    let r = reduction::reduce(&m, noise)
-        .map_err(|e| CliError::input(format!("{}: {e}", file.display())))?;
+    let (m, r, file, source) = reduce(&a)?;
     let agreement = match &m.facility {
         Some(f) => Some(
             reduction::compare(&r, f)

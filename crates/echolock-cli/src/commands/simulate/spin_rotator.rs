@@ -16,6 +16,40 @@ use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+/// The columns of `periods.csv`, one row per sawtooth period.
+pub const PERIOD_COLUMNS: [&str; 12] = [
+    "t_s",
+    "amplitude_a",
+    "perfect_amplitude_a",
+    "error",
+    "polarisation",
+    "phase_rad",
+    "offset_v",
+    "locked",
+    "holding",
+    "valid",
+    "energy_mev",
+    "nozzle_k",
+];
+
+/// A row of `periods.csv` ([`PERIOD_COLUMNS`]).
+pub fn period_row(p: &LoopPeriod) -> [f64; PERIOD_COLUMNS.len()] {
+    [
+        p.t_s,
+        p.amplitude_a,
+        p.perfect_amplitude_a,
+        p.error,
+        p.polarisation,
+        p.phase_rad,
+        p.offset_v,
+        p.locked as u8 as f64,
+        p.holding as u8 as f64,
+        p.valid as u8 as f64,
+        p.energy_mev,
+        p.nozzle_k,
+    ]
+}
+
 /// Keeps what the figures need, bounded, and streams the CSV files.
 struct Recorder {
     series: Option<CsvStream>,
@@ -41,15 +75,7 @@ impl Observer for Recorder {
         self.window.push_back(*s);
         if let Some(c) = self.series.as_mut() {
             if self.k % self.every == 0 && self.error.is_none() {
-                let row = [
-                    s.t_s,
-                    s.coil_a,
-                    s.detector_a,
-                    s.command_a,
-                    s.dac_code as f64,
-                    s.adc_code as f64,
-                ];
-                if let Err(e) = c.row(&row) {
+                if let Err(e) = c.row(&crate::table::sample_row(s)) {
                     self.error = Some((PathBuf::from("timeseries.csv"), e));
                 }
             }
@@ -60,21 +86,7 @@ impl Observer for Recorder {
     fn period(&mut self, p: &LoopPeriod) {
         if let Some(c) = self.periods_csv.as_mut() {
             if self.error.is_none() {
-                let row = [
-                    p.t_s,
-                    p.amplitude_a,
-                    p.perfect_amplitude_a,
-                    p.error,
-                    p.polarisation,
-                    p.phase_rad,
-                    p.offset_v,
-                    p.locked as u8 as f64,
-                    p.holding as u8 as f64,
-                    p.valid as u8 as f64,
-                    p.energy_mev,
-                    p.nozzle_k,
-                ];
-                if let Err(e) = c.row(&row) {
+                if let Err(e) = c.row(&period_row(p)) {
                     self.error = Some((PathBuf::from("periods.csv"), e));
                 }
             }
@@ -110,24 +122,8 @@ pub fn run(
     } else {
         Some(crate::table::series_csv(&series_path)?)
     };
-    let periods_csv = CsvStream::create(
-        &periods_path,
-        &[
-            "t_s",
-            "amplitude_a",
-            "perfect_amplitude_a",
-            "error",
-            "polarisation",
-            "phase_rad",
-            "offset_v",
-            "locked",
-            "holding",
-            "valid",
-            "energy_mev",
-            "nozzle_k",
-        ],
-    )
-    .map_err(|e| CliError::io(&periods_path, e))?;
+    let periods_csv = CsvStream::create(&periods_path, &PERIOD_COLUMNS)
+        .map_err(|e| CliError::io(&periods_path, e))?;
     let window_len =
         (config.run.sample_rate_hz / config.controller.sawtooth_frequency_hz as f64) as usize * 3;
     let mut rec = Recorder {
@@ -157,13 +153,7 @@ pub fn run(
         c.finish().map_err(|e| CliError::io(&periods_path, e))?;
     }
     let mut v = summary_json(&summary, wall, config);
-    v["response"] = match response {
-        Some((r, p)) => json!({
-            "source": p.display().to_string(),
-            "tau_s": r.tau_s, "f1_hz": r.f1_hz, "f2_hz": r.f2_hz,
-        }),
-        None => json!(config.controller.response.word()),
-    };
+    v["response"] = response_json(response, config);
     write_json(&out.dir.join("summary.json"), &v)?;
     let mut written = vec![out.dir.join("summary.json"), periods_path];
     if out.series {
@@ -230,4 +220,19 @@ pub fn summary_json(s: &LoopSummary, wall_seconds: f64, config: &Config) -> serd
         "wall_seconds": wall_seconds,
         "seed": config.run.seed,
     })
+}
+
+/// The summary's `response`: the measured response file's τ, f1, f2 (and its path), or the
+/// configured `[controller] response` word.
+pub fn response_json(
+    response: Option<(ResponseModel, &Path)>,
+    config: &Config,
+) -> serde_json::Value {
+    match response {
+        Some((r, p)) => json!({
+            "source": p.display().to_string(),
+            "tau_s": r.tau_s, "f1_hz": r.f1_hz, "f2_hz": r.f2_hz,
+        }),
+        None => json!(config.controller.response.word()),
+    }
 }
