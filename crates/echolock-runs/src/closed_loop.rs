@@ -64,6 +64,12 @@ pub trait Observer {
     fn period(&mut self, _period: &LoopPeriod) {}
     /// Fraction of the run done (called about a hundred times per run).
     fn progress(&mut self, _fraction: f64) {}
+    /// Whether to stop the run now (asked after each progress report). A stopped run returns
+    /// at once with a summary that means nothing, for the caller to discard; the Python
+    /// package stops on Ctrl-C with it.
+    fn cancelled(&mut self) -> bool {
+        false
+    }
     /// Whether [`Self::sample`] is wanted. An observer of periods only returns false, and
     /// the run then steps the instrument a period at a time (faster, the same numbers).
     fn wants_samples(&self) -> bool {
@@ -227,6 +233,9 @@ pub fn run_closed_loop<O: Observer>(
             last_amplitude = r.amplitude_a as f64;
             if j % progress_every == 0 {
                 observer.progress(j as f64 / samples as f64);
+                if observer.cancelled() {
+                    break;
+                }
             }
         }
     } else {
@@ -267,6 +276,9 @@ pub fn run_closed_loop<O: Observer>(
             }
             if j >= next_progress {
                 observer.progress(j as f64 / samples as f64);
+                if observer.cancelled() {
+                    break;
+                }
                 next_progress += progress_every;
             }
         }

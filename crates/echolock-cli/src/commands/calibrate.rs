@@ -5,7 +5,7 @@ use crate::error::CliError;
 use crate::plots;
 use crate::table::CsvStream;
 use clap::Args;
-use echolock_analysis::calibration::{Envelope, Measured, fit_scan};
+use echolock_analysis::calibration::{BeamEnergy, CalibrationFit, Envelope, Measured, fit_scan};
 use echolock_facility::constants::{Assa, BEFF1_T_M_PER_A};
 use serde_json::json;
 use std::path::PathBuf;
@@ -43,9 +43,14 @@ fn measured(v: &mut serde_json::Map<String, serde_json::Value>, key: &str, m: Me
     );
 }
 
-/// Run `echolock calibrate`.
-pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
-    let scan = echolock_facility::export::read_scan_csv(&a.scan).map_err(CliError::input)?;
+/// The fit of a scan and its JSON (`--json`), the scan named `source` in messages and in
+/// the JSON: what `echolock calibrate` computes, from the scan's columns.
+pub fn calibration(
+    source: &str,
+    currents_a: &[f64],
+    detector_a: &[f64],
+    a: &CalibrateArgs,
+) -> Result<(CalibrationFit, BeamEnergy, serde_json::Value), CliError> {
     let b = a.field_integral_t_m_per_a.unwrap_or(BEFF1_T_M_PER_A);
     if !(b.is_finite() && b != 0.0) {
         return Err(CliError::input(format!(
@@ -57,13 +62,13 @@ pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
     } else {
         Envelope::Gaussian
     };
-    let fit = fit_scan(&scan.currents_a, &scan.detector_a, envelope)
-        .map_err(|e| CliError::input(format!("{}: {e}", a.scan.display())))?;
+    let fit = fit_scan(currents_a, detector_a, envelope)
+        .map_err(|e| CliError::input(format!("{source}: {e}")))?;
     let beam = fit
         .beam_energy(b, &Assa)
         .map_err(|e| CliError::input(format!("--field-integral-t-m-per-a: {e}")))?;
     let mut m = serde_json::Map::new();
-    m.insert("scan".into(), json!(a.scan.display().to_string()));
+    m.insert("scan".into(), json!(source));
     m.insert("points".into(), json!(fit.points));
     m.insert(
         "model".into(),
@@ -93,7 +98,19 @@ pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
     );
     m.insert("evaluations".into(), json!(fit.evaluations));
     let v = serde_json::Value::Object(m);
+    Ok((fit, beam, v))
+}
 
+/// Run `echolock calibrate`.
+pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
+    let scan = echolock_facility::export::read_scan_csv(&a.scan).map_err(CliError::input)?;
+    let source = a.scan.display().to_string();
+    let (fit, beam, v) = calibration(&source, &scan.currents_a, &scan.detector_a, &a)?;
+    let envelope = if a.no_envelope {
+        Envelope::None
+    } else {
+        Envelope::Gaussian
+    };
     let mut written = Vec::new();
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;

@@ -138,9 +138,13 @@ pub fn table(rows: &[Row], budget_s: f64, runs: usize, calibration_s: f64) -> St
     t
 }
 
-/// Run `echolock compare`.
-pub fn run(a: CompareArgs) -> Result<(), CliError> {
-    let base = a.config.load()?;
+/// The Monte Carlo comparison of `a` (configuration `base`, loaded by the caller) and its JSON
+/// (`--json`): what `echolock compare` computes. `progress` gets the fraction done.
+pub fn comparison(
+    a: &CompareArgs,
+    base: &echolock_runs::Config,
+    progress: &(dyn Fn(f64) + Sync),
+) -> Result<(Vec<Row>, serde_json::Value), CliError> {
     if !(a.budget_s.is_finite() && a.budget_s > 0.0 && a.budget_s <= 1e6) {
         return Err(CliError::input(format!(
             "--budget-s = {}: must be in (0, 1e6] s",
@@ -181,14 +185,8 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         .num_threads(threads)
         .build()
         .map_err(CliError::failure)?;
-    let progress = Progress::new("compare");
     let started = Instant::now();
-    let rows = pool.install(|| {
-        compare(&base, a.budget_s, a.runs, &methods, &cases, &|f| {
-            progress.set(f)
-        })
-    })?;
-    progress.finish();
+    let rows = pool.install(|| compare(base, a.budget_s, a.runs, &methods, &cases, progress))?;
     let wall = started.elapsed().as_secs_f64();
     let v = json!({
         "budget_s": a.budget_s,
@@ -199,6 +197,24 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         "wall_seconds": wall,
         "methods": rows.iter().map(row_json).collect::<Vec<_>>(),
     });
+    Ok((rows, v))
+}
+
+/// The configuration `echolock compare` starts from (`--config`, `--preset`).
+pub fn config(a: &CompareArgs) -> Result<echolock_runs::Config, CliError> {
+    a.config.load()
+}
+
+/// Run `echolock compare`.
+pub fn run(a: CompareArgs) -> Result<(), CliError> {
+    let base = config(&a)?;
+    let progress = Progress::new("compare");
+    let result = comparison(&a, &base, &|f| progress.set(f));
+    progress.finish();
+    let (rows, v) = result?;
+    let cal = base.calibration.duration_s;
+    let threads = v["threads"].as_u64().unwrap_or(1);
+    let wall = v["wall_seconds"].as_f64().unwrap_or(f64::NAN);
     let md = table(&rows, a.budget_s, a.runs, cal);
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;

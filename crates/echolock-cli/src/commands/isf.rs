@@ -441,13 +441,22 @@ fn write_outputs(
     result
 }
 
-/// Run `echolock isf`.
-pub fn run(a: IsfArgs) -> Result<(), CliError> {
-    let options = options(&a)?;
+/// The files `echolock isf` read and fitted, those it refused (one line each, naming the
+/// file), and the options they were fitted with.
+pub struct IsfScans {
+    /// Each file read and fitted, in the order given.
+    pub scans: Vec<(IsfData, ScanFit)>,
+    /// One line per refused file.
+    pub refused: Vec<String>,
+    /// The options (from the arguments).
+    pub options: SeriesOptions,
+}
+
+/// Read and fit each file of `a`; `done(k, total)` after each.
+pub fn fit_files(a: &IsfArgs, done: &mut dyn FnMut(usize, usize)) -> Result<IsfScans, CliError> {
+    let options = options(a)?;
     let total = a.files.len();
-    let progress = (total > 4).then(|| Progress::new("isf"));
     let mut scans: Vec<(IsfData, ScanFit)> = Vec::with_capacity(total);
-    // Refusals are printed when the bar is gone (one line per file).
     let mut refused: Vec<String> = Vec::new();
     for (k, path) in a.files.iter().enumerate() {
         let outcome = echolock_facility::isf_files::read_isf(path)
@@ -460,24 +469,28 @@ pub fn run(a: IsfArgs) -> Result<(), CliError> {
             Ok(x) => scans.push(x),
             Err(message) => refused.push(message.split_whitespace().collect::<Vec<_>>().join(" ")),
         }
-        if let Some(p) = &progress {
-            p.set((k + 1) as f64 / total as f64);
-        }
+        done(k + 1, total);
     }
-    if let Some(p) = &progress {
-        p.finish();
-    }
-    for m in &refused {
-        eprintln!("echolock: {m}");
-    }
-    let failed = refused.len();
-    if scans.is_empty() {
-        return Err(CliError::input(format!(
-            "none of the {total} file(s) could be analysed (each refused above)"
-        )));
-    }
-    let fits: Vec<ScanFit> = scans.iter().map(|(_, f)| f.clone()).collect();
-    let series = analyse_series(&fits, &options);
+    Ok(IsfScans {
+        scans,
+        refused,
+        options,
+    })
+}
+
+/// The error when no file could be analysed.
+pub fn none_analysed(total: usize) -> CliError {
+    CliError::input(format!(
+        "none of the {total} file(s) could be analysed (each refused above)"
+    ))
+}
+
+/// The series analysis of the fitted files (jump model, Arrhenius), its notes, and the
+/// JSON of `echolock isf --json`.
+pub fn results(a: &IsfArgs, s: &IsfScans) -> (Vec<ScanFit>, SeriesResults, Vec<String>, Value) {
+    let options = &s.options;
+    let fits: Vec<ScanFit> = s.scans.iter().map(|(_, f)| f.clone()).collect();
+    let series = analyse_series(&fits, options);
     let notes = notes(&fits, &series);
     let v = json!({
         "model": options.fit.model.name(),
@@ -487,11 +500,38 @@ pub fn run(a: IsfArgs) -> Result<(), CliError> {
         "fits": fits.iter().map(fit_json).collect::<Vec<_>>(),
         "chudley_elliott": series.jump.iter().filter_map(jump_json).collect::<Vec<_>>(),
         "arrhenius": series.arrhenius.iter().map(arrhenius_json).collect::<Vec<_>>(),
-        "failed_files": failed,
+        "failed_files": s.refused.len(),
         "notes": notes,
     });
+    (fits, series, notes, v)
+}
+
+/// Run `echolock isf`.
+pub fn run(a: IsfArgs) -> Result<(), CliError> {
+    // Bad options are refused before the progress bar appears.
+    options(&a)?;
+    let total = a.files.len();
+    let progress = (total > 4).then(|| Progress::new("isf"));
+    let fitted = fit_files(&a, &mut |k, total| {
+        if let Some(p) = &progress {
+            p.set(k as f64 / total as f64);
+        }
+    })?;
+    if let Some(p) = &progress {
+        p.finish();
+    }
+    // Refusals are printed when the bar is gone (one line per file).
+    for m in &fitted.refused {
+        eprintln!("echolock: {m}");
+    }
+    let failed = fitted.refused.len();
+    if fitted.scans.is_empty() {
+        return Err(none_analysed(total));
+    }
+    let (fits, series, notes, v) = results(&a, &fitted);
+    let (scans, options) = (&fitted.scans, &fitted.options);
     let written = match &a.out {
-        Some(dir) => write_outputs(dir, &v, &scans, &fits, &series, &options)?,
+        Some(dir) => write_outputs(dir, &v, scans, &fits, &series, options)?,
         None => Vec::new(),
     };
     if a.json {

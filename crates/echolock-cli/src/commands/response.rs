@@ -10,6 +10,7 @@ use crate::progress::Progress;
 use crate::table::CsvStream;
 use clap::{Args, Subcommand};
 use echolock_analysis::response::file as response_file;
+use echolock_analysis::response::trace_file::TraceColumns;
 use echolock_analysis::response::{
     AnalysisOptions, BodeData, FitMethod, ResponseFit, Trace, analyse, fit,
 };
@@ -243,17 +244,10 @@ fn flags(message: &str) -> String {
     m
 }
 
-fn fit_trace(a: FitArgs) -> Result<(), CliError> {
-    let method = FitMethod::from_name(&a.method).ok_or_else(|| {
-        CliError::input(format!(
-            "--method = {}: must be `joint` or `paper`",
-            a.method
-        ))
-    })?;
-    let source = a.trace.display().to_string();
-    let cols =
-        echolock_analysis::response::trace_file::read_trace(&a.trace, a.detector_column.as_deref())
-            .map_err(|e| CliError::input(flags(&e.to_string())))?;
+/// The response analysis and fit of a trace's columns (named `source` in messages) and its
+/// response file (`--json`): what `echolock response fit` computes.
+pub fn fit_columns(source: &str, cols: TraceColumns, a: &FitArgs) -> Result<FittedTrace, CliError> {
+    let method = fit_method(a)?;
     let in_file = |e: echolock_analysis::response::ResponseError| {
         CliError::input(format!("{source}: {}", flags(&e.to_string())))
     };
@@ -279,9 +273,59 @@ fn fit_trace(a: FitArgs) -> Result<(), CliError> {
     };
     let other = fit(&bode, other_method).ok();
     let wall = started.elapsed().as_secs_f64();
-    let mut v = response_file::to_json(&main, other.as_ref(), &bode, &cols.detector_unit, &source);
+    let mut v = response_file::to_json(&main, other.as_ref(), &bode, &cols.detector_unit, source);
     v["detector_column"] = json!(cols.detector_column);
     v["analysis_wall_seconds"] = num(Some(wall));
+    Ok(FittedTrace {
+        bode,
+        main,
+        other,
+        detector_unit: cols.detector_unit,
+        json: v,
+    })
+}
+
+/// What [`fit_columns`] gives.
+pub struct FittedTrace {
+    /// Gain and phase at the harmonics.
+    pub bode: BodeData,
+    /// The fit by the chosen method.
+    pub main: ResponseFit,
+    /// The fit by the other method, if it converged.
+    pub other: Option<ResponseFit>,
+    /// The detector's unit.
+    pub detector_unit: String,
+    /// The response file (`--json`).
+    pub json: serde_json::Value,
+}
+
+fn fit_method(a: &FitArgs) -> Result<FitMethod, CliError> {
+    FitMethod::from_name(&a.method).ok_or_else(|| {
+        CliError::input(format!(
+            "--method = {}: must be `joint` or `paper`",
+            a.method
+        ))
+    })
+}
+
+/// The trace file's columns, as `echolock response fit` reads them (`--trace`,
+/// `--detector-column`).
+pub fn read_columns(a: &FitArgs) -> Result<TraceColumns, CliError> {
+    echolock_analysis::response::trace_file::read_trace(&a.trace, a.detector_column.as_deref())
+        .map_err(|e| CliError::input(flags(&e.to_string())))
+}
+
+fn fit_trace(a: FitArgs) -> Result<(), CliError> {
+    // The method's name is checked before the file is read.
+    fit_method(&a)?;
+    let cols = read_columns(&a)?;
+    let FittedTrace {
+        bode,
+        main,
+        other,
+        detector_unit,
+        json: v,
+    } = fit_columns(&a.trace.display().to_string(), cols, &a)?;
     let mut written = Vec::new();
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
@@ -294,18 +338,13 @@ fn fit_trace(a: FitArgs) -> Result<(), CliError> {
         .map_err(|e| CliError::io(&p, e))?;
         written.push(p);
         if !a.no_figures {
-            written.extend(plots::bode::bode_plot(
-                &bode,
-                &main,
-                &cols.detector_unit,
-                dir,
-            )?);
+            written.extend(plots::bode::bode_plot(&bode, &main, &detector_unit, dir)?);
         }
     }
     if a.json {
         say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
-        print_summary(&main, other.as_ref(), &bode, &cols.detector_unit);
+        print_summary(&main, other.as_ref(), &bode, &detector_unit);
         for p in written {
             say!("  wrote {}", p.display());
         }

@@ -63,10 +63,14 @@ pub enum Method {
     FourPoint,
 }
 
-/// Run `echolock simulate`.
-pub fn run(a: SimulateArgs) -> Result<(), CliError> {
-    let mut config = a.config.load()?;
-    if let Some(t) = a.duration_s {
+/// `--duration-s` and `--seed` over the configuration's `[run]`, then the whole
+/// configuration validated again.
+pub fn apply_overrides(
+    config: &mut echolock_runs::Config,
+    duration_s: Option<f64>,
+    seed: Option<u64>,
+) -> Result<(), CliError> {
+    if let Some(t) = duration_s {
         if !(t.is_finite() && t > 0.0 && t <= 1e7) {
             return Err(CliError::input(format!(
                 "--duration-s = {t}: must be in (0, 1e7] s"
@@ -74,10 +78,17 @@ pub fn run(a: SimulateArgs) -> Result<(), CliError> {
         }
         config.run.duration_s = t;
     }
-    if let Some(s) = a.seed {
+    if let Some(s) = seed {
         config.run.seed = s;
     }
     config.validate()?;
+    Ok(())
+}
+
+/// Run `echolock simulate`.
+pub fn run(a: SimulateArgs) -> Result<(), CliError> {
+    let mut config = a.config.load()?;
+    apply_overrides(&mut config, a.duration_s, a.seed)?;
     if a.open_loop && a.response.is_some() {
         return Err(CliError::input(
             "--response is only used by the closed loop (the spin-rotator's lag compensation and read-out correction), not with --open-loop",
