@@ -37,6 +37,9 @@ ALLOWED = {
         "echolock-core", "echolock-physics", "echolock-analysis", "echolock-sim",
         "echolock-protocol", "echolock-testdata",
     },
+    "echolock-py": {
+        "echolock-cli", "echolock-runs", "echolock-facility", "echolock-analysis",
+    },
     "echolock-bench": {
         "echolock-runs", "echolock-facility", "echolock-core", "echolock-physics",
         "echolock-analysis", "echolock-sim", "echolock-testdata",
