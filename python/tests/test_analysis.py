@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import echolock
-from conftest import assert_columns_equal, plain, read_csv
+from conftest import ROOT, assert_columns_equal, plain, read_csv
 
 
 def test_fourpoint_equals_the_cli_csv(run_cli, facility, tmp_path):
@@ -87,7 +87,7 @@ def test_calibrate_equals_the_cli_json(cli_json, facility):
 
 def test_response_fit_equals_the_cli_json(run_cli, cli_json, tmp_path):
     trace = tmp_path / "t.csv"
-    run_cli("response", "measure", "--cycles", 20, "--out", trace)
+    run_cli("response", "measure", "--config", ROOT / "configs" / "response-table1.toml", "--cycles", 20, "--out", trace)
     want = cli_json("response", "fit", "--json", "--trace", trace, "--frequency-hz", 10)
     got = echolock.response_fit(trace, 10.0)
     want.pop("analysis_wall_seconds")

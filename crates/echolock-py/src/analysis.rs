@@ -56,8 +56,10 @@ pub fn fourpoint(
         .detach(|| four_point_cmd::reduce(&a))
         .map_err(errors::cli)?;
     let d = convert::columns(py, four_point_cmd::set_columns(&r))?;
-    d.bind(py)
-        .set_item("mean", convert::columns(py, four_point_cmd::mean_columns(&r))?)?;
+    d.bind(py).set_item(
+        "mean",
+        convert::columns(py, four_point_cmd::mean_columns(&r))?,
+    )?;
     Ok(d)
 }
 
@@ -216,7 +218,10 @@ pub fn calibrate(
         errors::readable(&p)?;
         (p.display().to_string(), None)
     } else {
-        ("<arrays>".to_string(), Some(pair(scan, ["I_A", "detector_A"])?))
+        (
+            "<arrays>".to_string(),
+            Some(pair(scan, ["I_A", "detector_A"])?),
+        )
     };
     let mut argv = options::argv("calibrate", options, &["json", "out", "scan"], &[])?;
     argv.push(format!("--scan={source}"));
@@ -283,11 +288,13 @@ pub fn response_fit(
 
 /// `(t_s, coil_a, detector)` arrays, or a dict with `t_s`, `coil_a` and one `detector…` key.
 fn trace_columns(v: &Bound<'_, PyAny>) -> PyResult<TraceColumns> {
-    let bad = || errors::input("trace: expected a path, a tuple (t_s, coil_a, detector) of arrays, or a dict with `t_s`, `coil_a` and a `detector` or `detector_<unit>` key");
+    let bad = || {
+        errors::input(
+            "trace: expected a path, a tuple (t_s, coil_a, detector) of arrays, or a dict with `t_s`, `coil_a` and a `detector` or `detector_<unit>` key",
+        )
+    };
     if let Ok(d) = v.cast::<PyDict>() {
-        let get = |k: &str| -> PyResult<Vec<f64>> {
-            floats(&d.get_item(k)?.ok_or_else(bad)?, k)
-        };
+        let get = |k: &str| -> PyResult<Vec<f64>> { floats(&d.get_item(k)?.ok_or_else(bad)?, k) };
         let detector_column = d
             .keys()
             .iter()

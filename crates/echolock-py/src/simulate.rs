@@ -35,9 +35,11 @@ pub fn load_config(config: Option<&Bound<'_, PyAny>>) -> PyResult<Config> {
     echolock_runs::load(Some(&path), None).map_err(|e| errors::input(e.to_string()))
 }
 
-/// The resolved configuration as a dict (what `config.toml` holds).
+/// The resolved configuration as a dict: `config.toml` as the command writes it, read back
+/// (so `f32` settings read as the decimal the file shows, 0.4, not 0.4000000059604645).
 fn config_dict(py: Python<'_>, config: &Config) -> PyResult<Py<PyAny>> {
-    let v = toml::Value::try_from(config)
+    let text = echolock_runs::config_file::to_toml(config);
+    let v: toml::Value = toml::from_str(&text)
         .map_err(|e| pyo3::exceptions::PyRuntimeError::new_err(e.to_string()))?;
     convert::toml(py, &v)
 }
@@ -158,13 +160,14 @@ pub fn simulate(
     let mut config = load_config(config)?;
     apply_overrides(&mut config, duration_s, seed).map_err(errors::cli)?;
     let every = config.run.record_every.max(1) as u64;
-    let samples = (config.run.duration_s * config.run.sample_rate_hz).round().max(0.0) as usize;
+    let samples = (config.run.duration_s * config.run.sample_rate_hz)
+        .round()
+        .max(0.0) as usize;
     let rows = samples / every as usize + 1;
     let out = PyDict::new(py);
     match method {
         "spin-rotator" => {
-            let periods = (config.run.duration_s
-                * config.controller.sawtooth_frequency_hz as f64)
+            let periods = (config.run.duration_s * config.controller.sawtooth_frequency_hz as f64)
                 .ceil()
                 .max(0.0) as usize
                 + 2;
@@ -193,7 +196,9 @@ pub fn simulate(
                 convert::columns(py, rec.periods.named(spin_rotator::PERIOD_COLUMNS))?,
             )?;
             match rec.series {
-                Some(t) => out.set_item("series", convert::columns(py, t.named(SAMPLE_COLUMNS))?)?,
+                Some(t) => {
+                    out.set_item("series", convert::columns(py, t.named(SAMPLE_COLUMNS))?)?
+                }
                 None => out.set_item("series", py.None())?,
             }
         }
@@ -213,7 +218,9 @@ pub fn simulate(
             out.set_item("summary", convert::json_plain(py, &v)?)?;
             out.set_item("periods", PyDict::new(py))?;
             match rec.series {
-                Some(t) => out.set_item("series", convert::columns(py, t.named(SAMPLE_COLUMNS))?)?,
+                Some(t) => {
+                    out.set_item("series", convert::columns(py, t.named(SAMPLE_COLUMNS))?)?
+                }
                 None => out.set_item("series", py.None())?,
             }
         }
@@ -236,7 +243,12 @@ pub fn compare(
     options: Option<&Bound<'_, PyDict>>,
 ) -> PyResult<Py<PyAny>> {
     let base = load_config(config)?;
-    let argv = options::argv("compare", options, &["json", "out", "config", "preset"], &[])?;
+    let argv = options::argv(
+        "compare",
+        options,
+        &["json", "out", "config", "preset"],
+        &[],
+    )?;
     let a: CompareArgs = options::parse(&argv)?;
     let (_, v) = py
         .detach(|| compare_cmd::comparison(&a, &base, &|_| {}))
