@@ -23,11 +23,11 @@ def cli():
     path = os.environ.get("ECHOLOCK_BIN")
     if not path:
         subprocess.run(
-            ["cargo", "build", "--release", "--quiet", "-p", "echolock-cli", "--bin", "echolock"],
+            ["cargo", "build", "--quiet", "-p", "echolock-cli", "--bin", "echolock"],
             cwd=ROOT,
             check=True,
         )
-        path = str(_target_dir() / "release" / "echolock")
+        path = str(_target_dir() / "debug" / "echolock")
     return path
 
 

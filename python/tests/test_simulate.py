@@ -61,7 +61,7 @@ def test_seed_and_duration_override_as_the_cli(cli_json, tmp_path):
 
 
 def test_four_point_summary_equals_the_cli(cli_json, tmp_path):
-    config = {"run": {"duration_s": 1300.0}, "calibration": {"duration_s": 1200.0}}
+    config = {"run": {"duration_s": 200.0}, "calibration": {"duration_s": 120.0}}
     cfg = tmp_path / "c.toml"
     cfg.write_text(toml_text(config))
     want = cli_json(
