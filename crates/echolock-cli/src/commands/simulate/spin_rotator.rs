@@ -17,14 +17,19 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The columns of `periods.csv`, one row per sawtooth period.
-pub const PERIOD_COLUMNS: [&str; 12] = [
+pub const PERIOD_COLUMNS: [&str; 17] = [
     "t_s",
     "amplitude_a",
+    "centre_offset_a",
     "perfect_amplitude_a",
+    "amplitude_estimate_a",
+    "amplitude_uncertainty_rel",
+    "amplitude_error",
     "error",
     "polarisation",
     "phase_rad",
     "offset_v",
+    "tracking",
     "locked",
     "holding",
     "valid",
@@ -37,11 +42,16 @@ pub fn period_row(p: &LoopPeriod) -> [f64; PERIOD_COLUMNS.len()] {
     [
         p.t_s,
         p.amplitude_a,
+        p.centre_offset_a,
         p.perfect_amplitude_a,
+        p.amplitude_estimate_a,
+        p.amplitude_uncertainty_rel,
+        p.amplitude_error,
         p.error,
         p.polarisation,
         p.phase_rad,
         p.offset_v,
+        p.tracking as u8 as f64,
         p.locked as u8 as f64,
         p.holding as u8 as f64,
         p.valid as u8 as f64,
@@ -172,11 +182,15 @@ pub fn run(
     }
     report(out.json, &v, &written, || {
         format!(
-            "spin-rotator: lock {} · a = {:.4} A (a0 {:.4} A, jitter {:.2} %) · |P| = {:.4} ± {:.4} (true {:.4}) · δ = {:.4} ± {:.4} rad (true {:.4}) · {} samples, {:.1} s simulated in {:.3} s",
+            "spin-rotator: lock {}{} · a = {:.4} A (a0 {:.4} A, jitter {:.2} %) · |P| = {:.4} ± {:.4} (true {:.4}) · δ = {:.4} ± {:.4} rad (true {:.4}) · {} samples, {:.1} s simulated in {:.3} s",
             summary
                 .lock_time_s
                 .map(|t| format!("after {t:.1} s"))
                 .unwrap_or_else(|| "never".into()),
+            summary
+                .information_lock_time_s
+                .map(|t| format!(" (information limit {t:.1} s)"))
+                .unwrap_or_default(),
             summary.final_amplitude_a,
             summary.perfect_amplitude_a,
             100.0 * summary.amplitude_jitter,
@@ -203,6 +217,7 @@ pub fn summary_json(s: &LoopSummary, wall_seconds: f64, config: &Config) -> serd
         "final_amplitude_a": s.final_amplitude_a,
         "lock_time_s": num(s.lock_time_s),
         "controller_lock_time_s": num(s.controller_lock_time_s),
+        "information_lock_time_s": num(s.information_lock_time_s),
         "amplitude_jitter": s.amplitude_jitter,
         "amplitude_bias": s.amplitude_bias,
         "max_amplitude_error_after_lock": s.max_amplitude_error,

@@ -1,0 +1,544 @@
+//! The model of one period's lock-in statistics, to first order in the amplitude error: what
+//! the spin-rotator's estimator ([`crate::amplitude_estimate`]) and its window read-out
+//! ([`crate::window`]) fit.
+//!
+//! # The signal
+//!
+//! Over one period of a sawtooth of amplitude `a = a0 (1 + x)` whose centre is offset by the
+//! current `c` (spin phase `φ = π c / a` in the controller's terms, `π c / a0 = φ (1 + x)`
+//! in truth), the detector sample `i` (lock-in phase `ψ_i = π (2i/N − 1)`, crate
+//! conventions) is, after the response correction,
+//!
+//! ```text
+//! y_i = b + C′ [1 + e(ψ_i) Re(w̄ e^{i(1 + x)(ψ_i + φ)} e^{−iφ})·…],   w = p e^{−iφ}
+//! ```
+//!
+//! precisely `y = b + C′ + C′ e(ψ) |P| cos((1 + x)(ψ + φ) − δ)` with `p = |P| e^{iδ}` the
+//! sample's polarisation (sample-referred), `b` the background, `e(ψ) = exp(−s²(ψ + φ)²/2)`
+//! the Gaussian envelope of a relative wavelength spread `s` (centred where the coil current
+//! is zero), and `w = p e^{−iφ}` the polarisation as the lock-in frame sees it.
+//!
+//! # The statistics
+//!
+//! `Z_0 = ⟨y⟩ − b` and `Z_n = 2⟨y e^{inψ}⟩` (n = 1 … 4), the period's DC level above
+//! background and its 1f–4f harmonics (`X_n + iY_n`), as nine reals
+//! `[Z_0, Re Z_1, Im Z_1, …, Re Z_4, Im Z_4]`. With the discrete moments
+//! `E_k = (1/N) Σ e(ψ_i) e^{ikψ_i}` and `m_k = (1/N) Σ ψ_i e^{ikψ_i}`, per unit `C′`:
+//!
+//! ```text
+//! at x = 0:      Z_0 = 1 + Re(w̄ E_1),   Z_n = w̄ E_{n+1} + w E_{n−1}
+//! ∂/∂x:          Z_0: Re(i w̄ m_1),      Z_n: i w̄ (m_{n+1} + φ δ_{n+1,0}) − i w (m_{n−1} + φ δ_{n−1,0})
+//! ```
+//!
+//! (the derivative from `∂y/∂x = −C′(ψ + φ) Im(w̄ e^{iψ})`; the envelope's own first-order
+//! dependence on `x`, of order `x s²`, is left out). The sums over the actual lock-in phases
+//! make the model exact for the sampled lock-in: `m_0 = −π/N`, not 0. In the continuous
+//! limit `m_k = i(−1)^{k+1}/k`, and the derivative is the familiar
+//! `Z_1: w̄/2 − iφw`, `Z_n: (−1)^n [w/(n − 1) − w̄/(n + 1)]`, `Z_0: −Re w`.
+//!
+//! # The alternating centre offset
+//!
+//! The spin-rotator alternates the offset's sign from period to period (`φ_k = ±φ`), so
+//! that the signal is periodic over two periods, not one. The detector's memory (the delay
+//! and the poles) carries the end of period `k − 1`, with the other offset, into the start
+//! of period `k`: to the model of a one-period-periodic signal at `φ_k` it adds the
+//! response to the difference of the levels of the earlier periods, `Δu_i = C′ Re(v̄ e^{iψ})`
+//! with `v = w (e^{i(φ_k − φ_{k−1})} − 1)`, which is linear in `w`: the statistics get the
+//! transient term `T(v)` ([`SawtoothModel::set_transient`], from the sampled response's
+//! difference equation over the three periods before; the envelope and `x` are neglected
+//! in it). Without an offset change `v = 0`.
+//!
+//! The model is linear in `w` (so in `p`), which the estimator and the window use.
+
+use crate::complex::Cf32;
+use crate::response::SampledFilter;
+
+/// Number of reals in a period's statistics.
+pub const STATISTICS: usize = 9;
+
+/// Most samples per period for which the transient of an offset change is modelled (the
+/// work buffers are on the stack; beyond, the transient is taken as zero).
+pub const MAX_SAMPLES: usize = 500;
+
+/// One period's statistics: DC level above background and the 1f–4f harmonics
+/// (response-corrected, lock-in frame).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Harmonics {
+    /// `Z_0 = ⟨y⟩ − background` (detector units).
+    pub dc: f32,
+    /// `Z_1 … Z_4`, `X_n + iY_n` (detector units).
+    pub z: [Cf32; 4],
+}
+
+impl Harmonics {
+    /// As nine reals `[Z_0, Re Z_1, Im Z_1, …]`.
+    #[inline]
+    pub fn to_array(&self) -> [f32; STATISTICS] {
+        let z = &self.z;
+        [
+            self.dc, z[0].re, z[0].im, z[1].re, z[1].im, z[2].re, z[2].im, z[3].re, z[3].im,
+        ]
+    }
+
+    /// From nine reals.
+    #[inline]
+    pub fn from_array(v: &[f32; STATISTICS]) -> Self {
+        Harmonics {
+            dc: v[0],
+            z: [
+                Cf32::new(v[1], v[2]),
+                Cf32::new(v[3], v[4]),
+                Cf32::new(v[5], v[6]),
+                Cf32::new(v[7], v[8]),
+            ],
+        }
+    }
+
+    /// Whether every number is finite.
+    pub fn is_finite(&self) -> bool {
+        self.dc.is_finite() && self.z.iter().all(|z| z.is_finite())
+    }
+}
+
+/// Least-squares weights of the statistics for white noise: the DC level of a period has
+/// half the variance of each component of a harmonic (`var Z_0 = v/N`, `var X_n = 2v/N`).
+pub const WHITE_WEIGHTS: [f32; STATISTICS] = [2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
+
+/// The moments of the lock-in phases and of the envelope, and the transient of an offset
+/// change, that the model needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SawtoothModel {
+    /// `E_0 … E_5` at the centre phases `+φ` and `−φ` the model was made for.
+    envelope: [[Cf32; 6]; 2],
+    /// `m_0 … m_5`.
+    ramp: [Cf32; 6],
+    /// The statistics of the transient per unit `C′` for `v = 1` and `v = i`.
+    transient: [[f32; STATISTICS]; 2],
+    /// The centre phase magnitude `φ ≥ 0` the envelope moments are for (rad).
+    envelope_phase_rad: f32,
+    /// Samples per period and relative wavelength spread.
+    samples: u32,
+    spread_rel: f32,
+}
+
+impl SawtoothModel {
+    /// The model for a period of `samples_per_period` samples (rounded; at least 10), a
+    /// relative wavelength spread `spread_rel` (0: no envelope) and the centre phase
+    /// `centre_phase_rad` (the envelope's centre). Sums in f64, `6 N` complex terms.
+    pub fn new(samples_per_period: f32, spread_rel: f32, centre_phase_rad: f32) -> Self {
+        let n = libm::roundf(samples_per_period).max(10.0) as u32;
+        let mut m = SawtoothModel {
+            envelope: [[Cf32::default(); 6]; 2],
+            ramp: [Cf32::default(); 6],
+            transient: [[0.0; STATISTICS]; 2],
+            envelope_phase_rad: f32::NAN,
+            samples: n,
+            spread_rel,
+        };
+        let mut ramp = [(0.0f64, 0.0f64); 6];
+        for_each_phase(n, |psi, powers| {
+            for (k, r) in ramp.iter_mut().enumerate() {
+                r.0 += psi * powers[k].0;
+                r.1 += psi * powers[k].1;
+            }
+        });
+        let nn = n as f64;
+        m.ramp = ramp.map(|(re, im)| Cf32::new((re / nn) as f32, (im / nn) as f32));
+        m.set_centre_phase(centre_phase_rad);
+        m
+    }
+
+    /// Recompute the envelope moments for the centre phases `±φ` (`φ` = the magnitude of
+    /// `centre_phase_rad`); nothing to do if they are the ones the moments are for.
+    pub fn set_centre_phase(&mut self, centre_phase_rad: f32) {
+        let phi0 = centre_phase_rad.abs();
+        if phi0 == self.envelope_phase_rad {
+            return;
+        }
+        self.envelope_phase_rad = phi0;
+        let s2 = self.spread_rel as f64 * self.spread_rel as f64;
+        let nn = self.samples as f64;
+        for (side, phi) in [(0usize, phi0 as f64), (1, -(phi0 as f64))] {
+            let mut e = [(0.0f64, 0.0f64); 6];
+            for_each_phase(self.samples, |psi, powers| {
+                let u = psi + phi;
+                let env = if s2 > 0.0 {
+                    libm::exp(-0.5 * s2 * u * u)
+                } else {
+                    1.0
+                };
+                for (k, v) in e.iter_mut().enumerate() {
+                    v.0 += env * powers[k].0;
+                    v.1 += env * powers[k].1;
+                }
+            });
+            self.envelope[side] = e.map(|(re, im)| Cf32::new((re / nn) as f32, (im / nn) as f32));
+        }
+    }
+
+    /// The centre phase magnitude the envelope moments are for (rad).
+    pub fn centre_phase_rad(&self) -> f32 {
+        self.envelope_phase_rad
+    }
+
+    /// `E_k` (k = 0 … 5) at the centre phase `+φ` (`negative`: at `−φ`).
+    pub fn envelope_moment(&self, k: usize, negative: bool) -> Cf32 {
+        self.envelope[negative as usize][k]
+    }
+
+    /// `m_k` (k = 0 … 5).
+    pub fn ramp_moment(&self, k: usize) -> Cf32 {
+        self.ramp[k]
+    }
+
+    /// Compute the transient of an offset change for the response `filter` (the sampled
+    /// response's difference equation) and the response corrections `1/conj(h(n f))` of the
+    /// harmonics (`correction[n − 1]`; the DC gain is 1). In f64: `8 N` filter steps, with
+    /// the phases by rotation.
+    pub fn set_transient(&mut self, filter: &SampledFilter, correction: &[Cf32; 4]) {
+        let n = self.samples as usize;
+        if n > MAX_SAMPLES {
+            self.transient = [[0.0; STATISTICS]; 2];
+            return;
+        }
+        // e^{iψ} by rotation (no trigonometry per sample: soft-float on the board).
+        let step = (
+            libm::cos(core::f64::consts::TAU / n as f64),
+            libm::sin(core::f64::consts::TAU / n as f64),
+        );
+        let rotate = |a: (f64, f64), b: (f64, f64)| (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0);
+        let mid0 = core::f64::consts::PI * (1.0 / n as f64 - 1.0);
+        let mid0 = (libm::cos(mid0), libm::sin(mid0));
+        for (b, v) in [(1.0f64, 0.0f64), (0.0, 1.0)].into_iter().enumerate() {
+            // Levels of periods k−3 and k−1 (mid-interval phases): Re(v̄ e^{iψ}); the
+            // readings of period k (the fourth) summed into its harmonics as they come.
+            let mut mid = mid0;
+            let level = |i: usize| {
+                let e = mid;
+                mid = if (i + 1) % n == 0 {
+                    mid0
+                } else {
+                    rotate(mid, step)
+                };
+                if (i / n) % 2 == 1 {
+                    0.0
+                } else {
+                    v.0 * e.0 + v.1 * e.1
+                }
+            };
+            let mut z = [(0.0f64, 0.0f64); 5];
+            let mut at = (-1.0f64, 0.0f64);
+            filter.run_with(4 * n, level, |m, yj| {
+                if m < 3 * n {
+                    return;
+                }
+                // ψ_j = π(2j/n − 1): e^{iψ_0} = −1, then one step per reading.
+                let e1 = at;
+                at = rotate(at, step);
+                z[0].0 += yj;
+                let mut e = e1;
+                for zh in z.iter_mut().skip(1) {
+                    zh.0 += 2.0 * yj * e.0;
+                    zh.1 += 2.0 * yj * e.1;
+                    e = rotate(e, e1);
+                }
+            });
+            let nn = n as f64;
+            let mut out = [0.0f32; STATISTICS];
+            out[0] = (z[0].0 / nn) as f32;
+            for h in 1..=4 {
+                let zc = Cf32::new((z[h].0 / nn) as f32, (z[h].1 / nn) as f32) * correction[h - 1];
+                out[2 * h - 1] = zc.re;
+                out[2 * h] = zc.im;
+            }
+            self.transient[b] = out;
+        }
+    }
+
+    /// The statistics per unit `C′` at `x = 0` for the lock-in-frame polarisation `w` in a
+    /// period of centre phase `centre_phase_rad` (its sign picks the envelope moments) after
+    /// one of centre phase `centre_phase_rad − offset_change_rad`.
+    #[inline]
+    pub fn mean(
+        &self,
+        w: Cf32,
+        centre_phase_rad: f32,
+        offset_change_rad: f32,
+    ) -> [f32; STATISTICS] {
+        let e = &self.envelope[(centre_phase_rad < 0.0) as usize];
+        let wc = w.conj();
+        let z = |n: usize| wc * e[n + 1] + w * e[n - 1];
+        let z1 = z(1);
+        let z2 = z(2);
+        let z3 = z(3);
+        let z4 = z(4);
+        let mut out = [
+            1.0 + (wc * e[1]).re,
+            z1.re,
+            z1.im,
+            z2.re,
+            z2.im,
+            z3.re,
+            z3.im,
+            z4.re,
+            z4.im,
+        ];
+        if offset_change_rad != 0.0 {
+            let v = w * (Cf32::from_polar(1.0, offset_change_rad) - Cf32::ONE);
+            for (k, o) in out.iter_mut().enumerate() {
+                *o += v.re * self.transient[0][k] + v.im * self.transient[1][k];
+            }
+        }
+        out
+    }
+
+    /// `∂/∂x` of the statistics per unit `C′` at `x = 0`, for the lock-in-frame polarisation
+    /// `w` and the controller's centre phase `φ = π c / a` (rad).
+    #[inline]
+    pub fn x_column(&self, w: Cf32, centre_phase_rad: f32) -> [f32; STATISTICS] {
+        let m = &self.ramp;
+        let i = Cf32::new(0.0, 1.0);
+        let iwc = i * w.conj();
+        let iw = i * w;
+        let phi = centre_phase_rad;
+        // n ≥ 1: i w̄ m_{n+1} − i w (m_{n−1} + φ δ_{n−1,0}).
+        let z1 = iwc * m[2] - iw * (m[0] + Cf32::new(phi, 0.0));
+        let z = |n: usize| iwc * m[n + 1] - iw * m[n - 1];
+        let z2 = z(2);
+        let z3 = z(3);
+        let z4 = z(4);
+        [
+            (iwc * m[1]).re,
+            z1.re,
+            z1.im,
+            z2.re,
+            z2.im,
+            z3.re,
+            z3.im,
+            z4.re,
+            z4.im,
+        ]
+    }
+
+    /// The lock-in-frame polarisation times `C′`, `W`, from a measured (response-corrected)
+    /// 1f value `Z_1 = W E_0 + W̄ E_2` (the envelope removed; no transient) in a period of
+    /// centre phase `centre_phase_rad`; `None` if singular.
+    #[inline]
+    pub fn solve_first_harmonic(&self, z1: Cf32, centre_phase_rad: f32) -> Option<Cf32> {
+        // Z = W E0 + W̄ E2 in reals: [Re Z; Im Z] = [[a + c, d − b]; [b + d, a − c]] [Re W; Im W]
+        // with E0 = a + ib, E2 = c + id.
+        let e = &self.envelope[(centre_phase_rad < 0.0) as usize];
+        let (a, b) = (e[0].re, e[0].im);
+        let (c, d) = (e[2].re, e[2].im);
+        let (m00, m01, m10, m11) = (a + c, d - b, b + d, a - c);
+        let det = m00 * m11 - m01 * m10;
+        if !(det.abs() > 1e-6) {
+            return None;
+        }
+        Some(Cf32::new(
+            (m11 * z1.re - m01 * z1.im) / det,
+            (m00 * z1.im - m10 * z1.re) / det,
+        ))
+    }
+}
+
+/// For each lock-in phase `ψ_i = π(2i/N − 1)` of a period: `f(ψ_i, [e^{ikψ_i}, k = 0 … 5])`,
+/// in f64 (the powers by repeated multiplication from one sine and cosine).
+fn for_each_phase(n: u32, mut f: impl FnMut(f64, &[(f64, f64); 6])) {
+    for i in 0..n {
+        let psi = core::f64::consts::PI * (2.0 * i as f64 / n as f64 - 1.0);
+        let (s, c) = (libm::sin(psi), libm::cos(psi));
+        let mut p = [(1.0f64, 0.0f64); 6];
+        for k in 1..6 {
+            let (r, q) = p[k - 1];
+            p[k] = (r * c - q * s, r * s + q * c);
+        }
+        f(psi, &p);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The statistics of one period of `y = b + C′ + C′ e(ψ) P cos((1+x)(ψ+φ) − δ)` computed
+    /// sample by sample in f64, exactly as the lock-ins sum them.
+    fn direct(
+        n: u32,
+        c_prime: f64,
+        p: f64,
+        delta: f64,
+        x: f64,
+        phi: f64,
+        spread: f64,
+    ) -> [f64; STATISTICS] {
+        let mut s = [0.0f64; STATISTICS];
+        for i in 0..n {
+            let psi = core::f64::consts::PI * (2.0 * i as f64 / n as f64 - 1.0);
+            let env = (-0.5 * spread * spread * (psi + phi).powi(2)).exp();
+            let y = c_prime * (1.0 + env * p * ((1.0 + x) * (psi + phi) - delta).cos());
+            s[0] += y / n as f64;
+            for h in 1..=4 {
+                s[2 * h - 1] += 2.0 * y * (h as f64 * psi).cos() / n as f64;
+                s[2 * h] += 2.0 * y * (h as f64 * psi).sin() / n as f64;
+            }
+        }
+        s
+    }
+
+    #[test]
+    fn mean_and_x_column_match_direct_sums() {
+        let spread = 0.0105f32;
+        for &n in &[200u32, 37] {
+            for &phi in &[0.0f32, 0.7, -1.1] {
+                let model = SawtoothModel::new(n as f32, spread, phi);
+                for k in 0..8 {
+                    let delta = k as f64 * 0.8 - 2.5;
+                    let (c, p) = (1.7, 0.358);
+                    let w = Cf32::from_polar(p as f32, (delta - phi as f64) as f32);
+                    let base = direct(n, c, p, delta, 0.0, phi as f64, spread as f64);
+                    let mean = model.mean(w, phi, 0.0);
+                    for j in 0..STATISTICS {
+                        assert!(
+                            (base[j] - c * mean[j] as f64).abs() < 2e-6,
+                            "n {n} φ {phi} δ {delta} [{j}]: {} vs {}",
+                            base[j],
+                            c * mean[j] as f64
+                        );
+                    }
+                    // The x column against a central difference (no envelope: the model
+                    // leaves out its x dependence).
+                    let model0 = SawtoothModel::new(n as f32, 0.0, phi);
+                    let h = 1e-5;
+                    let up = direct(n, c, p, delta, h, phi as f64, 0.0);
+                    let dn = direct(n, c, p, delta, -h, phi as f64, 0.0);
+                    let col = model0.x_column(w, phi);
+                    for j in 0..STATISTICS {
+                        let fd = (up[j] - dn[j]) / (2.0 * h);
+                        assert!(
+                            (fd - c * col[j] as f64).abs() < 1e-5,
+                            "n {n} φ {phi} δ {delta} ∂[{j}]: {fd} vs {}",
+                            c * col[j] as f64
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn continuous_limits_of_the_moments() {
+        let m = SawtoothModel::new(4000.0, 0.0, 0.0);
+        // m_0 = −π/N, m_k → i(−1)^{k+1}/k.
+        assert!((m.ramp_moment(0).re + core::f32::consts::PI / 4000.0).abs() < 1e-6);
+        for k in 1..6 {
+            let want = if k % 2 == 1 { 1.0 } else { -1.0 } / k as f32;
+            let got = m.ramp_moment(k);
+            assert!((got.im - want).abs() < 2e-3, "{k}: {got:?}");
+        }
+        // No envelope: E_0 = 1, E_k = 0.
+        assert!((m.envelope_moment(0, false).re - 1.0).abs() < 1e-6);
+        for k in 1..6 {
+            assert!(m.envelope_moment(k, true).norm() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn first_harmonic_inverts_the_envelope() {
+        let model = SawtoothModel::new(200.0, 0.05, 0.9);
+        let w = Cf32::from_polar(0.4, 2.1);
+        let mean = model.mean(w, 0.9, 0.0);
+        let back = model
+            .solve_first_harmonic(Cf32::new(mean[1], mean[2]), 0.9)
+            .unwrap();
+        assert!((back - w).norm() < 1e-6, "{back:?}");
+        let mean = model.mean(w, -0.9, 0.0);
+        let back = model
+            .solve_first_harmonic(Cf32::new(mean[1], mean[2]), -0.9)
+            .unwrap();
+        assert!((back - w).norm() < 1e-6, "{back:?}");
+    }
+
+    /// The model with its transient against the sampled system itself: a signal whose
+    /// centre offset alternates every period, as mid-interval levels through the sampled
+    /// response's difference equation, read at the interval ends; each period's lock-in
+    /// statistics, response-corrected, equal the model's.
+    #[test]
+    fn alternating_offsets_match_the_sampled_system() {
+        use crate::response::ResponseModel;
+        const N: usize = 200;
+        const PERIODS: usize = 12;
+        let r = ResponseModel {
+            tau_s: 6.328e-3,
+            f1_hz: 14.61,
+            f2_hz: 84.6,
+        };
+        let (fs, f) = (1000.0f32, 5.0f32);
+        let filter = r.sampled_filter(fs);
+        let correction: [Cf32; 4] =
+            core::array::from_fn(|k| Cf32::ONE / r.eval_sampled((k + 1) as f32 * f, fs).conj());
+        let phi0 = core::f32::consts::FRAC_PI_4;
+        let mut model = SawtoothModel::new(N as f32, 0.0, phi0);
+        model.set_transient(&filter, &correction);
+        let (c, p, delta) = (1.3f64, 0.358f64, 0.4f64);
+        let mut u = [0.0f64; N * PERIODS];
+        for k in 0..PERIODS {
+            let phi = if k % 2 == 0 { phi0 } else { -phi0 } as f64;
+            for i in 0..N {
+                let psi = core::f64::consts::PI * (2.0 * (i as f64 + 0.5) / N as f64 - 1.0);
+                u[k * N + i] = c * (1.0 + p * libm::cos(psi + phi - delta));
+            }
+        }
+        let mut y = [0.0f64; N * PERIODS];
+        filter.run(&u, &mut y);
+        for k in 8..PERIODS {
+            let phi = if k % 2 == 0 { phi0 } else { -phi0 };
+            let mut z = [(0.0f64, 0.0f64); 5];
+            for j in 0..N {
+                let yj = y[k * N + j];
+                let psi = core::f64::consts::PI * (2.0 * j as f64 / N as f64 - 1.0);
+                z[0].0 += yj / N as f64;
+                for (h, zh) in z.iter_mut().enumerate().skip(1) {
+                    zh.0 += 2.0 * yj * libm::cos(h as f64 * psi) / N as f64;
+                    zh.1 += 2.0 * yj * libm::sin(h as f64 * psi) / N as f64;
+                }
+            }
+            let mut got = [0.0f32; STATISTICS];
+            got[0] = z[0].0 as f32;
+            for h in 1..=4 {
+                let zc = Cf32::new(z[h].0 as f32, z[h].1 as f32) * correction[h - 1];
+                got[2 * h - 1] = zc.re;
+                got[2 * h] = zc.im;
+            }
+            let w = Cf32::from_polar(p as f32, delta as f32 - phi);
+            let want = model.mean(w, phi, 2.0 * phi);
+            let plain = model.mean(w, phi, 0.0);
+            let mut worst = 0.0f32;
+            let mut transient = 0.0f32;
+            for j in 0..STATISTICS {
+                worst = worst
+                    .max((got[j] as f64 / c) as f32 - want[j])
+                    .max(want[j] - (got[j] as f64 / c) as f32);
+                transient = transient.max((want[j] - plain[j]).abs());
+            }
+            assert!(worst < 2e-5, "period {k}: {worst} ({got:?} vs {want:?})");
+            // Not a trivial check: the transient itself is large.
+            assert!(transient > 1e-2, "{transient}");
+        }
+    }
+
+    #[test]
+    fn statistics_round_trip() {
+        let h = Harmonics {
+            dc: 1.0,
+            z: [
+                Cf32::new(2.0, 3.0),
+                Cf32::new(4.0, 5.0),
+                Cf32::new(6.0, 7.0),
+                Cf32::new(8.0, 9.0),
+            ],
+        };
+        assert_eq!(Harmonics::from_array(&h.to_array()), h);
+        assert!(h.is_finite());
+    }
+}
