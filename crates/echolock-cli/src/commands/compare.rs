@@ -200,9 +200,14 @@ pub fn table(rows: &[Row], budget_s: f64, runs: usize, calibration_s: f64) -> St
     t
 }
 
-/// Run `echolock compare`.
-pub fn run(a: CompareArgs) -> Result<(), CliError> {
-    let base = a.config.load()?;
+/// The Monte Carlo comparison of `a` (configuration `base`, loaded by the caller) and its JSON
+/// (`--json`): what `echolock compare` computes, one [`Point`] per swept |P| and δ (one point
+/// without a sweep). `progress` gets the fraction done.
+pub fn comparison(
+    a: &CompareArgs,
+    base: &echolock_runs::Config,
+    progress: &(dyn Fn(f64) + Sync),
+) -> Result<(Vec<Point>, serde_json::Value), CliError> {
     if !(a.budget_s.is_finite() && a.budget_s > 0.0 && a.budget_s <= 1e6) {
         return Err(CliError::input(format!(
             "--budget-s = {}: must be in (0, 1e6] s",
@@ -243,7 +248,6 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         .num_threads(threads)
         .build()
         .map_err(CliError::failure)?;
-    let sweeping = !a.polarisation.is_empty() || !a.phase_rad.is_empty();
     let beam = base.beam.polarisation;
     for &p in &a.polarisation {
         if !(p > 0.0 && p <= beam) {
@@ -273,7 +277,6 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         .iter()
         .flat_map(|&p| truth_d.iter().map(move |&d| (p, d)))
         .collect();
-    let progress = Progress::new("compare");
     let started = Instant::now();
     let mut points = Vec::with_capacity(grid.len());
     for (i, &(p, d)) in grid.iter().enumerate() {
@@ -287,7 +290,7 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         let n = grid.len() as f64;
         let rows = pool.install(|| {
             compare(&c, a.budget_s, a.runs, &methods, &cases, &|f| {
-                progress.set((i as f64 + f) / n)
+                progress((i as f64 + f) / n)
             })
         })?;
         let truth = rows
@@ -300,7 +303,6 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
             rows,
         });
     }
-    progress.finish();
     let wall = started.elapsed().as_secs_f64();
     let rows: Vec<Row> = points.iter().flat_map(|p| p.rows.iter().copied()).collect();
     let v = json!({
@@ -312,6 +314,26 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         "wall_seconds": wall,
         "methods": rows.iter().map(row_json).collect::<Vec<_>>(),
     });
+    Ok((points, v))
+}
+
+/// The configuration `echolock compare` starts from (`--config`, `--preset`).
+pub fn config(a: &CompareArgs) -> Result<echolock_runs::Config, CliError> {
+    a.config.load()
+}
+
+/// Run `echolock compare`.
+pub fn run(a: CompareArgs) -> Result<(), CliError> {
+    let base = config(&a)?;
+    let progress = Progress::new("compare");
+    let result = comparison(&a, &base, &|f| progress.set(f));
+    progress.finish();
+    let (points, v) = result?;
+    let sweeping = !a.polarisation.is_empty() || !a.phase_rad.is_empty();
+    let rows: Vec<Row> = points.iter().flat_map(|p| p.rows.iter().copied()).collect();
+    let cal = base.calibration.duration_s;
+    let threads = v["threads"].as_u64().unwrap_or(1);
+    let wall = v["wall_seconds"].as_f64().unwrap_or(f64::NAN);
     let md = if sweeping {
         sweep_table(&points, a.budget_s, a.runs)
     } else {
