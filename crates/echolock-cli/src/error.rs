@@ -37,8 +37,40 @@ impl CliError {
     }
 }
 
+/// Longest message printed (characters); the middle of a longer one is left out.
+const MAX_MESSAGE_CHARS: usize = 600;
+
+/// The message on one line, every word of it at most `format::ECHO_CHARS` long (a value
+/// echoed from the input, however long, is cut with its length), the whole at most
+/// [`MAX_MESSAGE_CHARS`].
 fn one_line(s: &str) -> String {
-    s.split_whitespace().collect::<Vec<_>>().join(" ")
+    let line = s
+        .split_whitespace()
+        .map(crate::format::truncated)
+        .collect::<Vec<_>>()
+        .join(" ");
+    let n = line.chars().count();
+    if n <= MAX_MESSAGE_CHARS {
+        return line;
+    }
+    let head: String = line.chars().take(MAX_MESSAGE_CHARS / 2).collect();
+    let tail: String = line.chars().skip(n - MAX_MESSAGE_CHARS / 2).collect();
+    format!("{head} … ({} characters left out) … {tail}", n - MAX_MESSAGE_CHARS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn messages_stay_short() {
+        let e = CliError::input(format!("`[beam] x` = {}: must be a number", "9".repeat(3 << 20)));
+        assert!(e.to_string().len() < 200, "{e}");
+        assert!(e.to_string().ends_with("must be a number"), "{e}");
+        let e = CliError::input("word ".repeat(100_000));
+        assert!(e.to_string().chars().count() < MAX_MESSAGE_CHARS + 60);
+        assert_eq!(CliError::input("a\n  b").to_string(), "a b");
+    }
 }
 
 impl fmt::Display for CliError {

@@ -30,3 +30,30 @@ pub fn pm(v: f64, e: f64) -> String {
     let digits = (1 - e.log10().floor() as i32).clamp(0, 12) as usize;
     format!("{v:.digits$} ± {e:.digits$}")
 }
+
+/// Longest text echoed from the user's input into a message (characters).
+pub const ECHO_CHARS: usize = 60;
+
+/// `text` as an error message echoes it: at most [`ECHO_CHARS`] characters, a longer value
+/// cut with how long it was (a 3 MB configuration value makes a short message).
+pub fn truncated(text: &str) -> String {
+    let n = text.chars().count();
+    if n <= ECHO_CHARS {
+        return text.to_string();
+    }
+    let head: String = text.chars().take(ECHO_CHARS / 2).collect();
+    format!("{head}… ({n} characters)")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_values_are_cut() {
+        assert_eq!(truncated("short"), "short");
+        let t = truncated(&"a".repeat(3_000_000));
+        assert!(t.len() < 80, "{t}");
+        assert!(t.ends_with("(3000000 characters)"), "{t}");
+    }
+}

@@ -30,6 +30,10 @@ use error::CliError;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Memory the file readers may use (the file, inflated `.mat` variables, every value
+    /// read), e.g. `256M`, `2G`: a file that needs more is refused before it is read.
+    #[arg(long, global = true, value_name = "BYTES", default_value = "512M")]
+    max_memory: String,
 }
 
 #[derive(Subcommand, Debug)]
@@ -77,6 +81,13 @@ enum ConfigCommand {
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
+    let max_memory = echolock_facility::limits::parse_bytes(&cli.max_memory).map_err(|e| {
+        CliError::input(format!(
+            "--max-memory = {}: {e}; give bytes with an optional unit K, M, G or T (default 512M)",
+            format::truncated(&cli.max_memory)
+        ))
+    })?;
+    echolock_facility::limits::set_max_memory_bytes(max_memory);
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Harmonics(a) => harmonics::run(a),

@@ -94,10 +94,15 @@ struct Table<'t> {
     rows: Vec<(u64, Vec<&'t str>)>,
 }
 
+/// A CSV or JSON file's text. Parsed, a byte of text takes at most
+/// [`TEXT_EXPANSION`] bytes (a one-byte cell is a 16-byte slice and an 8-byte number), so
+/// the file may be at most the memory limit over that ([`crate::limits`]).
 fn read_text(path: &Path) -> Result<String, FacilityError> {
-    let bytes = std::fs::read(path).map_err(|e| FacilityError::new(path, e))?;
-    String::from_utf8(bytes).map_err(|e| FacilityError::new(path, format!("not UTF-8 text ({e})")))
+    crate::limits::read_text(path, TEXT_EXPANSION)
 }
+
+/// How many bytes of memory a byte of CSV or JSON text may take once parsed.
+pub const TEXT_EXPANSION: usize = 32;
 
 fn split_table<'t>(path: &Path, text: &'t str) -> Result<Table<'t>, FacilityError> {
     let mut lines = text
@@ -562,7 +567,7 @@ fn json_numbers(path: &Path, v: &Value, dotted: &str) -> Result<Vec<f64>, Facili
 
 /// Read the JSON sidecar `dy/<name>.json`.
 pub fn read_dy_meta(path: &Path) -> Result<DyMeta, FacilityError> {
-    let text = std::fs::read_to_string(path).map_err(|e| FacilityError::new(path, e))?;
+    let text = read_text(path)?;
     let root: Value = serde_json::from_str(&text).map_err(|e| {
         FacilityError::new(path, format!("not valid JSON: {e}")).at_line(e.line() as u64)
     })?;

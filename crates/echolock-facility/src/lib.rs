@@ -2,7 +2,8 @@
 //! `../shared/data/cambridge/`): everything that is specific to the facility rather than to
 //! a measurement method.
 //!
-//! * [`mat`]: a MATLAB v5 `.mat` reader (the facility's `dy` files), bounded by the file;
+//! * [`mat`]: a MATLAB v5 `.mat` reader (the facility's `dy` files), bounded by the file
+//!   and by the memory limit of [`limits`] (512 MiB unless set);
 //! * [`dy_mat`]: a `dy` measurement from its `.mat` file; [`export`]: from the CSV export
 //!   with its JSON sidecar, the facility's own results, calibration scans;
 //! * [`reduction`]: the facility's four-point reduction of a `dy` measurement, reproduced
@@ -22,6 +23,7 @@ pub mod export;
 pub mod isf_files;
 pub mod isf_processed;
 pub mod isf_raw;
+pub mod limits;
 pub mod mat;
 pub mod reduction;
 

@@ -8,9 +8,14 @@
 //!
 //! Nothing in a file is trusted: every length is checked against the bytes that remain,
 //! array sizes are checked for overflow and against the data present before anything is
-//! allocated, inflation is capped, and nesting is limited. Any byte string gives a value or
-//! a [`MatError`] (with the byte offset and the variable/field path), never a panic — a
-//! property test feeds it arbitrary and mutated files.
+//! allocated, and nesting is limited. What a parse keeps in memory — the file, a compressed
+//! variable's inflated bytes while it is parsed, every value (an `f64` per number whatever
+//! its storage type, the nodes of structs and cells, zero-field structs included) — is
+//! charged against a memory limit ([`crate::limits`], 512 MiB by default) *before* it is
+//! allocated; a compressed variable's declared size is checked before it is inflated, and
+//! its inflation stops at what the limit leaves. Any byte string gives a value or a
+//! [`MatError`] (with the byte offset and the variable/field path), never a panic — a
+//! property test and a coverage-guided fuzzer (`fuzz/`) feed it arbitrary and mutated files.
 
 /// Why a `.mat` file could not be read.
 #[derive(Clone, Debug, PartialEq)]
@@ -225,8 +230,64 @@ const MI_UTF32: u32 = 18;
 
 /// Deepest nesting of structs and cells accepted.
 pub const MAX_DEPTH: usize = 48;
-/// Largest inflated size of one compressed variable (bytes).
+/// Largest inflated size of one compressed variable (bytes), whatever the memory limit.
 pub const MAX_INFLATED_BYTES: usize = 1 << 30;
+
+/// The memory a parse may still use: every allocation that grows with the file is charged
+/// here first.
+struct Budget {
+    limit: usize,
+    used: std::cell::Cell<usize>,
+}
+
+impl Budget {
+    fn new(limit: usize) -> Self {
+        Budget {
+            limit,
+            used: std::cell::Cell::new(0),
+        }
+    }
+
+    fn left(&self) -> usize {
+        self.limit.saturating_sub(self.used.get())
+    }
+
+    /// Charge `count × each` bytes for `what`, or refuse.
+    fn charge(
+        &self,
+        ctx: &Ctx,
+        offset: usize,
+        count: usize,
+        each: usize,
+        what: impl FnOnce() -> String,
+    ) -> Result<(), MatError> {
+        let need = count.checked_mul(each);
+        match need {
+            Some(n) if n <= self.left() => {
+                self.used.set(self.used.get() + n);
+                Ok(())
+            }
+            _ => Err(ctx.err(
+                offset,
+                format!(
+                    "{} would need {} of memory, more than the {} left of the memory limit {} (raise it with --max-memory)",
+                    what(),
+                    crate::limits::human_bytes(count as u128 * each as u128),
+                    crate::limits::human_bytes(self.left() as u128),
+                    crate::limits::human_bytes(self.limit as u128)
+                ),
+            )),
+        }
+    }
+
+    fn release(&self, bytes: usize) {
+        self.used.set(self.used.get().saturating_sub(bytes));
+    }
+}
+
+const VALUE_BYTES: usize = std::mem::size_of::<MatValue>();
+const VEC_BYTES: usize = std::mem::size_of::<Vec<MatValue>>();
+const STRING_BYTES: usize = std::mem::size_of::<String>();
 
 #[derive(Clone, Copy)]
 struct Cursor<'a> {
@@ -333,21 +394,73 @@ impl<'a> Cursor<'a> {
 }
 
 /// Inflate a zlib stream (the contents of a `miCOMPRESSED` element). The output is capped
-/// at 1100 times the input (zlib's ratio is at most ≈ 1032) and at [`MAX_INFLATED_BYTES`].
-pub fn inflate_zlib(data: &[u8]) -> Result<Vec<u8>, String> {
-    let limit = data
+/// at 1100 times the input (zlib's ratio is at most ≈ 1032), at [`MAX_INFLATED_BYTES`] and
+/// at `max_bytes`.
+pub fn inflate_zlib(data: &[u8], max_bytes: usize) -> Result<Vec<u8>, String> {
+    let ratio = data
         .len()
         .saturating_mul(1100)
         .clamp(1 << 16, MAX_INFLATED_BYTES);
-    miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(data, limit)
-        .map_err(|e| format!("{:?}", e.status))
+    let limit = ratio.min(max_bytes);
+    miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(data, limit).map_err(|e| {
+        if e.status == miniz_oxide::inflate::TINFLStatus::HasMoreOutput {
+            if limit < ratio {
+                format!(
+                    "inflates to more than {}, the memory left under the limit (raise it with --max-memory)",
+                    crate::limits::human_bytes(limit as u128)
+                )
+            } else {
+                format!(
+                    "inflates to more than {} (1100 times its size, more than zlib can compress)",
+                    crate::limits::human_bytes(limit as u128)
+                )
+            }
+        } else {
+            format!("{:?}", e.status)
+        }
+    })
 }
 
-/// Parse a whole `.mat` file.
+/// The size a compressed element says it inflates to: the first 8 inflated bytes are the
+/// tag of the element inside (`None` if they do not inflate).
+fn declared_inflated_size(data: &[u8], big_endian: bool) -> Option<usize> {
+    let head = match miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(data, 8) {
+        Ok(v) => v,
+        Err(e) => e.output,
+    };
+    if head.len() < 8 {
+        return None;
+    }
+    let word = |b: &[u8]| {
+        let b = [b[0], b[1], b[2], b[3]];
+        if big_endian {
+            u32::from_be_bytes(b)
+        } else {
+            u32::from_le_bytes(b)
+        }
+    };
+    if word(&head[0..4]) >> 16 != 0 {
+        return Some(8);
+    }
+    Some(8 + word(&head[4..8]) as usize)
+}
+
+/// Parse a whole `.mat` file within the memory limit in force
+/// ([`crate::limits::max_memory_bytes`]).
 pub fn parse(bytes: &[u8]) -> Result<MatFile, MatError> {
+    parse_with_limit(bytes, crate::limits::max_memory_bytes())
+}
+
+/// Parse a whole `.mat` file, using at most `max_memory_bytes` (the file's own bytes
+/// included): what would need more is refused before it is allocated.
+pub fn parse_with_limit(bytes: &[u8], max_memory_bytes: usize) -> Result<MatFile, MatError> {
     let top = Ctx {
         path: String::new(),
     };
+    let budget = Budget::new(max_memory_bytes);
+    budget.charge(&top, 0, bytes.len(), 1, || {
+        format!("the file of {} bytes", bytes.len())
+    })?;
     if bytes.len() < 128 {
         return Err(top.err(
             bytes.len(),
@@ -388,7 +501,18 @@ pub fn parse(bytes: &[u8]) -> Result<MatFile, MatError> {
         let el = cur.element(&top)?;
         match el.kind {
             MI_COMPRESSED => {
-                let inflated = inflate_zlib(el.data).map_err(|e| {
+                // Refuse a variable whose declared size the limit cannot hold before
+                // inflating anything; the inflation itself stops at what the limit leaves.
+                if let Some(declared) = declared_inflated_size(el.data, big_endian) {
+                    budget.charge(&top, el.at, declared, 1, || {
+                        format!(
+                            "compressed element ({} bytes) declares {declared} bytes inflated, which",
+                            el.data.len()
+                        )
+                    })?;
+                    budget.release(declared);
+                }
+                let inflated = inflate_zlib(el.data, budget.left()).map_err(|e| {
                     top.err(
                         el.at,
                         format!(
@@ -397,6 +521,7 @@ pub fn parse(bytes: &[u8]) -> Result<MatFile, MatError> {
                         ),
                     )
                 })?;
+                budget.charge(&top, el.at, inflated.len(), 1, || "inflating".into())?;
                 let mut inner = Cursor {
                     data: &inflated,
                     pos: 0,
@@ -405,13 +530,14 @@ pub fn parse(bytes: &[u8]) -> Result<MatFile, MatError> {
                 };
                 while inner.remaining() > 0 {
                     let e = inner.element(&top)?;
-                    if let Some(v) = top_level(&inner, &e, &top)? {
+                    if let Some(v) = top_level(&inner, &e, &top, &budget)? {
                         variables.push(v);
                     }
                 }
+                budget.release(inflated.len());
             }
             _ => {
-                if let Some(v) = top_level(&cur, &el, &top)? {
+                if let Some(v) = top_level(&cur, &el, &top, &budget)? {
                     variables.push(v);
                 }
             }
@@ -427,6 +553,7 @@ fn top_level(
     cur: &Cursor<'_>,
     el: &Element<'_>,
     ctx: &Ctx,
+    budget: &Budget,
 ) -> Result<Option<(String, MatValue)>, MatError> {
     if el.kind != MI_MATRIX {
         // Other top-level elements carry nothing we read.
@@ -438,11 +565,17 @@ fn top_level(
         big_endian: cur.big_endian,
         base: el.at,
     };
-    let (name, value) = matrix(sub, ctx, 0, Label::Top)?;
+    budget.charge(ctx, el.at, 1, VALUE_BYTES + STRING_BYTES, || "a variable".into())?;
+    let (name, value) = matrix(sub, ctx, 0, Label::Top, budget)?;
     Ok(Some((name, value)))
 }
 
-fn numbers_of(el: &Element<'_>, big_endian: bool, ctx: &Ctx) -> Result<Vec<f64>, MatError> {
+fn numbers_of(
+    el: &Element<'_>,
+    big_endian: bool,
+    ctx: &Ctx,
+    budget: &Budget,
+) -> Result<Vec<f64>, MatError> {
     let d = el.data;
     macro_rules! conv {
         ($t:ty, $n:expr) => {{
@@ -457,6 +590,9 @@ fn numbers_of(el: &Element<'_>, big_endian: bool, ctx: &Ctx) -> Result<Vec<f64>,
                     ),
                 ));
             }
+            budget.charge(ctx, el.at, d.len() / width, 8, || {
+                format!("{} numbers (as f64)", d.len() / width)
+            })?;
             d.chunks_exact($n)
                 .map(|c| {
                     let mut b = [0u8; $n];
@@ -490,8 +626,17 @@ fn numbers_of(el: &Element<'_>, big_endian: bool, ctx: &Ctx) -> Result<Vec<f64>,
     })
 }
 
-fn text_of(el: &Element<'_>, big_endian: bool, ctx: &Ctx) -> Result<String, MatError> {
+fn text_of(
+    el: &Element<'_>,
+    big_endian: bool,
+    ctx: &Ctx,
+    budget: &Budget,
+) -> Result<String, MatError> {
     let d = el.data;
+    // At most 3 bytes of UTF-8 (a replacement character) per stored byte.
+    budget.charge(ctx, el.at, d.len(), 3, || {
+        format!("text of {} bytes", d.len())
+    })?;
     match el.kind {
         MI_UTF8 | MI_INT8 | MI_UINT8 => Ok(String::from_utf8_lossy(d).into_owned()),
         MI_UTF16 | MI_UINT16 | MI_INT16 => {
@@ -563,6 +708,7 @@ fn matrix(
     parent: &Ctx,
     depth: usize,
     label: Label<'_>,
+    budget: &Budget,
 ) -> Result<(String, MatValue), MatError> {
     if depth > MAX_DEPTH {
         return Err(parent.err(
@@ -660,6 +806,9 @@ fn matrix(
                     ),
                 ));
             }
+            budget.charge(&ctx, cur.offset(), numel, VALUE_BYTES, || {
+                format!("a cell of {numel} elements")
+            })?;
             let mut elements = Vec::with_capacity(numel);
             for k in 0..numel {
                 let el = cur.element(&ctx)?;
@@ -672,7 +821,7 @@ fn matrix(
                     big_endian: be,
                     base: el.at,
                 };
-                let (_, v) = matrix(sub, &ctx, depth + 1, Label::Cell(k + 1))?;
+                let (_, v) = matrix(sub, &ctx, depth + 1, Label::Cell(k + 1), budget)?;
                 elements.push(v);
             }
             MatValue::Cell { dims, elements }
@@ -693,6 +842,15 @@ fn matrix(
             let names_el = cur.element(&ctx)?;
             if !matches!(names_el.kind, MI_INT8 | MI_UINT8 | MI_UTF8) {
                 return Err(ctx.err(names_el.at, "field names missing (expected miINT8)"));
+            }
+            if flen > 0 {
+                budget.charge(
+                    &ctx,
+                    names_el.at,
+                    names_el.data.len() / flen,
+                    STRING_BYTES + flen,
+                    || format!("{} field names", names_el.data.len() / flen),
+                )?;
             }
             let fields: Vec<String> = if flen == 0 {
                 if !names_el.data.is_empty() {
@@ -732,6 +890,20 @@ fn matrix(
                     ),
                 ));
             }
+            // Each element is a list of its fields' values, even with no fields: a zero-field
+            // struct holds no bytes in the file but its elements still take memory.
+            let each = fields
+                .len()
+                .checked_mul(VALUE_BYTES)
+                .and_then(|b| b.checked_add(VEC_BYTES))
+                .ok_or_else(|| ctx.err(cur.offset(), "struct size overflows"))?;
+            budget.charge(&ctx, cur.offset(), numel, each, || {
+                format!(
+                    "a {} struct ({numel} elements × {} fields)",
+                    dims_str(&dims),
+                    fields.len()
+                )
+            })?;
             let mut elements = Vec::with_capacity(numel);
             for k in 0..numel {
                 let mut values = Vec::with_capacity(fields.len());
@@ -752,7 +924,7 @@ fn matrix(
                         big_endian: be,
                         base: el.at,
                     };
-                    let (_, v) = matrix(sub, &ectx, depth + 1, Label::Field(f))?;
+                    let (_, v) = matrix(sub, &ectx, depth + 1, Label::Field(f), budget)?;
                     values.push(v);
                 }
                 elements.push(values);
@@ -769,9 +941,11 @@ fn matrix(
         }
         4 => {
             let el = cur.element(&ctx)?;
-            let text = text_of(&el, be, &ctx)?;
+            let text = text_of(&el, be, &ctx, budget)?;
             // Multi-row char arrays are stored column-major; rebuild the rows.
             let text = if dims.len() == 2 && dims[0] > 1 && dims[1] > 0 {
+                let n = text.chars().count();
+                budget.charge(&ctx, el.at, n, 8, || format!("{n} characters"))?;
                 let chars: Vec<char> = text.chars().collect();
                 if chars.len() == numel {
                     let (r, c) = (dims[0], dims[1]);
@@ -792,7 +966,7 @@ fn matrix(
                 return Err(ctx.err(flags_el.at, format!("unknown numeric class {class}")));
             };
             let re_el = cur.element(&ctx)?;
-            let real = numbers_of(&re_el, be, &ctx)?;
+            let real = numbers_of(&re_el, be, &ctx, budget)?;
             if real.len() != numel {
                 return Err(ctx.err(
                     re_el.at,
@@ -805,7 +979,7 @@ fn matrix(
             }
             let imag = if complex {
                 let im_el = cur.element(&ctx)?;
-                let im = numbers_of(&im_el, be, &ctx)?;
+                let im = numbers_of(&im_el, be, &ctx, budget)?;
                 if im.len() != numel {
                     return Err(ctx.err(
                         im_el.at,
@@ -1088,6 +1262,132 @@ pub(crate) mod tests {
         let huge = w.structure("h", &[1_000_000, 1000], &["a"], &[]);
         let e = parse(&w.file(&[huge], false)).unwrap_err();
         assert!(e.message.contains("cannot fit"), "{e}");
+    }
+
+    /// The hostile files of issue 18, built in memory (the CLI tests write them to disk and
+    /// measure the peak RSS of `echolock fourpoint` on them).
+    pub mod hostile {
+        use super::*;
+
+        /// A file whose one compressed variable is a `uint8` array of `n` zero bytes
+        /// (a double array stored as miUINT8): ~1 MB for n = 1 GiB.
+        pub fn inflation_bomb(name: &str, n: usize) -> Vec<u8> {
+            let w = Writer { big_endian: false };
+            // Header elements, then the miUINT8 tag, then n zero bytes, streamed into the
+            // compressor so the n bytes are never held.
+            let mut body = w.header_elements(6, &[n as i32, 1], name);
+            body.extend(MI_UINT8.to_le_bytes());
+            body.extend((n as u32).to_le_bytes());
+            let total = body.len() + n.div_ceil(8) * 8;
+            let mut head = MI_MATRIX.to_le_bytes().to_vec();
+            head.extend((total as u32).to_le_bytes());
+            head.extend(&body);
+            let z = deflate_with_zeros(&head, total + 8 - head.len());
+            let mut out = w.file(&[], false);
+            out.extend(MI_COMPRESSED.to_le_bytes());
+            out.extend((z.len() as u32).to_le_bytes());
+            out.extend(z);
+            out
+        }
+
+        fn deflate_with_zeros(head: &[u8], zeros: usize) -> Vec<u8> {
+            use miniz_oxide::deflate::core::{
+                CompressorOxide, TDEFLFlush, TDEFLStatus, compress, create_comp_flags_from_zip_params,
+            };
+            let flags = create_comp_flags_from_zip_params(6, 1, 0);
+            let mut c = CompressorOxide::new(flags);
+            let mut out = Vec::new();
+            let mut buf = vec![0u8; 1 << 16];
+            let zero = vec![0u8; 1 << 20];
+            let mut feed = |input: &[u8], flush: TDEFLFlush, out: &mut Vec<u8>| {
+                let mut input = input;
+                loop {
+                    let (st, used, made) = compress(&mut c, input, &mut buf, flush);
+                    out.extend(&buf[..made]);
+                    input = &input[used..];
+                    if st == TDEFLStatus::Done || (input.is_empty() && made < buf.len()) {
+                        break;
+                    }
+                    assert!(st != TDEFLStatus::BadParam);
+                }
+            };
+            feed(head, TDEFLFlush::None, &mut out);
+            let mut left = zeros;
+            while left > 0 {
+                let k = left.min(zero.len());
+                feed(&zero[..k], TDEFLFlush::None, &mut out);
+                left -= k;
+            }
+            feed(&[], TDEFLFlush::Finish, &mut out);
+            out
+        }
+
+        /// An uncompressed struct with no fields of `rows × cols` elements.
+        pub fn zero_field_struct(rows: i32, cols: i32) -> Vec<u8> {
+            let w = Writer { big_endian: false };
+            let mut body = w.header_elements(2, &[rows, cols], "meas");
+            body.extend(w.element(MI_INT32, &1u32.to_le_bytes()));
+            body.extend(w.element(MI_INT8, b""));
+            w.file(&[w.element(MI_MATRIX, &body)], false)
+        }
+
+        #[test]
+        fn an_inflation_bomb_is_refused_before_inflating() {
+            let bomb = inflation_bomb("meas", 1 << 30);
+            assert!(bomb.len() < 1_200_000, "{} bytes", bomb.len());
+            let e = parse(&bomb).unwrap_err();
+            assert!(e.message.contains("memory limit"), "{e}");
+            assert!(e.message.contains("1073741"), "{e}");
+            // A variable that fits the limit when inflated, but not once its bytes are
+            // numbers (8 bytes each), is refused before conversion.
+            let small = inflation_bomb("x", 40 << 20);
+            let e = parse_with_limit(&small, 200 << 20).unwrap_err();
+            assert!(e.message.contains("numbers (as f64)"), "{e}");
+            // The same with room enough reads.
+            let f = parse_with_limit(&small, 400 << 20).unwrap();
+            assert_eq!(f.get("x").unwrap().numel(), 40 << 20);
+        }
+
+        #[test]
+        fn a_lying_declared_size_still_stops_at_the_limit() {
+            // Declare 16 bytes, inflate to 8 MiB: the inflation stops at the limit.
+            let w = Writer { big_endian: false };
+            let mut head = MI_MATRIX.to_le_bytes().to_vec();
+            head.extend(16u32.to_le_bytes());
+            let z = deflate_with_zeros(&head, 8 << 20);
+            let mut f = w.file(&[], false);
+            f.extend(MI_COMPRESSED.to_le_bytes());
+            f.extend((z.len() as u32).to_le_bytes());
+            f.extend(z);
+            let e = parse_with_limit(&f, 1 << 20).unwrap_err();
+            assert!(e.message.contains("memory left under the limit"), "{e}");
+        }
+
+        #[test]
+        fn zero_field_structs_are_bounded() {
+            let f = zero_field_struct(100_000_000, 1);
+            assert!(f.len() <= 208, "{} bytes", f.len());
+            let e = parse(&f).unwrap_err();
+            assert!(e.message.contains("100000000×1 struct"), "{e}");
+            assert!(e.message.contains("memory limit"), "{e}");
+            let e = parse(&zero_field_struct(i32::MAX, i32::MAX)).unwrap_err();
+            assert!(
+                e.message.contains("memory limit") || e.message.contains("overflow"),
+                "{e}"
+            );
+            // A small one reads.
+            let ok = parse(&zero_field_struct(3, 1)).unwrap();
+            assert_eq!(ok.get("meas").unwrap().numel(), 3);
+        }
+
+        #[test]
+        fn cells_and_text_are_charged() {
+            let w = Writer { big_endian: false };
+            let long = "x".repeat(10_000);
+            let f = w.file(&[w.text("t", &long)], true);
+            assert!(parse_with_limit(&f, 20_000).is_err());
+            assert!(parse_with_limit(&f, 100_000).is_ok());
+        }
     }
 
     mod properties {
