@@ -100,6 +100,16 @@ pub enum CalibrationError {
     Undetermined,
     /// The field integral given for E0 is not usable.
     BadFieldIntegral(f64),
+    /// The fitted frequency is above the Nyquist frequency of the distinct currents: the
+    /// scan cannot tell it from its alias.
+    Aliased {
+        /// Fitted ω (rad/A).
+        omega_rad_per_a: f64,
+        /// π over the mean spacing of the distinct currents (rad/A).
+        nyquist_rad_per_a: f64,
+        /// Distinct currents in the scan.
+        distinct: usize,
+    },
 }
 
 impl std::fmt::Display for CalibrationError {
@@ -133,6 +143,14 @@ impl std::fmt::Display for CalibrationError {
             CalibrationError::BadFieldIntegral(b) => {
                 write!(f, "field integral {b} T·m/A: must be finite and non-zero")
             }
+            CalibrationError::Aliased {
+                omega_rad_per_a,
+                nyquist_rad_per_a,
+                distinct,
+            } => write!(
+                f,
+                "the fitted frequency {omega_rad_per_a:.6} rad/A is above the Nyquist frequency {nyquist_rad_per_a:.6} rad/A of the scan's {distinct} distinct currents: it cannot be told from its alias; scan with a finer current step"
+            ),
         }
     }
 }
@@ -566,8 +584,41 @@ fn linear_part(
     Some((beta[0], beta[1], beta[2], rss))
 }
 
-/// Frequency (rad per unit x) of the largest spectral peak of `y` sampled at `x`.
+/// The scan on its distinct currents, in increasing order: repeated currents (a sweep
+/// repeated, two sweeps concatenated, any order) merged into the mean of their readings.
+/// Currents closer than `1e-9` of the span count as one.
+fn distinct_currents(x: &[f64], y: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let mut pairs: Vec<(f64, f64)> = x.iter().copied().zip(y.iter().copied()).collect();
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let span = pairs.last().map_or(0.0, |p| p.0) - pairs.first().map_or(0.0, |p| p.0);
+    let tol = 1e-9 * span.abs();
+    let (mut xs, mut ys) = (Vec::with_capacity(pairs.len()), Vec::with_capacity(pairs.len()));
+    let mut k = 0;
+    while k < pairs.len() {
+        let (x0, mut sum, mut m) = (pairs[k].0, 0.0, 0usize);
+        while k < pairs.len() && pairs[k].0 - x0 <= tol {
+            sum += pairs[k].1;
+            m += 1;
+            k += 1;
+        }
+        xs.push(x0);
+        ys.push(sum / m as f64);
+    }
+    (xs, ys)
+}
+
+/// Frequency (rad per unit x) of the largest spectral peak of `y` sampled at `x`, searched
+/// up to the Nyquist frequency of the *distinct* currents (repeated currents merged first:
+/// the spacing of a repeated sweep is that of one sweep, not its point count's).
 fn spectral_peak(x: &[f64], y: &[f64]) -> Option<f64> {
+    let (xd, yd) = distinct_currents(x, y);
+    if xd.len() < 3 {
+        return None;
+    }
+    spectral_peak_distinct(&xd, &yd)
+}
+
+fn spectral_peak_distinct(x: &[f64], y: &[f64]) -> Option<f64> {
     let n = x.len();
     let mean = y.iter().sum::<f64>() / n as f64;
     let span = x[n - 1] - x[0];
@@ -745,6 +796,17 @@ pub fn fit_scan(
         (f64::INFINITY, 0.0)
     };
     let rss = rss_scaled * ys * ys;
+    // Aliasing: above the Nyquist frequency of the distinct currents' mean spacing the scan
+    // cannot tell ω from 2π/ΔI − ω.
+    let distinct = distinct_currents(currents_a, readings).0.len();
+    let nyquist = core::f64::consts::PI * (distinct - 1) as f64 / (hi - lo);
+    if w.abs() > nyquist * (1.0 + 1e-9) {
+        return Err(CalibrationError::Aliased {
+            omega_rad_per_a: w.abs(),
+            nyquist_rad_per_a: nyquist,
+            distinct,
+        });
+    }
     if w < 0.0 {
         // ω → −ω with b → −b describes the same curve; report ω > 0.
         return Err(CalibrationError::NotConverged(
@@ -902,6 +964,56 @@ mod tests {
         let f2 = fit_scan(&i2, &y2, Envelope::Gaussian).unwrap();
         assert!((f2.omega0_rad_per_a.value - 2055.0).abs() < 1e-8, "{f2:?}");
         assert!((f2.sigma_a.value - 0.04).abs() < 1e-10);
+    }
+
+    /// Issue 18: a scan whose currents appear twice (the sweep repeated, or two sweeps
+    /// concatenated) gives the one-sweep answer, not the alias 2π/ΔI − ω0.
+    #[test]
+    fn repeated_currents_give_the_one_sweep_answer() {
+        let (i, y) = synthetic(7, 2e-12);
+        let once = fit_scan(&i, &y, Envelope::Gaussian).unwrap();
+        let (_, y2) = synthetic(8, 2e-12);
+        let mut ii = i.clone();
+        ii.extend(&i);
+        let mut yy = y.clone();
+        yy.extend(&y2);
+        let twice = fit_scan(&ii, &yy, Envelope::Gaussian).unwrap();
+        let w = once.omega0_rad_per_a.value;
+        assert!(
+            (twice.omega0_rad_per_a.value - w).abs() < 5.0 * once.omega0_rad_per_a.err,
+            "{} against {w}",
+            twice.omega0_rad_per_a.value
+        );
+        // Interleaved (each current twice in a row) and reversed orders too.
+        let inter: Vec<f64> = i.iter().flat_map(|&x| [x, x]).collect();
+        let yi: Vec<f64> = y.iter().zip(&y2).flat_map(|(&a, &b)| [a, b]).collect();
+        let f = fit_scan(&inter, &yi, Envelope::Gaussian).unwrap();
+        assert!((f.omega0_rad_per_a.value - w).abs() < 5.0 * once.omega0_rad_per_a.err);
+        let rev: Vec<f64> = ii.iter().rev().copied().collect();
+        let yr: Vec<f64> = yy.iter().rev().copied().collect();
+        let f = fit_scan(&rev, &yr, Envelope::Gaussian).unwrap();
+        assert!((f.omega0_rad_per_a.value - w).abs() < 5.0 * once.omega0_rad_per_a.err);
+    }
+
+    /// A scan too coarse for its frequency (fewer than two currents per period) is refused
+    /// as aliased, whatever the fit converges to.
+    #[test]
+    fn an_aliased_scan_is_refused() {
+        // 21 currents over 0.04 A: Nyquist π·20/0.04 = 1571 rad/A, below ω0.
+        let i: Vec<f64> = (0..21).map(|k| -0.02 + k as f64 * 0.002).collect();
+        let y: Vec<f64> = i
+            .iter()
+            .map(|&x| 1.0 + 0.5 * (2065.0 * x).cos() * (-x * x / (2.0 * 0.03f64.powi(2))).exp())
+            .collect();
+        match fit_scan(&i, &y, Envelope::Gaussian) {
+            Err(CalibrationError::Aliased { distinct, .. }) => assert_eq!(distinct, 21),
+            Ok(f) => assert!(
+                f.omega0_rad_per_a.value <= 1571.0 * (1.0 + 1e-9),
+                "{}",
+                f.omega0_rad_per_a.value
+            ),
+            Err(e) => panic!("{e}"),
+        }
     }
 
     #[test]

@@ -76,6 +76,14 @@ pub enum FitError {
         /// The smallest relative pivot of the factorisation.
         relative_pivot: f64,
     },
+    /// The currents' phases Ω(I − I0) nearly coincide (currents whole periods apart, or
+    /// nearly): A and B are not determined, although rounding may keep the fit from being
+    /// exactly singular.
+    PhasesNotSpread {
+        /// Smallest eigenvalue of the covariance of `(w cos Ωx, w sin Ωx)` over the set (0.5
+        /// for phases spread evenly around the circle).
+        spread: f64,
+    },
     /// A noise estimate was asked from the residuals of a set with no residual degree of
     /// freedom (N = 3).
     NoResidualDof,
@@ -113,6 +121,10 @@ impl std::fmt::Display for FitError {
                 f,
                 "the currents do not determine A, B and C (singular fit, relative pivot {relative_pivot:.1e}): they must cover different phases of the oscillation, not be equal or whole periods apart"
             ),
+            FitError::PhasesNotSpread { spread } => write!(
+                f,
+                "the currents' phases Ω(I − I0) nearly coincide (spread {spread:.1e}; evenly spread phases give 0.5, at least {MIN_PHASE_SPREAD:.0e} is needed): the currents are (close to) whole periods apart and do not determine A and B; space them a fraction of a period apart (a quarter period for four points)"
+            ),
             FitError::NoResidualDof => write!(
                 f,
                 "a noise estimate from the residuals needs at least 4 points (3 parameters are fitted)"
@@ -134,6 +146,30 @@ impl std::error::Error for FitError {}
 
 /// Relative pivot below which a design is refused as singular.
 pub const SINGULAR_PIVOT: f64 = 1e-9;
+
+/// Smallest accepted spread of a set's phases: the smallest eigenvalue of the covariance of
+/// `(w cos Ωx, w sin Ωx)` over its currents (0.5 for phases spread evenly around the
+/// circle). Below it the variances of A and B are more than ~500 times those of an evenly
+/// spread set of the same size: the set is (close to) whole periods apart.
+pub const MIN_PHASE_SPREAD: f64 = 1e-3;
+
+/// Smallest eigenvalue of the covariance of the rows' first two columns.
+fn phase_spread(rows: &[[f64; 3]]) -> f64 {
+    let n = rows.len() as f64;
+    let (m0, m1) = rows
+        .iter()
+        .fold((0.0, 0.0), |(a, b), r| (a + r[0] / n, b + r[1] / n));
+    let (mut s00, mut s01, mut s11) = (0.0, 0.0, 0.0);
+    for r in rows {
+        let (d0, d1) = (r[0] - m0, r[1] - m1);
+        s00 += d0 * d0 / n;
+        s01 += d0 * d1 / n;
+        s11 += d1 * d1 / n;
+    }
+    let half_tr = 0.5 * (s00 + s11);
+    let det = s00 * s11 - s01 * s01;
+    half_tr - (half_tr * half_tr - det).max(0.0).sqrt()
+}
 
 /// The factorised design of one set of currents: applies to any readings at those currents.
 #[derive(Clone, Debug, PartialEq)]
@@ -302,6 +338,7 @@ impl NPointDesign {
             data[index] = [w * c, w * s, 1.0];
         }
         let (rows, q) = data.split_at_mut(n);
+        let spread = phase_spread(rows);
         // Well-conditioned designs (every four-point set over one period) are solved by the
         // normal equations, (XᵀX)⁻¹ by cofactors: exact to a few ulps when cond(X) is small,
         // and cheap. Poorer ones go through a QR factorisation, which keeps full accuracy
@@ -346,6 +383,9 @@ impl NPointDesign {
                 [[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]
             }
         };
+        if !(spread >= MIN_PHASE_SPREAD) {
+            return Err(FitError::PhasesNotSpread { spread });
+        }
         Ok(NPointDesign {
             data,
             unit_cov,
@@ -761,7 +801,14 @@ mod tests {
             for _ in 0..20 {
                 let currents: Vec<f64> = (0..n).map(|_| u.sample(&mut rng)).collect();
                 let y: Vec<f64> = (0..n).map(|_| u.sample(&mut rng)).collect();
-                let d = NPointDesign::new(&model(), &currents).unwrap();
+                // Random currents may bunch in phase: such sets are refused (issue 18).
+                let d = match NPointDesign::new(&model(), &currents) {
+                    Err(FitError::PhasesNotSpread { spread }) => {
+                        assert!(spread < MIN_PHASE_SPREAD);
+                        continue;
+                    }
+                    other => other.unwrap(),
+                };
                 let fit = d.fit(&y).unwrap();
                 let (beta, inv) = normal_equations(d.rows(), &y);
                 let scale = beta.iter().map(|b| b.abs()).fold(1.0, f64::max);
@@ -810,7 +857,25 @@ mod tests {
             &[0.1, 0.1 + period, 0.1 + 2.0 * period, 0.1 + 3.0 * period],
         )
         .unwrap_err();
-        assert!(matches!(e, FitError::Singular { .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                FitError::Singular { .. } | FitError::PhasesNotSpread { .. }
+            ),
+            "{e}"
+        );
+        // Issue 18: one period apart by a frequency 0.1 % off (what a calibration gives), with
+        // the envelope: not singular to rounding, but A and B undetermined.
+        let e = NPointDesign::new(
+            &m,
+            &[0.1, 0.1 + 1.001 * period, 0.1 + 2.002 * period, 0.1 + 3.003 * period],
+        )
+        .unwrap_err();
+        assert!(matches!(e, FitError::PhasesNotSpread { .. }), "{e}");
+        assert!(e.to_string().contains("whole periods apart"), "{e}");
+        // A quarter period apart: spread 0.5.
+        let q = evenly_spaced_currents(0.1, m.omega_rad_per_a, 4);
+        assert!(NPointDesign::new(&m, &q).is_ok());
         assert!(matches!(
             NPointDesign::new(&m, &[0.1, 0.2]).unwrap_err(),
             FitError::TooFewPoints(2)
