@@ -132,7 +132,14 @@ fn interval_map(w1: f64, w2: f64, t: f64) -> ([f64; 3], [f64; 2]) {
     } else if w2.is_infinite() {
         e1
     } else {
-        w2 * t * e1 * phi1((w2 - w1) * t)
+        let z = (w2 - w1) * t;
+        if z.abs() < 1.0 {
+            w2 * t * e1 * phi1(z)
+        } else {
+            // The same, w2 (e1 − e2)/(w2 − w1), in the form that stays finite when one pole
+            // is so fast that its exponential underflows (e^{−z} would overflow: 0 · ∞).
+            w2 * (e1 - e2) / (w2 - w1)
+        }
     };
     ([e1, c, e2], [1.0 - e1, 1.0 - c - e2])
 }
@@ -311,6 +318,30 @@ impl DelayedTwoPole {
 mod tests {
     use super::*;
     use echolock_physics::ApparatusResponse;
+
+    /// Issue 18: a pole far above the sample rate (`[detector] f1_hz` = 2e5 Hz and up made
+    /// every sample NaN: e^{−w1 t} underflowed while e^{(w1 − w2) t} overflowed) is the
+    /// one-pole response of the other, finite for any pole.
+    #[test]
+    fn very_fast_poles_stay_finite() {
+        let h = 1e-3;
+        let mut one = DelayedTwoPole::new(f64::INFINITY, 84.6, h, 0.01, 6e-3, 0.0);
+        for f1 in [2e5, 1e7, 1e12, 1e300] {
+            for (a, b) in [(f1, 84.6), (84.6, f1), (f1, f1 * 1.5)] {
+                let mut d = DelayedTwoPole::new(a, b, h, 0.01, 6e-3, 0.0);
+                let mut r = DelayedTwoPole::new(f64::INFINITY, a.min(b), h, 0.01, 6e-3, 0.0);
+                for k in 0..200 {
+                    let w = if k % 50 < 25 { 1.0 } else { 0.2 };
+                    let (y, yr) = (d.advance(w), r.advance(w));
+                    assert!(y.is_finite(), "f = ({a}, {b}): sample {k} = {y}");
+                    if a.max(b) >= 1e7 {
+                        assert!((y - yr).abs() < 1e-3, "f = ({a}, {b}): {y} vs {yr}");
+                    }
+                }
+            }
+        }
+        assert!(one.advance(1.0).is_finite());
+    }
 
     /// The sampled step response equals the analytic two-pole-plus-delay response to 1e-9.
     #[test]
