@@ -63,6 +63,11 @@ pub enum ResponseError {
         /// Its value (A).
         value_a: f64,
     },
+    /// The detector never changes: the trace holds no response to fit.
+    ConstantDetector {
+        /// Its value.
+        value: f64,
+    },
     /// The coil current changes but does not switch between two levels.
     NoSquareWave {
         /// What was seen.
@@ -184,6 +189,11 @@ impl fmt::Display for ResponseError {
                 f,
                 "`coil_a` never changes (it is {} A throughout): a square-wave measurement needs the coil current to switch between two levels",
                 num(*value_a)
+            ),
+            ConstantDetector { value } => write!(
+                f,
+                "the detector column never changes (it is {} throughout): the trace holds no response to the square wave; check that the detector was connected and recording",
+                num(*value)
             ),
             NoSquareWave { detail } => {
                 write!(f, "`coil_a` does not look like a square wave: {detail}")

@@ -138,6 +138,17 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
             allowed: "must be > 0 (Hz)".into(),
         });
     }
+    // A constant detector (to rounding) has no response: refuse it rather than fit noise of
+    // zero (issue 18: f1 = 2.45e-244 Hz with null uncertainties).
+    let det = trace.detector();
+    let (lo, hi) = det
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    if !(hi - lo > 1e-12 * lo.abs().max(hi.abs())) {
+        return Err(ResponseError::ConstantDetector {
+            value: det.first().copied().unwrap_or(0.0),
+        });
+    }
     let n_cycle = fs / f;
     if n_cycle < 8.0 {
         return Err(ResponseError::InvalidOption {
@@ -573,6 +584,16 @@ mod tests {
         .unwrap();
         let e = analyse(&flat, &AnalysisOptions::new(10.0)).unwrap_err();
         assert!(matches!(e, ResponseError::ConstantCoil { .. }), "{e}");
+        // A constant detector (issue 18).
+        let flat = Trace::new(
+            tr.t_s().to_vec(),
+            tr.coil_a().to_vec(),
+            vec![-1.25; tr.len()],
+        )
+        .unwrap();
+        let e = analyse(&flat, &AnalysisOptions::new(10.0)).unwrap_err();
+        assert!(matches!(e, ResponseError::ConstantDetector { .. }), "{e}");
+        assert!(e.to_string().contains("never changes"), "{e}");
         assert!(e.to_string().contains("never changes"), "{e}");
         // Options.
         for (o, name) in [
