@@ -90,3 +90,5 @@ impl From<echolock_plot::PlotError> for CliError {
         CliError::failure(e)
     }
 }
+
+impl std::error::Error for CliError {}

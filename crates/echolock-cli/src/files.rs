@@ -1,7 +1,17 @@
-//! Files the commands write: output folders and JSON summaries.
+//! Files the commands write: output folders, JSON summaries, figures — all of one command
+//! as a set, complete or not at all.
+//!
+//! Every output goes first to a temporary file beside its target (`.NAME.echolock-tmp-PID`,
+//! same folder, so the same file system) and is registered here. When the command has
+//! succeeded, `main` calls [`commit`]: each file is flushed to disk and renamed over its
+//! target (an atomic replacement on POSIX). When it fails — a full disk, bad input found
+//! late, a NaN — `main` calls [`discard`] and every previous output is left exactly as it
+//! was. (Renames happen one after another; they need no space, so once the first succeeds
+//! the others do too short of the folder vanishing.)
 
 use crate::error::CliError;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 
 /// Where a simulated run writes, and what.
 #[derive(Clone, Debug)]
@@ -16,13 +26,196 @@ pub struct RunOutput {
     pub figures: bool,
 }
 
+/// Outputs written to their temporary files, not yet renamed: (temporary, target).
+static STAGED: Mutex<Vec<(PathBuf, PathBuf)>> = Mutex::new(Vec::new());
+
+fn staged_list() -> std::sync::MutexGuard<'static, Vec<(PathBuf, PathBuf)>> {
+    STAGED.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The temporary name of `target` (same folder), registered for [`commit`] or [`discard`].
+/// Writing `target` twice in one command keeps the last.
+pub fn staged(target: &Path) -> Result<PathBuf, CliError> {
+    refuse_device(target)?;
+    let name = target
+        .file_name()
+        .ok_or_else(|| CliError::input(format!("{}: not a file name", target.display())))?;
+    let tmp = target.with_file_name(format!(
+        ".{}.echolock-tmp-{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let mut list = staged_list();
+    if !list.iter().any(|(t, _)| *t == tmp) {
+        list.push((tmp.clone(), target.to_path_buf()));
+    }
+    Ok(tmp)
+}
+
+/// Rename every staged output into place (after flushing it to disk).
+pub fn commit() -> Result<(), CliError> {
+    let list = std::mem::take(&mut *staged_list());
+    for (k, (tmp, target)) in list.iter().enumerate() {
+        let synced = std::fs::File::open(tmp).and_then(|f| f.sync_all());
+        if let Err(e) = synced {
+            remove_all(&list[k..]);
+            return Err(CliError::io(target, e));
+        }
+    }
+    for (k, (tmp, target)) in list.iter().enumerate() {
+        if let Err(e) = std::fs::rename(tmp, target) {
+            remove_all(&list[k..]);
+            return Err(CliError::io(target, e));
+        }
+    }
+    Ok(())
+}
+
+/// Remove every staged output: the targets stay as they were.
+pub fn discard() {
+    let list = std::mem::take(&mut *staged_list());
+    remove_all(&list);
+}
+
+fn remove_all(list: &[(PathBuf, PathBuf)]) {
+    for (tmp, _) in list {
+        let _ = std::fs::remove_file(tmp);
+    }
+}
+
+/// Refuse an output that is a device, a pipe or a folder (`--out /dev/null`).
+pub fn refuse_device(target: &Path) -> Result<(), CliError> {
+    match std::fs::metadata(target) {
+        Ok(m) if m.is_dir() => Err(CliError::input(format!(
+            "{}: is a folder; an output must be a file",
+            target.display()
+        ))),
+        Ok(m) if !m.is_file() => Err(CliError::input(format!(
+            "{}: is a device or a pipe, not a file; outputs are written as files (give a file name)",
+            target.display()
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// Refuse an output folder that is a device or an existing file.
+pub fn refuse_non_folder(dir: &Path) -> Result<(), CliError> {
+    match std::fs::metadata(dir) {
+        Ok(m) if !m.is_dir() => Err(CliError::input(format!(
+            "{}: is not a folder; give the folder to write the outputs into",
+            dir.display()
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// Whether two paths name the same existing file (same device and inode).
+fn same_file(a: &Path, b: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (std::fs::metadata(a), std::fs::metadata(b)) {
+        (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
+        _ => false,
+    }
+}
+
+/// Refuse an output that would overwrite an input (or the JSON sidecar beside it, or a
+/// device): `fourpoint X.mat --out X.mat`.
+pub fn refuse_overwriting_inputs(target: &Path, inputs: &[&Path]) -> Result<(), CliError> {
+    refuse_device(target)?;
+    for input in inputs {
+        let sidecar = sidecar_of(input);
+        for candidate in std::iter::once(input.to_path_buf()).chain(sidecar) {
+            if same_file(target, &candidate) {
+                return Err(CliError::input(format!(
+                    "--out {}: is the input {}; write the results to another file",
+                    target.display(),
+                    candidate.display()
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The JSON sidecar of a facility export (`NAME_raw.csv` → `NAME.json`), if any.
+fn sidecar_of(input: &Path) -> Option<PathBuf> {
+    let name = input.file_name()?.to_string_lossy().into_owned();
+    let stem = name.strip_suffix("_raw.csv")?;
+    Some(input.with_file_name(format!("{stem}.json")))
+}
+
 /// Create the output folder (and its parents).
 pub fn prepare_dir(dir: &Path) -> Result<(), CliError> {
+    refuse_non_folder(dir)?;
     std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))
 }
 
-/// Write `v` as pretty JSON with a final newline.
+/// Write `bytes` to `path` (staged: renamed into place when the command succeeds).
+pub fn write(path: &Path, bytes: impl AsRef<[u8]>) -> std::io::Result<()> {
+    let tmp = staged(path).map_err(std::io::Error::other)?;
+    std::fs::write(&tmp, bytes)
+}
+
+/// Write `v` as pretty JSON with a final newline (staged).
 pub fn write_json(path: &Path, v: &serde_json::Value) -> Result<(), CliError> {
     let text = serde_json::to_string_pretty(v).map_err(CliError::failure)?;
-    std::fs::write(path, text + "\n").map_err(|e| CliError::io(path, e))
+    write(path, text + "\n").map_err(|e| CliError::io(path, e))
+}
+
+/// Draw `fig` as `dir/stem.png` and `dir/stem.svg` (staged); returns the targets.
+pub fn save(
+    fig: &echolock_plot::Figure,
+    dir: &Path,
+    stem: &str,
+) -> Result<Vec<PathBuf>, echolock_plot::PlotError> {
+    let tmp_stem = format!(".{stem}.echolock-tmp-{}", std::process::id());
+    let written = echolock_plot::save(fig, dir, &tmp_stem)?;
+    let mut targets = Vec::new();
+    for w in written {
+        let ext = w
+            .extension()
+            .map(|e| e.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let target = dir.join(format!("{stem}.{ext}"));
+        staged_list().push((w, target.clone()));
+        targets.push(target);
+    }
+    Ok(targets)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn outputs_appear_on_commit_only_and_discard_leaves_the_old() {
+        let dir = std::env::temp_dir().join(format!("echolock-files-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (a, b) = (dir.join("a.txt"), dir.join("b.txt"));
+        std::fs::write(&a, "old").unwrap();
+        write(&a, "new").unwrap();
+        write(&b, "new b").unwrap();
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "old");
+        assert!(!b.exists());
+        discard();
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "old");
+        assert!(!b.exists());
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
+        write(&a, "new").unwrap();
+        write(&b, "new b").unwrap();
+        commit().unwrap();
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "new");
+        assert_eq!(std::fs::read_to_string(&b).unwrap(), "new b");
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 2);
+        // Devices and inputs are refused.
+        assert!(refuse_device(Path::new("/dev/null")).is_err());
+        assert!(refuse_overwriting_inputs(&a, &[&a]).is_err());
+        let raw = dir.join("x_raw.csv");
+        let json = dir.join("x.json");
+        std::fs::write(&raw, "").unwrap();
+        std::fs::write(&json, "").unwrap();
+        assert!(refuse_overwriting_inputs(&json, &[&raw]).is_err());
+        assert!(refuse_overwriting_inputs(&b, &[&raw]).is_ok());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -111,7 +111,10 @@ fn run(cli: Cli) -> Result<(), CliError> {
 
 fn main() {
     let cli = Cli::parse();
-    if let Err(e) = run(cli) {
+    // Outputs are staged (`files`): renamed into place together on success, removed on
+    // failure, so that a failed command leaves the previous outputs as they were.
+    if let Err(e) = run(cli).and_then(|()| files::commit()) {
+        files::discard();
         eprintln!("echolock: {e}");
         std::process::exit(e.code());
     }

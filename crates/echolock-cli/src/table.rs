@@ -17,9 +17,12 @@ pub struct CsvStream {
 }
 
 impl CsvStream {
-    /// Create `path` with the given header.
+    /// Create `path` with the given header: written to its temporary file, renamed into
+    /// place with the command's other outputs when the command succeeds
+    /// ([`crate::files`]).
     pub fn create(path: &Path, header: &[&str]) -> std::io::Result<Self> {
-        let file = File::create(path)?;
+        let tmp = crate::files::staged(path).map_err(std::io::Error::other)?;
+        let file = File::create(tmp)?;
         let mut out = BufWriter::with_capacity(1 << 16, file);
         writeln!(out, "{}", header.join(","))?;
         Ok(CsvStream {
@@ -95,6 +98,7 @@ mod tests {
         s.row(&[1.0, 0.25]).unwrap();
         s.row(&[2.0, -1e-13]).unwrap();
         s.finish().unwrap();
+        crate::files::commit().unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
         assert_eq!(text, "a,b\n1,0.25\n2,-1e-13\n");
         std::fs::remove_dir_all(&dir).unwrap();

@@ -140,8 +140,25 @@ pub fn spin_rotator(
     response: Option<ResponseModel>,
 ) -> Result<SpinRotator, ConfigError> {
     let (settings, instrument, guard) =
-        spin_rotator_settings(config, response).map_err(spin_rotator_setting_error)?;
-    SpinRotator::new(&settings, &instrument, guard).map_err(spin_rotator_setting_error)
+        spin_rotator_settings(config, response).map_err(|e| user_key_error(config, e))?;
+    SpinRotator::new(&settings, &instrument, guard).map_err(|e| user_key_error(config, e))
+}
+
+/// [`spin_rotator_setting_error`], with a value derived from several keys reported under
+/// the key the user set and its value: the reference amplitude a0 = π/Ω0 comes from the
+/// phase coil's field integral (and the beam energy).
+pub fn user_key_error(config: &Config, e: SettingError) -> ConfigError {
+    if e.setting == "response_reference_amplitude_a" {
+        return ConfigError::new(
+            "phase_coil.field_integral_t_m_per_a",
+            config.phase_coil.field_integral_t_m_per_a,
+            format!(
+                "gives the perfect amplitude a0 = π/Ω0 = {} A at `[beam] energy_mev` = {}, which the controller refuses ({}); the paper's coil has 1.5e-5 T·m/A",
+                e.value, config.beam.energy_mev, e.allowed
+            ),
+        );
+    }
+    spin_rotator_setting_error(e)
 }
 
 /// The rules between a configuration's sections, which each section's own check cannot see:

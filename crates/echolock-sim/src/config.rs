@@ -562,10 +562,16 @@ impl InstrumentConfig {
         )?;
 
         let pc = &self.phase_coil;
-        nonzero(
-            "phase_coil.field_integral_t_m_per_a",
-            pc.field_integral_t_m_per_a,
-        )?;
+        // Positive: a negative one flips δ (and the lock detector with it); a coil wired the
+        // other way round is a sign of the current, not of the field integral.
+        let b = pc.field_integral_t_m_per_a;
+        if !(b.is_finite() && b > 0.0) {
+            return Err(ConfigError::new(
+                "phase_coil.field_integral_t_m_per_a",
+                b,
+                "must be > 0 (T·m/A); a coil wired the other way round is a sign of its current (`[coil_driver] amps_per_volt`), not of the field integral",
+            ));
+        }
         range(
             "phase_coil.time_constant_s",
             pc.time_constant_s,

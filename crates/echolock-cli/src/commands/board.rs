@@ -239,6 +239,35 @@ impl SettingsStore for FileStore {
     }
 }
 
+/// A `--flash` file must be readable and writable (or creatable) before the board starts:
+/// a board that cannot keep its settings must not run on defaults as if it could.
+fn check_flash(path: &std::path::Path) -> Result<(), CliError> {
+    let refuse = |why: String| {
+        CliError::input(format!(
+            "--flash {}: {why}; give a file the board can read and write",
+            path.display()
+        ))
+    };
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_dir() => return Err(refuse("is a folder".into())),
+        Ok(m) if !m.is_file() => return Err(refuse("is not a regular file".into())),
+        Ok(_) => {
+            std::fs::OpenOptions::new()
+                .read(true)
+                .append(true)
+                .open(path)
+                .map_err(|e| refuse(format!("cannot be read and written ({e})")))?;
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(refuse(format!("cannot be read ({e})"))),
+    }
+    // The record is written beside it and renamed into place: that must work too.
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, b"")
+        .and_then(|_| std::fs::remove_file(&tmp))
+        .map_err(|e| refuse(format!("its folder cannot be written ({e})")))
+}
+
 enum Store {
     Memory(Box<MemoryStore>),
     File(FileStore),
@@ -377,7 +406,10 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
     let mut config = a.config.load()?;
     config.validate()?;
     let mut store = match &a.flash {
-        Some(p) => Store::File(FileStore { path: p.clone() }),
+        Some(p) => {
+            check_flash(p)?;
+            Store::File(FileStore { path: p.clone() })
+        }
         None => Store::Memory(Box::default()),
     };
     let mut board = start_board(&config, &mut store)?;

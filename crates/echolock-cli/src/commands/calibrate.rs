@@ -99,7 +99,7 @@ pub fn run(a: CalibrateArgs) -> Result<(), CliError> {
         std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
         let p = dir.join("calibration.json");
         let text = serde_json::to_string_pretty(&v).map_err(CliError::failure)?;
-        std::fs::write(&p, text + "\n").map_err(|e| CliError::io(&p, e))?;
+        crate::files::write(&p, text + "\n").map_err(|e| CliError::io(&p, e))?;
         written.push(p);
         let p = dir.join("calibration_fit.csv");
         let mut c = CsvStream::create(&p, &["I_A", "detector_A", "fit_A", "residual_A"])

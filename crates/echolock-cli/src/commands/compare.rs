@@ -5,7 +5,8 @@ use crate::config_args::ConfigArgs;
 use crate::error::CliError;
 use crate::progress::Progress;
 use clap::Args;
-use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
+use crate::files::save;
+use echolock_plot::{Figure, Mark, Panel, Reference, Series};
 use echolock_runs::compare::{Case, Method, Row, compare};
 use serde_json::json;
 use std::path::PathBuf;
@@ -203,13 +204,13 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
         let p = dir.join("compare.json");
-        std::fs::write(
+        crate::files::write(
             &p,
             serde_json::to_string_pretty(&v).unwrap_or_default() + "\n",
         )
         .map_err(|e| CliError::io(&p, e))?;
         let p = dir.join("compare.md");
-        std::fs::write(&p, &md).map_err(|e| CliError::io(&p, e))?;
+        crate::files::write(&p, &md).map_err(|e| CliError::io(&p, e))?;
         figure(&rows, dir)?;
     }
     if a.json {

@@ -10,7 +10,8 @@ use clap::Args;
 use echolock_analysis::cramer_rao::{poisson_even, poisson_sawtooth};
 use echolock_analysis::response::{AnalysisOptions, FitMethod, Trace, analyse, fit};
 use echolock_core::ErrorDetectorKind;
-use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
+use crate::files::save;
+use echolock_plot::{Figure, Mark, Panel, Reference, Series};
 use echolock_runs::Config;
 use echolock_runs::closed_loop::wrap_rad;
 use echolock_runs::closed_loop::{Discard, LoopPeriod, LoopSample, Observer, run_closed_loop};
@@ -566,5 +567,5 @@ fn write_index(dir: &Path, entries: &[Entry]) -> Result<(), CliError> {
         ));
     }
     let p = dir.join("index.md");
-    std::fs::write(&p, text).map_err(|e| CliError::io(&p, e))
+    crate::files::write(&p, text).map_err(|e| CliError::io(&p, e))
 }

@@ -188,6 +188,17 @@ fn write_results(r: &Reduction, out: &Path) -> Result<Vec<PathBuf>, CliError> {
 /// Run `echolock fourpoint`.
 pub fn run(a: FourpointArgs) -> Result<(), CliError> {
     let noise = noise_choice(&a.noise)?;
+    if let Some(out) = &a.out {
+        // Neither the results nor their loop means may overwrite an input, its sidecar or
+        // a device (`--out in.mat`, `--out /dev/null`).
+        let inputs: Vec<&Path> = [&a.mat, &a.raw, &a.meta]
+            .into_iter()
+            .flatten()
+            .map(|p| p.as_path())
+            .collect();
+        crate::files::refuse_overwriting_inputs(out, &inputs)?;
+        crate::files::refuse_overwriting_inputs(&mean_path(out), &inputs)?;
+    }
     let started = Instant::now();
     let (m, file, source) = read(&a)?;
     let r = reduction::reduce(&m, noise)

@@ -106,7 +106,7 @@ pub fn run(a: HarmonicsArgs) -> Result<(), CliError> {
         }
         written.push(csv.finish().map_err(|e| CliError::io(&csv_path, e))?);
         let json_path = dir.join("harmonics.json");
-        std::fs::write(
+        crate::files::write(
             &json_path,
             serde_json::to_string_pretty(&v).unwrap_or_default() + "\n",
         )

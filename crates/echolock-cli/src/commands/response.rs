@@ -194,7 +194,7 @@ fn measure(a: MeasureArgs) -> Result<(), CliError> {
     let wall = started.elapsed().as_secs_f64();
     let v = measure_json(&summary, &a.out, wall, config.run.seed);
     let sidecar = a.out.with_extension("measure.json");
-    std::fs::write(
+    crate::files::write(
         &sidecar,
         serde_json::to_string_pretty(&v).map_err(CliError::failure)? + "\n",
     )
@@ -287,7 +287,7 @@ fn fit_trace(a: FitArgs) -> Result<(), CliError> {
         std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
         written.push(write_bode_csv(dir, &bode, &main)?);
         let p = dir.join("response.json");
-        std::fs::write(
+        crate::files::write(
             &p,
             serde_json::to_string_pretty(&v).map_err(CliError::failure)? + "\n",
         )

@@ -5,7 +5,8 @@ use crate::error::CliError;
 use crate::format::pm;
 use echolock_analysis::response::fit::wrap_rad;
 use echolock_analysis::response::{BodeData, ResponseFit};
-use echolock_plot::{Figure, Mark, Panel, Series, save};
+use crate::files::save;
+use echolock_plot::{Figure, Mark, Panel, Series};
 use std::path::{Path, PathBuf};
 
 /// Draw `bodeplot.png` and `bodeplot.svg` in `dir`.

@@ -1,7 +1,8 @@
 //! Figures of the paper, from run results (named by the paper's LaTeX labels).
 
 use crate::error::CliError;
-use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
+use crate::files::save;
+use echolock_plot::{Figure, Mark, Panel, Reference, Series};
 use echolock_runs::closed_loop::{LoopPeriod, LoopSample, LoopSummary};
 use std::path::{Path, PathBuf};
 

@@ -3,7 +3,8 @@
 
 use crate::error::CliError;
 use echolock_analysis::calibration::CalibrationFit;
-use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
+use crate::files::save;
+use echolock_plot::{Figure, Mark, Panel, Reference, Series};
 use echolock_runs::four_point::{FourPointSummary, SetRecord};
 use std::path::{Path, PathBuf};
 

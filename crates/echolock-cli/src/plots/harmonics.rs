@@ -2,7 +2,8 @@
 //! the sawtooth amplitude.
 
 use crate::error::CliError;
-use echolock_plot::{Figure, Panel, Reference, Series, save};
+use crate::files::save;
+use echolock_plot::{Figure, Panel, Reference, Series};
 use echolock_runs::open_loop::HarmonicSweep;
 use std::path::{Path, PathBuf};
 

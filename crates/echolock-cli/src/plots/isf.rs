@@ -6,7 +6,8 @@
 use crate::error::CliError;
 use echolock_analysis::isf::series::SeriesResults;
 use echolock_analysis::isf::{IsfData, ScanFit, SeriesOptions};
-use echolock_plot::{Figure, Mark, Panel, Series, save};
+use crate::files::save;
+use echolock_plot::{Figure, Mark, Panel, Series};
 use std::path::{Path, PathBuf};
 
 /// Files per figure of `isf_fits_*` (the plot crate stacks panels in one column).

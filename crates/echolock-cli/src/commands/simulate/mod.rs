@@ -96,7 +96,7 @@ pub fn run(a: SimulateArgs) -> Result<(), CliError> {
         figures: !a.no_figures,
     };
     let resolved = a.out.join("config.toml");
-    std::fs::write(&resolved, echolock_runs::config_file::to_toml(&config))
+    crate::files::write(&resolved, echolock_runs::config_file::to_toml(&config))
         .map_err(|e| CliError::io(&resolved, e))?;
     if a.method == Method::FourPoint {
         if a.open_loop || a.amplitude_a.is_some() {
