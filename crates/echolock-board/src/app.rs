@@ -29,6 +29,9 @@ pub const FIRMWARE: &str = concat!("echolock ", env!("CARGO_PKG_VERSION"));
 /// telemetry at the default rate); frames that do not fit are dropped and counted.
 pub const TX_CAPACITY: usize = 8192;
 
+/// Room in the output queue that telemetry leaves free for a reply (one frame).
+pub const REPLY_RESERVE: usize = MAX_WIRE_BYTES;
+
 /// The board: settings, the running method, counters, and the link's buffers (`TX` bytes of
 /// output queue).
 #[derive(Clone, Debug)]
@@ -291,7 +294,12 @@ impl<const TX: usize> Board<TX> {
 
     /// Number, encode and queue a frame; a frame that does not fit is dropped and counted
     /// (its sequence number is used all the same, so the host sees the gap).
+    ///
+    /// Telemetry leaves room for one reply ([`REPLY_RESERVE`] bytes): however fast the
+    /// telemetry and however slow the link, the answer to a command is never the frame that
+    /// is dropped.
     fn send(&mut self, message: Message) {
+        let telemetry = matches!(message, Message::Telemetry(_));
         let frame = Frame {
             seq: self.seq,
             message,
@@ -299,6 +307,7 @@ impl<const TX: usize> Board<TX> {
         self.seq = self.seq.wrapping_add(1);
         let mut wire = [0u8; MAX_WIRE_BYTES];
         let ok = match encode(&frame, &mut wire) {
+            Ok(n) if telemetry && self.tx.free() < n + REPLY_RESERVE => false,
             Ok(n) => self.tx.push_all(&wire[..n]),
             Err(_) => false,
         };

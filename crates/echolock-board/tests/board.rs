@@ -554,3 +554,26 @@ fn the_vector_locks_holds_and_takes_commands() {
     );
     assert!(end.contains("rx_errors=0"), "{end}");
 }
+
+/// Issue 18: with the output queue full of telemetry (telemetry every sample, nobody
+/// reading), a command's reply still goes out: telemetry leaves room for it.
+#[test]
+fn a_reply_is_never_dropped_for_telemetry() {
+    let mut store = MemoryStore::default();
+    let mut b = board(&mut store);
+    let mut d = FrameDecoder::new();
+    b.receive(&command(7, set(&[("telemetry_every_samples", "1")])), &mut store);
+    let _ = frames_out(&mut b, &mut d);
+    for round in 0..20u32 {
+        for k in 0..5000 {
+            b.sample(Some(adc(k)));
+        }
+        assert!(b.dropped_frames() > 0);
+        b.receive(&command(100 + round, Command::GetSettings), &mut store);
+        let r = replies(&frames_out(&mut b, &mut d));
+        assert!(
+            r.iter().any(|x| x.to_seq == 100 + round),
+            "round {round}: no reply"
+        );
+    }
+}

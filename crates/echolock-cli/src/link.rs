@@ -53,7 +53,8 @@ pub fn request(
         .map_err(|e| CliError::failure(format!("writing to the board: {e}")))?;
     let mut decoder = FrameDecoder::new();
     let deadline = Instant::now() + timeout;
-    let mut buf = [0u8; 512];
+    // Large reads: with telemetry every sample the reply may come behind a megabyte of it.
+    let mut buf = [0u8; 1 << 16];
     while Instant::now() < deadline {
         let n = match port.read(&mut buf) {
             Ok(0) => return Err(CliError::failure("the board closed the link")),

@@ -61,7 +61,8 @@ fn virtual_board_to_logger_every_frame_no_gaps() {
     let d = tmp("e2e");
     let out = d.join("frames.jsonl");
     let (mut board, pty) = virtual_board(&["--duration-s", "6"]);
-    // No --duration-s: the logger stops when the board closes the link.
+    // No --duration-s: the logger stops when the board closes the link, keeps every frame
+    // and says so with exit code 1 (the link failed).
     let log = bin()
         .args([
             "log",
@@ -73,11 +74,9 @@ fn virtual_board_to_logger_every_frame_no_gaps() {
         ])
         .output()
         .unwrap();
-    assert!(
-        log.status.success(),
-        "{}",
-        String::from_utf8_lossy(&log.stderr)
-    );
+    let log_err = String::from_utf8_lossy(&log.stderr);
+    assert_eq!(log.status.code(), Some(1), "{log_err}");
+    assert!(log_err.contains("the link to"), "{log_err}");
     let status = board.wait().unwrap();
     let board_err = stderr_of(&mut board);
     assert!(status.success(), "{board_err}");
@@ -201,4 +200,81 @@ fn board_set_applies_whole_or_refuses_with_the_reason() {
     let no_port = run(&["board", "get", "--port", "/dev/nonexistent-echolock"]);
     assert_eq!(no_port.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&no_port.stderr).contains("--port /dev/nonexistent-echolock"));
+}
+
+/// Issue 18: SIGINT to `echolock log` after 3 s: every frame received is in the file, the
+/// summary says how many, exit code 0. SIGTERM likewise.
+#[test]
+fn sigint_and_sigterm_stop_the_logger_with_every_frame() {
+    use nix::sys::signal::{Signal, kill};
+    use nix::unistd::Pid;
+    for (sig, name) in [(Signal::SIGINT, "SIGINT"), (Signal::SIGTERM, "SIGTERM")] {
+        let d = tmp(&format!("sig-{name}"));
+        let out = d.join("frames.jsonl");
+        let (mut board, pty) = virtual_board(&["--speed", "4"]);
+        let log = bin()
+            .args(["log", "--port", &pty, "--json", "--out", out.to_str().unwrap()])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_secs(3));
+        kill(Pid::from_raw(log.id() as i32), sig).unwrap();
+        let done = log.wait_with_output().unwrap();
+        board.kill().unwrap();
+        board.wait().unwrap();
+        let err = String::from_utf8_lossy(&done.stderr);
+        assert_eq!(done.status.code(), Some(0), "{name}: {err}");
+        let summary: Value = serde_json::from_slice(&done.stdout).unwrap();
+        assert_eq!(summary["ended_by"], name);
+        let frames = summary["frames"].as_u64().unwrap();
+        // 400 frames/s for ~3 s.
+        assert!(frames >= 600, "{name}: {frames} frames");
+        let file = lines(&out);
+        assert_eq!(file.len() as u64, frames, "{name}: every frame is in the file");
+        let first = file[0]["seq"].as_u64().unwrap();
+        for (i, f) in file.iter().enumerate() {
+            assert_eq!(f["seq"].as_u64().unwrap(), first + i as u64, "{name}: line {i}");
+        }
+        assert_eq!(summary["gaps"], 0);
+        eprintln!("{name}: {summary}");
+    }
+}
+
+/// Issue 18: `board set` and `board get` through telemetry every sample at 100× real time
+/// (100 000 frames/s offered): every command gets its answer.
+#[test]
+fn set_and_get_answer_through_any_telemetry_rate() {
+    let (mut board, pty) = virtual_board(&["--speed", "100"]);
+    let set = |kv: &[&str]| {
+        let out = bin()
+            .args(["board", "set", "--port", &pty])
+            .args(kv)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{kv:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<Value>(&out.stdout).unwrap()
+    };
+    set(&["telemetry_every_samples=1"]);
+    for k in 0..10 {
+        let v = set(&[&format!("hold_threshold=0.{}", k + 1)]);
+        assert_eq!(v["outcome"], "applied", "{v}");
+    }
+    for _ in 0..6 {
+        let out = run(&["board", "get", "--port", &pty]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(v["telemetry_every_samples"], 1);
+        assert!((v["hold_threshold"].as_f64().unwrap() - 0.1).abs() < 1e-6, "{v}");
+    }
+    board.kill().unwrap();
+    let _ = board.wait();
 }

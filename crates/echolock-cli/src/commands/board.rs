@@ -498,7 +498,10 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
 
         // Telemetry and replies to the host; discarded while nobody listens (a reader
         // that comes later starts with a clean, gap-free stream).
-        loop {
+        // A reader slower than the telemetry: hold at most 1 MB here, and leave the rest in
+        // the board's queue, which then drops whole telemetry frames (counted) but keeps
+        // room for replies — dropping bytes here could lose the answer to a command.
+        while !listener || pending.len() < 1 << 20 {
             let n = board.poll_output(&mut chunk);
             if n == 0 {
                 break;
@@ -510,20 +513,15 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
         if !listener {
             pending.clear();
         }
-        while !pending.is_empty() {
-            match nix::unistd::write(fd, &pending) {
-                Ok(n) => {
-                    sent_frames_bytes += n as u64;
-                    pending.drain(..n);
-                }
-                Err(_) => break,
+        let mut sent = 0;
+        while sent < pending.len() {
+            match nix::unistd::write(fd, &pending[sent..]) {
+                Ok(n) if n > 0 => sent += n,
+                _ => break,
             }
         }
-        // A reader that stalls for long: keep at most 1 MB, then drop whole frames on the
-        // board's side (its queue fills and it counts them).
-        if pending.len() > 1 << 20 {
-            pending.clear();
-        }
+        sent_frames_bytes += sent as u64;
+        pending.drain(..sent);
 
         if let Some(t) = total
             && done >= t

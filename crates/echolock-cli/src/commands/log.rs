@@ -5,6 +5,12 @@
 //! or `kill -9` loses at most the last half second and leaves every complete line readable.
 //! Frames that fail their CRC are counted, never written; jumps in the board's sequence
 //! numbers are counted as gaps.
+//!
+//! SIGINT (Ctrl-C) and SIGTERM stop it cleanly: every frame received is written and
+//! flushed, the summary printed, exit code 0 (the handler only sets a flag, which the loop
+//! reads between reads; a second signal ends the program at once). When the
+//! link fails (the board reset, unplugged or stopped: the port hangs up or errs) the frames
+//! are kept, the summary printed, and the exit code is 1.
 
 use crate::error::CliError;
 use crate::link::{DEFAULT_BAUD, LinkStats, frame_json, open};
@@ -14,7 +20,22 @@ use serde_json::json;
 use std::fs::File;
 use std::io::{BufWriter, IsTerminal, Read, Write};
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// A flag per stop signal, set by SIGINT and SIGTERM (a second one ends the program at
+/// once, exit code 130/143, for a logger that does not stop).
+fn stop_requests() -> Result<[Arc<AtomicBool>; 2], CliError> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let flags = [Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false))];
+    for (sig, flag) in [SIGINT, SIGTERM].into_iter().zip(&flags) {
+        signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, Arc::clone(flag))
+            .and_then(|_| signal_hook::flag::register(sig, Arc::clone(flag)))
+            .map_err(|e| CliError::failure(format!("cannot handle signal {sig}: {e}")))?;
+    }
+    Ok(flags)
+}
 
 /// Options of `echolock log`.
 #[derive(Args, Debug)]
@@ -74,6 +95,7 @@ pub fn run(a: LogArgs) -> Result<(), CliError> {
         Some(t) => Some(Duration::from_secs_f64(t)),
         None => None,
     };
+    let stop = stop_requests()?;
     let mut port = open(&a.port, a.baud)?;
     // Whatever waited in the port's buffer is from before this run.
     let _ = port.clear(serialport::ClearBuffer::Input);
@@ -92,7 +114,14 @@ pub fn run(a: LogArgs) -> Result<(), CliError> {
     let mut buf = [0u8; 4096];
     let mut bytes = 0u64;
     let mut line = Vec::with_capacity(512);
+    let mut link_error: Option<String> = None;
     let ended_by = loop {
+        if stop[0].load(Ordering::SeqCst) {
+            break "SIGINT";
+        }
+        if stop[1].load(Ordering::SeqCst) {
+            break "SIGTERM";
+        }
         if let Some(l) = limit
             && started.elapsed() >= l
         {
@@ -104,7 +133,12 @@ pub fn run(a: LogArgs) -> Result<(), CliError> {
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => 0,
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => 0,
             // A pseudo-terminal whose other end closed, or a board unplugged.
-            Err(_) => break "link closed",
+            // (A signal interrupts the read: that is a stop, not a broken link.)
+            Err(_) if stop.iter().any(|f| f.load(Ordering::SeqCst)) => 0,
+            Err(e) => {
+                link_error = Some(e.to_string());
+                break "link closed";
+            }
         };
         bytes += n as u64;
         let now_s = started.elapsed().as_secs_f64();
@@ -168,5 +202,13 @@ pub fn run(a: LogArgs) -> Result<(), CliError> {
             stats.missing_frames
         );
     }
-    Ok(())
+    match link_error {
+        Some(e) => Err(CliError::failure(format!(
+            "the link to {} failed after {} frames ({e}): the board was reset, unplugged or stopped; the frames received are in {}",
+            a.port,
+            stats.frames,
+            a.out.display()
+        ))),
+        None => Ok(()),
+    }
 }
