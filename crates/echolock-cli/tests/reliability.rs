@@ -272,14 +272,23 @@ fn a_full_disk_leaves_the_previous_outputs_unchanged() {
         assert!(err.contains("No space") || err.contains("space"), "{err}");
         assert_eq!(std::fs::read_to_string(&good).unwrap(), "loop,point\n1,1\n");
         assert_eq!(std::fs::read_to_string(&good_mean).unwrap(), "point\n1\n");
-        // simulate: an earlier complete run's files stay (a tmpfs block is 4 KiB: the
-        // filler leaves less than one).
+        // A run too large for the free space is refused before it starts.
+        let out = run(&["simulate", "--out", s(&sim), "--duration-s", "100"]);
+        let e = refused(&out);
+        assert!(e.contains("free in"), "{e}");
+        // simulate on a disk with one 4 KiB page free: its estimate (1.5 kB) fits, its
+        // files (a page each) do not; an earlier complete run's files stay.
+        let f = std::fs::OpenOptions::new().write(true).open(&filler).unwrap();
+        let len = f.metadata().unwrap().len();
+        f.set_len(len - 4096).unwrap();
+        drop(f);
         let out = run(&[
             "simulate",
             "--out",
             s(&sim),
             "--duration-s",
-            "5",
+            "2",
+            "--no-series",
             "--no-figures",
         ]);
         assert_ne!(out.status.code(), Some(0));

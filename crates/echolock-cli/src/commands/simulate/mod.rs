@@ -88,6 +88,7 @@ pub fn run(a: SimulateArgs) -> Result<(), CliError> {
         (Some(path), Some(file)) => Some((controller_response(path, file)?, path)),
         _ => None,
     };
+    output_size_check(&config, !a.no_series, &a.out)?;
     prepare_dir(&a.out)?;
     let out = RunOutput {
         dir: a.out.clone(),
@@ -150,4 +151,91 @@ fn controller_response(
             e.allowed
         ))
     })
+}
+
+/// Bytes per row of `timeseries.csv` and `periods.csv` (measured on the default run: 78 and
+/// 147; rounded up).
+const SERIES_ROW_BYTES: f64 = 80.0;
+const PERIOD_ROW_BYTES: f64 = 150.0;
+/// Above this, a run says how much it will write before it starts.
+const WARN_BYTES: f64 = 1e9;
+
+/// Estimated sizes of the run's time series and period table (bytes).
+fn estimated_output_bytes(config: &echolock_runs::Config, series: bool) -> (f64, f64) {
+    let samples = config.run.duration_s * config.run.sample_rate_hz;
+    let series_bytes = if series {
+        samples / f64::from(config.run.record_every.max(1)) * SERIES_ROW_BYTES
+    } else {
+        0.0
+    };
+    let periods = config.run.duration_s * f64::from(config.controller.sawtooth_frequency_hz);
+    (series_bytes, periods * PERIOD_ROW_BYTES)
+}
+
+/// Warn (standard error) when the run will write more than [`WARN_BYTES`], and refuse it
+/// (exit code 2) when that is more than the output's file system has free.
+fn output_size_check(
+    config: &echolock_runs::Config,
+    series: bool,
+    out: &Path,
+) -> Result<(), CliError> {
+    let (series_bytes, period_bytes) = estimated_output_bytes(config, series);
+    let total = series_bytes + period_bytes;
+    let gb = |b: f64| format!("{:.1} GB", b / 1e9);
+    let hint = if series {
+        "; --no-series leaves out the time series, `[run] record_every` thins it"
+    } else {
+        ""
+    };
+    // The nearest folder that exists: where the outputs will go.
+    let mut dir = out.to_path_buf();
+    while !dir.exists() {
+        if !dir.pop() {
+            dir = PathBuf::from(".");
+            break;
+        }
+    }
+    if dir.as_os_str().is_empty() {
+        dir = PathBuf::from(".");
+    }
+    let free = nix::sys::statvfs::statvfs(&dir)
+        .ok()
+        .map(|v| v.blocks_available() as f64 * v.fragment_size() as f64);
+    if let Some(free) = free
+        && total > free
+    {
+        return Err(CliError::input(format!(
+            "this run would write about {} (timeseries.csv {}, periods.csv {}), more than the {} free in {}{hint}; or shorten --duration-s",
+            gb(total),
+            gb(series_bytes),
+            gb(period_bytes),
+            gb(free),
+            dir.display()
+        )));
+    }
+    if total > WARN_BYTES {
+        eprintln!(
+            "echolock: this run will write about {} (timeseries.csv {}, periods.csv {}){hint}",
+            gb(total),
+            gb(series_bytes),
+            gb(period_bytes)
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_largest_run_is_estimated_as_measured() {
+        let mut c = echolock_runs::Config::default();
+        c.run.duration_s = 1e7;
+        let (series, periods) = estimated_output_bytes(&c, true);
+        // The measurement: 7.5 GB of periods, 770 GB with the series.
+        assert!((7e9..8e9).contains(&periods), "{periods}");
+        assert!((7.5e11..8.5e11).contains(&(series + periods)), "{series}");
+        assert_eq!(estimated_output_bytes(&c, false).0, 0.0);
+    }
 }
