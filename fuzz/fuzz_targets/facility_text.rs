@@ -34,7 +34,9 @@ fuzz_target!(|data: &[u8]| {
             let (raw, meta) = body.split_at(cut);
             let pr = scratch("raw");
             let pm = scratch("meta");
-            if std::fs::write(&pr, raw).is_ok() && std::fs::write(&pm, meta.get(1..).unwrap_or(&[])).is_ok() {
+            if std::fs::write(&pr, raw).is_ok()
+                && std::fs::write(&pm, meta.get(1..).unwrap_or(&[])).is_ok()
+            {
                 if let Ok(m) = export::read_dy_export(&pr, &pm) {
                     let _ = echolock_facility::reduce(&m, echolock_facility::NoiseChoice::Pooled);
                 }

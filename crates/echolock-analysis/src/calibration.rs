@@ -592,7 +592,10 @@ fn distinct_currents(x: &[f64], y: &[f64]) -> (Vec<f64>, Vec<f64>) {
     pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
     let span = pairs.last().map_or(0.0, |p| p.0) - pairs.first().map_or(0.0, |p| p.0);
     let tol = 1e-9 * span.abs();
-    let (mut xs, mut ys) = (Vec::with_capacity(pairs.len()), Vec::with_capacity(pairs.len()));
+    let (mut xs, mut ys) = (
+        Vec::with_capacity(pairs.len()),
+        Vec::with_capacity(pairs.len()),
+    );
     let mut k = 0;
     while k < pairs.len() {
         let (x0, mut sum, mut m) = (pairs[k].0, 0.0, 0usize);

@@ -868,7 +868,12 @@ mod tests {
         // the envelope: not singular to rounding, but A and B undetermined.
         let e = NPointDesign::new(
             &m,
-            &[0.1, 0.1 + 1.001 * period, 0.1 + 2.002 * period, 0.1 + 3.003 * period],
+            &[
+                0.1,
+                0.1 + 1.001 * period,
+                0.1 + 2.002 * period,
+                0.1 + 3.003 * period,
+            ],
         )
         .unwrap_err();
         assert!(matches!(e, FitError::PhasesNotSpread { .. }), "{e}");

@@ -562,7 +562,10 @@ fn a_reply_is_never_dropped_for_telemetry() {
     let mut store = MemoryStore::default();
     let mut b = board(&mut store);
     let mut d = FrameDecoder::new();
-    b.receive(&command(7, set(&[("telemetry_every_samples", "1")])), &mut store);
+    b.receive(
+        &command(7, set(&[("telemetry_every_samples", "1")])),
+        &mut store,
+    );
     let _ = frames_out(&mut b, &mut d);
     for round in 0..20u32 {
         for k in 0..5000 {

@@ -55,22 +55,10 @@ fn one_line(s: &str) -> String {
     }
     let head: String = line.chars().take(MAX_MESSAGE_CHARS / 2).collect();
     let tail: String = line.chars().skip(n - MAX_MESSAGE_CHARS / 2).collect();
-    format!("{head} … ({} characters left out) … {tail}", n - MAX_MESSAGE_CHARS)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn messages_stay_short() {
-        let e = CliError::input(format!("`[beam] x` = {}: must be a number", "9".repeat(3 << 20)));
-        assert!(e.to_string().len() < 200, "{e}");
-        assert!(e.to_string().ends_with("must be a number"), "{e}");
-        let e = CliError::input("word ".repeat(100_000));
-        assert!(e.to_string().chars().count() < MAX_MESSAGE_CHARS + 60);
-        assert_eq!(CliError::input("a\n  b").to_string(), "a b");
-    }
+    format!(
+        "{head} … ({} characters left out) … {tail}",
+        n - MAX_MESSAGE_CHARS
+    )
 }
 
 impl fmt::Display for CliError {
@@ -92,3 +80,21 @@ impl From<echolock_plot::PlotError> for CliError {
 }
 
 impl std::error::Error for CliError {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn messages_stay_short() {
+        let e = CliError::input(format!(
+            "`[beam] x` = {}: must be a number",
+            "9".repeat(3 << 20)
+        ));
+        assert!(e.to_string().len() < 200, "{e}");
+        assert!(e.to_string().ends_with("must be a number"), "{e}");
+        let e = CliError::input("word ".repeat(100_000));
+        assert!(e.to_string().chars().count() < MAX_MESSAGE_CHARS + 60);
+        assert_eq!(CliError::input("a\n  b").to_string(), "a b");
+    }
+}

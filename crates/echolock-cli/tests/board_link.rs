@@ -213,7 +213,14 @@ fn sigint_and_sigterm_stop_the_logger_with_every_frame() {
         let out = d.join("frames.jsonl");
         let (mut board, pty) = virtual_board(&["--speed", "4"]);
         let log = bin()
-            .args(["log", "--port", &pty, "--json", "--out", out.to_str().unwrap()])
+            .args([
+                "log",
+                "--port",
+                &pty,
+                "--json",
+                "--out",
+                out.to_str().unwrap(),
+            ])
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -231,10 +238,18 @@ fn sigint_and_sigterm_stop_the_logger_with_every_frame() {
         // 400 frames/s for ~3 s.
         assert!(frames >= 600, "{name}: {frames} frames");
         let file = lines(&out);
-        assert_eq!(file.len() as u64, frames, "{name}: every frame is in the file");
+        assert_eq!(
+            file.len() as u64,
+            frames,
+            "{name}: every frame is in the file"
+        );
         let first = file[0]["seq"].as_u64().unwrap();
         for (i, f) in file.iter().enumerate() {
-            assert_eq!(f["seq"].as_u64().unwrap(), first + i as u64, "{name}: line {i}");
+            assert_eq!(
+                f["seq"].as_u64().unwrap(),
+                first + i as u64,
+                "{name}: line {i}"
+            );
         }
         assert_eq!(summary["gaps"], 0);
         eprintln!("{name}: {summary}");
@@ -273,7 +288,10 @@ fn set_and_get_answer_through_any_telemetry_rate() {
         );
         let v: Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(v["telemetry_every_samples"], 1);
-        assert!((v["hold_threshold"].as_f64().unwrap() - 0.1).abs() < 1e-6, "{v}");
+        assert!(
+            (v["hold_threshold"].as_f64().unwrap() - 0.1).abs() < 1e-6,
+            "{v}"
+        );
     }
     board.kill().unwrap();
     let _ = board.wait();

@@ -101,7 +101,11 @@ fn nonsense_configurations_are_refused_under_the_users_key() {
     }
     // A 3 MB value makes a short message.
     let p = dir.join("long.toml");
-    std::fs::write(&p, format!("[beam]\nenergy_mev = \"{}\"\n", "9".repeat(3 << 20))).unwrap();
+    std::fs::write(
+        &p,
+        format!("[beam]\nenergy_mev = \"{}\"\n", "9".repeat(3 << 20)),
+    )
+    .unwrap();
     let e = refused(&run(&["config", "show", "--config", s(&p)]));
     assert!(e.contains("characters"), "{e}");
     assert!(!dir.join("o").join("summary.json").exists());
@@ -115,14 +119,24 @@ fn a_very_fast_detector_pole_gives_a_finite_run() {
     let p = dir.join("fast.toml");
     std::fs::write(&p, "[detector]\nf1_hz = 2e5\n").unwrap();
     let out = bin()
-        .args(["simulate", "--config", s(&p), "--json", "--no-figures", "--out"])
+        .args([
+            "simulate",
+            "--config",
+            s(&p),
+            "--json",
+            "--no-figures",
+            "--out",
+        ])
         .arg(dir.join("o"))
         .args(["--duration-s", "20"])
         .output()
         .unwrap();
     let v = json(&out);
     let text = v.to_string();
-    assert!(!text.contains("NaN") && !text.contains("null,\"polar"), "{text}");
+    assert!(
+        !text.contains("NaN") && !text.contains("null,\"polar"),
+        "{text}"
+    );
     let series = std::fs::read_to_string(dir.join("o").join("timeseries.csv")).unwrap();
     assert!(!series.contains("NaN"));
 }
@@ -248,7 +262,9 @@ fn a_full_disk_leaves_the_previous_outputs_unchanged() {
         .map(|o| o.status.success())
         .unwrap_or(false);
     if !mounted {
-        eprintln!("a_full_disk_leaves_the_previous_outputs_unchanged: skipped (cannot mount a tmpfs here)");
+        eprintln!(
+            "a_full_disk_leaves_the_previous_outputs_unchanged: skipped (cannot mount a tmpfs here)"
+        );
         return;
     }
     let result = std::panic::catch_unwind(|| {
@@ -260,7 +276,12 @@ fn a_full_disk_leaves_the_previous_outputs_unchanged() {
         std::fs::write(&good_mean, "point\n1\n").unwrap();
         let sim = mnt.join("sim");
         std::fs::create_dir_all(&sim).unwrap();
-        for f in ["config.toml", "summary.json", "periods.csv", "timeseries.csv"] {
+        for f in [
+            "config.toml",
+            "summary.json",
+            "periods.csv",
+            "timeseries.csv",
+        ] {
             std::fs::write(sim.join(f), format!("old {f}\n")).unwrap();
         }
         // Fill the disk: the filler's write stops at the first byte that does not fit.
@@ -278,7 +299,10 @@ fn a_full_disk_leaves_the_previous_outputs_unchanged() {
         assert!(e.contains("free in"), "{e}");
         // simulate on a disk with one 4 KiB page free: its estimate (1.5 kB) fits, its
         // files (a page each) do not; an earlier complete run's files stay.
-        let f = std::fs::OpenOptions::new().write(true).open(&filler).unwrap();
+        let f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&filler)
+            .unwrap();
         let len = f.metadata().unwrap().len();
         f.set_len(len - 4096).unwrap();
         drop(f);
@@ -295,7 +319,12 @@ fn a_full_disk_leaves_the_previous_outputs_unchanged() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains("space"), "{err}");
         assert_eq!(err.lines().count(), 1, "{err}");
-        for f in ["config.toml", "summary.json", "periods.csv", "timeseries.csv"] {
+        for f in [
+            "config.toml",
+            "summary.json",
+            "periods.csv",
+            "timeseries.csv",
+        ] {
             assert_eq!(
                 std::fs::read_to_string(sim.join(f)).unwrap(),
                 format!("old {f}\n"),
@@ -315,4 +344,31 @@ fn a_full_disk_leaves_the_previous_outputs_unchanged() {
         std::panic::resume_unwind(e);
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A run with no valid period says so (null |P| and δ, a note), not |P| = 0 ± 0.
+#[test]
+fn a_run_with_no_valid_period_says_so() {
+    let dir = tmp("noperiod");
+    let out = bin()
+        .args(["simulate", "--json", "--no-figures", "--no-series", "--out"])
+        .arg(dir.join("o"))
+        .args(["--duration-s", "0.1"])
+        .output()
+        .unwrap();
+    let v = json(&out);
+    assert!(v["polarisation"].is_null(), "{v}");
+    assert!(
+        v["note"].as_str().unwrap().contains("no valid period"),
+        "{v}"
+    );
+    let out = bin()
+        .args(["simulate", "--no-figures", "--no-series", "--out"])
+        .arg(dir.join("o"))
+        .args(["--duration-s", "0.1"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("not measured"), "{text}");
+    assert!(!text.contains("0.0000 ± 0.0000"), "{text}");
 }

@@ -14,7 +14,7 @@ use std::path::Path;
 
 /// Read a dy `.mat` file.
 pub fn read_dy_mat(path: &Path) -> Result<DyMeasurement, FacilityError> {
-    let bytes = crate::limits::read_file(path, 1)?;
+    let bytes = crate::limits::read_file(path, 1).map_err(|e| FacilityError::new(path, e))?;
     dy_from_bytes(path, &bytes)
 }
 

@@ -98,7 +98,7 @@ struct Table<'t> {
 /// [`TEXT_EXPANSION`] bytes (a one-byte cell is a 16-byte slice and an 8-byte number), so
 /// the file may be at most the memory limit over that ([`crate::limits`]).
 fn read_text(path: &Path) -> Result<String, FacilityError> {
-    crate::limits::read_text(path, TEXT_EXPANSION)
+    crate::limits::read_text(path, TEXT_EXPANSION).map_err(|e| FacilityError::new(path, e))
 }
 
 /// How many bytes of memory a byte of CSV or JSON text may take once parsed.

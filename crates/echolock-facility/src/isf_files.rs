@@ -36,7 +36,8 @@ pub fn read_isf(path: &Path) -> Result<IsfData, FacilityError> {
         .unwrap_or_default();
     match ext.as_str() {
         "mat" => {
-            let bytes = crate::limits::read_file(path, 1)?;
+            let bytes =
+                crate::limits::read_file(path, 1).map_err(|e| FacilityError::new(path, e))?;
             let file = mat::parse(&bytes).map_err(|e| {
                 let err = FacilityError::new(path, format!("byte {}: {}", e.offset, e.message));
                 if e.path.is_empty() {

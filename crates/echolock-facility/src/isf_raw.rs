@@ -226,7 +226,8 @@ pub fn isf_from_export(raw: &Path, meta: &Path) -> Result<IsfData, FacilityError
         )
         .in_field("setime_ps"));
     }
-    let text = crate::limits::read_text(meta, crate::export::TEXT_EXPANSION)?;
+    let text = crate::limits::read_text(meta, crate::export::TEXT_EXPANSION)
+        .map_err(|e| FacilityError::new(meta, e))?;
     let root: serde_json::Value = serde_json::from_str(&text)
         .map_err(|e| FacilityError::new(meta, format!("not valid JSON: {e}")))?;
     let dk_per_angstrom = match root.get("dK_invA").and_then(serde_json::Value::as_f64) {

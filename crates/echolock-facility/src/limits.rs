@@ -9,7 +9,6 @@
 //! file that would need more is refused in one line that says how much it needs; nothing
 //! grows beyond the limit first.
 
-use crate::export::FacilityError;
 use std::io::Read;
 use std::path::Path;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -79,25 +78,23 @@ pub fn parse_bytes(text: &str) -> Result<usize, String> {
 }
 
 /// Read a whole file whose contents may take up to `expansion` times their size once parsed,
-/// refusing it (before reading it all) when that exceeds the memory limit.
-pub fn read_file(path: &Path, expansion: usize) -> Result<Vec<u8>, FacilityError> {
+/// refusing it (before reading it all) when that exceeds the memory limit. The error is the
+/// message, without the file's name.
+pub fn read_file(path: &Path, expansion: usize) -> Result<Vec<u8>, String> {
     let limit = max_memory_bytes();
     let allowed = (limit / expansion.max(1)) as u64;
     let too_big = |size: u64| {
-        FacilityError::new(
-            path,
-            format!(
-                "{} file: reading it could take up to {}, more than the memory limit of {} (raise it with --max-memory)",
-                human_bytes(size as u128),
-                human_bytes(size as u128 * expansion.max(1) as u128),
-                human_bytes(limit as u128)
-            ),
+        format!(
+            "{} file: reading it could take up to {}, more than the memory limit of {} (raise it with --max-memory)",
+            human_bytes(size as u128),
+            human_bytes(size as u128 * expansion.max(1) as u128),
+            human_bytes(limit as u128)
         )
     };
-    let file = std::fs::File::open(path).map_err(|e| FacilityError::new(path, e))?;
+    let file = std::fs::File::open(path).map_err(|e| e.to_string())?;
     if let Ok(meta) = file.metadata() {
         if meta.is_dir() {
-            return Err(FacilityError::new(path, "is a folder, not a file"));
+            return Err("is a folder, not a file".into());
         }
         if meta.len() > allowed {
             return Err(too_big(meta.len()));
@@ -107,7 +104,7 @@ pub fn read_file(path: &Path, expansion: usize) -> Result<Vec<u8>, FacilityError
     let mut bytes = Vec::new();
     file.take(allowed + 1)
         .read_to_end(&mut bytes)
-        .map_err(|e| FacilityError::new(path, e))?;
+        .map_err(|e| e.to_string())?;
     if bytes.len() as u64 > allowed {
         return Err(too_big(bytes.len() as u64));
     }
@@ -115,9 +112,9 @@ pub fn read_file(path: &Path, expansion: usize) -> Result<Vec<u8>, FacilityError
 }
 
 /// Read a whole text file (UTF-8), as [`read_file`].
-pub fn read_text(path: &Path, expansion: usize) -> Result<String, FacilityError> {
+pub fn read_text(path: &Path, expansion: usize) -> Result<String, String> {
     let bytes = read_file(path, expansion)?;
-    String::from_utf8(bytes).map_err(|e| FacilityError::new(path, format!("not UTF-8 text ({e})")))
+    String::from_utf8(bytes).map_err(|e| format!("not UTF-8 text ({e})"))
 }
 
 #[cfg(test)]
@@ -142,6 +139,6 @@ mod tests {
     fn a_device_is_read_no_further_than_the_limit() {
         // /dev/zero has no size and never ends.
         let e = read_file(Path::new("/dev/zero"), 1 << 20).unwrap_err();
-        assert!(e.to_string().contains("memory limit"), "{e}");
+        assert!(e.contains("memory limit"), "{e}");
     }
 }

@@ -565,7 +565,9 @@ fn top_level(
         big_endian: cur.big_endian,
         base: el.at,
     };
-    budget.charge(ctx, el.at, 1, VALUE_BYTES + STRING_BYTES, || "a variable".into())?;
+    budget.charge(ctx, el.at, 1, VALUE_BYTES + STRING_BYTES, || {
+        "a variable".into()
+    })?;
     let (name, value) = matrix(sub, ctx, 0, Label::Top, budget)?;
     Ok(Some((name, value)))
 }
@@ -843,14 +845,10 @@ fn matrix(
             if !matches!(names_el.kind, MI_INT8 | MI_UINT8 | MI_UTF8) {
                 return Err(ctx.err(names_el.at, "field names missing (expected miINT8)"));
             }
-            if flen > 0 {
-                budget.charge(
-                    &ctx,
-                    names_el.at,
-                    names_el.data.len() / flen,
-                    STRING_BYTES + flen,
-                    || format!("{} field names", names_el.data.len() / flen),
-                )?;
+            if let Some(names) = names_el.data.len().checked_div(flen) {
+                budget.charge(&ctx, names_el.at, names, STRING_BYTES + flen, || {
+                    format!("{names} field names")
+                })?;
             }
             let fields: Vec<String> = if flen == 0 {
                 if !names_el.data.is_empty() {
@@ -1292,7 +1290,8 @@ pub(crate) mod tests {
 
         fn deflate_with_zeros(head: &[u8], zeros: usize) -> Vec<u8> {
             use miniz_oxide::deflate::core::{
-                CompressorOxide, TDEFLFlush, TDEFLStatus, compress, create_comp_flags_from_zip_params,
+                CompressorOxide, TDEFLFlush, TDEFLStatus, compress,
+                create_comp_flags_from_zip_params,
             };
             let flags = create_comp_flags_from_zip_params(6, 1, 0);
             let mut c = CompressorOxide::new(flags);

@@ -209,7 +209,8 @@ fn mutated_real_mat_files_never_panic() {
     let bytes = std::fs::read(dir.join("mat").join("dy019253.mat")).unwrap();
     // Re-wrap: header + the inflated miMATRIX element.
     let n = u32::from_le_bytes([bytes[132], bytes[133], bytes[134], bytes[135]]) as usize;
-    let inflated = echolock_facility::mat::inflate_zlib(&bytes[136..136 + n], usize::MAX).expect("inflates");
+    let inflated =
+        echolock_facility::mat::inflate_zlib(&bytes[136..136 + n], usize::MAX).expect("inflates");
     let mut plain = bytes[..128].to_vec();
     plain.extend(&inflated);
     let p = Path::new("dy019253-plain.mat");

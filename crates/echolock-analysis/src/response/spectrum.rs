@@ -143,7 +143,9 @@ pub fn analyse(trace: &Trace, options: &AnalysisOptions) -> Result<BodeData, Res
     let det = trace.detector();
     let (lo, hi) = det
         .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
     if !(hi - lo > 1e-12 * lo.abs().max(hi.abs())) {
         return Err(ResponseError::ConstantDetector {
             value: det.first().copied().unwrap_or(0.0),

@@ -3,9 +3,9 @@
 
 use crate::config_args::ConfigArgs;
 use crate::error::CliError;
+use crate::files::save;
 use crate::progress::Progress;
 use clap::Args;
-use crate::files::save;
 use echolock_plot::{Figure, Mark, Panel, Reference, Series};
 use echolock_runs::compare::{Case, Method, Row, compare};
 use serde_json::json;

@@ -4,13 +4,13 @@
 
 use crate::config_args::ConfigArgs;
 use crate::error::CliError;
+use crate::files::save;
 use crate::plots;
 use crate::progress::Progress;
 use clap::Args;
 use echolock_analysis::cramer_rao::{poisson_even, poisson_sawtooth};
 use echolock_analysis::response::{AnalysisOptions, FitMethod, Trace, analyse, fit};
 use echolock_core::ErrorDetectorKind;
-use crate::files::save;
 use echolock_plot::{Figure, Mark, Panel, Reference, Series};
 use echolock_runs::Config;
 use echolock_runs::closed_loop::wrap_rad;

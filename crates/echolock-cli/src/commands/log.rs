@@ -28,7 +28,10 @@ use std::time::{Duration, Instant};
 /// once, exit code 130/143, for a logger that does not stop).
 fn stop_requests() -> Result<[Arc<AtomicBool>; 2], CliError> {
     use signal_hook::consts::{SIGINT, SIGTERM};
-    let flags = [Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false))];
+    let flags = [
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(AtomicBool::new(false)),
+    ];
     for (sig, flag) in [SIGINT, SIGTERM].into_iter().zip(&flags) {
         signal_hook::flag::register_conditional_shutdown(sig, 128 + sig, Arc::clone(flag))
             .and_then(|_| signal_hook::flag::register(sig, Arc::clone(flag)))

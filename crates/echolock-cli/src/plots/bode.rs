@@ -2,10 +2,10 @@
 //! error bars) and the fitted H(s).
 
 use crate::error::CliError;
+use crate::files::save;
 use crate::format::pm;
 use echolock_analysis::response::fit::wrap_rad;
 use echolock_analysis::response::{BodeData, ResponseFit};
-use crate::files::save;
 use echolock_plot::{Figure, Mark, Panel, Series};
 use std::path::{Path, PathBuf};
 

@@ -2,8 +2,8 @@
 //! polarisation and phase of a run of four-point sets against the simulator's truth.
 
 use crate::error::CliError;
-use echolock_analysis::calibration::CalibrationFit;
 use crate::files::save;
+use echolock_analysis::calibration::CalibrationFit;
 use echolock_plot::{Figure, Mark, Panel, Reference, Series};
 use echolock_runs::four_point::{FourPointSummary, SetRecord};
 use std::path::{Path, PathBuf};

@@ -4,9 +4,9 @@
 //! (`isf_arrhenius`, when a fit exists).
 
 use crate::error::CliError;
+use crate::files::save;
 use echolock_analysis::isf::series::SeriesResults;
 use echolock_analysis::isf::{IsfData, ScanFit, SeriesOptions};
-use crate::files::save;
 use echolock_plot::{Figure, Mark, Panel, Series};
 use std::path::{Path, PathBuf};
 

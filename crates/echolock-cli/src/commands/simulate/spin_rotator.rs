@@ -164,6 +164,19 @@ pub fn run(
         }),
         None => json!(config.controller.response.word()),
     };
+    // No valid period in the last quarter (issue 18): |P| and δ were not measured, not 0 ± 0.
+    let none = summary.quarter_periods == 0;
+    if none {
+        for k in [
+            "polarisation",
+            "polarisation_std",
+            "phase_rad",
+            "phase_std_rad",
+        ] {
+            v[k] = serde_json::Value::Null;
+        }
+        v["note"] = json!("no valid period in the last quarter of the run: |P| and δ not measured");
+    }
     write_json(&out.dir.join("summary.json"), &v)?;
     let mut written = vec![out.dir.join("summary.json"), periods_path];
     if out.series {
@@ -181,6 +194,17 @@ pub fn run(
         )?);
     }
     report(out.json, &v, &written, || {
+        if none {
+            return format!(
+                "spin-rotator: no valid period in the last quarter of the run: |P| and δ not measured (lock {}, {} samples, {:.1} s simulated)",
+                summary
+                    .lock_time_s
+                    .map(|t| format!("after {t:.1} s"))
+                    .unwrap_or_else(|| "never".into()),
+                summary.samples,
+                summary.sim_seconds
+            );
+        }
         format!(
             "spin-rotator: lock {} · a = {:.4} A (a0 {:.4} A, jitter {:.2} %) · |P| = {:.4} ± {:.4} (true {:.4}) · δ = {:.4} ± {:.4} rad (true {:.4}) · {} samples, {:.1} s simulated in {:.3} s",
             summary
