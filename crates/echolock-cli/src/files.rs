@@ -71,6 +71,36 @@ pub fn commit() -> Result<(), CliError> {
     Ok(())
 }
 
+/// Give the staged output for `from` the target `to` instead (its temporary file moves
+/// beside `to` now).
+pub fn retarget(from: &Path, to: &Path) -> Result<(), CliError> {
+    let tmp_to = staged(to)?;
+    let mut list = staged_list();
+    list.retain(|(t, target)| !(*t == tmp_to && target == to));
+    let Some(k) = list.iter().position(|(_, t)| t == from) else {
+        return Err(CliError::failure(format!(
+            "{}: not an output of this command",
+            from.display()
+        )));
+    };
+    let (tmp_from, _) = list.remove(k);
+    std::fs::rename(&tmp_from, &tmp_to).map_err(|e| CliError::io(to, e))?;
+    list.push((tmp_to, to.to_path_buf()));
+    Ok(())
+}
+
+/// Drop the staged output for `target` (its temporary file is removed).
+pub fn unstage(target: &Path) {
+    let mut list = staged_list();
+    list.retain(|(tmp, t)| {
+        let keep = t != target;
+        if !keep {
+            let _ = std::fs::remove_file(tmp);
+        }
+        keep
+    });
+}
+
 /// Remove every staged output: the targets stay as they were.
 pub fn discard() {
     let list = std::mem::take(&mut *staged_list());

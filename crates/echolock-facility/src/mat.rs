@@ -397,10 +397,7 @@ impl<'a> Cursor<'a> {
 /// at 1100 times the input (zlib's ratio is at most ≈ 1032), at [`MAX_INFLATED_BYTES`] and
 /// at `max_bytes`.
 pub fn inflate_zlib(data: &[u8], max_bytes: usize) -> Result<Vec<u8>, String> {
-    let ratio = data
-        .len()
-        .saturating_mul(1100)
-        .clamp(1 << 16, MAX_INFLATED_BYTES);
+    let ratio = inflation_cap(data.len());
     let limit = ratio.min(max_bytes);
     miniz_oxide::inflate::decompress_to_vec_zlib_with_limit(data, limit).map_err(|e| {
         if e.status == miniz_oxide::inflate::TINFLStatus::HasMoreOutput {
@@ -411,14 +408,23 @@ pub fn inflate_zlib(data: &[u8], max_bytes: usize) -> Result<Vec<u8>, String> {
                 )
             } else {
                 format!(
-                    "inflates to more than {} (1100 times its size, more than zlib can compress)",
-                    crate::limits::human_bytes(limit as u128)
+                    "inflates to more than {}, the most one compressed variable may (1100 times its size, at most {})",
+                    crate::limits::human_bytes(limit as u128),
+                    crate::limits::human_bytes(MAX_INFLATED_BYTES as u128)
                 )
             }
         } else {
             format!("{:?}", e.status)
         }
     })
+}
+
+/// The most `compressed` bytes may inflate to: 1100 times (zlib's ratio is at most
+/// ≈ 1032), at least 64 KiB, at most [`MAX_INFLATED_BYTES`].
+fn inflation_cap(compressed: usize) -> usize {
+    compressed
+        .saturating_mul(1100)
+        .clamp(1 << 16, MAX_INFLATED_BYTES)
 }
 
 /// The size a compressed element says it inflates to: the first 8 inflated bytes are the
@@ -511,6 +517,17 @@ pub fn parse_with_limit(bytes: &[u8], max_memory_bytes: usize) -> Result<MatFile
                         )
                     })?;
                     budget.release(declared);
+                    let most = inflation_cap(el.data.len());
+                    if declared > most {
+                        return Err(top.err(
+                            el.at,
+                            format!(
+                                "compressed element ({} bytes) declares {declared} bytes inflated, more than the {most} one compressed variable may inflate to (1100 times its size, at most {})",
+                                el.data.len(),
+                                crate::limits::human_bytes(MAX_INFLATED_BYTES as u128)
+                            ),
+                        ));
+                    }
                 }
                 let inflated = inflate_zlib(el.data, budget.left()).map_err(|e| {
                     top.err(

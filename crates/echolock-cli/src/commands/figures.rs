@@ -371,8 +371,9 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
                 .map(|n| n.to_string_lossy().to_string())
                 .unwrap_or_default();
             if name.starts_with("changepol.") {
-                let to = dir.join(&name);
-                std::fs::rename(&p, &to).map_err(|e| CliError::io(&to, e))?;
+                crate::files::retarget(&p, &dir.join(&name))?;
+            } else {
+                crate::files::unstage(&p);
             }
         }
         let _ = std::fs::remove_dir_all(&sub);

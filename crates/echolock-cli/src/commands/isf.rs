@@ -399,8 +399,7 @@ fn points_csv(scans: &[(IsfData, ScanFit)]) -> String {
     out
 }
 
-/// Write every output into a scratch folder inside `dir`, then move them into place, so
-/// that the outputs appear complete or not at all.
+/// Write every output, staged (`crate::files`): they appear complete or not at all.
 fn write_outputs(
     dir: &Path,
     v: &Value,
@@ -409,36 +408,24 @@ fn write_outputs(
     series: &SeriesResults,
     options: &SeriesOptions,
 ) -> Result<Vec<PathBuf>, CliError> {
-    std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
-    let scratch = dir.join(format!(".isf-partial-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&scratch);
-    std::fs::create_dir_all(&scratch).map_err(|e| CliError::io(&scratch, e))?;
-    let result = (|| {
-        let mut made = Vec::new();
-        let text = serde_json::to_string_pretty(v).map_err(CliError::failure)? + "\n";
-        for (name, body) in [
-            ("isf.json", text),
-            ("isf_fits.csv", fits_csv(fits)),
-            ("isf_points.csv", points_csv(scans)),
-        ] {
-            let p = scratch.join(name);
-            std::fs::write(&p, body).map_err(|e| CliError::io(&p, e))?;
-            made.push(p);
-        }
-        made.extend(plots::isf::fits(scans, &scratch)?);
-        made.extend(plots::isf::rates(fits, series, options, &scratch)?);
-        made.extend(plots::isf::arrhenius(series, &scratch)?);
-        let mut written = Vec::new();
-        for p in made {
-            let Some(name) = p.file_name() else { continue };
-            let target = dir.join(name);
-            std::fs::rename(&p, &target).map_err(|e| CliError::io(&target, e))?;
-            written.push(target);
-        }
-        Ok(written)
-    })();
-    let _ = std::fs::remove_dir_all(&scratch);
-    result
+    // Staged like every command's outputs (`crate::files`): renamed into place together
+    // when the command succeeds.
+    crate::files::prepare_dir(dir)?;
+    let mut written = Vec::new();
+    let text = serde_json::to_string_pretty(v).map_err(CliError::failure)? + "\n";
+    for (name, body) in [
+        ("isf.json", text),
+        ("isf_fits.csv", fits_csv(fits)),
+        ("isf_points.csv", points_csv(scans)),
+    ] {
+        let p = dir.join(name);
+        crate::files::write(&p, body).map_err(|e| CliError::io(&p, e))?;
+        written.push(p);
+    }
+    written.extend(plots::isf::fits(scans, dir)?);
+    written.extend(plots::isf::rates(fits, series, options, dir)?);
+    written.extend(plots::isf::arrhenius(series, dir)?);
+    Ok(written)
 }
 
 /// Run `echolock isf`.
