@@ -123,7 +123,13 @@ fn the_logger_drops_and_counts_corrupted_frames() {
     std::thread::sleep(Duration::from_millis(200));
     drop(master);
     let o = log.wait_with_output().unwrap();
-    assert!(o.status.success());
+    // The link closed under it: every frame kept, the summary printed, exit code 1.
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let summary: Value = serde_json::from_slice(&o.stdout).unwrap();
     let damaged_count = damaged.iter().filter(|d| **d).count() as u64;
     let runs = (0..frames as usize)
