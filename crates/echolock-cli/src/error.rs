@@ -38,7 +38,7 @@ impl CliError {
 }
 
 /// Longest message printed (characters); the middle of a longer one is left out.
-const MAX_MESSAGE_CHARS: usize = 600;
+const MAX_MESSAGE_CHARS: usize = 2000;
 
 /// The message on one line, every word of it at most `format::ECHO_CHARS` long (a value
 /// echoed from the input, however long, is cut with its length), the whole at most

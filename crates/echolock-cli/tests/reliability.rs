@@ -78,7 +78,7 @@ fn nonsense_configurations_are_refused_under_the_users_key() {
         (
             "negative.toml",
             "[phase_coil]\nfield_integral_t_m_per_a = -1.5e-5\n",
-            "`[phase_coil] field_integral_t_m_per_a` = -0.000015",
+            "`[phase_coil] field_integral_t_m_per_a` = -1.5e-5",
         ),
         (
             "tiny.toml",
@@ -98,6 +98,7 @@ fn nonsense_configurations_are_refused_under_the_users_key() {
         let e = refused(&out);
         assert!(e.contains(expect), "{name}: {e}");
         assert!(!e.contains("response_reference"), "{name}: {e}");
+        assert!(e.len() < 400, "{name}: {e}");
     }
     // A 3 MB value makes a short message.
     let p = dir.join("long.toml");

@@ -153,8 +153,8 @@ pub fn user_key_error(config: &Config, e: SettingError) -> ConfigError {
             "phase_coil.field_integral_t_m_per_a",
             config.phase_coil.field_integral_t_m_per_a,
             format!(
-                "gives the perfect amplitude a0 = π/Ω0 = {} A at `[beam] energy_mev` = {}, which the controller refuses ({}); the paper's coil has 1.5e-5 T·m/A",
-                e.value, config.beam.energy_mev, e.allowed
+                "gives the perfect amplitude a0 = π/Ω0 = {} A at `[beam] energy_mev` = {}, which must be finite and > 0; the paper's coil has 1.5e-5 T·m/A",
+                e.value, config.beam.energy_mev
             ),
         );
     }

@@ -57,9 +57,19 @@ impl std::fmt::Display for ConfigError {
             f,
             "`{}` = {}: {}",
             self.toml_key(),
-            self.value,
+            compact(self.value),
             self.allowed
         )
+    }
+}
+
+/// A value as a message shows it: as written for ordinary magnitudes, in scientific
+/// notation for very small or large ones (`1e-300`, not 300 zeros).
+fn compact(v: f64) -> String {
+    if v != 0.0 && v.is_finite() && !(1e-4..1e15).contains(&v.abs()) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
     }
 }
 
