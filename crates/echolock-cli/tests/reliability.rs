@@ -27,6 +27,15 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
+/// Every child of this test process so far stayed under 1 GB of resident memory
+/// (getrusage: the largest peak of the children waited for).
+fn children_under_1gb() {
+    use nix::sys::resource::{UsageWho, getrusage};
+    let peak = getrusage(UsageWho::RUSAGE_CHILDREN).unwrap().max_rss() as u64 * 1024;
+    eprintln!("peak RSS of the children so far: {:.1} MB", peak as f64 / 1e6);
+    assert!(peak < 1_000_000_000, "peak RSS {peak} bytes");
+}
+
 /// Refused in one short line with exit code 2; returns the line.
 fn refused(out: &Output) -> String {
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
@@ -67,6 +76,7 @@ fn a_repeated_calibration_scan_gives_the_one_sweep_answer() {
     let e0 = v["e0_mev"].as_f64().unwrap();
     assert!((e0 - once["e0_mev"].as_f64().unwrap()).abs() < 0.05, "{e0}");
     assert!((7.5..8.5).contains(&e0), "E0 = {e0} meV");
+    children_under_1gb();
 }
 
 /// Configuration values that would make the model nonsense are refused under the user's
@@ -110,6 +120,7 @@ fn nonsense_configurations_are_refused_under_the_users_key() {
     let e = refused(&run(&["config", "show", "--config", s(&p)]));
     assert!(e.contains("characters"), "{e}");
     assert!(!dir.join("o").join("summary.json").exists());
+    children_under_1gb();
 }
 
 /// `[detector] f1_hz` far above the sample rate: the detector is the other pole alone, the
@@ -140,6 +151,7 @@ fn a_very_fast_detector_pole_gives_a_finite_run() {
     );
     let series = std::fs::read_to_string(dir.join("o").join("timeseries.csv")).unwrap();
     assert!(!series.contains("NaN"));
+    children_under_1gb();
 }
 
 /// A response trace whose detector never changes is refused.
@@ -165,6 +177,7 @@ fn a_constant_detector_trace_is_refused() {
     ]);
     let e = refused(&out);
     assert!(e.contains("never changes"), "{e}");
+    children_under_1gb();
 }
 
 /// `board set k=a k=b` and an unusable `--flash` are refused.
@@ -190,6 +203,7 @@ fn duplicate_settings_and_an_unusable_flash_are_refused() {
         ]));
         assert!(e.contains("--flash"), "{flash}: {e}");
     }
+    children_under_1gb();
 }
 
 fn synthetic_dy(dir: &Path) -> Option<(PathBuf, PathBuf)> {
@@ -242,6 +256,7 @@ fn outputs_never_overwrite_inputs_or_devices() {
     let e = refused(&run(&["fourpoint", s(&mat), "--out", "/dev/null"]));
     assert!(e.contains("device"), "{e}");
     assert!(!Path::new("/dev/null_mean.csv").exists());
+    children_under_1gb();
 }
 
 /// On a full disk (a 96 KiB tmpfs), a failed `fourpoint --out` leaves the good results of
@@ -345,6 +360,7 @@ fn a_full_disk_leaves_the_previous_outputs_unchanged() {
         std::panic::resume_unwind(e);
     }
     let _ = std::fs::remove_dir_all(&dir);
+    children_under_1gb();
 }
 
 /// A run with no valid period says so (null |P| and δ, a note), not |P| = 0 ± 0.
@@ -372,4 +388,5 @@ fn a_run_with_no_valid_period_says_so() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("not measured"), "{text}");
     assert!(!text.contains("0.0000 ± 0.0000"), "{text}");
+    children_under_1gb();
 }

@@ -57,7 +57,7 @@ impl std::fmt::Display for ConfigError {
             f,
             "`{}` = {}: {}",
             self.toml_key(),
-            compact(self.value),
+            compact(&self.value),
             self.allowed
         )
     }
@@ -65,11 +65,12 @@ impl std::fmt::Display for ConfigError {
 
 /// A value as a message shows it: as written for ordinary magnitudes, in scientific
 /// notation for very small or large ones (`1e-300`, not 300 zeros).
-fn compact(v: f64) -> String {
-    if v != 0.0 && v.is_finite() && !(1e-4..1e15).contains(&v.abs()) {
-        format!("{v:e}")
-    } else {
-        format!("{v}")
+fn compact(text: &str) -> String {
+    match text.parse::<f64>() {
+        Ok(v) if v != 0.0 && v.is_finite() && !(1e-4..1e15).contains(&v.abs()) => {
+            format!("{v:e}")
+        }
+        _ => text.to_string(),
     }
 }
 
