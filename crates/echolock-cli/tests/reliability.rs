@@ -32,7 +32,10 @@ fn s(p: &Path) -> &str {
 fn children_under_1gb() {
     use nix::sys::resource::{UsageWho, getrusage};
     let peak = getrusage(UsageWho::RUSAGE_CHILDREN).unwrap().max_rss() as u64 * 1024;
-    eprintln!("peak RSS of the children so far: {:.1} MB", peak as f64 / 1e6);
+    eprintln!(
+        "peak RSS of the children so far: {:.1} MB",
+        peak as f64 / 1e6
+    );
     assert!(peak < 1_000_000_000, "peak RSS {peak} bytes");
 }
 
