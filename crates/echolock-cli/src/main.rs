@@ -10,7 +10,7 @@ use echolock_cli::commands::{
 };
 use echolock_cli::config_args::ConfigArgs;
 use echolock_cli::error::CliError;
-use echolock_cli::out;
+use echolock_cli::{files, format, out};
 
 /// Spin polarisation in spin-echo experiments: four-point and spin-rotator (lock-in) methods,
 /// an instrument simulator, the apparatus response, and the board link.
@@ -19,6 +19,10 @@ use echolock_cli::out;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Memory the file readers may use (the file, inflated `.mat` variables, every value
+    /// read), e.g. `256M`, `2G`: a file that needs more is refused before it is read.
+    #[arg(long, global = true, value_name = "BYTES", default_value = "512M")]
+    max_memory: String,
 }
 
 #[derive(Subcommand, Debug)]
@@ -66,6 +70,13 @@ enum ConfigCommand {
 }
 
 fn run(cli: Cli) -> Result<(), CliError> {
+    let max_memory = echolock_facility::limits::parse_bytes(&cli.max_memory).map_err(|e| {
+        CliError::input(format!(
+            "--max-memory = {}: {e}; give bytes with an optional unit K, M, G or T (default 512M)",
+            format::truncated(&cli.max_memory)
+        ))
+    })?;
+    echolock_facility::limits::set_max_memory_bytes(max_memory);
     match cli.command {
         Command::Simulate(a) => simulate::run(a),
         Command::Harmonics(a) => harmonics::run(a),
@@ -89,7 +100,10 @@ fn run(cli: Cli) -> Result<(), CliError> {
 
 fn main() {
     let cli = Cli::parse();
-    if let Err(e) = run(cli) {
+    // Outputs are staged (`files`): renamed into place together on success, removed on
+    // failure, so that a failed command leaves the previous outputs as they were.
+    if let Err(e) = run(cli).and_then(|()| files::commit()) {
+        files::discard();
         eprintln!("echolock: {e}");
         std::process::exit(e.code());
     }

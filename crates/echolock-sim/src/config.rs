@@ -57,9 +57,20 @@ impl std::fmt::Display for ConfigError {
             f,
             "`{}` = {}: {}",
             self.toml_key(),
-            self.value,
+            compact(&self.value),
             self.allowed
         )
+    }
+}
+
+/// A value as a message shows it: as written for ordinary magnitudes, in scientific
+/// notation for very small or large ones (`1e-300`, not 300 zeros).
+fn compact(text: &str) -> String {
+    match text.parse::<f64>() {
+        Ok(v) if v != 0.0 && v.is_finite() && !(1e-4..1e15).contains(&v.abs()) => {
+            format!("{v:e}")
+        }
+        _ => text.to_string(),
     }
 }
 
@@ -562,10 +573,16 @@ impl InstrumentConfig {
         )?;
 
         let pc = &self.phase_coil;
-        nonzero(
-            "phase_coil.field_integral_t_m_per_a",
-            pc.field_integral_t_m_per_a,
-        )?;
+        // Positive: a negative one flips δ (and the lock detector with it); a coil wired the
+        // other way round is a sign of the current, not of the field integral.
+        let b = pc.field_integral_t_m_per_a;
+        if !(b.is_finite() && b > 0.0) {
+            return Err(ConfigError::new(
+                "phase_coil.field_integral_t_m_per_a",
+                b,
+                "must be > 0 (T·m/A); a coil wired the other way round is a sign of its current (`[coil_driver] amps_per_volt`), not of the field integral",
+            ));
+        }
         range(
             "phase_coil.time_constant_s",
             pc.time_constant_s,

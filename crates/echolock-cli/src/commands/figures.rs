@@ -4,13 +4,14 @@
 
 use crate::config_args::ConfigArgs;
 use crate::error::CliError;
+use crate::files::save;
 use crate::plots;
 use crate::progress::Progress;
 use clap::Args;
 use echolock_analysis::cramer_rao::{poisson_even, poisson_sawtooth};
 use echolock_analysis::response::{AnalysisOptions, FitMethod, Trace, analyse, fit};
 use echolock_core::ErrorDetectorKind;
-use echolock_plot::{Figure, Mark, Panel, Reference, Series, save};
+use echolock_plot::{Figure, Mark, Panel, Reference, Series};
 use echolock_runs::Config;
 use echolock_runs::closed_loop::wrap_rad;
 use echolock_runs::closed_loop::{Discard, LoopPeriod, LoopSample, Observer, run_closed_loop};
@@ -370,8 +371,9 @@ pub fn run(a: FiguresArgs) -> Result<(), CliError> {
                 .map(|n| n.to_string_lossy().to_string())
                 .unwrap_or_default();
             if name.starts_with("changepol.") {
-                let to = dir.join(&name);
-                std::fs::rename(&p, &to).map_err(|e| CliError::io(&to, e))?;
+                crate::files::retarget(&p, &dir.join(&name))?;
+            } else {
+                crate::files::unstage(&p);
             }
         }
         let _ = std::fs::remove_dir_all(&sub);
@@ -566,5 +568,5 @@ fn write_index(dir: &Path, entries: &[Entry]) -> Result<(), CliError> {
         ));
     }
     let p = dir.join("index.md");
-    std::fs::write(&p, text).map_err(|e| CliError::io(&p, e))
+    crate::files::write(&p, text).map_err(|e| CliError::io(&p, e))
 }

@@ -197,6 +197,17 @@ pub fn reduce(
 
 /// Run `echolock fourpoint`.
 pub fn run(a: FourpointArgs) -> Result<(), CliError> {
+    if let Some(out) = &a.out {
+        // Neither the results nor their loop means may overwrite an input, its sidecar or
+        // a device (`--out in.mat`, `--out /dev/null`).
+        let inputs: Vec<&Path> = [&a.mat, &a.raw, &a.meta]
+            .into_iter()
+            .flatten()
+            .map(|p| p.as_path())
+            .collect();
+        crate::files::refuse_overwriting_inputs(out, &inputs)?;
+        crate::files::refuse_overwriting_inputs(&mean_path(out), &inputs)?;
+    }
     let started = Instant::now();
     let (m, r, file, source) = reduce(&a)?;
     let agreement = match &m.facility {

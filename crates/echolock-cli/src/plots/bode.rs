@@ -2,10 +2,11 @@
 //! error bars) and the fitted H(s).
 
 use crate::error::CliError;
+use crate::files::save;
 use crate::format::pm;
 use echolock_analysis::response::fit::wrap_rad;
 use echolock_analysis::response::{BodeData, ResponseFit};
-use echolock_plot::{Figure, Mark, Panel, Series, save};
+use echolock_plot::{Figure, Mark, Panel, Series};
 use std::path::{Path, PathBuf};
 
 /// Draw `bodeplot.png` and `bodeplot.svg` in `dir`.

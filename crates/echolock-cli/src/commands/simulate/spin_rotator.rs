@@ -164,6 +164,7 @@ pub fn run(
     }
     let mut v = summary_json(&summary, wall, config);
     v["response"] = response_json(response, config);
+    let none = summary.quarter_periods == 0;
     write_json(&out.dir.join("summary.json"), &v)?;
     let mut written = vec![out.dir.join("summary.json"), periods_path];
     if out.series {
@@ -181,6 +182,17 @@ pub fn run(
         )?);
     }
     report(out.json, &v, &written, || {
+        if none {
+            return format!(
+                "spin-rotator: no valid period in the last quarter of the run: |P| and δ not measured (lock {}, {} samples, {:.1} s simulated)",
+                summary
+                    .lock_time_s
+                    .map(|t| format!("after {t:.1} s"))
+                    .unwrap_or_else(|| "never".into()),
+                summary.samples,
+                summary.sim_seconds
+            );
+        }
         format!(
             "spin-rotator: lock {}{} · a = {:.4} A (a0 {:.4} A, jitter {:.2} %) · |P| = {:.4} ± {:.4} (true {:.4}) · δ = {:.4} ± {:.4} rad (true {:.4}) · {} samples, {:.1} s simulated in {:.3} s",
             summary
@@ -210,7 +222,7 @@ pub fn run(
 
 /// The JSON summary of a closed-loop run.
 pub fn summary_json(s: &LoopSummary, wall_seconds: f64, config: &Config) -> serde_json::Value {
-    json!({
+    let mut v = json!({
         "method": "spin-rotator",
         "error_detector": config.controller.error_detector.word(),
         "perfect_amplitude_a": s.perfect_amplitude_a,
@@ -234,7 +246,20 @@ pub fn summary_json(s: &LoopSummary, wall_seconds: f64, config: &Config) -> serd
         "sim_seconds": s.sim_seconds,
         "wall_seconds": wall_seconds,
         "seed": config.run.seed,
-    })
+    });
+    // No valid period in the last quarter (issue 18): |P| and δ were not measured, not 0 ± 0.
+    if s.quarter_periods == 0 {
+        for k in [
+            "polarisation",
+            "polarisation_std",
+            "phase_rad",
+            "phase_std_rad",
+        ] {
+            v[k] = serde_json::Value::Null;
+        }
+        v["note"] = json!("no valid period in the last quarter of the run: |P| and δ not measured");
+    }
+    v
 }
 
 /// The summary's `response`: the measured response file's τ, f1, f2 (and its path), or the
