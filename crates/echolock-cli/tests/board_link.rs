@@ -276,7 +276,7 @@ fn set_and_get_answer_through_any_telemetry_rate() {
     };
     set(&["telemetry_every_samples=1"]);
     for k in 0..10 {
-        let v = set(&[&format!("hold_threshold=0.{}", k + 1)]);
+        let v = set(&[&format!("centre_offset_rel={:.2}", 0.1 + 0.01 * k as f64)]);
         assert_eq!(v["outcome"], "applied", "{v}");
     }
     for _ in 0..6 {
@@ -289,7 +289,7 @@ fn set_and_get_answer_through_any_telemetry_rate() {
         let v: Value = serde_json::from_slice(&out.stdout).unwrap();
         assert_eq!(v["telemetry_every_samples"], 1);
         assert!(
-            (v["hold_threshold"].as_f64().unwrap() - 0.1).abs() < 1e-6,
+            (v["centre_offset_rel"].as_f64().unwrap() - 0.19).abs() < 1e-6,
             "{v}"
         );
     }

@@ -191,8 +191,8 @@ fn duplicate_settings_and_an_unusable_flash_are_refused() {
         "set",
         "--port",
         "/nonexistent",
-        "hold_threshold=0.1",
-        "hold_threshold=0.2",
+        "centre_offset_rel=0.1",
+        "centre_offset_rel=0.2",
     ]));
     assert!(e.contains("twice"), "{e}");
     for flash in ["/proc/version", "/nonexistent-dir/flash.bin", "/tmp"] {
