@@ -40,13 +40,22 @@ impl CliError {
 /// Longest message printed (characters); the middle of a longer one is left out.
 const MAX_MESSAGE_CHARS: usize = 2000;
 
-/// The message on one line, every word of it at most `format::ECHO_CHARS` long (a value
-/// echoed from the input, however long, is cut with its length), the whole at most
-/// [`MAX_MESSAGE_CHARS`].
+/// Longest word of a message left whole (characters): file paths stay whole, a value echoed
+/// from the input, however long, is cut with its length.
+const MAX_WORD_CHARS: usize = 256;
+
+/// The message on one line, every word of it at most [`MAX_WORD_CHARS`] long (longer ones
+/// cut by `format::truncated`), the whole at most [`MAX_MESSAGE_CHARS`].
 fn one_line(s: &str) -> String {
     let line = s
         .split_whitespace()
-        .map(crate::format::truncated)
+        .map(|w| {
+            if w.chars().count() > MAX_WORD_CHARS {
+                crate::format::truncated(w)
+            } else {
+                w.to_string()
+            }
+        })
         .collect::<Vec<_>>()
         .join(" ");
     let n = line.chars().count();
