@@ -2,7 +2,8 @@
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-/// A progress bar over `[0, 1]`.
+/// A progress bar over `[0, 1]` (clones draw the same bar).
+#[derive(Clone)]
 pub struct Progress {
     bar: ProgressBar,
 }

@@ -245,7 +245,20 @@ pub fn run_closed_loop<O: Observer>(
     response: Option<ResponseModel>,
     observer: &mut O,
 ) -> Result<LoopSummary, ConfigError> {
+    run_closed_loop_with_sample(config, response, &[], observer)
+}
+
+/// [`run_closed_loop`] with the sample changing during the run (a spin-echo scan): from
+/// each `(t_s, S)` of `sample_steps` on, the sample factor is `S`
+/// ([`Instrument::set_sample_schedule`]); the summary's truth is the last one's.
+pub fn run_closed_loop_with_sample<O: Observer>(
+    config: &Config,
+    response: Option<ResponseModel>,
+    sample_steps: &[(f64, echolock_physics::Complex64)],
+    observer: &mut O,
+) -> Result<LoopSummary, ConfigError> {
     let mut inst = config.new_instrument()?;
+    inst.set_sample_schedule(sample_steps)?;
     let mut sr = spin_rotator(config, response)?;
     let (dac, adc) = converters(config).map_err(|e| ConfigError::from_setting("coil_driver", e))?;
 

@@ -49,6 +49,8 @@ pub struct Config {
     pub four_point: FourPointSettings,
     /// The four-point method's calibration scan.
     pub calibration: CalibrationConfig,
+    /// A simulated spin-echo scan (`simulate --scan`).
+    pub scan: crate::scan::ScanConfig,
 }
 
 impl Default for Config {
@@ -73,6 +75,7 @@ impl Default for Config {
             },
             four_point: FourPointSettings::default(),
             calibration: CalibrationConfig::default(),
+            scan: crate::scan::ScanConfig::default(),
         }
     }
 }
@@ -359,7 +362,8 @@ impl Config {
         self.instrument().validate()?;
         self.response.validate(self)?;
         self.validate_controller()?;
-        self.validate_four_point()
+        self.validate_four_point()?;
+        self.scan.validate()
     }
 
     /// `[controller]`: every setting against its range (the rules between settings, and

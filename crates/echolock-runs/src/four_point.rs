@@ -126,6 +126,10 @@ pub struct SetRecord {
     pub estimate: PolarisationEstimate,
     /// The controller's own (f32) result.
     pub onboard: FourPointResult,
+    /// The sample changed during the set (a scan's step,
+    /// [`run_four_point_with_sample`]): its residual is not noise, and the run's pooled
+    /// noise level leaves it out.
+    pub sample_changed: bool,
 }
 
 /// Cramér–Rao bounds (standard deviations) and efficiencies (bound variance / observed
@@ -266,8 +270,22 @@ pub fn run_four_point<O: FourPointObserver>(
     calibration: Calibration,
     observer: &mut O,
 ) -> Result<FourPointSummary, ConfigError> {
+    run_four_point_with_sample(config, calibration, &[], observer)
+}
+
+/// [`run_four_point`] with the sample changing during the run (a spin-echo scan): from each
+/// `(t_s, S)` of `sample_steps` on (times from the start of the calibration scan), the
+/// sample factor is `S` ([`Instrument::set_sample_schedule`]); the summary's truth and
+/// biases are the last one's.
+pub fn run_four_point_with_sample<O: FourPointObserver>(
+    config: &Config,
+    calibration: Calibration,
+    sample_steps: &[(f64, echolock_physics::Complex64)],
+    observer: &mut O,
+) -> Result<FourPointSummary, ConfigError> {
     config.validate()?;
-    let inst = config.new_instrument()?;
+    let mut inst = config.new_instrument()?;
+    inst.set_sample_schedule(sample_steps)?;
     let (dac, adc) = converters(config).map_err(setting_error)?;
     let fs = config.run.sample_rate_hz;
     let cal_samples = match calibration {
@@ -325,12 +343,13 @@ pub fn run_four_point<O: FourPointObserver>(
     )
     .map_err(|e| ConfigError::new("four_point.points", points, e))?;
     let t0 = bench.inst.time_s();
+    let changes: Vec<f64> = sample_steps.iter().map(|s| s.0).collect();
     let mut sets = measure(
         config,
         &mut bench,
         &mut seq,
         &design,
-        meas_samples,
+        (meas_samples, &changes),
         observer,
     )?;
     observer.progress(1.0);
@@ -523,7 +542,7 @@ fn measure<O: FourPointObserver>(
     bench: &mut Bench,
     seq: &mut FourPointSequencer,
     design: &NPointDesign,
-    samples: u64,
+    (samples, changes_s): (u64, &[f64]),
     observer: &mut O,
 ) -> Result<Vec<SetRecord>, ConfigError> {
     let points = config.four_point.points;
@@ -578,6 +597,9 @@ fn measure<O: FourPointObserver>(
                 fit,
                 estimate,
                 onboard: r,
+                sample_changed: changes_s
+                    .iter()
+                    .any(|&t| t > set_start + 0.5 * dt && t < t_end - 0.5 * dt),
             };
             observer.set(&rec);
             sets.push(rec);
@@ -595,14 +617,15 @@ fn measure<O: FourPointObserver>(
 fn pool_noise(config: &Config, design: &NPointDesign, sets: &mut [SetRecord]) -> (NoiseModel, f64) {
     let bkg = config.detector.background_a;
     let counting = config.noise.enabled && config.noise.count_rate_per_s > 0.0;
-    let dof: usize = sets.iter().map(|s| s.fit.dof).sum();
-    let rss: f64 = sets.iter().map(|s| s.fit.rss).sum();
+    let noise_sets = || sets.iter().filter(|s| !s.sample_changed);
+    let dof: usize = noise_sets().map(|s| s.fit.dof).sum();
+    let rss: f64 = noise_sets().map(|s| s.fit.rss).sum();
     let white = if dof > 0 {
         (rss / dof as f64).sqrt()
     } else {
         0.0
     };
-    let shot_scale: f64 = sets.iter().map(|s| design.shot_rss_scale(&s.fit)).sum();
+    let shot_scale: f64 = noise_sets().map(|s| design.shot_rss_scale(&s.fit)).sum();
     let noise_model = if counting && shot_scale > 0.0 && rss > 0.0 {
         NoiseModel::Shot(rss / shot_scale)
     } else {

@@ -9,7 +9,9 @@
 //! * [`closed_loop`]: the spin-rotator closed loop; [`four_point`]: the calibration scan and
 //!   four-point sets; [`response`]: the square-wave response measurement; [`open_loop`]: a
 //!   fixed sawtooth and the harmonic sweep ([`fourier`]);
-//! * [`compare`]: the two methods at equal beam time, by Monte Carlo.
+//! * [`compare`]: the two methods at equal beam time, by Monte Carlo;
+//! * [`scan`]: a spin-echo scan of a sample with a decaying ISF, with either method, and its
+//!   ISF fit.
 //!
 //! Conventions are those of `echolock-physics` and `echolock-core`; units SI with the unit in
 //! every name, energies in meV.
@@ -23,6 +25,7 @@ pub mod four_point;
 pub mod fourier;
 pub mod open_loop;
 pub mod response;
+pub mod scan;
 
 pub use config::{Config, ConfigError};
 pub use config_file::{ConfigFileError, load, parse};

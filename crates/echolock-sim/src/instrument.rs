@@ -192,6 +192,13 @@ pub struct Instrument {
     chi: Characteristic,
     pol: Complex64,
     pol_polar: (f64, f64),
+    /// Beam polarisation × the instrument's phase: `pol` = this × the sample factor.
+    pol_scale: Complex64,
+    /// Sample factors from given steps on (a spin-echo scan), the next first; see
+    /// [`Instrument::set_sample_schedule`].
+    sample_steps: Vec<(u64, Complex64)>,
+    /// Step index of `sample_steps`' first entry (`u64::MAX` when none is left).
+    next_sample_step: u64,
     vanish: Option<(f64, f64)>,
     beam_current_a: f64,
     background_a: f64,
@@ -251,9 +258,9 @@ impl Instrument {
                 phase_rad: c.sample.phase_rad,
             },
         };
-        let pol = c.beam.polarisation
-            * sample.value()
-            * Complex64::from_polar(1.0, c.geometry.phase_offset_rad);
+        let pol_scale =
+            c.beam.polarisation * Complex64::from_polar(1.0, c.geometry.phase_offset_rad);
+        let pol = pol_scale * sample.value();
 
         let drv = &c.coil_driver;
         let levels = (1u64 << drv.dac_bits) as f64;
@@ -345,6 +352,9 @@ impl Instrument {
             chi,
             pol,
             pol_polar: (pol.norm(), pol.arg()),
+            pol_scale,
+            sample_steps: Vec::new(),
+            next_sample_step: u64::MAX,
             vanish: c
                 .sample
                 .vanish_start_s
@@ -655,6 +665,9 @@ impl Instrument {
     /// DAC's mid-scale); returns the detector current at the end of the interval (A).
     pub fn step_physical(&mut self, command_a: f64) -> f64 {
         if self.substeps == 1 {
+            if self.step_index >= self.next_sample_step {
+                self.apply_sample_steps();
+            }
             // The common case, without the sub-step bookkeeping.
             if !self.schedule.is_constant() {
                 self.update_kinematics((self.step_index as i64) as f64 * self.h_s);
@@ -676,6 +689,9 @@ impl Instrument {
         let mut coil_sum = 0.0;
         let mut w_sum = 0.0;
         for _ in 0..self.substeps {
+            if self.step_index >= self.next_sample_step {
+                self.apply_sample_steps();
+            }
             if !self.schedule.is_constant() {
                 self.update_kinematics((self.step_index as i64) as f64 * self.h_s);
             }
@@ -704,6 +720,19 @@ impl Instrument {
     /// changing beam energy.
     pub fn run_block_physical(&mut self, commands: &[f64], out: &mut [f64]) {
         let n = commands.len().min(out.len());
+        // A change of the sample inside the block: the parts before and after it.
+        let due = self.next_sample_step.saturating_sub(self.step_index);
+        if self.substeps == 1 && due > 0 && due < n as u64 {
+            let k = due as usize;
+            let (c0, c1) = commands[..n].split_at(k);
+            let (o0, o1) = out[..n].split_at_mut(k);
+            self.run_block_physical(c0, o0);
+            self.run_block_physical(c1, o1);
+            return;
+        }
+        if self.substeps == 1 && due == 0 {
+            self.apply_sample_steps();
+        }
         if self.substeps != 1 || !self.schedule.is_constant() {
             for (c, o) in commands[..n].iter().zip(out[..n].iter_mut()) {
                 *o = self.step_physical(*c);
@@ -843,6 +872,64 @@ impl Instrument {
         self.kin.delay_s
     }
 
+    /// A spin-echo scan's sample: from each `(t_s, S)` on (times from the start of the run,
+    /// increasing, none before the instrument's present time) the sample factor is `S`
+    /// (|S| ≤ 1), until the next; before the first, the configured one. The change takes
+    /// effect at the start of the sample interval (sub-step) nearest `t_s`. Errors name the
+    /// entry.
+    pub fn set_sample_schedule(&mut self, steps: &[(f64, Complex64)]) -> Result<(), ConfigError> {
+        let mut out = Vec::with_capacity(steps.len());
+        let mut last = self.step_index;
+        for (k, &(t_s, s)) in steps.iter().enumerate() {
+            let step = t_s / self.h_s;
+            if !(step.is_finite() && step.round() >= last as f64 && step < 9.0e15) {
+                return Err(ConfigError::new(
+                    "sample schedule time_s",
+                    t_s,
+                    format!(
+                        "entry {k}: must be finite, increasing and not before the present ({} s)",
+                        (last as f64) * self.h_s
+                    ),
+                ));
+            }
+            if !(s.re.is_finite() && s.im.is_finite() && s.norm() <= 1.0) {
+                return Err(ConfigError::new(
+                    "sample schedule factor",
+                    s.norm(),
+                    format!("entry {k}: |S| must be finite and in [0, 1]"),
+                ));
+            }
+            last = step.round() as u64;
+            out.push((last, s));
+        }
+        out.reverse();
+        self.sample_steps = out;
+        self.next_sample_step = self.sample_steps.last().map_or(u64::MAX, |e| e.0);
+        self.apply_sample_steps();
+        Ok(())
+    }
+
+    /// The schedule's entries that are due at the present step.
+    fn apply_sample_steps(&mut self) {
+        while let Some(&(step, s)) = self.sample_steps.last() {
+            if step > self.step_index {
+                break;
+            }
+            self.sample_steps.pop();
+            self.pol = self.pol_scale * s;
+            self.pol_polar = (self.pol.norm(), self.pol.arg());
+        }
+        self.next_sample_step = self.sample_steps.last().map_or(u64::MAX, |e| e.0);
+    }
+
+    /// The polarisation the read-out should give (see [`Self::true_polarisation`]) with the
+    /// sample factor `sample` instead of the present one, at the present beam energy.
+    pub fn true_polarisation_with(&self, sample: Complex64) -> Complex64 {
+        let phi = self.kin.solenoid_phase_rad;
+        let chi = self.chi.chi(phi);
+        self.pol_scale * sample * chi.conj() * Complex64::from_polar(1.0, phi)
+    }
+
     /// The polarisation the detector sees at zero phase-coil current, relative to the phase
     /// coil: `P · conj(χ(φ_sol)) · e^{iφ_sol}` — magnitude = |P| (times the solenoids'
     /// envelope), argument = the δ the read-out should give.
@@ -967,6 +1054,64 @@ mod tests {
         b.run_block_physical(&cmds, &mut out);
         for (x, y) in one.iter().zip(&out) {
             assert_eq!(x.to_bits(), y.to_bits());
+        }
+    }
+
+    #[test]
+    fn a_sample_schedule_changes_the_polarisation_at_its_steps() {
+        // Noisy, so that the random streams must line up too: per sample against blocks
+        // that cross the changes, bit for bit.
+        let c = InstrumentConfig::default();
+        let dt = 1.0 / c.sampling.sample_rate_hz;
+        let s1 = Complex64::from_polar(0.3, 0.4);
+        let s2 = Complex64::from_polar(0.05, 0.4);
+        let steps = [(0.5 * 1000.0 * dt, s1), (1700.0 * dt, s2)];
+        let mut a = Instrument::new(&c).unwrap();
+        let mut b = Instrument::new(&c).unwrap();
+        a.set_sample_schedule(&steps).unwrap();
+        b.set_sample_schedule(&steps).unwrap();
+        let cmds: Vec<f64> = (0..3000)
+            .map(|k| 0.7 * (((k % 200) as f64 + 0.5) / 100.0 - 1.0))
+            .collect();
+        let mut truth = Vec::new();
+        let one: Vec<u64> = cmds
+            .iter()
+            .map(|&x| {
+                let y = a.step_physical(x).to_bits();
+                truth.push(a.true_polarisation().norm());
+                y
+            })
+            .collect();
+        let mut out = vec![0.0; cmds.len()];
+        b.run_block_physical(&cmds[..1234], &mut out[..1234]);
+        b.run_block_physical(&cmds[1234..], &mut out[1234..]);
+        let blk: Vec<u64> = out.iter().map(|y| y.to_bits()).collect();
+        assert_eq!(one, blk);
+        // The change is at the start of sample 500 (the first 500 samples have the
+        // configured sample factor), and at sample 1700.
+        let beam = c.beam.polarisation;
+        assert!((truth[498] - beam * c.sample.polarisation).abs() < 1e-12);
+        assert!((truth[500] - beam * 0.3).abs() < 1e-12);
+        assert!((truth[1698] - beam * 0.3).abs() < 1e-12);
+        assert!((truth[1700] - beam * 0.05).abs() < 1e-12);
+        assert!((a.true_polarisation_with(s1).norm() - beam * 0.3).abs() < 1e-12);
+        // Noiseless, the intensity after a change is that of the new factor.
+        let mut q = Instrument::new(&quiet()).unwrap();
+        q.set_sample_schedule(&[(10.0 * dt, s2)]).unwrap();
+        for _ in 0..20 {
+            q.step_physical(0.1);
+        }
+        let want = q.noiseless_intensity_a(q.probe().coil_current_a);
+        assert!((q.probe().intensity_a / want - 1.0).abs() < 1e-12);
+        // Refusals name the entry.
+        for bad in [
+            vec![(-1.0, s1)],
+            vec![(0.2, s1), (0.1, s2)],
+            vec![(f64::NAN, s1)],
+            vec![(0.1, Complex64::new(1.5, 0.0))],
+        ] {
+            let e = a.set_sample_schedule(&bad).unwrap_err();
+            assert!(e.to_string().contains("entry"), "{e}");
         }
     }
 

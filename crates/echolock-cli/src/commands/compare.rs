@@ -63,6 +63,12 @@ pub struct CompareArgs {
         allow_negative_numbers = true
     )]
     phase_rad: Vec<f64>,
+    /// Compare the methods on a whole spin-echo scan (`[scan]`): the decay rate α of the
+    /// ISF fit, its bias and spread, and whether its reported uncertainty matches the
+    /// spread. The beam time is the scan's (`--budget-s`, `--case`, `--polarisation` and
+    /// `--phase-rad` do not apply).
+    #[arg(long)]
+    scan: bool,
 }
 
 /// One point of a sweep: the configuration's true |P| and δ, and its rows.
@@ -326,6 +332,9 @@ pub fn config(a: &CompareArgs) -> Result<echolock_runs::Config, CliError> {
 /// Run `echolock compare`.
 pub fn run(a: CompareArgs) -> Result<(), CliError> {
     let base = config(&a)?;
+    if a.scan {
+        return run_scan(&a, &base);
+    }
     let progress = Progress::new("compare");
     let result = comparison(&a, &base, &|f| progress.set(f));
     progress.finish();
@@ -363,6 +372,73 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
         say!(
             "({} runs in {wall:.1} s on {threads} threads)",
             rows.len() * a.runs
+        );
+    }
+    Ok(())
+}
+
+/// `echolock compare --scan`.
+fn run_scan(a: &CompareArgs, base: &echolock_runs::Config) -> Result<(), CliError> {
+    let budget_given = (a.budget_s - 1800.0).abs() > 0.0;
+    for (given, what) in [
+        (
+            budget_given,
+            "--budget-s (the beam time is the scan's: `[scan]` points × point_time_s)",
+        ),
+        (!a.cases.is_empty(), "--case"),
+        (
+            !a.polarisation.is_empty(),
+            "--polarisation (the scan's ISF sets |P|)",
+        ),
+        (!a.phase_rad.is_empty(), "--phase-rad"),
+    ] {
+        if given {
+            return Err(CliError::input(format!("{what} does not apply to --scan")));
+        }
+    }
+    if !(2..=100_000).contains(&a.runs) {
+        return Err(CliError::input(format!(
+            "--runs = {}: must be in [2, 100000]",
+            a.runs
+        )));
+    }
+    let methods = if a.methods.is_empty() {
+        vec![Method::FourPoint, Method::SpinRotator]
+    } else {
+        dedup(&a.methods.iter().map(|&m| m.into()).collect::<Vec<Method>>())
+    };
+    let threads = match a.threads {
+        Some(0) => return Err(CliError::input("--threads = 0: must be ≥ 1")),
+        Some(n) => n,
+        None => std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
+    };
+    let progress = Progress::new("compare --scan");
+    let result =
+        super::compare_scan::comparison(base, &methods, a.runs, threads, &|f| progress.set(f));
+    progress.finish();
+    let (rows, v) = result?;
+    let md = super::compare_scan::table(&rows, base);
+    if let Some(dir) = &a.out {
+        std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
+        let p = dir.join("compare_scan.json");
+        crate::files::write(
+            &p,
+            serde_json::to_string_pretty(&v).unwrap_or_default() + "\n",
+        )
+        .map_err(|e| CliError::io(&p, e))?;
+        let p = dir.join("compare_scan.md");
+        crate::files::write(&p, &md).map_err(|e| CliError::io(&p, e))?;
+    }
+    if a.json {
+        say!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    } else {
+        crate::out::text(&md);
+        say!(
+            "({} scans in {:.1} s on {threads} threads)",
+            rows.len() * a.runs,
+            v["wall_seconds"].as_f64().unwrap_or(f64::NAN)
         );
     }
     Ok(())

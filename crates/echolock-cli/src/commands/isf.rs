@@ -194,7 +194,8 @@ fn err_key(key: &str) -> String {
     }
 }
 
-fn fit_json(f: &ScanFit) -> Value {
+/// One fit's JSON object (`fits[i]` of `--json`; also `echolock simulate --scan`'s `fit`).
+pub(crate) fn fit_json(f: &ScanFit) -> Value {
     let mut m = serde_json::Map::new();
     m.insert("file".into(), json!(f.name));
     m.insert("dk_per_angstrom".into(), json!(f.dk_per_angstrom));

@@ -4,6 +4,7 @@
 pub mod board;
 pub mod calibrate;
 pub mod compare;
+pub mod compare_scan;
 pub mod figures;
 pub mod four_point;
 pub mod harmonics;

@@ -84,6 +84,43 @@ fn one_panel(d: &IsfData, f: &ScanFit) -> Panel {
     }
 }
 
+/// `scan`: a simulated scan's |P| with its fit and the truth (`echolock simulate --scan`).
+pub fn scan(
+    data: &IsfData,
+    fit: &ScanFit,
+    run: &echolock_runs::scan::ScanRun,
+    dir: &Path,
+) -> Result<Vec<PathBuf>, CliError> {
+    let mut panel = one_panel(data, fit);
+    panel.y_label = "|P|".into();
+    let (lo, hi) = data
+        .times_ps
+        .iter()
+        .filter(|t| **t > 0.0)
+        .fold((f64::INFINITY, 0.0f64), |(a, b), &t| (a.min(t), b.max(t)));
+    if lo.is_finite() && hi > lo {
+        let t = run.truth;
+        panel.series.push(Series::line(
+            &format!("truth: {:.4}·exp(−{} t) + {:.4}", t.a, t.alpha_per_ps, t.c),
+            log_grid(lo, hi, 300)
+                .into_iter()
+                .map(|x| (x, t.a * (-t.alpha_per_ps * x).exp() + t.c))
+                .collect(),
+            3,
+        ));
+    }
+    let fig = Figure::new(
+        &format!(
+            "Simulated spin-echo scan, {}: {} points, {:.0} s of beam",
+            run.method.name(),
+            run.points.len(),
+            run.beam_time_s
+        ),
+        vec![panel],
+    );
+    Ok(save(&fig, dir, "scan")?)
+}
+
 /// `isf_fits_N`: P(t) of each file with its fit, six files per figure.
 pub fn fits(scans: &[(IsfData, ScanFit)], dir: &Path) -> Result<Vec<PathBuf>, CliError> {
     let mut written = Vec::new();

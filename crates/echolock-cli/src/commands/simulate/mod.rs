@@ -3,6 +3,7 @@
 
 pub mod four_point;
 pub mod open_loop;
+pub mod scan;
 pub mod spin_rotator;
 
 use crate::config_args::ConfigArgs;
@@ -28,6 +29,11 @@ pub struct SimulateArgs {
     /// Sawtooth amplitude for `--open-loop` (A); default: the perfect amplitude π/Ω0.
     #[arg(long, allow_negative_numbers = true, value_name = "A")]
     amplitude_a: Option<f64>,
+    /// Measure a whole spin-echo scan (`[scan]`: the sample's ISF a·exp(−α t) + c at a list
+    /// of spin-echo times, the beam time per point) with `--method`, and fit its ISF; writes
+    /// `scan.csv`, `summary.json` and the figure `scan` (no time series).
+    #[arg(long)]
+    scan: bool,
     /// Simulated time (s); overrides `[run] duration_s`.
     #[arg(long, allow_negative_numbers = true, value_name = "T")]
     duration_s: Option<f64>,
@@ -93,6 +99,36 @@ pub fn run(a: SimulateArgs) -> Result<(), CliError> {
         return Err(CliError::input(
             "--response is only used by the closed loop (the spin-rotator's lag compensation and read-out correction), not with --open-loop",
         ));
+    }
+    if a.scan {
+        for (given, what) in [
+            (a.open_loop, "--open-loop"),
+            (a.amplitude_a.is_some(), "--amplitude-a"),
+            (a.response.is_some(), "--response"),
+            (
+                a.duration_s.is_some(),
+                "--duration-s (a scan lasts `[scan]` points × point_time_s)",
+            ),
+        ] {
+            if given {
+                return Err(CliError::input(format!("{what} does not apply to --scan")));
+            }
+        }
+        prepare_dir(&a.out)?;
+        let out = RunOutput {
+            dir: a.out.clone(),
+            json: a.json,
+            series: false,
+            figures: !a.no_figures,
+        };
+        let resolved = a.out.join("config.toml");
+        crate::files::write(&resolved, echolock_runs::config_file::to_toml(&config))
+            .map_err(|e| CliError::io(&resolved, e))?;
+        let method = match a.method {
+            Method::SpinRotator => echolock_runs::compare::Method::SpinRotator,
+            Method::FourPoint => echolock_runs::compare::Method::FourPoint,
+        };
+        return scan::run(&config, method, &out);
     }
     let response = a.response.as_deref().map(read_response).transpose()?;
     let measured = match (a.response.as_deref(), &response) {
