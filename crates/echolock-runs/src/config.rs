@@ -50,7 +50,7 @@ pub struct Config {
     /// The four-point method's calibration scan.
     pub calibration: CalibrationConfig,
     /// A simulated spin-echo scan (`simulate --scan`).
-    pub scan: crate::scan::ScanConfig,
+    pub scan: crate::scan_config::ScanConfig,
 }
 
 impl Default for Config {
@@ -75,7 +75,7 @@ impl Default for Config {
             },
             four_point: FourPointSettings::default(),
             calibration: CalibrationConfig::default(),
-            scan: crate::scan::ScanConfig::default(),
+            scan: crate::scan_config::ScanConfig::default(),
         }
     }
 }

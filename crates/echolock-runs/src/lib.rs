@@ -10,8 +10,8 @@
 //!   four-point sets; [`response`]: the square-wave response measurement; [`open_loop`]: a
 //!   fixed sawtooth and the harmonic sweep ([`fourier`]);
 //! * [`compare`]: the two methods at equal beam time, by Monte Carlo;
-//! * [`scan`]: a spin-echo scan of a sample with a decaying ISF, with either method, and its
-//!   ISF fit.
+//! * [`scan`]: a spin-echo scan of a sample with a decaying ISF (`[scan]`, [`scan_config`]),
+//!   with either method, and its ISF fit.
 //!
 //! Conventions are those of `echolock-physics` and `echolock-core`; units SI with the unit in
 //! every name, energies in meV.
@@ -26,6 +26,7 @@ pub mod fourier;
 pub mod open_loop;
 pub mod response;
 pub mod scan;
+pub mod scan_config;
 
 pub use config::{Config, ConfigError};
 pub use config_file::{ConfigFileError, load, parse};
