@@ -121,3 +121,19 @@ def test_cramer_rao_bounds():
     assert s["var_polarisation"] == pytest.approx(b["var_polarisation"], rel=1e-3)
     free = echolock.cramer_rao.poisson_sawtooth(n, p, rotation_known=False)
     assert free["var_polarisation"] > s["var_polarisation"]
+
+
+def test_compare_scan_equals_the_cli_json(cli_json, tmp_path):
+    cfg = tmp_path / "scan.toml"
+    cfg.write_text(
+        "[scan]\nspin_echo_times_ps = [0, 20, 60, 150, 400]\npoint_time_s = 20\n"
+        "[calibration]\nduration_s = 40\n"
+    )
+    want = cli_json("compare", "--scan", "--json", "--runs", 2, "--threads", 1, "--config", cfg)
+    got = echolock.compare(str(cfg), scan=True, runs=2, threads=1)
+    want.pop("wall_seconds")
+    got.pop("wall_seconds")
+    assert plain(got) == want
+    assert {r["method"] for r in got["methods"]} == {"four-point", "spin-rotator"}
+    with pytest.raises(ValueError, match="--budget-s"):
+        echolock.compare(scan=True, budget_s=100.0)

@@ -250,8 +250,11 @@ pub fn compare(
         &[],
     )?;
     let a: CompareArgs = options::parse(&argv)?;
-    let (_, v) = py
-        .detach(|| compare_cmd::comparison(&a, &base, &|_| {}))
-        .map_err(errors::cli)?;
+    let (_, v) = if a.is_scan() {
+        py.detach(|| compare_cmd::scan_comparison(&a, &base, &|_| {}).map(|(_, v)| ((), v)))
+    } else {
+        py.detach(|| compare_cmd::comparison(&a, &base, &|_| {}).map(|(_, v)| ((), v)))
+    }
+    .map_err(errors::cli)?;
     convert::json(py, &v)
 }

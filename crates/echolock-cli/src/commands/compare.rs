@@ -377,8 +377,20 @@ pub fn run(a: CompareArgs) -> Result<(), CliError> {
     Ok(())
 }
 
-/// `echolock compare --scan`.
-fn run_scan(a: &CompareArgs, base: &echolock_runs::Config) -> Result<(), CliError> {
+impl CompareArgs {
+    /// `--scan`: the comparison is [`scan_comparison`]'s, not [`comparison`]'s.
+    pub fn is_scan(&self) -> bool {
+        self.scan
+    }
+}
+
+/// The Monte Carlo of `echolock compare --scan` (configuration `base`, loaded by the caller)
+/// and its JSON; the options that do not apply to a scan are refused.
+pub fn scan_comparison(
+    a: &CompareArgs,
+    base: &echolock_runs::Config,
+    progress: &(dyn Fn(f64) + Sync),
+) -> Result<(Vec<echolock_runs::scan::ScanRow>, serde_json::Value), CliError> {
     let budget_given = (a.budget_s - 1800.0).abs() > 0.0;
     for (given, what) in [
         (
@@ -414,11 +426,16 @@ fn run_scan(a: &CompareArgs, base: &echolock_runs::Config) -> Result<(), CliErro
             .map(|n| n.get())
             .unwrap_or(1),
     };
+    super::compare_scan::comparison(base, &methods, a.runs, threads, progress)
+}
+
+/// `echolock compare --scan`.
+fn run_scan(a: &CompareArgs, base: &echolock_runs::Config) -> Result<(), CliError> {
     let progress = Progress::new("compare --scan");
-    let result =
-        super::compare_scan::comparison(base, &methods, a.runs, threads, &|f| progress.set(f));
+    let result = scan_comparison(a, base, &|f| progress.set(f));
     progress.finish();
     let (rows, v) = result?;
+    let threads = v["threads"].as_u64().unwrap_or(1);
     let md = super::compare_scan::table(&rows, base);
     if let Some(dir) = &a.out {
         std::fs::create_dir_all(dir).map_err(|e| CliError::io(dir, e))?;
