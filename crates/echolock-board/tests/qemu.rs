@@ -28,7 +28,9 @@ fn skip(why: &str) {
     if required() {
         panic!("QEMU comparison required (CI / ECHOLOCK_REQUIRE_QEMU) but {why}");
     }
-    eprintln!("SKIPPED: QEMU comparison: {why} (run scripts/test, which installs and builds it)");
+    echolock_testdata::record_skip(&format!(
+        "SKIPPED QEMU comparison: {why} (run scripts/test, which installs and builds it)"
+    ));
 }
 
 fn elf() -> Option<PathBuf> {

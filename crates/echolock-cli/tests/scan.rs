@@ -60,6 +60,25 @@ fn a_simulated_scan_gives_alpha_back_with_both_methods() {
 }
 
 #[test]
+fn the_example_scan_configuration_runs() {
+    let cfg = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/scan.toml");
+    let d = tmp("example");
+    for method in ["spin-rotator", "four-point"] {
+        let o = d.join(method).display().to_string();
+        let v = json(&run(&[
+            "simulate", "--scan", "--method", method, "--config", cfg, "--out", &o, "--json",
+        ]));
+        assert_eq!(v["points"], 24);
+        let alpha = v["fit"]["alpha_per_ps"].as_f64().unwrap();
+        let err = v["fit"]["alpha_err_per_ps"].as_f64().unwrap();
+        assert!(
+            (alpha - 0.005).abs() < 4.0 * err,
+            "{method}: {alpha} ± {err}"
+        );
+    }
+}
+
+#[test]
 fn compare_scan_reports_both_methods() {
     let d = tmp("compare");
     let cfg = short(&d);

@@ -205,3 +205,37 @@ impl<S: DeserializeOwned, M: DeserializeOwned> FrameDecoder<S, M> {
         self.len
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::{Command, Frame, Message};
+
+    /// The CRC the protocol table documents, CRC-32/ISO-HDLC: its check value (the CRC of
+    /// the ASCII digits "123456789", from the CRC catalogue; zlib's `crc32` gives the same).
+    #[test]
+    fn the_crc_is_crc32_iso_hdlc() {
+        assert_eq!(CRC.checksum(b"123456789"), 0xCBF4_3926);
+        assert_eq!(CRC.checksum(b""), 0);
+    }
+
+    /// A frame byte for byte as the protocol table in the crate's documentation spells it:
+    /// `Ping` (Command = message 3, Ping = command 0) with seq 7 is the raw block
+    /// `02 07 03 00` and its CRC `d1 52 2f a5` (little-endian `0xa52f52d1`, computed with
+    /// Python's `zlib.crc32`), COBS-encoded between delimiters.
+    #[test]
+    fn a_frame_byte_for_byte() {
+        let frame: Frame<f32, u8> = Frame {
+            seq: 7,
+            message: Message::Command(Command::Ping),
+        };
+        let mut wire = [0u8; crate::MAX_WIRE_BYTES];
+        let n = crate::encode(&frame, &mut wire).unwrap();
+        assert_eq!(
+            &wire[..n],
+            &[
+                0x00, 0x04, 0x02, 0x07, 0x03, 0x05, 0xd1, 0x52, 0x2f, 0xa5, 0x00
+            ]
+        );
+    }
+}

@@ -49,17 +49,64 @@ pub fn locate(manifest_dir: &str) -> Result<Option<PathBuf>, String> {
     }
 }
 
-/// The message a test prints when it skips.
+/// Environment variable naming a file where every skipped test appends a line (set by
+/// `scripts/test`, which lists them at the end: a test harness captures what passing tests
+/// print, so a skip would otherwise go unseen).
+pub const SKIP_LOG_ENV: &str = "ECHOLOCK_SKIP_LOG";
+
+/// Record a skipped test: `message` on standard error and, when [`SKIP_LOG_ENV`] names a
+/// file, appended to it as one line.
+pub fn record_skip(message: &str) {
+    eprintln!("{message}");
+    if let Some(path) = std::env::var_os(SKIP_LOG_ENV) {
+        append_skip(Path::new(&path), message);
+    }
+}
+
+/// Append `message` to the skip log `path` as one line (newlines become spaces); a log
+/// that cannot be written is left alone (the message was printed).
+fn append_skip(path: &Path, message: &str) {
+    {
+        use std::io::Write;
+        let line = message.replace('\n', " ");
+        if let Ok(mut f) = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+        {
+            let _ = writeln!(f, "{line}");
+        }
+    }
+}
+
+/// The message a test prints when it skips for want of the data, recorded by
+/// [`record_skip`] (the caller prints it again, or panics with it when it must not skip).
 pub fn skip_message(test: &str, manifest_dir: &str) -> String {
-    format!(
+    let m = format!(
         "SKIPPED {test}: the Cambridge facility data are not at {} (set {REQUIRE_ENV}=1 to make this a failure)",
         expected_dir(Path::new(manifest_dir)).display()
-    )
+    );
+    record_skip(&m);
+    m
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn skips_are_appended_to_the_log() {
+        let log = std::env::temp_dir().join(format!("echolock-skips-{}.txt", std::process::id()));
+        let _ = std::fs::remove_file(&log);
+        append_skip(&log, "SKIPPED one: because\nof two lines");
+        append_skip(&log, "SKIPPED two: why");
+        let text = std::fs::read_to_string(&log).unwrap();
+        assert_eq!(
+            text,
+            "SKIPPED one: because of two lines\nSKIPPED two: why\n"
+        );
+        let _ = std::fs::remove_file(&log);
+    }
 
     #[test]
     fn finds_the_workspace_root() {
