@@ -743,6 +743,53 @@ fn invert_upper(r: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The first-order uncertainties of P against a numerical Jacobian (central differences
+    /// of Re P, Im P, |P| and δ in A, B, C) through a full, correlated covariance of (A, B, C):
+    /// every term of the propagation, var(C) and its correlations included.
+    #[test]
+    fn polarisation_uncertainties_are_the_numerical_propagation() {
+        let (a, b, c, bkg) = (0.21, -0.13, 1.07, 0.02);
+        let cov = [
+            [4.0e-6, 0.7e-6, 1.1e-6],
+            [0.7e-6, 3.0e-6, -0.9e-6],
+            [1.1e-6, -0.9e-6, 5.0e-6],
+        ];
+        let e = polarisation(a, b, c, cov, bkg, 1e-3).unwrap();
+        let f = |x: [f64; 3]| {
+            let cp = x[2] - bkg;
+            let (re, im) = (x[0] / cp, x[1] / cp);
+            [re, im, re.hypot(im), x[1].atan2(x[0])]
+        };
+        let h = 1e-6;
+        let mut jac = [[0.0f64; 3]; 4];
+        for k in 0..3 {
+            let (mut up, mut dn) = ([a, b, c], [a, b, c]);
+            up[k] += h;
+            dn[k] -= h;
+            let (fu, fd) = (f(up), f(dn));
+            for q in 0..4 {
+                jac[q][k] = (fu[q] - fd[q]) / (2.0 * h);
+            }
+        }
+        let var = |q: usize, r: usize| {
+            let mut v = 0.0;
+            for j in 0..3 {
+                for k in 0..3 {
+                    v += jac[q][j] * cov[j][k] * jac[r][k];
+                }
+            }
+            v
+        };
+        let close = |got: f64, want: f64, what: &str| {
+            assert!((got / want - 1.0).abs() < 1e-7, "{what}: {got} vs {want}");
+        };
+        close(e.cov_p[0][0], var(0, 0), "var Re P");
+        close(e.cov_p[1][1], var(1, 1), "var Im P");
+        close(e.cov_p[0][1], var(0, 1), "cov(Re P, Im P)");
+        close(e.p_mag_err, var(2, 2).sqrt(), "σ|P|");
+        close(e.phase_err_rad, var(3, 3).sqrt(), "σδ");
+    }
     use rand::SeedableRng;
     use rand_distr::{Distribution, Normal};
     use rand_xoshiro::Xoshiro256PlusPlus;

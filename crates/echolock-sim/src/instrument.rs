@@ -1057,6 +1057,24 @@ mod tests {
         }
     }
 
+    /// Ω_p of the simulated coil against the formula written out, γ·B_p/v with
+    /// v = √(2E/m) (PHYSICS.md §2), at the configured energy and after an energy change.
+    #[test]
+    fn the_precession_constant_is_gamma_b_over_v() {
+        use echolock_physics::constants::{HE3_GYROMAGNETIC_RAD_PER_S_T, HE3_MASS_KG, J_PER_MEV};
+        let c = quiet();
+        let inst = Instrument::new(&c).unwrap();
+        let omega = |e_mev: f64| {
+            let v = (2.0 * e_mev * J_PER_MEV / HE3_MASS_KG).sqrt();
+            HE3_GYROMAGNETIC_RAD_PER_S_T * c.phase_coil.field_integral_t_m_per_a / v
+        };
+        let want = omega(c.beam.energy_mev);
+        assert!((inst.omega_p_rad_per_a() / want - 1.0).abs() < 1e-12);
+        assert!((inst.perfect_amplitude_a() * want / core::f64::consts::PI - 1.0).abs() < 1e-12);
+        // The paper's instrument: Ω ≈ 4.27 rad/A at 8 meV (a0 = 0.735 A).
+        assert!((inst.perfect_amplitude_a() - 0.735).abs() < 0.001);
+    }
+
     #[test]
     fn a_sample_schedule_changes_the_polarisation_at_its_steps() {
         // Noisy, so that the random streams must line up too: per sample against blocks

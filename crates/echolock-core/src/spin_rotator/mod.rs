@@ -301,16 +301,20 @@ mod tests {
                     ..s
                 };
                 let r = run_ideal(&st, a0, delta, 200 * 80);
+                // Noiseless, the last period's read-out is off by at most 1.1e-4 (a/a0),
+                // 1.6e-4 (|P|) and 2.5e-4 rad (δ) over these 32 runs (f32 arithmetic and the
+                // filter's finite convergence); the bounds are 4–5× that, so that a lock-in
+                // reference shifted by 0.0005 turn (3.1 mrad) fails here.
                 assert!(
-                    (r.amplitude_a / a0 - 1.0).abs() < 2e-3,
+                    (r.amplitude_a / a0 - 1.0).abs() < 5e-4,
                     "δ={delta} start={start}: a/a0={}",
                     r.amplitude_a / a0
                 );
                 assert!(r.locked);
-                assert!((r.polarisation - 0.36).abs() < 2e-3, "{}", r.polarisation);
+                assert!((r.polarisation - 0.36).abs() < 7e-4, "{}", r.polarisation);
                 let dd = libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU);
                 // The command holds the mid-interval ramp value: no phase lag.
-                assert!(dd.abs() < 5e-3, "δ={delta}: read {}", r.phase_rad);
+                assert!(dd.abs() < 1e-3, "δ={delta}: read {}", r.phase_rad);
             }
         }
     }
