@@ -1,6 +1,8 @@
 //! The calibration-scan fit against scipy's `curve_fit` on a committed synthetic scan
-//! (`tests/golden/calibration_scipy.py` generates both files): same optimum to 1e-9 of each
-//! parameter's uncertainty scale, same uncertainties to 1e-6.
+//! (`tests/golden/calibration_scipy.py` generates both files): the same optimum to 1e-6 of
+//! each parameter's uncertainty (measured: at most 8.2e-7, σ_A and σ_σ; the objective is so
+//! flat there that two scipy runs at different tolerances differ by 3.6e-7), the same
+//! uncertainties to 1e-7 (measured 5.6e-8), the same residual sum of squares to 1e-9.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use echolock_analysis::calibration::{Envelope, fit_scan};
@@ -36,7 +38,7 @@ fn matches_scipy_curve_fit() {
             m.value
         );
         assert!(
-            (m.err / e - 1.0).abs() < 1e-6,
+            (m.err / e - 1.0).abs() < 1e-7,
             "{name}: err {} vs scipy {e}",
             m.err
         );

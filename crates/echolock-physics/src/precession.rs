@@ -72,6 +72,15 @@ mod tests {
         // PHYSICS.md §2: 4.273 rad/A at 8 meV; a0 = 0.735 A at 8 meV and 0.90 A at 12 meV.
         let w8 = precession_constant_rad_per_a(1.5e-5, 8.0);
         assert!((w8 - 4.273).abs() < 5e-4, "{w8}");
+        // To rounding against γB/v worked out independently (Python, the CODATA 2018 values
+        // typed anew: v = √(2E/m), m = 3.01603 u): 4.272677956186565 rad/A at 8 meV and
+        // 3.4886269426315955 at 12 meV.
+        assert!((w8 / 4.272_677_956_186_565 - 1.0).abs() < 1e-13, "{w8}");
+        let w12x = precession_constant_rad_per_a(1.5e-5, 12.0);
+        assert!(
+            (w12x / 3.488_626_942_631_595_5 - 1.0).abs() < 1e-13,
+            "{w12x}"
+        );
         assert!((perfect_amplitude_a(w8) - 0.735).abs() < 5e-4);
         let w12 = precession_constant_rad_per_a(1.5e-5, 12.0);
         assert!((perfect_amplitude_a(w12) - 0.90).abs() < 5e-3);
