@@ -27,7 +27,7 @@ ALLOWED = {
     "echolock-protocol": set(),
     "echolock-plot": set(),
     "echolock-testdata": set(),
-    "echolock-board": {"echolock-core", "echolock-protocol"},
+    "echolock-board": {"echolock-core", "echolock-protocol", "echolock-testdata"},
     "echolock-sim": {"echolock-core", "echolock-physics"},
     "echolock-analysis": {"echolock-physics"},
     "echolock-facility": {"echolock-analysis", "echolock-physics", "echolock-testdata"},
