@@ -65,7 +65,7 @@ MEMORY = textwrap.dedent(
         for line in open("/proc/self/status"):
             if line.startswith(key):
                 return int(line.split()[1]) * 1024
-    fs = echolock.simulate(duration_s=0.01, series=False).config["run"]["sample_rate_hz"]
+    fs = echolock.simulate(duration_s=1.0, series=False).config["run"]["sample_rate_hz"]
     n = 1_000_000
     open("/proc/self/clear_refs", "w").write("5")  # reset the peak (VmHWM) to now
     before = status("VmRSS:")

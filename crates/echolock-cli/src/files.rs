@@ -6,8 +6,17 @@
 //! succeeded, `main` calls [`commit`]: each file is flushed to disk and renamed over its
 //! target (an atomic replacement on POSIX). When it fails — a full disk, bad input found
 //! late, a NaN — `main` calls [`discard`] and every previous output is left exactly as it
-//! was. (Renames happen one after another; they need no space, so once the first succeeds
-//! the others do too short of the folder vanishing.)
+//! was.
+//!
+//! POSIX renames one file at a time, so [`commit`] makes the set's replacement as atomic as
+//! it can: before the first rename each existing target gets a second name, a hard link
+//! `.NAME.echolock-bak-PID` (no data is copied and no space taken); if a rename then fails
+//! (the folder changed under the command: a target replaced by a folder, permissions), the
+//! targets already replaced get their previous files back by renaming the backups over
+//! them, new ones are removed, and the error is reported: the previous set stays whole. The
+//! backups are removed once every rename has succeeded. Only a crash of the machine or a
+//! `kill -9` between two renames (microseconds) can leave a mixed set, and then the previous
+//! files are still there under their backup names.
 
 use crate::error::CliError;
 use std::path::{Path, PathBuf};
@@ -52,22 +61,105 @@ pub fn staged(target: &Path) -> Result<PathBuf, CliError> {
     Ok(tmp)
 }
 
-/// Rename every staged output into place (after flushing it to disk).
+/// Rename every staged output into place (after flushing it to disk), all or none: a
+/// failure leaves every previous output as it was (see the module's documentation).
 pub fn commit() -> Result<(), CliError> {
     let list = std::mem::take(&mut *staged_list());
-    for (k, (tmp, target)) in list.iter().enumerate() {
+    for (tmp, target) in &list {
         let synced = std::fs::File::open(tmp).and_then(|f| f.sync_all());
         if let Err(e) = synced {
-            remove_all(&list[k..]);
+            remove_all(&list);
             return Err(CliError::io(target, e));
         }
+    }
+    // A second name for each existing target, before anything is replaced.
+    let mut backups: Vec<Option<PathBuf>> = Vec::with_capacity(list.len());
+    for (_, target) in &list {
+        let backup = match std::fs::symlink_metadata(target) {
+            Ok(m) if m.is_file() => {
+                let b = backup_name(target);
+                let _ = std::fs::remove_file(&b);
+                if let Err(e) = std::fs::hard_link(target, &b) {
+                    remove_backups(&backups);
+                    remove_all(&list);
+                    return Err(CliError::io(target, e));
+                }
+                Some(b)
+            }
+            _ => None,
+        };
+        backups.push(backup);
     }
     for (k, (tmp, target)) in list.iter().enumerate() {
-        if let Err(e) = std::fs::rename(tmp, target) {
+        let renamed = fail_point(k).and_then(|()| std::fs::rename(tmp, target));
+        if let Err(e) = renamed {
+            // Put back what was replaced, remove what was new.
+            for ((_, done), backup) in list[..k].iter().zip(&backups) {
+                match backup {
+                    Some(b) => {
+                        let _ = std::fs::rename(b, done);
+                    }
+                    None => {
+                        let _ = std::fs::remove_file(done);
+                    }
+                }
+            }
+            remove_backups(&backups);
             remove_all(&list[k..]);
             return Err(CliError::io(target, e));
         }
     }
+    remove_backups(&backups);
+    // The renames themselves on disk: the folders' entries.
+    let mut dirs: Vec<&Path> = list.iter().filter_map(|(_, t)| t.parent()).collect();
+    dirs.sort();
+    dirs.dedup();
+    for d in dirs {
+        let d = if d.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            d
+        };
+        let _ = std::fs::File::open(d).and_then(|f| f.sync_all());
+    }
+    Ok(())
+}
+
+/// The backup name of `target` while a commit runs.
+fn backup_name(target: &Path) -> PathBuf {
+    let name = target
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    target.with_file_name(format!(".{name}.echolock-bak-{}", std::process::id()))
+}
+
+fn remove_backups(backups: &[Option<PathBuf>]) {
+    for b in backups.iter().flatten() {
+        let _ = std::fs::remove_file(b);
+    }
+}
+
+/// Tests that stage outputs share the one list: they take this lock.
+#[cfg(test)]
+pub(crate) fn test_lock() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Tests: make the rename of the n-th staged output fail.
+    static FAIL_RENAME: std::cell::Cell<Option<usize>> = const { std::cell::Cell::new(None) };
+}
+
+/// Tests inject a failure of the `k`-th rename here; nothing otherwise.
+fn fail_point(k: usize) -> std::io::Result<()> {
+    #[cfg(test)]
+    if FAIL_RENAME.with(|f| f.get()) == Some(k) {
+        return Err(std::io::Error::other("injected failure"));
+    }
+    let _ = k;
     Ok(())
 }
 
@@ -219,6 +311,7 @@ mod tests {
 
     #[test]
     fn outputs_appear_on_commit_only_and_discard_leaves_the_old() {
+        let _serial = test_lock();
         let dir = std::env::temp_dir().join(format!("echolock-files-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let (a, b) = (dir.join("a.txt"), dir.join("b.txt"));
@@ -246,6 +339,73 @@ mod tests {
         std::fs::write(&json, "").unwrap();
         assert!(refuse_overwriting_inputs(&json, &[&raw]).is_err());
         assert!(refuse_overwriting_inputs(&b, &[&raw]).is_ok());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn names(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+
+    /// A rename that fails after others have succeeded: the set is put back as it was.
+    #[test]
+    fn a_failure_between_renames_leaves_the_previous_set() {
+        let _serial = test_lock();
+        let dir = std::env::temp_dir().join(format!("echolock-files-set-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let (a, b, c, d) = (
+            dir.join("a.txt"),
+            dir.join("b.txt"),
+            dir.join("c.txt"),
+            dir.join("d.txt"),
+        );
+        for (p, t) in [(&a, "old a"), (&b, "old b"), (&c, "old c")] {
+            std::fs::write(p, t).unwrap();
+        }
+        let before = names(&dir);
+        // Injected: the third rename fails (staged a, d, c, b: a replaced and d new
+        // before c fails).
+        write(&a, "new a").unwrap();
+        write(&d, "new d").unwrap();
+        write(&c, "new c").unwrap();
+        write(&b, "new b").unwrap();
+        FAIL_RENAME.with(|f| f.set(Some(2)));
+        let e = commit().unwrap_err();
+        FAIL_RENAME.with(|f| f.set(None));
+        assert!(e.to_string().contains("injected"), "{e}");
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "old a");
+        assert_eq!(std::fs::read_to_string(&b).unwrap(), "old b");
+        assert_eq!(std::fs::read_to_string(&c).unwrap(), "old c");
+        assert!(!d.exists());
+        assert_eq!(names(&dir), before, "no temporary or backup file stays");
+        // A real one: a target turned into a folder while the command ran (rename fails
+        // with EISDIR) after the first target was replaced.
+        write(&a, "new a").unwrap();
+        write(&b, "new b").unwrap();
+        std::fs::remove_file(&b).unwrap();
+        std::fs::create_dir(&b).unwrap();
+        std::fs::write(b.join("inside"), "x").unwrap();
+        let before: Vec<String> = names(&dir)
+            .into_iter()
+            .filter(|n| !n.contains("echolock-tmp"))
+            .collect();
+        assert!(commit().is_err());
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "old a");
+        assert_eq!(std::fs::read_to_string(b.join("inside")).unwrap(), "x");
+        assert_eq!(names(&dir), before);
+        // And a commit that succeeds leaves no backup.
+        std::fs::remove_dir_all(&b).unwrap();
+        write(&a, "new a").unwrap();
+        write(&b, "new b").unwrap();
+        commit().unwrap();
+        assert_eq!(std::fs::read_to_string(&a).unwrap(), "new a");
+        assert_eq!(std::fs::read_to_string(&b).unwrap(), "new b");
+        assert_eq!(names(&dir), ["a.txt", "b.txt", "c.txt"]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -102,6 +102,7 @@ mod tests {
 
     #[test]
     fn writes_header_and_rows() {
+        let _serial = crate::files::test_lock();
         let dir = std::env::temp_dir().join(format!("echolock-io-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("t.csv");

@@ -72,7 +72,7 @@ fn same_seed_same_run_bit_for_bit() {
         let o = run(&[
             "simulate",
             "--duration-s",
-            "3",
+            "6",
             "--seed",
             seed,
             "--no-figures",

@@ -366,30 +366,84 @@ fn a_full_disk_leaves_the_previous_outputs_unchanged() {
     children_under_1gb();
 }
 
-/// A run with no valid period says so (null |P| and δ, a note), not |P| = 0 ± 0.
+/// A run with no valid period says so and fails (exit code 2, no output), for every method,
+/// instead of printing |P| = 0 ± 0: too short to hold one (refused before it starts), or
+/// every period invalid (a signal that saturates the ADC at its peaks; refused at the end).
+/// A four-point run whose readings were clipped is refused too (it gave |P| = 1.43 ± 0.0003
+/// for a true 0.358).
 #[test]
 fn a_run_with_no_valid_period_says_so() {
     let dir = tmp("noperiod");
+    let out_dir = dir.join("o");
+    let short = dir.join("short-calibration.toml");
+    std::fs::write(&short, "[calibration]\nduration_s = 20.0\n").unwrap();
+    let cases: &[(&[&str], &str)] = &[
+        (&[], "last quarter of the run"),
+        (&["--method", "four-point"], "no complete four-point set"),
+        (&["--open-loop"], "one sawtooth period"),
+    ];
+    for (method, expect) in cases {
+        let out = bin()
+            .args([
+                "simulate",
+                "--json",
+                "--no-figures",
+                "--no-series",
+                "--config",
+            ])
+            .arg(&short)
+            .args(*method)
+            .arg("--out")
+            .arg(&out_dir)
+            .args(["--duration-s", "0.1"])
+            .output()
+            .unwrap();
+        let e = refused(&out);
+        assert!(e.contains(expect), "{method:?}: {e}");
+        assert!(e.contains("`[run] duration_s` = 0.1"), "{e}");
+        assert!(out.stdout.is_empty(), "{method:?}");
+        assert!(!out_dir.join("summary.json").exists());
+    }
+    // The peaks saturate the ADC: every period of the closed loop is invalid.
+    let peaks = dir.join("peaks.toml");
+    std::fs::write(
+        &peaks,
+        "[beam]\ndetector_current_a = 2.0e-9\n[calibration]\nduration_s = 20.0\n",
+    )
+    .unwrap();
     let out = bin()
-        .args(["simulate", "--json", "--no-figures", "--no-series", "--out"])
-        .arg(dir.join("o"))
-        .args(["--duration-s", "0.1"])
+        .args(["simulate", "--no-figures", "--no-series", "--config"])
+        .arg(&peaks)
+        .arg("--out")
+        .arg(&out_dir)
+        .args(["--duration-s", "5"])
         .output()
         .unwrap();
-    let v = json(&out);
-    assert!(v["polarisation"].is_null(), "{v}");
-    assert!(
-        v["note"].as_str().unwrap().contains("no valid period"),
-        "{v}"
-    );
+    let e = refused(&out);
+    assert!(e.contains("no valid period"), "{e}");
+    assert!(!e.contains("0.0000 ± 0.0000"), "{e}");
+    assert!(!out_dir.join("summary.json").exists());
     let out = bin()
-        .args(["simulate", "--no-figures", "--no-series", "--out"])
-        .arg(dir.join("o"))
-        .args(["--duration-s", "0.1"])
+        .args([
+            "simulate",
+            "--method",
+            "four-point",
+            "--no-figures",
+            "--config",
+        ])
+        .arg(&peaks)
+        .arg("--out")
+        .arg(&out_dir)
+        .args(["--duration-s", "10"])
         .output()
         .unwrap();
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("not measured"), "{text}");
-    assert!(!text.contains("0.0000 ± 0.0000"), "{text}");
+    let e = refused(&out);
+    assert!(e.contains("at the ADC's rails"), "{e}");
+    assert!(e.contains("`[beam] detector_current_a` = 2e-9"), "{e}");
+    // A mean signal above the ADC's full scale is refused before anything runs.
+    let above = dir.join("above.toml");
+    std::fs::write(&above, "[beam]\ndetector_current_a = 1e-6\n").unwrap();
+    let e = refused(&run(&["config", "show", "--config", s(&above)]));
+    assert!(e.contains("every sample would saturate"), "{e}");
     children_under_1gb();
 }

@@ -253,6 +253,18 @@ pub fn run_closed_loop<O: Observer>(
     let dt = 1.0 / fs;
     let samples = (config.run.duration_s * fs).round() as u64;
     let period_s = 1.0 / wide(config.controller.sawtooth_frequency_hz);
+    // |P| and δ are read out from the last quarter: it must hold a whole period.
+    if (samples as f64 * dt) < 4.0 * period_s {
+        return Err(ConfigError::new(
+            "run.duration_s",
+            config.run.duration_s,
+            format!(
+                "must be ≥ {} s: |P| and δ are read out from the last quarter of the run, which must hold a whole sawtooth period (`[controller] sawtooth_frequency_hz` = {} Hz)",
+                4.0 * period_s,
+                config.controller.sawtooth_frequency_hz
+            ),
+        ));
+    }
     let mut book = Book {
         quarter_from_s: 0.75 * samples as f64 * dt,
         last_periods: 0,
@@ -280,6 +292,7 @@ pub fn run_closed_loop<O: Observer>(
             code_in = inst.step_raw(code);
             let p = *inst.probe();
             let t_start = j as f64 * dt;
+            crate::finite::sample("closed loop", t_start, p.detector_a, p.coil_current_a)?;
             observer.sample(&LoopSample {
                 t_s: t_start,
                 command_a: dac.current_a(code) as f64,
@@ -326,6 +339,7 @@ pub fn run_closed_loop<O: Observer>(
             }
             inst.run_block_physical(&physical[..n], &mut out[..n]);
             for i in 0..n {
+                crate::finite::sample("closed loop", (j + i as u64) as f64 * dt, out[i], 0.0)?;
                 ys[i] = adc.volts(code_in);
                 code_in = inst.adc_code(out[i]);
             }
@@ -371,6 +385,16 @@ pub fn run_closed_loop<O: Observer>(
         w.polarisation * referral.norm() as f64,
         w.phase_rad + referral.arg() as f64,
     );
+    if w.periods > 0 {
+        crate::finite::estimates(
+            "closed loop",
+            &[
+                ("|P|", w_polarisation),
+                ("δ", w_phase_rad),
+                ("amplitude a", r.amplitude_a as f64),
+            ],
+        )?;
+    }
     let a0 = inst.perfect_amplitude_a();
     let information_lock_time_s =
         information_lock_time_s(config, truth, sr.centre_phase_rad(a0 as f32) as f64);

@@ -18,6 +18,7 @@ use echolock_sim::config::{
 use serde::{Deserialize, Serialize};
 
 pub use echolock_sim::ConfigError;
+use echolock_sim::config::show;
 
 /// The whole configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -230,14 +231,25 @@ impl ResponseMeasurementConfig {
             ));
         }
         let limit = config.coil_driver.current_limit_a;
+        if op.abs() > limit {
+            return Err(ConfigError::new(
+                "response.operating_point_a",
+                op,
+                format!(
+                    "must stay within the driver's current limit ±{} A (`[coil_driver] current_limit_a`)",
+                    show(limit)
+                ),
+            ));
+        }
         if op.abs() + 0.5 * step.abs() > limit {
             return Err(ConfigError::new(
                 "response.step_a",
                 step,
                 format!(
-                    "operating_point_a ± step_a/2 = {} … {} A must stay within the driver's current limit ±{limit} A (`[coil_driver] current_limit_a`)",
-                    op - 0.5 * step.abs(),
-                    op + 0.5 * step.abs()
+                    "operating_point_a ± step_a/2 = {} … {} A must stay within the driver's current limit ±{} A (`[coil_driver] current_limit_a`)",
+                    show(op - 0.5 * step.abs()),
+                    show(op + 0.5 * step.abs()),
+                    show(limit)
                 ),
             ));
         }
@@ -376,9 +388,46 @@ impl Config {
         let f = &self.four_point;
         f.validate()
             .map_err(|e| ConfigError::from_setting("four_point", e))?;
+        // Checked here, not only by the sequencer a four-point run builds: a file is refused
+        // whatever method runs it.
+        let settle = f.settle_s;
+        if settle != -1.0 && !(settle.is_finite() && (0.0..=1e6).contains(&settle)) {
+            return Err(ConfigError::new(
+                "four_point.settle_s",
+                settle,
+                "must be in [0, 1e6] s, or -1 for the time the apparatus response needs",
+            ));
+        }
+        if let Some(b) = f.base_current_a {
+            let limit = self.coil_driver.current_limit_a;
+            if !(b.is_finite() && f64::from(b.abs()) <= limit) {
+                return Err(ConfigError::new(
+                    "four_point.base_current_a",
+                    b,
+                    format!(
+                        "must be within the driver's current limit ±{} A (`[coil_driver] current_limit_a`), or left out for the centred default",
+                        show(limit)
+                    ),
+                ));
+            }
+        }
         let k = &self.calibration;
         positive("calibration.duration_s", k.duration_s, "s")?;
+        if k.duration_s > 1.0e7 {
+            return Err(ConfigError::new(
+                "calibration.duration_s",
+                k.duration_s,
+                "must be ≤ 1e7 s",
+            ));
+        }
         positive("calibration.half_range_a", k.half_range_a, "A")?;
+        if k.half_range_a > 100.0 {
+            return Err(ConfigError::new(
+                "calibration.half_range_a",
+                k.half_range_a,
+                "must be ≤ 100 A (the solenoids' currents, `[solenoids] incoming_current_a`, are at most ±100 A)",
+            ));
+        }
         if !(16..=100_000).contains(&k.points) {
             return Err(ConfigError::new(
                 "calibration.points",

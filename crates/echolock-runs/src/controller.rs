@@ -124,6 +124,8 @@ pub fn spin_rotator_setting_error(e: SettingError) -> ConfigError {
         "ac_corner_hz" => "coil_driver.ac_corner_hz".to_string(),
         "coil_time_constant_s" => "phase_coil.time_constant_s".to_string(),
         "input_max" => "detector.adc_full_scale_v".to_string(),
+        "dac_bits" | "dac_full_scale_v" | "amps_per_volt" => format!("coil_driver.{}", e.setting),
+        "adc_bits" | "adc_full_scale_v" => format!("detector.{}", e.setting),
         s if s.starts_with("response_") => "controller.response".to_string(),
         s => format!("controller.{s}"),
     };

@@ -296,7 +296,19 @@ pub fn run_four_point<O: FourPointObserver>(
             e0,
         );
         let s = echolock_physics::envelope_width_a(w, config.beam.wavelength_spread_rel.max(1e-6));
-        sequencer(config, w, s)?;
+        let seq = sequencer(config, w, s)?;
+        // A run without a complete set measures nothing (it reported |P| = 0 ± 0).
+        let per_set = seq.config.samples_per_set();
+        if meas_samples < per_set {
+            return Err(ConfigError::new(
+                "run.duration_s",
+                config.run.duration_s,
+                format!(
+                    "gives no complete four-point set: a set takes {} s (`[four_point] points` × (settle_s + dwell_s)); the calibration scan comes before, in `[calibration] duration_s`",
+                    per_set as f64 / fs
+                ),
+            ));
+        }
     }
 
     let (omega_p, sigma_p, cal) = match calibration {
@@ -335,10 +347,28 @@ pub fn run_four_point<O: FourPointObserver>(
     )?;
     observer.progress(1.0);
 
+    if seq.invalid_samples() > 0 {
+        return Err(saturated(
+            config,
+            "four-point sets",
+            u64::from(seq.invalid_samples()),
+        ));
+    }
     let (noise_model, noise_a) = pool_noise(config, &design, &mut sets);
     let truth = bench.inst.true_polarisation();
     let (tp, td) = (truth.norm(), truth.arg());
     let stats = SetStatistics::of(&sets, tp, td);
+    if !sets.is_empty() {
+        crate::finite::estimates(
+            "four-point",
+            &[
+                ("|P|", stats.pol),
+                ("δ", stats.dphase),
+                ("Ω_p", omega_p),
+                ("σ_p", sigma_p),
+            ],
+        )?;
+    }
     let dt = 1.0 / fs;
     let settle_n = seq.config.settle_samples() as f64;
     let dwell_n = seq.config.dwell_samples() as f64;
@@ -399,6 +429,24 @@ pub fn run_four_point<O: FourPointObserver>(
     })
 }
 
+/// The refusal of a run whose readings reached the ADC's rails: clipped readings would
+/// give a confidently wrong |P| (a saturating signal gave |P| = 1.43 ± 0.0003 for 0.358).
+fn saturated(config: &Config, part: &str, samples: u64) -> ConfigError {
+    let d = &config.detector;
+    let top_v = (config.beam.detector_current_a * (1.0 + config.beam.polarisation)
+        + d.background_a)
+        * d.electrometer_v_per_a;
+    ConfigError::new(
+        "beam.detector_current_a",
+        config.beam.detector_current_a,
+        format!(
+            "{samples} samples of the {part} were at the ADC's rails (code 0 or full scale), so their readings are clipped and |P| would be wrong: the signal reaches up to {} V (C·(1 + `[beam] polarisation`) + background, × `[detector] electrometer_v_per_a`) against `[detector] adc_full_scale_v` = {} V; lower the current or the gain, or raise the full scale",
+            format!("{top_v:.3}"),
+            echolock_sim::config::show(d.adc_full_scale_v)
+        ),
+    )
+}
+
 /// The calibration scan of the incoming solenoid (the outgoing at zero, the phase coil at
 /// zero current), `cal_samples` long, and its fit.
 fn calibrate<O: FourPointObserver>(
@@ -448,6 +496,8 @@ fn calibrate<O: FourPointObserver>(
     let zero = bench.dac.code(0.0);
     let mut scan = Vec::with_capacity(n as usize);
     let e0 = bench.inst.energy_mev();
+    let max_code = bench.adc.max_code();
+    let mut rails = 0u64;
     for j in 0..n {
         let i_in = -h + 2.0 * h * j as f64 / (n - 1) as f64;
         bench.inst.set_solenoid_currents(i_in, 0.0);
@@ -457,9 +507,18 @@ fn calibrate<O: FourPointObserver>(
             if s >= settle_n {
                 sum += y;
                 count += 1;
+                if bench.code_in == 0 || bench.code_in >= max_code {
+                    rails += 1;
+                }
             }
             bench.code_in = bench.inst.step_raw(zero);
             let p = *bench.inst.probe();
+            crate::finite::sample(
+                "four-point calibration scan",
+                bench.inst.time_s() - dt,
+                p.detector_a,
+                p.coil_current_a,
+            )?;
             observer.sample(&FourPointSample {
                 phase: Phase::Calibration,
                 t_s: bench.inst.time_s() - dt,
@@ -486,6 +545,9 @@ fn calibrate<O: FourPointObserver>(
         config.solenoids.incoming_current_a,
         config.solenoids.outgoing_current_a,
     );
+    if rails > 0 {
+        return Err(saturated(config, "calibration scan", rails));
+    }
     let currents: Vec<f64> = scan.iter().map(|p| p.incoming_a).collect();
     let readings: Vec<f64> = scan.iter().map(|p| p.detector_a).collect();
     let fit = fit_scan(&currents, &readings, Envelope::Gaussian).map_err(|e| {
@@ -541,6 +603,12 @@ fn measure<O: FourPointObserver>(
         let code = bench.dac.code(cmd);
         bench.code_in = bench.inst.step_raw(code);
         let p = *bench.inst.probe();
+        crate::finite::sample(
+            "four-point",
+            bench.inst.time_s() - dt,
+            p.detector_a,
+            p.coil_current_a,
+        )?;
         observer.sample(&FourPointSample {
             phase: Phase::Measurement,
             t_s: bench.inst.time_s() - dt,

@@ -9,7 +9,8 @@
 //! * [`closed_loop`]: the spin-rotator closed loop; [`four_point`]: the calibration scan and
 //!   four-point sets; [`response`]: the square-wave response measurement; [`open_loop`]: a
 //!   fixed sawtooth and the harmonic sweep ([`fourier`]);
-//! * [`compare`]: the two methods at equal beam time, by Monte Carlo.
+//! * [`compare`]: the two methods at equal beam time, by Monte Carlo;
+//! * [`finite`]: the guard that stops a run at the first non-finite sample or estimate.
 //!
 //! Conventions are those of `echolock-physics` and `echolock-core`; units SI with the unit in
 //! every name, energies in meV.
@@ -19,6 +20,7 @@ pub mod compare;
 pub mod config;
 pub mod config_file;
 pub mod controller;
+pub mod finite;
 pub mod four_point;
 pub mod fourier;
 pub mod open_loop;

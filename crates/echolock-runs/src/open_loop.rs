@@ -94,6 +94,16 @@ pub fn run_open_loop(
     let samples = (duration_s * config.run.sample_rate_hz).round() as u64;
     // Harmonics over the second half of the whole periods (the first half settles).
     let periods = samples / n as u64;
+    if periods == 0 {
+        return Err(ConfigError::new(
+            "run.duration_s",
+            duration_s,
+            format!(
+                "must be ≥ one sawtooth period, {} s (`[controller] sawtooth_frequency_hz`): the harmonics are taken over whole periods",
+                n as f64 / config.run.sample_rate_hz
+            ),
+        ));
+    }
     let analysed_from = (periods / 2) * n as u64;
     let mut acc = HarmonicAccumulator::new(n, 4);
     let mut st = SawtoothDriveState::default();
@@ -105,6 +115,7 @@ pub fn run_open_loop(
         let code = dac.code(cmd);
         let adc_code = inst.step_raw(code);
         let p = *inst.probe();
+        crate::finite::sample("open loop", j as f64 * dt, p.detector_a, p.coil_current_a)?;
         if j >= analysed_from && j < periods * n as u64 {
             acc.push(p.detector_a);
         }
@@ -123,6 +134,15 @@ pub fn run_open_loop(
     }
     progress(1.0);
     let h = acc.coefficients();
+    crate::finite::estimates(
+        "open loop",
+        &[
+            ("|c0|", h[0].norm()),
+            ("|c1|", h[1].norm()),
+            ("|c2|", h[2].norm()),
+            ("|c3|", h[3].norm()),
+        ],
+    )?;
     Ok(OpenLoopSummary {
         amplitude_a,
         perfect_amplitude_a: inst.perfect_amplitude_a(),

@@ -142,6 +142,7 @@ pub fn run_square_wave(
     for step in 0..total {
         let y = inst.step_physical(level(step));
         let coil = inst.probe().coil_current_a;
+        crate::finite::sample("response measurement", step as f64 * dt, y, coil)?;
         // Row of the boundary `step` (time step·dt): detector sampled there (end of the
         // previous step), coil = mean of the steps either side.
         if step >= settle_steps {

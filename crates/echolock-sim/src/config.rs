@@ -53,14 +53,67 @@ impl ConfigError {
 
 impl std::fmt::Display for ConfigError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.key.is_empty() {
+            // A run stopped by what the settings did together ([`ConfigError::run_stopped`]).
+            return f.write_str(&compact_numbers(&self.allowed));
+        }
         write!(
             f,
             "`{}` = {}: {}",
             self.toml_key(),
             compact(&self.value),
-            self.allowed
+            compact_numbers(&self.allowed)
         )
     }
+}
+
+impl ConfigError {
+    /// A run stopped because the settings together took the model out of the range where it
+    /// stays finite (no single key to name): `message` says what became non-finite, where.
+    pub fn run_stopped(message: impl ToString) -> Self {
+        ConfigError {
+            key: String::new(),
+            value: String::new(),
+            allowed: message.to_string(),
+        }
+    }
+}
+
+/// A number as a message shows it (`1e300`, not 300 digits): for values computed from the
+/// settings that an explanation quotes.
+pub fn show(v: f64) -> String {
+    compact(&v.to_string())
+}
+
+/// An explanation with every number longer than 20 characters (a value computed from
+/// extreme settings, printed in full) in scientific notation.
+fn compact_numbers(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut run = String::new();
+    let flush = |run: &mut String, out: &mut String| {
+        // A sentence's full stop (or a dash) after the number is not part of it.
+        let body = run.trim_end_matches(['.', '-', 'e']);
+        match body.parse::<f64>() {
+            Ok(v) if body.len() > 20 => {
+                out.push_str(&compact(&v.to_string()));
+                out.push_str(&run[body.len()..]);
+            }
+            _ => out.push_str(run),
+        }
+        run.clear();
+    };
+    for c in text.chars() {
+        if c.is_ascii_digit() || c == '.' || ((c == '-' || c == 'e') && !run.is_empty()) {
+            run.push(c);
+        } else if c == '-' {
+            run.push(c);
+        } else {
+            flush(&mut run, &mut out);
+            out.push(c);
+        }
+    }
+    flush(&mut run, &mut out);
+    out
 }
 
 /// A value as a message shows it: as written for ordinary magnitudes, in scientific
@@ -476,6 +529,17 @@ impl InstrumentConfig {
                 ),
             ));
         }
+        for &x in &b.wavelength_table_rel {
+            // λ/λ0: a wavelength is positive, and a table reaching 10 λ0 is far outside any
+            // beam (the model's phases scale with it).
+            if !(x.is_finite() && x > 0.0 && x <= 10.0) {
+                return Err(ConfigError::new(
+                    "beam.wavelength_table_rel",
+                    x,
+                    "every relative wavelength λ/λ0 must be in (0, 10]",
+                ));
+            }
+        }
         if !b.wavelength_table_rel.is_empty() {
             echolock_physics::distribution::Tabulated::new(
                 b.wavelength_table_rel.clone(),
@@ -483,7 +547,13 @@ impl InstrumentConfig {
             )
             .map_err(|e| ConfigError::new("beam.wavelength_table_rel", "[…]", e))?;
         }
-        positive("beam.detector_current_a", b.detector_current_a, "A")?;
+        range(
+            "beam.detector_current_a",
+            b.detector_current_a,
+            1e-18,
+            1e-3,
+            "must be in [1e-18, 1e-3] A (the paper's beam gives 1e-9 A)",
+        )?;
 
         let s = &b.schedule;
         match s.kind {
@@ -533,7 +603,7 @@ impl InstrumentConfig {
 
         let sa = &self.sample;
         unit_interval("sample.polarisation", sa.polarisation)?;
-        finite("sample.phase_rad", sa.phase_rad)?;
+        phase("sample.phase_rad", sa.phase_rad)?;
         if sa.model == SampleModel::QuasiElastic {
             non_negative("sample.spin_echo_time_ps", sa.spin_echo_time_ps, "ps")?;
             positive("sample.lifetime_ps", sa.lifetime_ps, "ps")?;
@@ -560,7 +630,7 @@ impl InstrumentConfig {
             }
         }
 
-        finite(
+        phase(
             "instrument.phase_offset_rad",
             self.geometry.phase_offset_rad,
         )?;
@@ -583,6 +653,13 @@ impl InstrumentConfig {
                 "must be > 0 (T·m/A); a coil wired the other way round is a sign of its current (`[coil_driver] amps_per_volt`), not of the field integral",
             ));
         }
+        if b > 0.1 {
+            return Err(ConfigError::new(
+                "phase_coil.field_integral_t_m_per_a",
+                b,
+                "must be ≤ 0.1 T·m/A (the paper's phase coil has 1.5e-5, the spin-echo solenoids 7.26e-3; more turns the spin thousands of times per mA)",
+            ));
+        }
         range(
             "phase_coil.time_constant_s",
             pc.time_constant_s,
@@ -592,23 +669,50 @@ impl InstrumentConfig {
         )?;
 
         let so = &self.solenoids;
-        finite(
-            "solenoids.incoming_field_integral_t_m_per_a",
-            so.incoming_field_integral_t_m_per_a,
-        )?;
-        finite(
-            "solenoids.outgoing_field_integral_t_m_per_a",
-            so.outgoing_field_integral_t_m_per_a,
-        )?;
-        finite("solenoids.incoming_current_a", so.incoming_current_a)?;
-        finite("solenoids.outgoing_current_a", so.outgoing_current_a)?;
+        for (key, v) in [
+            (
+                "solenoids.incoming_field_integral_t_m_per_a",
+                so.incoming_field_integral_t_m_per_a,
+            ),
+            (
+                "solenoids.outgoing_field_integral_t_m_per_a",
+                so.outgoing_field_integral_t_m_per_a,
+            ),
+        ] {
+            range(
+                key,
+                v,
+                0.0,
+                1.0,
+                "must be in [0, 1] T·m/A (Cambridge: 7.26e-3); a solenoid wired the other way round is a sign of its current, not of the field integral",
+            )?;
+        }
+        for (key, v) in [
+            ("solenoids.incoming_current_a", so.incoming_current_a),
+            ("solenoids.outgoing_current_a", so.outgoing_current_a),
+        ] {
+            range(key, v, -100.0, 100.0, "must be in [-100, 100] A")?;
+        }
 
         let d = &self.coil_driver;
         int_range("coil_driver.dac_bits", d.dac_bits, 1, 16)?;
-        positive("coil_driver.dac_full_scale_v", d.dac_full_scale_v, "V")?;
-        nonzero("coil_driver.amps_per_volt", d.amps_per_volt)?;
+        volts("coil_driver.dac_full_scale_v", d.dac_full_scale_v)?;
+        let g = d.amps_per_volt;
+        if !(g.is_finite() && (1e-6..=1e3).contains(&g.abs())) {
+            return Err(ConfigError::new(
+                "coil_driver.amps_per_volt",
+                g,
+                "must be in [1e-6, 1e3] A/V, or its negative for a coil wired the other way round",
+            ));
+        }
         non_negative("coil_driver.ac_corner_hz", d.ac_corner_hz, "Hz")?;
-        positive("coil_driver.current_limit_a", d.current_limit_a, "A")?;
+        range(
+            "coil_driver.current_limit_a",
+            d.current_limit_a,
+            f64::MIN_POSITIVE,
+            1e3,
+            "must be in (0, 1000] A",
+        )?;
 
         let de = &self.detector;
         pole("detector.f1_hz", de.f1_hz)?;
@@ -620,21 +724,60 @@ impl InstrumentConfig {
             1.0,
             "must be in [0, 1] s",
         )?;
-        non_negative("detector.background_a", de.background_a, "A")?;
-        positive(
+        range(
+            "detector.background_a",
+            de.background_a,
+            0.0,
+            1e-3,
+            "must be in [0, 1e-3] A",
+        )?;
+        range(
             "detector.electrometer_v_per_a",
             de.electrometer_v_per_a,
-            "V/A",
+            1.0,
+            1e15,
+            "must be in [1, 1e15] V/A",
         )?;
         int_range("detector.adc_bits", de.adc_bits, 1, 16)?;
-        positive("detector.adc_full_scale_v", de.adc_full_scale_v, "V")?;
+        volts("detector.adc_full_scale_v", de.adc_full_scale_v)?;
+        // The mean signal must be inside the ADC's range and above its resolution: outside,
+        // every sample reads the same code (a rail, or zero) and nothing can be measured.
+        let mean_v = (self.beam.detector_current_a + de.background_a) * de.electrometer_v_per_a;
+        let step_v = de.adc_full_scale_v / f64::from(1u32 << de.adc_bits);
+        if mean_v >= de.adc_full_scale_v {
+            return Err(ConfigError::new(
+                "beam.detector_current_a",
+                self.beam.detector_current_a,
+                format!(
+                    "with `[detector] background_a` = {} A and `electrometer_v_per_a` = {} V/A the mean signal is {} V, at or above the ADC's full scale `[detector] adc_full_scale_v` = {} V: every sample would saturate",
+                    show(de.background_a),
+                    show(de.electrometer_v_per_a),
+                    show(mean_v),
+                    show(de.adc_full_scale_v)
+                ),
+            ));
+        }
+        if self.beam.detector_current_a * de.electrometer_v_per_a < step_v {
+            return Err(ConfigError::new(
+                "beam.detector_current_a",
+                self.beam.detector_current_a,
+                format!(
+                    "times `[detector] electrometer_v_per_a` = {} V/A gives {} V, less than one ADC step ({} V): every sample would read the same code",
+                    show(de.electrometer_v_per_a),
+                    show(self.beam.detector_current_a * de.electrometer_v_per_a),
+                    show(step_v)
+                ),
+            ));
+        }
 
         let n = &self.noise;
         non_negative("noise.count_rate_per_s", n.count_rate_per_s, "s⁻¹")?;
-        non_negative(
+        range(
             "noise.electronic_noise_a_per_rt_hz",
             n.electronic_noise_a_per_rt_hz,
-            "A/√Hz",
+            0.0,
+            1e-6,
+            "must be in [0, 1e-6] A/√Hz (the paper's electrometer: 1e-13)",
         )?;
         range(
             "noise.intensity_drift_rel",
@@ -653,20 +796,21 @@ impl InstrumentConfig {
     }
 }
 
-fn finite(key: &str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() {
-        Ok(())
-    } else {
-        Err(ConfigError::new(key, v, "must be a finite number"))
-    }
+/// A phase (rad): beyond ±1000 rad an f64 keeps too few digits of the turn for the model's
+/// cosines to mean anything (and 2π is a whole turn).
+fn phase(key: &str, v: f64) -> Result<(), ConfigError> {
+    range(
+        key,
+        v,
+        -1e3,
+        1e3,
+        "must be in [-1000, 1000] rad (2π is a whole turn)",
+    )
 }
 
-fn nonzero(key: &str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v != 0.0 {
-        Ok(())
-    } else {
-        Err(ConfigError::new(key, v, "must be finite and non-zero"))
-    }
+/// A converter's full scale (V).
+fn volts(key: &str, v: f64) -> Result<(), ConfigError> {
+    range(key, v, 1e-3, 1e3, "must be in [1e-3, 1000] V")
 }
 
 fn positive(key: &str, v: f64, unit: &str) -> Result<(), ConfigError> {
@@ -751,6 +895,28 @@ mod tests {
         let mut c = InstrumentConfig::default();
         c.beam.schedule.kind = ScheduleKind::Table;
         assert_eq!(c.validate().unwrap_err().key, "beam.schedule.energies_mev");
+    }
+
+    #[test]
+    fn long_numbers_in_explanations_are_compact() {
+        let e = ConfigError::new(
+            "response.frequency_hz",
+            1e300,
+            format!("it is {} samples, or {}.", 1e300, 5e-300),
+        );
+        assert_eq!(
+            e.to_string(),
+            "`[response] frequency_hz` = 1e300: it is 1e300 samples, or 5e-300."
+        );
+        let e = ConfigError::new("a.b", 1, "in [-100, 100] A, 0.25 and 1e-3 stay, 2.4e9 too");
+        assert!(
+            e.to_string()
+                .ends_with("in [-100, 100] A, 0.25 and 1e-3 stay, 2.4e9 too")
+        );
+        assert_eq!(
+            ConfigError::run_stopped(format!("x {} y", -1e300)).to_string(),
+            "x -1e300 y"
+        );
     }
 
     #[test]

@@ -46,6 +46,10 @@ enum Characteristic {
     },
 }
 
+/// Largest precession phase a tabulated wavelength distribution is tabulated to (rad): 2e7
+/// points, 320 MB.
+const MAX_TABLE_PHASE_RAD: f64 = 1e5;
+
 impl Characteristic {
     fn table(dist: &WavelengthDistribution, max_phase_rad: f64) -> Self {
         let dphi = 0.01;
@@ -296,6 +300,17 @@ impl Instrument {
                 + win.abs() * c.solenoids.incoming_current_a.abs()
                 + wout.abs() * c.solenoids.outgoing_current_a.abs()
                 + 1.0;
+            // The table holds a point per 0.01 rad: bounded, like every allocation.
+            if !(max <= MAX_TABLE_PHASE_RAD) {
+                return Err(ConfigError::new(
+                    "beam.wavelength_table_rel",
+                    "[…]",
+                    format!(
+                        "a tabulated distribution is tabulated up to the largest precession phase the run can reach, here {} rad (the phase coil at `[coil_driver] current_limit_a` and the solenoids at their currents, at the lowest energy); at most {MAX_TABLE_PHASE_RAD:e} rad: lower those, or use the Gaussian `[beam] wavelength_spread_rel`",
+                        crate::config::show(max)
+                    ),
+                ));
+            }
             Characteristic::table(&dist, max)
         };
 

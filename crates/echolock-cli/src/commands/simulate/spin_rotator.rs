@@ -165,6 +165,18 @@ pub fn run(
     let mut v = summary_json(&summary, wall, config);
     v["response"] = response_json(response, config);
     let none = summary.quarter_periods == 0;
+    if none {
+        // Nothing was measured (issue 18): refused, not |P| = 0 ± 0; no output is written.
+        return Err(CliError::input(format!(
+            "spin-rotator: no valid period in the last quarter of the run, so |P| and δ were not measured (lock {}, {} of {} samples saturated or invalid): run longer (the loop reads out once tracking) or keep the signal inside the ADC's range",
+            summary
+                .lock_time_s
+                .map(|t| format!("after {t:.1} s"))
+                .unwrap_or_else(|| "never".into()),
+            summary.invalid_samples,
+            summary.samples,
+        )));
+    }
     write_json(&out.dir.join("summary.json"), &v)?;
     let mut written = vec![out.dir.join("summary.json"), periods_path];
     if out.series {
