@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
-use common::{bin, run, tmp};
+use common::{bin, children_under_1gb, run, tmp};
 
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read};
@@ -105,6 +105,7 @@ fn virtual_board_to_logger_every_frame_no_gaps() {
     assert_eq!(last["kind"], "telemetry");
     assert_eq!(last["sample_index"], 6000);
     assert!(last["polarisation"].as_f64().unwrap() > 0.1, "{last}");
+    children_under_1gb();
 }
 
 #[test]
@@ -134,6 +135,7 @@ fn a_killed_logger_leaves_a_readable_file() {
     assert!(complete.len() >= 150, "{} complete lines", complete.len());
     let partial = text.lines().count() - complete.len();
     assert!(partial <= 1);
+    children_under_1gb();
 }
 
 #[test]
@@ -200,6 +202,7 @@ fn board_set_applies_whole_or_refuses_with_the_reason() {
     let no_port = run(&["board", "get", "--port", "/dev/nonexistent-echolock"]);
     assert_eq!(no_port.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&no_port.stderr).contains("--port /dev/nonexistent-echolock"));
+    children_under_1gb();
 }
 
 /// Issue 18: SIGINT to `echolock log` after 3 s: every frame received is in the file, the
@@ -254,6 +257,7 @@ fn sigint_and_sigterm_stop_the_logger_with_every_frame() {
         assert_eq!(summary["gaps"], 0);
         eprintln!("{name}: {summary}");
     }
+    children_under_1gb();
 }
 
 /// Issue 18: `board set` and `board get` through telemetry every sample at 100× real time
@@ -295,4 +299,5 @@ fn set_and_get_answer_through_any_telemetry_rate() {
     }
     board.kill().unwrap();
     let _ = board.wait();
+    children_under_1gb();
 }

@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
-use common::bin;
+use common::{bin, children_under_1gb};
 
 use echolock_board::wire::{Frame, Message, Telemetry};
 use echolock_protocol::{MAX_WIRE_BYTES, encode};
@@ -154,4 +154,5 @@ fn the_logger_drops_and_counts_corrupted_frames() {
         .filter(|&i| !damaged[i as usize])
         .collect();
     assert_eq!(seqs, expect, "exactly the intact frames, in order");
+    children_under_1gb();
 }

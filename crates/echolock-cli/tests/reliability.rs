@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
-use common::{bin, json, run, tmp};
+use common::{bin, children_under_1gb, json, run, tmp};
 
 use std::path::{Path, PathBuf};
 use std::process::Output;
@@ -25,18 +25,6 @@ fn data(test: &str) -> Option<PathBuf> {
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
-}
-
-/// Every child of this test process so far stayed under 1 GB of resident memory
-/// (getrusage: the largest peak of the children waited for).
-fn children_under_1gb() {
-    use nix::sys::resource::{UsageWho, getrusage};
-    let peak = getrusage(UsageWho::RUSAGE_CHILDREN).unwrap().max_rss() as u64 * 1024;
-    eprintln!(
-        "peak RSS of the children so far: {:.1} MB",
-        peak as f64 / 1e6
-    );
-    assert!(peak < 1_000_000_000, "peak RSS {peak} bytes");
 }
 
 /// Refused in one short line with exit code 2; returns the line.

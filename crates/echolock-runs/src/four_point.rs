@@ -440,8 +440,7 @@ fn saturated(config: &Config, part: &str, samples: u64) -> ConfigError {
         "beam.detector_current_a",
         config.beam.detector_current_a,
         format!(
-            "{samples} samples of the {part} were at the ADC's rails (code 0 or full scale), so their readings are clipped and |P| would be wrong: the signal reaches up to {} V (C·(1 + `[beam] polarisation`) + background, × `[detector] electrometer_v_per_a`) against `[detector] adc_full_scale_v` = {} V; lower the current or the gain, or raise the full scale",
-            format!("{top_v:.3}"),
+            "{samples} samples of the {part} were at the ADC's rails (code 0 or full scale), so their readings are clipped and |P| would be wrong: the signal reaches up to {top_v:.3} V (C·(1 + `[beam] polarisation`) + background, × `[detector] electrometer_v_per_a`) against `[detector] adc_full_scale_v` = {} V; lower the current or the gain, or raise the full scale",
             echolock_sim::config::show(d.adc_full_scale_v)
         ),
     )

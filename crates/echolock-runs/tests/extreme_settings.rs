@@ -373,6 +373,16 @@ fn every_setting_at_its_extremes_runs_finite_or_is_refused_under_its_key() {
         long.join(", ")
     );
     assert!(accepted > 200 && refused > 400, "{accepted} {refused}");
+    // None used more than 1 GB: this process's peak resident memory (Linux).
+    if let Ok(status) = std::fs::read_to_string("/proc/self/status") {
+        let kb: u64 = status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmHWM:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+            .unwrap();
+        eprintln!("peak RSS {:.1} MB", kb as f64 / 1e3);
+        assert!(kb < 1_000_000, "peak RSS {kb} kB");
+    }
     assert!(
         failures.is_empty(),
         "{} failures:\n{}",

@@ -103,9 +103,7 @@ fn compact_numbers(text: &str) -> String {
         run.clear();
     };
     for c in text.chars() {
-        if c.is_ascii_digit() || c == '.' || ((c == '-' || c == 'e') && !run.is_empty()) {
-            run.push(c);
-        } else if c == '-' {
+        if c.is_ascii_digit() || c == '.' || c == '-' || (c == 'e' && !run.is_empty()) {
             run.push(c);
         } else {
             flush(&mut run, &mut out);

@@ -36,3 +36,15 @@ pub fn json(out: &Output) -> serde_json::Value {
     );
     serde_json::from_slice(&out.stdout).unwrap()
 }
+
+/// Every child of this test process waited for so far stayed under 1 GB of resident memory
+/// (issue 18; `getrusage`: the largest peak of the children waited for).
+pub fn children_under_1gb() {
+    use nix::sys::resource::{UsageWho, getrusage};
+    let peak = getrusage(UsageWho::RUSAGE_CHILDREN).unwrap().max_rss() as u64 * 1024;
+    eprintln!(
+        "peak RSS of the children so far: {:.1} MB",
+        peak as f64 / 1e6
+    );
+    assert!(peak < 1_000_000_000, "peak RSS {peak} bytes");
+}
