@@ -11,7 +11,8 @@
 //!   fixed sawtooth and the harmonic sweep ([`fourier`]);
 //! * [`compare`]: the two methods at equal beam time, by Monte Carlo;
 //! * [`scan`]: a spin-echo scan of a sample with a decaying ISF (`[scan]`, [`scan_config`]),
-//!   with either method, and its ISF fit.
+//!   with either method, and its ISF fit;
+//! * [`finite`]: the guard that stops a run at the first non-finite sample or estimate.
 //!
 //! Conventions are those of `echolock-physics` and `echolock-core`; units SI with the unit in
 //! every name, energies in meV.
@@ -21,6 +22,7 @@ pub mod compare;
 pub mod config;
 pub mod config_file;
 pub mod controller;
+pub mod finite;
 pub mod four_point;
 pub mod fourier;
 pub mod open_loop;
