@@ -40,14 +40,7 @@ pub fn request(
 ) -> Result<Reply, CliError> {
     let _ = port.clear(serialport::ClearBuffer::Input);
     let mut wire = [0u8; MAX_WIRE_BYTES];
-    let n = encode(
-        &Frame {
-            seq,
-            message: Message::Command(command),
-        },
-        &mut wire,
-    )
-    .map_err(|_| CliError::input("the command does not fit in one frame"))?;
+    let n = encode_command(seq, command, &mut wire)?;
     port.write_all(&wire[..n])
         .and_then(|_| port.flush())
         .map_err(|e| CliError::failure(format!("writing to the board: {e}")))?;
@@ -77,6 +70,22 @@ pub fn request(
         "no answer from the board within {:.1} s",
         timeout.as_secs_f64()
     )))
+}
+
+/// `command` as frame `seq` on the wire (in `wire`); returns its length in bytes.
+pub fn encode_command(
+    seq: u32,
+    command: Command,
+    wire: &mut [u8; MAX_WIRE_BYTES],
+) -> Result<usize, CliError> {
+    encode(
+        &Frame {
+            seq,
+            message: Message::Command(command),
+        },
+        wire,
+    )
+    .map_err(|_| CliError::input("the command does not fit in one frame"))
 }
 
 /// A sequence number for a host command that an earlier session is unlikely to have used.
@@ -198,6 +207,12 @@ pub struct LinkStats {
 }
 
 impl LinkStats {
+    /// A new connection to the board: the next frame's number is not compared with the
+    /// last one of the previous connection (the counts go on).
+    pub fn new_session(&mut self) {
+        self.last_seq = None;
+    }
+
     /// Account for one decoder result.
     pub fn note(&mut self, r: &Result<Frame, DecodeError>) {
         match r {

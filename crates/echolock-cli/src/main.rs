@@ -6,7 +6,8 @@
 
 use clap::{Parser, Subcommand};
 use echolock_cli::commands::{
-    board, calibrate, compare, figures, four_point, harmonics, isf, log, response, simulate,
+    board, calibrate, compare, figures, four_point, harmonics, isf, log, monitor, response,
+    simulate,
 };
 use echolock_cli::config_args::ConfigArgs;
 use echolock_cli::error::CliError;
@@ -43,6 +44,9 @@ enum Command {
     Board(board::BoardArgs),
     /// Record a board's frames to a file (JSON lines), with a live status line.
     Log(log::LogArgs),
+    /// A live view of a board (or a virtual one) in the browser, with its settings and a
+    /// recording; prints the page's URL first.
+    Monitor(monitor::MonitorArgs),
     /// The apparatus response function: square-wave measurement and fit of H(s).
     Response(response::ResponseArgs),
     /// Reduce a facility four-point measurement (dy file: `.mat`, or CSV export with its
@@ -84,6 +88,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Compare(a) => compare::run(a),
         Command::Board(a) => board::run(a),
         Command::Log(a) => log::run(a),
+        Command::Monitor(a) => monitor::run(a),
         Command::Response(a) => response::run(a),
         Command::Fourpoint(a) => four_point::run(a),
         Command::Calibrate(a) => calibrate::run(a),

@@ -12,7 +12,7 @@ use clap::{Args, Subcommand};
 use echolock_board::wire::{Outcome, Telemetry};
 use echolock_board::{Board, BoardOptions, BoardSettings, Hardware, MemoryStore, SettingsStore};
 use echolock_core::settings::SetError;
-use echolock_protocol::{Change, Command, MAX_CHANGES};
+use echolock_protocol::{Change, Command, MAX_CHANGES, Refusal};
 use echolock_runs::controller::{converters, spin_rotator_settings};
 use serialport::SerialPort;
 use std::io::Write;
@@ -123,16 +123,19 @@ fn ask(p: &PortArgs, command: Command) -> Result<Outcome, CliError> {
     Ok(reply.outcome)
 }
 
+/// The board's refusal in words: its reason and limit, and that nothing was changed.
+pub fn refusal_message(r: &Refusal) -> String {
+    let limit = r.limit.map(|l| format!(" (limit {l})")).unwrap_or_default();
+    format!(
+        "the board refused it: {}{limit}; nothing was changed",
+        r.reason
+    )
+}
+
 /// Print the board's answer; a refusal is bad input (exit 2) with the board's reason.
 fn report(outcome: Outcome) -> Result<(), CliError> {
     match outcome {
-        Outcome::Refused(r) => {
-            let limit = r.limit.map(|l| format!(" (limit {l})")).unwrap_or_default();
-            Err(CliError::input(format!(
-                "the board refused it: {}{limit}; nothing was changed",
-                r.reason
-            )))
-        }
+        Outcome::Refused(r) => Err(CliError::input(refusal_message(&r))),
         other => {
             say!("{}", outcome_json(&other));
             Ok(())
@@ -149,7 +152,13 @@ pub fn parse_change(text: &str) -> Result<Change, CliError> {
             key_list()
         )));
     };
-    let (key, value) = (key.trim(), value.trim());
+    parse_setting(key.trim(), value.trim())
+}
+
+/// A change `key` = `value` (text in the configuration file's notation), checked against
+/// the board's keys and their types, with an error that names the key and what it takes
+/// (the board checks the ranges).
+pub fn parse_setting(key: &str, value: &str) -> Result<Change, CliError> {
     let mut probe = BoardSettings::default();
     probe.set_text(key, value).map_err(|e| match e {
         SetError::UnknownKey => CliError::input(format!(
@@ -187,16 +196,25 @@ fn key_list() -> String {
 }
 
 fn run_set(a: SetArgs) -> Result<(), CliError> {
-    if a.changes.len() > MAX_CHANGES {
+    let changes = one_command(a.changes.iter().map(|c| parse_change(c)))?;
+    report(ask(&a.port, Command::Set(changes))?)
+}
+
+/// Changes for one `Set` command (applied together or not at all): at most
+/// [`MAX_CHANGES`], each setting once; the first bad one is the error.
+pub fn one_command(
+    changes: impl ExactSizeIterator<Item = Result<Change, CliError>>,
+) -> Result<heapless::Vec<Change, MAX_CHANGES>, CliError> {
+    if changes.len() > MAX_CHANGES {
         return Err(CliError::input(format!(
             "{} settings given: at most {MAX_CHANGES} per command",
-            a.changes.len()
+            changes.len()
         )));
     }
-    let mut changes = heapless::Vec::<Change, MAX_CHANGES>::new();
-    for c in &a.changes {
-        let change = parse_change(c)?;
-        if changes.iter().any(|d| d.key == change.key) {
+    let mut out = heapless::Vec::<Change, MAX_CHANGES>::new();
+    for c in changes {
+        let change = c?;
+        if out.iter().any(|d| d.key == change.key) {
             let name = echolock_board::keys()
                 .nth(change.key as usize)
                 .map(|k| k.name)
@@ -205,9 +223,9 @@ fn run_set(a: SetArgs) -> Result<(), CliError> {
                 "`{name}` is given twice: give each setting once"
             )));
         }
-        let _ = changes.push(change);
+        let _ = out.push(change);
     }
-    report(ask(&a.port, Command::Set(changes))?)
+    Ok(out)
 }
 
 /// The settings record in a file, as the firmware keeps it in its flash sector.

@@ -25,8 +25,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// A flag per stop signal, set by SIGINT and SIGTERM (a second one ends the program at
-/// once, exit code 130/143, for a logger that does not stop).
-fn stop_requests() -> Result<[Arc<AtomicBool>; 2], CliError> {
+/// once, exit code 130/143, for a logger that does not stop). The monitor uses them too.
+pub fn stop_requests() -> Result<[Arc<AtomicBool>; 2], CliError> {
     use signal_hook::consts::{SIGINT, SIGTERM};
     let flags = [
         Arc::new(AtomicBool::new(false)),

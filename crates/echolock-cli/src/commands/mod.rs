@@ -9,5 +9,6 @@ pub mod four_point;
 pub mod harmonics;
 pub mod isf;
 pub mod log;
+pub mod monitor;
 pub mod response;
 pub mod simulate;
