@@ -98,7 +98,7 @@ function drawPlot(canvas, col, window_s, now_s) {
     const v = lo + ((hi - lo) * i) / 4;
     const yy = Math.round(y(v)) + 0.5;
     g.beginPath(); g.moveTo(left, yy); g.lineTo(w - right, yy); g.stroke();
-    g.fillText(v.toPrecision(5), 2, yy + 4);
+    g.fillText(v.toPrecision(4), 2, yy + 4);
   }
   for (let i = 0; i <= 5; i++) {
     const t = t0 + (window_s * i) / 5;
