@@ -26,13 +26,7 @@ fn locked(s: &Value) -> bool {
 fn live_values_settings_and_refusals() {
     let d = tmp("api");
     let rec = d.join("rec.jsonl");
-    let m = Monitor::start(&[
-        "--virtual",
-        "--speed",
-        "10",
-        "--record",
-        rec.to_str().unwrap(),
-    ]);
+    let m = Monitor::recording(10, &rec);
     assert!(m.url.starts_with("http://127.0.0.1:"), "{}", m.url);
     let s = m.wait_status(Duration::from_secs(60), locked);
     let p = s["polarisation"].as_f64().unwrap();
@@ -390,13 +384,7 @@ fn sigterm_flushes_and_a_board_that_stays_away_fails() {
 
     // SIGTERM with a live board: every line written, exit 0.
     let rec2 = d.join("rec2.jsonl");
-    let m = Monitor::start(&[
-        "--virtual",
-        "--speed",
-        "10",
-        "--record",
-        rec2.to_str().unwrap(),
-    ]);
+    let m = Monitor::recording(10, &rec2);
     let s = m.wait_status(Duration::from_secs(30), |s| {
         s["recording_lines"].as_u64() > Some(300)
     });
@@ -414,13 +402,7 @@ fn sigterm_flushes_and_a_board_that_stays_away_fails() {
 fn recording_starts_and_stops_from_the_api() {
     let d = tmp("rec-api");
     let rec = d.join("r.jsonl");
-    let m = Monitor::start(&[
-        "--virtual",
-        "--speed",
-        "10",
-        "--record",
-        rec.to_str().unwrap(),
-    ]);
+    let m = Monitor::recording(10, &rec);
     m.wait_status(Duration::from_secs(30), |s| {
         s["recording_lines"].as_u64() > Some(50)
     });

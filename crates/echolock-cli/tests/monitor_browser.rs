@@ -43,13 +43,7 @@ fn the_page_in_a_browser() {
     };
     let d = tmp("browser");
     let rec = d.join("rec.jsonl");
-    let m = Monitor::start(&[
-        "--virtual",
-        "--speed",
-        "5",
-        "--record",
-        rec.to_str().unwrap(),
-    ]);
+    let m = Monitor::recording(5, &rec);
     driver.goto(&m.url);
 
     // Locked, |P| within 5 % of the truth, on the page.

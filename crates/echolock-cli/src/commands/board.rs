@@ -404,6 +404,26 @@ pub fn run_in_process(
     Ok(out)
 }
 
+/// Move the board's output (telemetry and replies) to `pending`, the bytes for the host;
+/// discarded while nobody listens (a reader that comes later starts with a clean, gap-free
+/// stream). A reader slower than the telemetry: hold at most 1 MB here, and leave the rest
+/// in the board's queue, which then drops whole telemetry frames (counted) but keeps room
+/// for replies — dropping bytes here could lose the answer to a command.
+fn drain_output(board: &mut Board, pending: &mut Vec<u8>, listener: bool, chunk: &mut [u8]) {
+    while !listener || pending.len() < 1 << 20 {
+        let n = board.poll_output(chunk);
+        if n == 0 {
+            break;
+        }
+        if listener {
+            pending.extend_from_slice(&chunk[..n]);
+        }
+    }
+    if !listener {
+        pending.clear();
+    }
+}
+
 /// Largest `--speed`.
 const MAX_SPEED: f64 = 10_000.0;
 
@@ -478,7 +498,8 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
     let mut pending: Vec<u8> = Vec::with_capacity(1 << 16);
     let mut chunk = [0u8; 4096];
     let mut rx = [0u8; 1024];
-    let mut listener: bool;
+    // Until the first read says otherwise, nobody listens.
+    let mut listener = false;
     let mut sent_frames_bytes = 0u64;
     let mut finished_at: Option<Instant> = None;
     loop {
@@ -491,6 +512,12 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
             let code_out = board.sample(Some(code_in));
             code_in = inst.step_raw(code_out);
             done += 1;
+            // A batch that catches up after a stall can run hundreds of samples: take the
+            // board's frames out every 64 (3 kB of telemetry every sample), before its
+            // 8 kB queue fills and drops them.
+            if done % 64 == 0 {
+                drain_output(&mut board, &mut pending, listener, &mut chunk);
+            }
         }
 
         // Commands from the host.
@@ -514,23 +541,7 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
             Err(_) => listener = false,
         }
 
-        // Telemetry and replies to the host; discarded while nobody listens (a reader
-        // that comes later starts with a clean, gap-free stream).
-        // A reader slower than the telemetry: hold at most 1 MB here, and leave the rest in
-        // the board's queue, which then drops whole telemetry frames (counted) but keeps
-        // room for replies — dropping bytes here could lose the answer to a command.
-        while !listener || pending.len() < 1 << 20 {
-            let n = board.poll_output(&mut chunk);
-            if n == 0 {
-                break;
-            }
-            if listener {
-                pending.extend_from_slice(&chunk[..n]);
-            }
-        }
-        if !listener {
-            pending.clear();
-        }
+        drain_output(&mut board, &mut pending, listener, &mut chunk);
         let mut sent = 0;
         while sent < pending.len() {
             match nix::unistd::write(fd, &pending[sent..]) {

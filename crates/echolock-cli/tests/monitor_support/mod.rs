@@ -49,6 +49,18 @@ impl Monitor {
         }
     }
 
+    /// `monitor --virtual --speed SPEED --record FILE`.
+    pub fn recording(speed: u32, file: &std::path::Path) -> Monitor {
+        let speed = speed.to_string();
+        Monitor::start(&[
+            "--virtual",
+            "--speed",
+            &speed,
+            "--record",
+            file.to_str().unwrap(),
+        ])
+    }
+
     /// The address to connect to (127.0.0.1 when it listens on every address).
     pub fn connect_addr(&self) -> SocketAddr {
         if self.addr.ip().is_unspecified() {

@@ -211,34 +211,41 @@ async fn keys() -> Response {
 /// Send `command` to the board through the link thread and wait for its outcome.
 async fn ask(app: &App, command: Command) -> Result<Outcome, Response> {
     let (tx, rx) = tokio::sync::oneshot::channel();
-    let gone = || {
-        error(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "the link to the board has stopped",
-            json!({}),
-        )
-    };
     app.requests
         .send(Request::Board(Box::new(command), tx))
-        .map_err(|_| gone())?;
+        .map_err(|_| link_stopped())?;
     match rx.await {
         Ok(Ok(o)) => Ok(o),
         Ok(Err(e)) => Err(error(StatusCode::SERVICE_UNAVAILABLE, &e, json!({}))),
-        Err(_) => Err(gone()),
+        Err(_) => Err(link_stopped()),
     }
+}
+
+/// The board answered with something else than what was asked.
+fn unexpected(o: &Outcome) -> Response {
+    error(
+        StatusCode::BAD_GATEWAY,
+        &format!(
+            "unexpected answer from the board: {}",
+            crate::link::outcome_json(o)
+        ),
+        json!({}),
+    )
+}
+
+/// The link thread is gone (the monitor is stopping).
+fn link_stopped() -> Response {
+    error(
+        StatusCode::SERVICE_UNAVAILABLE,
+        "the link to the board has stopped",
+        json!({}),
+    )
 }
 
 async fn get_settings(State(app): State<Arc<App>>) -> Response {
     match ask(&app, Command::GetSettings).await {
         Ok(Outcome::Settings(s)) => json_response(StatusCode::OK, &settings_json(&s)),
-        Ok(other) => error(
-            StatusCode::BAD_GATEWAY,
-            &format!(
-                "unexpected answer from the board: {}",
-                crate::link::outcome_json(&other)
-            ),
-            json!({}),
-        ),
+        Ok(other) => unexpected(&other),
         Err(r) => r,
     }
 }
@@ -331,14 +338,7 @@ async fn post_settings(State(app): State<Arc<App>>, body: Bytes) -> Response {
             json!({"key": r.key.as_str(), "reason": r.reason.as_str(), "limit": r.limit,
                 "refused_by": "board"}),
         ),
-        Ok(other) => error(
-            StatusCode::BAD_GATEWAY,
-            &format!(
-                "unexpected answer from the board: {}",
-                crate::link::outcome_json(&other)
-            ),
-            json!({}),
-        ),
+        Ok(other) => unexpected(&other),
         Err(r) => r,
     }
 }
@@ -360,11 +360,7 @@ async fn post_recording(State(app): State<Arc<App>>, body: Bytes) -> Response {
     };
     let (tx, rx) = tokio::sync::oneshot::channel();
     if app.requests.send(Request::Record(on, tx)).is_err() {
-        return error(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "the link to the board has stopped",
-            json!({}),
-        );
+        return link_stopped();
     }
     match rx.await {
         Ok(Ok(file)) => json_response(
@@ -372,10 +368,6 @@ async fn post_recording(State(app): State<Arc<App>>, body: Bytes) -> Response {
             &json!({"recording": file.is_some(), "recording_file": file}),
         ),
         Ok(Err(e)) => error(StatusCode::INTERNAL_SERVER_ERROR, &e, json!({})),
-        Err(_) => error(
-            StatusCode::SERVICE_UNAVAILABLE,
-            "the link to the board has stopped",
-            json!({}),
-        ),
+        Err(_) => link_stopped(),
     }
 }

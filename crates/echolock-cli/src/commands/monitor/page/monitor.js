@@ -8,7 +8,8 @@ const STATE_WORDS = ["acquiring", "locked", "holding"];
 const COLOURS = { acquiring: "#c27c0e", locked: "#1f8a4c", holding: "#3b6fd1" };
 // The token the monitor printed in its URL (#token=…), needed for changes when it listens
 // beyond this machine.
-const TOKEN = new URLSearchParams(location.hash.slice(1)).get("token") || "";
+const HASH = new URLSearchParams(location.hash.slice(1));
+const TOKEN = HASH.get("token") || "";
 
 let bins = [];        // [t_s, |P|, δ, A, state], host time, oldest first
 let status = null;    // the last /api/status
@@ -232,6 +233,8 @@ async function toggleRecording() {
 }
 
 window.addEventListener("DOMContentLoaded", () => {
+  // `#window=60` picks the plots' window (s) from the URL.
+  if (HASH.get("window")) $("window").value = HASH.get("window");
   $("settings-form").addEventListener("submit", applySettings);
   $("reload").addEventListener("click", () => { message("", ""); loadSettings(); });
   $("record").addEventListener("click", toggleRecording);
