@@ -35,7 +35,11 @@ fn the_page_in_a_browser() {
             panic!("browser test required (CI / ECHOLOCK_REQUIRE_BROWSER) but {why}")
         }
         Err(why) => {
-            eprintln!(
+            // Past the test harness's capture (it takes only `eprintln!`), so that the skip
+            // is seen in a plain `cargo test`.
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stderr(),
                 "\n!!!! SKIPPED: the monitor's browser test: {why}.\n!!!! Run scripts/test (it installs Debian's chromium and chromium-driver).\n"
             );
             return;
