@@ -12,7 +12,7 @@ use clap::{Args, Subcommand};
 use echolock_board::wire::{Outcome, Telemetry};
 use echolock_board::{Board, BoardOptions, BoardSettings, Hardware, MemoryStore, SettingsStore};
 use echolock_core::settings::SetError;
-use echolock_protocol::{Change, Command, MAX_CHANGES};
+use echolock_protocol::{Change, Command, MAX_CHANGES, Refusal};
 use echolock_runs::controller::{converters, spin_rotator_settings};
 use serialport::SerialPort;
 use std::io::Write;
@@ -123,16 +123,19 @@ fn ask(p: &PortArgs, command: Command) -> Result<Outcome, CliError> {
     Ok(reply.outcome)
 }
 
+/// The board's refusal in words: its reason and limit, and that nothing was changed.
+pub fn refusal_message(r: &Refusal) -> String {
+    let limit = r.limit.map(|l| format!(" (limit {l})")).unwrap_or_default();
+    format!(
+        "the board refused it: {}{limit}; nothing was changed",
+        r.reason
+    )
+}
+
 /// Print the board's answer; a refusal is bad input (exit 2) with the board's reason.
 fn report(outcome: Outcome) -> Result<(), CliError> {
     match outcome {
-        Outcome::Refused(r) => {
-            let limit = r.limit.map(|l| format!(" (limit {l})")).unwrap_or_default();
-            Err(CliError::input(format!(
-                "the board refused it: {}{limit}; nothing was changed",
-                r.reason
-            )))
-        }
+        Outcome::Refused(r) => Err(CliError::input(refusal_message(&r))),
         other => {
             say!("{}", outcome_json(&other));
             Ok(())
@@ -149,7 +152,13 @@ pub fn parse_change(text: &str) -> Result<Change, CliError> {
             key_list()
         )));
     };
-    let (key, value) = (key.trim(), value.trim());
+    parse_setting(key.trim(), value.trim())
+}
+
+/// A change `key` = `value` (text in the configuration file's notation), checked against
+/// the board's keys and their types, with an error that names the key and what it takes
+/// (the board checks the ranges).
+pub fn parse_setting(key: &str, value: &str) -> Result<Change, CliError> {
     let mut probe = BoardSettings::default();
     probe.set_text(key, value).map_err(|e| match e {
         SetError::UnknownKey => CliError::input(format!(
@@ -187,16 +196,25 @@ fn key_list() -> String {
 }
 
 fn run_set(a: SetArgs) -> Result<(), CliError> {
-    if a.changes.len() > MAX_CHANGES {
+    let changes = one_command(a.changes.iter().map(|c| parse_change(c)))?;
+    report(ask(&a.port, Command::Set(changes))?)
+}
+
+/// Changes for one `Set` command (applied together or not at all): at most
+/// [`MAX_CHANGES`], each setting once; the first bad one is the error.
+pub fn one_command(
+    changes: impl ExactSizeIterator<Item = Result<Change, CliError>>,
+) -> Result<heapless::Vec<Change, MAX_CHANGES>, CliError> {
+    if changes.len() > MAX_CHANGES {
         return Err(CliError::input(format!(
             "{} settings given: at most {MAX_CHANGES} per command",
-            a.changes.len()
+            changes.len()
         )));
     }
-    let mut changes = heapless::Vec::<Change, MAX_CHANGES>::new();
-    for c in &a.changes {
-        let change = parse_change(c)?;
-        if changes.iter().any(|d| d.key == change.key) {
+    let mut out = heapless::Vec::<Change, MAX_CHANGES>::new();
+    for c in changes {
+        let change = c?;
+        if out.iter().any(|d| d.key == change.key) {
             let name = echolock_board::keys()
                 .nth(change.key as usize)
                 .map(|k| k.name)
@@ -205,9 +223,9 @@ fn run_set(a: SetArgs) -> Result<(), CliError> {
                 "`{name}` is given twice: give each setting once"
             )));
         }
-        let _ = changes.push(change);
+        let _ = out.push(change);
     }
-    report(ask(&a.port, Command::Set(changes))?)
+    Ok(out)
 }
 
 /// The settings record in a file, as the firmware keeps it in its flash sector.
@@ -386,6 +404,26 @@ pub fn run_in_process(
     Ok(out)
 }
 
+/// Move the board's output (telemetry and replies) to `pending`, the bytes for the host;
+/// discarded while nobody listens (a reader that comes later starts with a clean, gap-free
+/// stream). A reader slower than the telemetry: hold at most 1 MB here, and leave the rest
+/// in the board's queue, which then drops whole telemetry frames (counted) but keeps room
+/// for replies — dropping bytes here could lose the answer to a command.
+fn drain_output(board: &mut Board, pending: &mut Vec<u8>, listener: bool, chunk: &mut [u8]) {
+    while !listener || pending.len() < 1 << 20 {
+        let n = board.poll_output(chunk);
+        if n == 0 {
+            break;
+        }
+        if listener {
+            pending.extend_from_slice(&chunk[..n]);
+        }
+    }
+    if !listener {
+        pending.clear();
+    }
+}
+
 /// Largest `--speed`.
 const MAX_SPEED: f64 = 10_000.0;
 
@@ -460,7 +498,8 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
     let mut pending: Vec<u8> = Vec::with_capacity(1 << 16);
     let mut chunk = [0u8; 4096];
     let mut rx = [0u8; 1024];
-    let mut listener: bool;
+    // Until the first read says otherwise, nobody listens.
+    let mut listener = false;
     let mut sent_frames_bytes = 0u64;
     let mut finished_at: Option<Instant> = None;
     loop {
@@ -473,6 +512,12 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
             let code_out = board.sample(Some(code_in));
             code_in = inst.step_raw(code_out);
             done += 1;
+            // A batch that catches up after a stall can run hundreds of samples: take the
+            // board's frames out every 64 (3 kB of telemetry every sample), before its
+            // 8 kB queue fills and drops them.
+            if done % 64 == 0 {
+                drain_output(&mut board, &mut pending, listener, &mut chunk);
+            }
         }
 
         // Commands from the host.
@@ -496,23 +541,7 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
             Err(_) => listener = false,
         }
 
-        // Telemetry and replies to the host; discarded while nobody listens (a reader
-        // that comes later starts with a clean, gap-free stream).
-        // A reader slower than the telemetry: hold at most 1 MB here, and leave the rest in
-        // the board's queue, which then drops whole telemetry frames (counted) but keeps
-        // room for replies — dropping bytes here could lose the answer to a command.
-        while !listener || pending.len() < 1 << 20 {
-            let n = board.poll_output(&mut chunk);
-            if n == 0 {
-                break;
-            }
-            if listener {
-                pending.extend_from_slice(&chunk[..n]);
-            }
-        }
-        if !listener {
-            pending.clear();
-        }
+        drain_output(&mut board, &mut pending, listener, &mut chunk);
         let mut sent = 0;
         while sent < pending.len() {
             match nix::unistd::write(fd, &pending[sent..]) {
