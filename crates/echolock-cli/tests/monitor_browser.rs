@@ -42,6 +42,9 @@ fn the_page_in_a_browser() {
                 std::io::stderr(),
                 "\n!!!! SKIPPED: the monitor's browser test: {why}.\n!!!! Run scripts/test (it installs Debian's chromium and chromium-driver).\n"
             );
+            echolock_testdata::record_skip(&format!(
+                "SKIPPED the monitor's browser test: {why} (scripts/test installs chromium and chromium-driver)"
+            ));
             return;
         }
     };
