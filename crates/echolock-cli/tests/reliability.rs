@@ -70,6 +70,63 @@ fn a_repeated_calibration_scan_gives_the_one_sweep_answer() {
     children_under_1gb();
 }
 
+/// A four-point set whose currents are one period apart (the facility's export of dy018713
+/// with its currents, and the sidecar's phase step, made four times the quarter period):
+/// refused in one line, exit 2, no output — it once gave |P| = 76 ± 0.19 with exit 0.
+#[test]
+fn four_point_currents_one_period_apart_are_refused() {
+    let Some(d) = data("four_point_currents_one_period_apart_are_refused") else {
+        return;
+    };
+    let dir = tmp("one-period");
+    let raw = std::fs::read_to_string(d.join("dy").join("ASSA_dy018713_raw.csv")).unwrap();
+    let mut lines = raw.lines();
+    let header = lines.next().unwrap();
+    let cols: Vec<&str> = header.split(',').collect();
+    let idx: Vec<usize> = (1..=4)
+        .map(|k| cols.iter().position(|c| *c == format!("I{k}_A")).unwrap())
+        .collect();
+    let first: Vec<f64> = lines
+        .clone()
+        .next()
+        .unwrap()
+        .split(',')
+        .map(|x| x.parse().unwrap_or(f64::NAN))
+        .collect();
+    let quarter = first[idx[1]] - first[idx[0]];
+    let mut text = format!("{header}\n");
+    for l in lines.filter(|l| !l.trim().is_empty()) {
+        let mut f: Vec<String> = l.split(',').map(str::to_string).collect();
+        for (k, &i) in idx.iter().enumerate() {
+            f[i] = format!("{:?}", first[idx[0]] + 4.0 * quarter * k as f64);
+        }
+        text.push_str(&f.join(","));
+        text.push('\n');
+    }
+    let raw_path = dir.join("period_raw.csv");
+    std::fs::write(&raw_path, text).unwrap();
+    let mut meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(d.join("dy").join("ASSA_dy018713.json")).unwrap(),
+    )
+    .unwrap();
+    meta["four_point"]["phase_step_A"] = serde_json::json!(4.0 * quarter);
+    let meta_path = dir.join("period.json");
+    std::fs::write(&meta_path, meta.to_string()).unwrap();
+    let out = dir.join("r.csv");
+    let err = refused(&run(&[
+        "fourpoint",
+        "--raw",
+        s(&raw_path),
+        "--meta",
+        s(&meta_path),
+        "--out",
+        s(&out),
+    ]));
+    assert!(err.contains("whole periods apart"), "{err}");
+    assert!(!out.exists());
+    children_under_1gb();
+}
+
 /// Configuration values that would make the model nonsense are refused under the user's
 /// key, with long values cut.
 #[test]
