@@ -202,6 +202,9 @@ fn foreign_hosts_and_other_origins_are_refused() {
     let m = Monitor::start(&["--virtual", "--speed", "10"]);
     let a = m.connect_addr();
     let port = a.port();
+    // The settings come from the board: wait until its link is up (on a busy machine the
+    // virtual board takes a moment to start).
+    m.wait_status(Duration::from_secs(60), |s| s["link"] == "live");
     let before = m.get("/api/settings");
     for host in [
         "evil.example",
