@@ -221,17 +221,7 @@ pub fn comparison(
             a.budget_s
         )));
     }
-    if !(2..=100_000).contains(&a.runs) {
-        return Err(CliError::input(format!(
-            "--runs = {}: must be in [2, 100000]",
-            a.runs
-        )));
-    }
-    let methods = if a.methods.is_empty() {
-        vec![Method::FourPoint, Method::SpinRotator]
-    } else {
-        dedup(&a.methods.iter().map(|&m| m.into()).collect::<Vec<Method>>())
-    };
+    let (methods, threads) = a.runs_methods_threads()?;
     let cases = if a.cases.is_empty() {
         Case::ALL.to_vec()
     } else {
@@ -244,13 +234,6 @@ pub fn comparison(
             a.budget_s
         )));
     }
-    let threads = match a.threads {
-        Some(0) => return Err(CliError::input("--threads = 0: must be ≥ 1")),
-        Some(n) => n,
-        None => std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1),
-    };
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -382,6 +365,36 @@ impl CompareArgs {
     pub fn is_scan(&self) -> bool {
         self.scan
     }
+
+    /// `--runs` checked, the methods (`--method`, default both) and the worker threads
+    /// (`--threads`, default all cores), as both comparisons take them.
+    fn runs_methods_threads(&self) -> Result<(Vec<Method>, usize), CliError> {
+        if !(2..=100_000).contains(&self.runs) {
+            return Err(CliError::input(format!(
+                "--runs = {}: must be in [2, 100000]",
+                self.runs
+            )));
+        }
+        let methods = if self.methods.is_empty() {
+            vec![Method::FourPoint, Method::SpinRotator]
+        } else {
+            dedup(
+                &self
+                    .methods
+                    .iter()
+                    .map(|&m| m.into())
+                    .collect::<Vec<Method>>(),
+            )
+        };
+        let threads = match self.threads {
+            Some(0) => return Err(CliError::input("--threads = 0: must be ≥ 1")),
+            Some(n) => n,
+            None => std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1),
+        };
+        Ok((methods, threads))
+    }
 }
 
 /// The Monte Carlo of `echolock compare --scan` (configuration `base`, loaded by the caller)
@@ -408,24 +421,7 @@ pub fn scan_comparison(
             return Err(CliError::input(format!("{what} does not apply to --scan")));
         }
     }
-    if !(2..=100_000).contains(&a.runs) {
-        return Err(CliError::input(format!(
-            "--runs = {}: must be in [2, 100000]",
-            a.runs
-        )));
-    }
-    let methods = if a.methods.is_empty() {
-        vec![Method::FourPoint, Method::SpinRotator]
-    } else {
-        dedup(&a.methods.iter().map(|&m| m.into()).collect::<Vec<Method>>())
-    };
-    let threads = match a.threads {
-        Some(0) => return Err(CliError::input("--threads = 0: must be ≥ 1")),
-        Some(n) => n,
-        None => std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1),
-    };
+    let (methods, threads) = a.runs_methods_threads()?;
     super::compare_scan::comparison(base, &methods, a.runs, threads, progress)
 }
 
