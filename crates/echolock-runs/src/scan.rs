@@ -14,7 +14,7 @@
 //! * **equal beam time**: the scan takes `points × point_time_s` with either method. The
 //!   spin-rotator runs closed loop through the whole scan (it locks at the first point and
 //!   follows from point to point); the four-point method spends `[calibration] duration_s`
-//!   of that time on its calibration scan (on the first point's sample) and shares the rest
+//!   of that time on its calibration scan (on the configured `[sample]`) and shares the rest
 //!   equally among the points;
 //! * per point, the spin-rotator's |P| and δ are the window read-out
 //!   ([`echolock_core::Window`]) of the point's usable periods, the four-point method's the
