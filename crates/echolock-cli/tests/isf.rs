@@ -5,26 +5,12 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
-use common::{json, run, tmp};
+use common::{facility_data, json, run, s, tmp};
 
 use std::path::{Path, PathBuf};
 
 fn data(test: &str) -> Option<PathBuf> {
-    match echolock_testdata::locate(env!("CARGO_MANIFEST_DIR")) {
-        Ok(Some(d)) => Some(d.join("isf")),
-        Ok(None) => {
-            eprintln!(
-                "{}",
-                echolock_testdata::skip_message(test, env!("CARGO_MANIFEST_DIR"))
-            );
-            None
-        }
-        Err(e) => panic!("{e}"),
-    }
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
+    facility_data(test).map(|d| d.join("isf"))
 }
 
 fn golden() -> serde_json::Value {

@@ -4,27 +4,13 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
-use common::{bin, children_under_1gb, json, run, tmp};
+use common::{bin, children_under_1gb, facility_data, json, run, s, tmp};
 
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
 fn data(test: &str) -> Option<PathBuf> {
-    match echolock_testdata::locate(env!("CARGO_MANIFEST_DIR")) {
-        Ok(Some(d)) => Some(d),
-        Ok(None) => {
-            eprintln!(
-                "{}",
-                echolock_testdata::skip_message(test, env!("CARGO_MANIFEST_DIR"))
-            );
-            None
-        }
-        Err(e) => panic!("{e}"),
-    }
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
+    facility_data(test)
 }
 
 /// Refused in one short line with exit code 2; returns the line.

@@ -12,6 +12,9 @@ use serde_json::json;
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// `--budget-s` when not given (s).
+const DEFAULT_BUDGET_S: f64 = 1800.0;
+
 /// Options of `echolock compare`.
 #[derive(Args, Debug)]
 pub struct CompareArgs {
@@ -23,7 +26,7 @@ pub struct CompareArgs {
         long,
         allow_negative_numbers = true,
         value_name = "T",
-        default_value_t = 1800.0
+        default_value_t = DEFAULT_BUDGET_S
     )]
     budget_s: f64,
     /// Monte Carlo runs per method and case.
@@ -404,7 +407,7 @@ pub fn scan_comparison(
     base: &echolock_runs::Config,
     progress: &(dyn Fn(f64) + Sync),
 ) -> Result<(Vec<echolock_runs::scan::ScanRow>, serde_json::Value), CliError> {
-    let budget_given = (a.budget_s - 1800.0).abs() > 0.0;
+    let budget_given = a.budget_s != DEFAULT_BUDGET_S;
     for (given, what) in [
         (
             budget_given,

@@ -2,7 +2,7 @@
 //! its JSON output.
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// The `echolock` binary of this build.
@@ -47,4 +47,25 @@ pub fn children_under_1gb() {
         peak as f64 / 1e6
     );
     assert!(peak < 1_000_000_000, "peak RSS {peak} bytes");
+}
+
+/// The Cambridge data folder, or None (the test skips, with the message recorded) when it is
+/// absent; a failure when `ECHOLOCK_REQUIRE_FACILITY_DATA=1`.
+pub fn facility_data(test: &str) -> Option<PathBuf> {
+    match echolock_testdata::locate(env!("CARGO_MANIFEST_DIR")) {
+        Ok(Some(d)) => Some(d),
+        Ok(None) => {
+            eprintln!(
+                "{}",
+                echolock_testdata::skip_message(test, env!("CARGO_MANIFEST_DIR"))
+            );
+            None
+        }
+        Err(e) => panic!("{e}"),
+    }
+}
+
+/// A path as a command-line argument.
+pub fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
 }
