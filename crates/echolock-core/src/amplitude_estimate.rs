@@ -47,6 +47,11 @@ pub struct PeriodFit {
     pub polarisation_variance_per_noise: f32,
     /// The weighted residual `rᵀWr` (detector units²).
     pub residual: f32,
+    /// The normal matrix `NᵀWN` of `(C′, Re W, Im W, x)`: the period's information on them
+    /// per `1/σ²`.
+    pub normal: [[f32; 4]; 4],
+    /// Its inverse, the covariance of the four per `σ²`.
+    pub covariance_per_noise: [[f32; 4]; 4],
 }
 
 /// The columns of the model that do not depend on the references: `e_0`, `L(1)`, `L(i)`,
@@ -111,6 +116,8 @@ pub fn fit_period(
         variance_per_noise: inv[3][3],
         polarisation_variance_per_noise: 0.5 * (inv[1][1] + inv[2][2]),
         residual: rss,
+        normal: n,
+        covariance_per_noise: inv,
     };
     (fit.amplitude_error.is_finite()
         && fit.variance_per_noise > 0.0
@@ -120,7 +127,7 @@ pub fn fit_period(
 
 /// Inverse of a symmetric positive-definite 4×4 matrix (Cholesky, scaled to unit diagonal
 /// first: the columns' units differ); `None` if it is not positive definite.
-fn invert4(a: &[[f32; 4]; 4]) -> Option<[[f32; 4]; 4]> {
+pub(crate) fn invert4(a: &[[f32; 4]; 4]) -> Option<[[f32; 4]; 4]> {
     let mut d = [0.0f32; 4];
     for i in 0..4 {
         if !(a[i][i] > 0.0) || !a[i][i].is_finite() {

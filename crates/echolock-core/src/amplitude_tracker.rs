@@ -1,36 +1,58 @@
 //! The spin-rotator's estimator of the perfect amplitude once acquired: a Kalman filter of
-//! `θ = ln a0` with a random-walk model, and a two-sided CUSUM test of its innovations that
-//! says when the model no longer holds (a beam-energy step).
+//! `θ = ln a0` jointly with the period's nuisance parameters — the level `C′` and the
+//! sample-referred polarisation `W_s = C′ p` — each a random walk, and a two-sided CUSUM
+//! test of the amplitude's innovations that says when the model no longer holds (a
+//! beam-energy step).
 //!
-//! Each period gives a measurement `z = ln a − x̂` of `θ` (`a` the period's amplitude, `x̂`
-//! its amplitude error, [`crate::amplitude_estimate`]) of variance `R`. With the prior
-//! `(θ̂⁻, P⁻)`:
+//! Each period's least-squares fit ([`crate::amplitude_estimate`]) estimates
+//! `β = (C′, Re W, Im W, x)` with the information `N/σ²` (`N` its normal matrix). With
+//! `x = ln a − θ` (`a` the period's amplitude) and `W = W_s e^{−iφ}` (`φ` the centre phase),
+//! `β = A s + c` for the state `s = (C′, Re W_s, Im W_s, θ)`, `A` orthogonal; so the period
+//! measures `s` as `m = Aᵀ(β − c)` with the information `Λ_m = AᵀNA/σ²`. The update in
+//! information form, with the prior `(ŝ⁻, P⁻)`:
 //!
 //! ```text
-//! ν = z − θ̂⁻,  S = P⁻ + R,  K = P⁻/S,  θ̂ = θ̂⁻ + K ν,  P = (1 − K) P⁻ = P⁻R/S,  then P⁻ ← P + q
+//! Λ = (P⁻)⁻¹ + Λ_m,   ŝ = Λ⁻¹ ((P⁻)⁻¹ ŝ⁻ + Λ_m m),   then P⁻ ← Λ⁻¹ + Q
 //! ```
 //!
-//! so the gain follows the information: `K ≈ 1` for the first precise measurements, then
-//! the average of all of them, down to the steady state `K ≈ √(q/R)` where the process noise
-//! `q` (the beam energy's wander) balances the measurements; as `R → ∞` (|P| → 0) the
-//! estimate is frozen, without any threshold. Every step is linear in the measurement, so
-//! the estimate is unbiased whatever the noise.
+//! Because the level and the polarisation are shared by the periods (within the memory
+//! their process noise gives), the part of a period's information on `x` that its own fit
+//! must spend on `W` comes back: the amplitude's variance falls towards the bound of all the
+//! counts with `W` known, not the 1.7× larger one of periods fitted alone. The gain follows
+//! the information: for the first precise periods nearly the period itself, then the
+//! average of all of them, down to the steady state where the process noise `q` (the beam
+//! energy's wander) balances the measurements; as |P| → 0 the period's information on `θ`
+//! vanishes and the estimate is frozen, without any threshold. Every step is linear in the
+//! measurements, so the estimate is unbiased whatever the noise.
 //!
-//! The normalised innovations `u = ν/√S` are N(0, 1) while the model holds. A two-sided
-//! CUSUM, `g± ← max(0, g± ± u − κ)` with `κ = 0.5`, raises an alarm at `g± > h = 10`: a
-//! false alarm about once in 7·10⁴ periods (Siegmund's approximation of the average run
-//! length, `(e^{2κ(h+1.166)} − 2κ(h+1.166) − 1)/(2κ²)` for each side: four hours at 5 Hz),
-//! while a shift of `μ` standard deviations is found after about `(h + 1.17)/(μ − κ)`
-//! periods (one or two for a 10 % step at the default count rate).
+//! The nuisance's process noise is the period's own marginal variance over `M²`
+//! (`M` = [`LEVEL_MEMORY_PERIODS`], [`POLARISATION_MEMORY_PERIODS`]): a steady-state gain of
+//! about `1/M`, a memory of `M` periods, whatever the count rate.
+//!
+//! The amplitude's innovation `ν = (ln a − x̂) − θ̂⁻` of the period's own estimate, with
+//! `S = P⁻_θθ + R` (`R` its variance with `W` free), gives `u = ν/√S`, N(0, 1) while the model
+//! holds. A two-sided CUSUM, `g± ← max(0, g± ± u − κ)` with `κ = 0.5`, raises an alarm at
+//! `g± > h = 10`: a false alarm about once in 7·10⁴ periods (Siegmund's approximation of the
+//! average run length, `(e^{2κ(h+1.166)} − 2κ(h+1.166) − 1)/(2κ²)` for each side: four hours
+//! at 5 Hz), while a shift of `μ` standard deviations is found after about
+//! `(h + 1.17)/(μ − κ)` periods (one or two for a 10 % step at the default count rate).
 
+use crate::amplitude_estimate::{PeriodFit, invert4};
 use crate::process::Process;
 
 /// CUSUM reference value κ (standard deviations).
 pub const CUSUM_DRIFT: f32 = 0.5;
 /// CUSUM decision limit h.
 pub const CUSUM_LIMIT: f32 = 10.0;
+/// Memory of the level `C′` (periods).
+pub const LEVEL_MEMORY_PERIODS: f32 = 16.0;
+/// Memory of the polarisation `W_s` (periods).
+pub const POLARISATION_MEMORY_PERIODS: f32 = 64.0;
 
-/// Tracker configuration: the process noise per period.
+/// Index of `θ = ln a0` in the state.
+const THETA: usize = 3;
+
+/// Tracker configuration: the process noise of `θ` per period.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AmplitudeTracker {
     /// Variance `q` added to `θ` per period.
@@ -40,12 +62,72 @@ pub struct AmplitudeTracker {
 /// Tracker state.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct AmplitudeTrackerState {
-    /// `θ̂ = ln a0` (ln A).
-    pub log_amplitude: f32,
-    /// `P⁻`, the variance of `θ̂` as a prediction for the next period.
-    pub variance: f32,
+    /// `ŝ = (C′, Re W_s, Im W_s, ln a0)` (detector units; ln A).
+    pub state: [f32; 4],
+    /// `P⁻`, the covariance of `ŝ` as a prediction for the next period.
+    pub covariance: [[f32; 4]; 4],
+    /// The process noise of the nuisance (`C′`, each component of `W_s`) per period.
+    pub nuisance_noise: [f32; 2],
     /// CUSUM sums `(g+, g−)`.
     pub cusum: (f32, f32),
+}
+
+/// One period's measurement of the state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrackerMeasurement {
+    /// The period's fit.
+    pub fit: PeriodFit,
+    /// `ln a` of the period's amplitude.
+    pub log_amplitude: f32,
+    /// The period's centre phase `φ` (rad).
+    pub centre_phase_rad: f32,
+    /// `σ²`, the variance of a harmonic's component (with any correlation factor).
+    pub noise_variance: f32,
+}
+
+impl TrackerMeasurement {
+    /// `(m, Λ_m)`: the state as the period measures it, and the information it has on it.
+    fn in_state_coordinates(&self) -> ([f32; 4], [[f32; 4]; 4]) {
+        let f = &self.fit;
+        let (sn, cs) = libm::sincosf(self.centre_phase_rad);
+        // A: β = A s + c, rows (C′), (Re W), (Im W), (x).
+        let a: [[f32; 4]; 4] = [
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, cs, sn, 0.0],
+            [0.0, -sn, cs, 0.0],
+            [0.0, 0.0, 0.0, -1.0],
+        ];
+        let beta = [f.c_prime, f.w.re, f.w.im, f.amplitude_error - self.log_amplitude];
+        let m: [f32; 4] = core::array::from_fn(|i| (0..4).map(|k| a[k][i] * beta[k]).sum());
+        let inv_s2 = 1.0 / self.noise_variance;
+        let mut info = [[0.0f32; 4]; 4];
+        for i in 0..4 {
+            for j in 0..4 {
+                let mut v = 0.0;
+                for k in 0..4 {
+                    for l in 0..4 {
+                        v += a[k][i] * f.normal[k][l] * a[l][j];
+                    }
+                }
+                info[i][j] = v * inv_s2;
+            }
+        }
+        (m, info)
+    }
+
+    /// The period's marginal variances of `C′` and of a component of `W_s`.
+    fn nuisance_variances(&self) -> [f32; 2] {
+        let c = &self.fit.covariance_per_noise;
+        [
+            c[0][0] * self.noise_variance,
+            0.5 * (c[1][1] + c[2][2]) * self.noise_variance,
+        ]
+    }
+
+    /// The variance of the period's own amplitude estimate (`W` free).
+    pub fn amplitude_variance(&self) -> f32 {
+        self.fit.variance_per_noise * self.noise_variance
+    }
 }
 
 /// The outcome of one measurement.
@@ -61,47 +143,141 @@ pub enum TrackerOutcome {
 }
 
 impl AmplitudeTrackerState {
-    /// Start from `log_amplitude` with variance `variance`.
-    pub fn start(log_amplitude: f32, variance: f32) -> Self {
-        AmplitudeTrackerState {
-            log_amplitude,
-            variance,
+    /// Start from `log_amplitude` with variance `variance`, the nuisance from the period
+    /// `m` (its values and marginal variances, uncorrelated with `θ`), or unknown without one.
+    pub fn start(log_amplitude: f32, variance: f32, m: Option<&TrackerMeasurement>) -> Self {
+        let mut st = AmplitudeTrackerState {
+            state: [0.0, 0.0, 0.0, log_amplitude],
+            covariance: [[0.0; 4]; 4],
+            nuisance_noise: [0.0; 2],
             cusum: (0.0, 0.0),
+        };
+        st.covariance[THETA][THETA] = variance;
+        match m {
+            Some(m) => st.restart_nuisance(m),
+            None => {
+                // Unknown: a variance far above any level's (detector units are volts).
+                for i in 0..THETA {
+                    st.covariance[i][i] = 1e6;
+                }
+            }
         }
+        st
+    }
+
+    /// `θ̂ = ln a0` (ln A).
+    #[inline]
+    pub fn log_amplitude(&self) -> f32 {
+        self.state[THETA]
+    }
+
+    /// `P⁻_θθ`, the variance of `θ̂` as a prediction for the next period.
+    #[inline]
+    pub fn variance(&self) -> f32 {
+        self.covariance[THETA][THETA]
+    }
+
+    /// Take the nuisance from the period `m` alone (the sample or the intensity changed):
+    /// its values and marginal variances, uncorrelated with `θ`; `θ` is not updated.
+    pub fn restart_nuisance(&mut self, m: &TrackerMeasurement) {
+        let (v, _) = m.in_state_coordinates();
+        let [vc, vw] = m.nuisance_variances();
+        for i in 0..THETA {
+            self.state[i] = v[i];
+            for j in 0..4 {
+                if i != j || j == THETA {
+                    self.covariance[i][j] = 0.0;
+                    self.covariance[j][i] = 0.0;
+                }
+            }
+        }
+        self.covariance[0][0] = vc;
+        self.covariance[1][1] = vw;
+        self.covariance[2][2] = vw;
+        self.nuisance_noise = [
+            vc / (LEVEL_MEMORY_PERIODS * LEVEL_MEMORY_PERIODS),
+            vw / (POLARISATION_MEMORY_PERIODS * POLARISATION_MEMORY_PERIODS),
+        ];
     }
 
     /// A period without a measurement: the prediction only.
     #[inline]
     pub fn predict(&mut self, tracker: &AmplitudeTracker) {
-        self.variance += tracker.process_noise;
+        self.covariance[0][0] += self.nuisance_noise[0];
+        self.covariance[1][1] += self.nuisance_noise[1];
+        self.covariance[2][2] += self.nuisance_noise[1];
+        self.covariance[THETA][THETA] += tracker.process_noise;
     }
 }
 
-impl Process<(f32, f32), TrackerOutcome, AmplitudeTrackerState> for AmplitudeTracker {
-    /// One measurement `z` of `θ` with variance `r` (> 0; an infinite `r` is no
-    /// information: the prediction only).
+impl Process<Option<&TrackerMeasurement>, TrackerOutcome, AmplitudeTrackerState>
+    for AmplitudeTracker
+{
+    /// One period's measurement (`None`, or one that is not finite or has no information:
+    /// the prediction only).
     #[inline]
-    fn process(&self, st: &mut AmplitudeTrackerState, (z, r): (f32, f32)) -> TrackerOutcome {
-        let p = st.variance;
-        if !(r.is_finite() && r > 0.0 && z.is_finite()) {
+    fn process(
+        &self,
+        st: &mut AmplitudeTrackerState,
+        m: Option<&TrackerMeasurement>,
+    ) -> TrackerOutcome {
+        let none = TrackerOutcome::Updated {
+            normalised_innovation: 0.0,
+        };
+        let Some(m) = m else {
             st.predict(self);
-            return TrackerOutcome::Updated {
-                normalised_innovation: 0.0,
-            };
+            return none;
+        };
+        let r = m.amplitude_variance();
+        let z = m.log_amplitude - m.fit.amplitude_error;
+        if !(r.is_finite() && r > 0.0 && z.is_finite() && m.noise_variance > 0.0) {
+            st.predict(self);
+            return none;
         }
-        let nu = z - st.log_amplitude;
-        let s = p + r;
-        let u = nu / libm::sqrtf(s);
+        let nu = z - st.log_amplitude();
+        let u = nu / libm::sqrtf(st.variance() + r);
         let gp = (st.cusum.0 + u - CUSUM_DRIFT).max(0.0);
         let gm = (st.cusum.1 - u - CUSUM_DRIFT).max(0.0);
         if gp > CUSUM_LIMIT || gm > CUSUM_LIMIT {
             return TrackerOutcome::Inconsistent;
         }
+        let (v, info_m) = m.in_state_coordinates();
+        let Some(prior_info) = invert4(&st.covariance) else {
+            st.predict(self);
+            return none;
+        };
+        let info: [[f32; 4]; 4] =
+            core::array::from_fn(|i| core::array::from_fn(|j| prior_info[i][j] + info_m[i][j]));
+        let Some(post) = invert4(&info) else {
+            st.predict(self);
+            return none;
+        };
+        // η = (P⁻)⁻¹ ŝ⁻ + Λ_m m, with the state taken relative to the prior (no cancellation
+        // of the large ln a0 against itself): ŝ = ŝ⁻ + Λ⁻¹ Λ_m (m − ŝ⁻).
+        let d: [f32; 4] = core::array::from_fn(|i| v[i] - st.state[i]);
+        let g: [f32; 4] = core::array::from_fn(|i| (0..4).map(|k| info_m[i][k] * d[k]).sum());
+        let step: [f32; 4] = core::array::from_fn(|i| (0..4).map(|k| post[i][k] * g[k]).sum());
+        if !step.iter().all(|s| s.is_finite()) {
+            st.predict(self);
+            return none;
+        }
+        for i in 0..4 {
+            st.state[i] += step[i];
+        }
+        for i in 0..4 {
+            for j in 0..4 {
+                st.covariance[i][j] = 0.5 * (post[i][j] + post[j][i]);
+            }
+        }
         st.cusum = (gp, gm);
-        let k = p / s;
-        st.log_amplitude += k * nu;
-        // (1 − K) P⁻ written as P⁻R/S: no cancellation when P⁻ ≫ R.
-        st.variance = p * r / s + self.process_noise;
+        let [vc, vw] = m.nuisance_variances();
+        if vc.is_finite() && vw.is_finite() {
+            st.nuisance_noise = [
+                vc / (LEVEL_MEMORY_PERIODS * LEVEL_MEMORY_PERIODS),
+                vw / (POLARISATION_MEMORY_PERIODS * POLARISATION_MEMORY_PERIODS),
+            ];
+        }
+        st.predict(self);
         TrackerOutcome::Updated {
             normalised_innovation: u,
         }
@@ -110,74 +286,284 @@ impl Process<(f32, f32), TrackerOutcome, AmplitudeTrackerState> for AmplitudeTra
 
 #[cfg(test)]
 mod tests {
+    // Index loops read as the matrix algebra they implement.
+    #![allow(clippy::needless_range_loop)]
     use super::*;
+    use crate::amplitude_estimate::{fit_period, level_columns};
+    use crate::complex::Cf32;
+    use crate::sawtooth_model::{STATISTICS, SawtoothModel, WHITE_WEIGHTS};
 
-    fn lcg(state: &mut u64) -> f32 {
-        *state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        let a = ((*state >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-        *state = state
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        let b = ((*state >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-        ((-2.0 * a.ln()).sqrt() * (core::f64::consts::TAU * b).cos()) as f32
+    fn gauss(state: &mut u64) -> f32 {
+        let mut u = || {
+            *state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((*state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let (a, b) = (u(), u());
+        (libm::sqrt(-2.0 * libm::log(a)) * libm::cos(core::f64::consts::TAU * b)) as f32
     }
 
-    /// Without process noise the filter is the running mean of the measurements, whatever
-    /// the prior's weight; with it, the steady-state gain is √(q/R).
+    const C: f32 = 2.0;
+    const PHI: f32 = 0.6;
+    const SIGMA: f32 = 0.01;
+
+    fn sample_polarisation() -> Cf32 {
+        Cf32::from_polar(0.3, 0.7)
+    }
+
+    /// Period `k`'s measurement at `ln a = log_a`: centre phase ±0.6 alternating, the
+    /// statistics of the model at the amplitude error `x` (taken as `ln(a/a0)`, as the
+    /// tracker does) with white noise of σ per component (`noise` None: none).
+    fn period(k: usize, log_a: f32, x: f32, noise: Option<&mut u64>) -> TrackerMeasurement {
+        let phi = if k % 2 == 0 { PHI } else { -PHI };
+        let model = SawtoothModel::new(200.0, 0.0105, PHI);
+        let w = sample_polarisation() * Cf32::from_polar(1.0, -phi);
+        let mean = model.mean(w, phi, 0.0);
+        let col = model.x_column(w, phi);
+        let mut z: [f32; STATISTICS] = core::array::from_fn(|j| C * (mean[j] + x * col[j]));
+        if let Some(state) = noise {
+            for j in 0..STATISTICS {
+                z[j] += SIGMA * gauss(state) / libm::sqrtf(WHITE_WEIGHTS[j]);
+            }
+        }
+        let level = level_columns(
+            &model.mean(Cf32::new(0.0, 0.0), phi, 0.0),
+            &model.mean(Cf32::new(1.0, 0.0), phi, 0.0),
+            &model.mean(Cf32::new(0.0, 1.0), phi, 0.0),
+        );
+        TrackerMeasurement {
+            fit: fit_period(&z, &level, &col, C).unwrap(),
+            log_amplitude: log_a,
+            centre_phase_rad: phi,
+            noise_variance: SIGMA * SIGMA,
+        }
+    }
+
+    /// Solve the symmetric positive-definite system `a y = b` (f64, Gaussian elimination).
+    fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> ([f64; N], f64) {
+        // Also the last unknown's variance: the (N−1, N−1) element of a⁻¹, from a second
+        // right-hand side.
+        let mut e = [0.0f64; N];
+        e[N - 1] = 1.0;
+        for c in 0..N {
+            let piv = a[c][c];
+            assert!(piv > 0.0);
+            for r in c + 1..N {
+                let f = a[r][c] / piv;
+                for k in c..N {
+                    a[r][k] -= f * a[c][k];
+                }
+                b[r] -= f * b[c];
+                e[r] -= f * e[c];
+            }
+        }
+        let mut y = [0.0f64; N];
+        let mut v = [0.0f64; N];
+        for r in (0..N).rev() {
+            let mut s = b[r];
+            let mut t = e[r];
+            for k in r + 1..N {
+                s -= a[r][k] * y[k];
+                t -= a[r][k] * v[k];
+            }
+            y[r] = s / a[r][r];
+            v[r] = t / a[r][r];
+        }
+        (y, v[N - 1])
+    }
+
+    /// The filter equals the batch solution of the same linear Gaussian model, written out
+    /// independently: every period's state an unknown, the start's prior, the random walk
+    /// between periods with the process noise the filter uses, each period's fit as a
+    /// measurement of `(C′, Re(W_s e^{−iφ}), Im(W_s e^{−iφ}), ln a − θ)` with its normal
+    /// matrix over σ² (the map taken numerically from that formula); the filter's last
+    /// estimate is the batch's estimate of the last state.
     #[test]
-    fn averages_and_reaches_its_steady_state() {
-        let t = AmplitudeTracker { process_noise: 0.0 };
-        let mut st = AmplitudeTrackerState::start(0.0, 1e6);
-        let zs = [0.3f32, -0.1, 0.2, 0.05, 0.15];
-        for &z in &zs {
-            t.process(&mut st, (z, 0.1));
-        }
-        let mean = zs.iter().sum::<f32>() / zs.len() as f32;
-        assert!((st.log_amplitude - mean).abs() < 1e-5, "{st:?}");
-        assert!((st.variance - 0.1 / 5.0).abs() < 1e-5);
-
-        let q = 1e-6f32;
-        let r = 1e-4f32;
-        let t = AmplitudeTracker { process_noise: q };
-        let mut st = AmplitudeTrackerState::start(0.0, 1e-2);
-        for _ in 0..5000 {
-            t.process(&mut st, (0.0, r));
-        }
-        // P⁻ = P + q and P = P⁻R/(P⁻+R) at the fixed point: P⁻² − qP⁻ − qR = 0.
-        let p_ss = 0.5 * (q + libm::sqrtf(q * q + 4.0 * q * r));
-        assert!((st.variance / p_ss - 1.0).abs() < 1e-3, "{}", st.variance);
+    fn equals_the_batch_solution_of_its_model() {
+        batch::<3, 12>();
+        batch::<10, 40>();
     }
 
-    /// A step of 11 standard deviations is caught in one period; 5000 periods of
-    /// consistent noise give no alarm (fixed seed; the chance of one is about 7 %).
+    fn batch<const N: usize, const U: usize>() {
+        let q = 1e-6f32;
+        let t = AmplitudeTracker { process_noise: q };
+        let log_a0 = libm::logf(0.735);
+        let (theta0, p0) = (log_a0 + 0.01, 4e-4f32);
+        let mut seed = 7u64;
+        let xs = [0.004f32, -0.003, 0.002, 0.006, -0.001, 0.0, 0.003, -0.004, 0.001, 0.002];
+        let xs = &xs[..N];
+        let ms: [TrackerMeasurement; N] =
+            core::array::from_fn(|k| period(k, log_a0 + xs[k], xs[k], Some(&mut seed)));
+        let mut st = AmplitudeTrackerState::start(theta0, p0, None);
+        for m in &ms {
+            assert!(matches!(
+                t.process(&mut st, Some(m)),
+                TrackerOutcome::Updated { .. }
+            ));
+        }
+        let mut a = [[0.0f64; U]; U];
+        let mut b = [0.0f64; U];
+        // The start's prior (the nuisance unknown: variance 1e6).
+        let prior = [1e6f64, 1e6, 1e6, p0 as f64];
+        let prior_mean = [0.0, 0.0, 0.0, theta0 as f64];
+        for i in 0..4 {
+            a[i][i] += 1.0 / prior[i];
+            b[i] += prior_mean[i] / prior[i];
+        }
+        let s2 = (SIGMA * SIGMA) as f64;
+        for (k, m) in ms.iter().enumerate() {
+            let phi = m.centre_phase_rad as f64;
+            let h = |s: [f64; 4]| -> [f64; 4] {
+                let (re, im) = (
+                    s[1] * libm::cos(phi) + s[2] * libm::sin(phi),
+                    -s[1] * libm::sin(phi) + s[2] * libm::cos(phi),
+                );
+                [s[0], re, im, m.log_amplitude as f64 - s[3]]
+            };
+            let c0 = h([0.0; 4]);
+            let cols: [[f64; 4]; 4] = core::array::from_fn(|j| {
+                let mut e = [0.0; 4];
+                e[j] = 1.0;
+                let v = h(e);
+                core::array::from_fn(|i| v[i] - c0[i])
+            });
+            let f = &m.fit;
+            let beta = [
+                f.c_prime as f64,
+                f.w.re as f64,
+                f.w.im as f64,
+                f.amplitude_error as f64,
+            ];
+            let nn = |i: usize, j: usize| f.normal[i][j] as f64 / s2;
+            for i in 0..4 {
+                for j in 0..4 {
+                    let mut v = 0.0;
+                    for p in 0..4 {
+                        for r in 0..4 {
+                            v += cols[i][p] * nn(p, r) * cols[j][r];
+                        }
+                    }
+                    a[4 * k + i][4 * k + j] += v;
+                }
+                let mut v = 0.0;
+                for p in 0..4 {
+                    for r in 0..4 {
+                        v += cols[i][p] * nn(p, r) * (beta[r] - c0[r]);
+                    }
+                }
+                b[4 * k + i] += v;
+            }
+            if k + 1 < N {
+                let cv = &f.covariance_per_noise;
+                let vc = cv[0][0] as f64 * s2 / 256.0;
+                let vw = 0.5 * (cv[1][1] + cv[2][2]) as f64 * s2 / 4096.0;
+                for (i, qi) in [vc, vw, vw, q as f64].into_iter().enumerate() {
+                    let (u, v) = (4 * k + i, 4 * (k + 1) + i);
+                    a[u][u] += 1.0 / qi;
+                    a[v][v] += 1.0 / qi;
+                    a[u][v] -= 1.0 / qi;
+                    a[v][u] -= 1.0 / qi;
+                }
+            }
+        }
+        let (y, var_theta) = solve(a, b);
+        let sd = libm::sqrt(var_theta);
+        let theta = y[U - 1];
+        assert!(
+            ((st.log_amplitude() as f64 - theta) / sd).abs() < 0.01,
+            "filter {} batch {theta} (σ {sd})",
+            st.log_amplitude()
+        );
+        // The filter's variance is the prediction's: the batch's plus q.
+        let v = st.variance() as f64 - q as f64;
+        assert!((v / var_theta - 1.0).abs() < 1e-3, "{N}: {v} vs {var_theta}");
+        for i in 0..3 {
+            let want = y[U - 4 + i];
+            assert!((st.state[i] as f64 - want).abs() < 1e-4 * C as f64, "{i}: {want}");
+        }
+        // Sharing the nuisance recovers information: the θ variance is below that of the
+        // periods' own estimates averaged (W free in each): 0.79 of it here after ten
+        // periods (the prior's share included), more as the nuisance's memory fills.
+        let alone = 1.0 / ms.iter().map(|m| 1.0 / m.amplitude_variance()).sum::<f32>();
+        if N >= 10 {
+            assert!(v < 0.85 * alone as f64, "{v} vs {alone}");
+        }
+    }
+
+    /// Exact on noiseless data whatever the amplitude errors of the periods; unbiased with
+    /// the variance it claims (fixed seed, 400 runs of 12 periods).
+    #[test]
+    fn is_unbiased_with_the_variance_it_claims() {
+        let t = AmplitudeTracker { process_noise: 0.0 };
+        let log_a0 = libm::logf(0.735);
+        let mut st = AmplitudeTrackerState::start(log_a0 + 0.02, 1.0, None);
+        for k in 0..12 {
+            let x = 0.002 * k as f32;
+            let m = period(k, log_a0 + x, x, None);
+            let o = t.process(&mut st, Some(&m));
+            assert!(matches!(o, TrackerOutcome::Updated { .. }));
+        }
+        // Noiseless periods and an uninformative prior: exact (to f32's rounding).
+        assert!((st.log_amplitude() - log_a0).abs() < 2e-6, "{st:?}");
+        assert!((st.state[0] - C).abs() < 2e-6 * C, "{st:?}");
+        let runs = 400;
+        let (mut sum, mut sum2, mut claimed) = (0.0f64, 0.0f64, 0.0f64);
+        let mut seed = 99u64;
+        for _ in 0..runs {
+            let mut st = AmplitudeTrackerState::start(log_a0, 1.0, None);
+            for k in 0..12 {
+                let m = period(k, log_a0, 0.0, Some(&mut seed));
+                t.process(&mut st, Some(&m));
+            }
+            let d = (st.log_amplitude() - log_a0) as f64;
+            sum += d;
+            sum2 += d * d;
+            claimed += st.variance() as f64;
+        }
+        let (m, var, claimed) = (
+            sum / runs as f64,
+            sum2 / runs as f64 - (sum / runs as f64).powi(2),
+            claimed / runs as f64,
+        );
+        // Monte Carlo errors: the mean ±σ/√400, the variance ±√(2/400) = ±7 %; 3 of each.
+        assert!(m.abs() < 3.0 * libm::sqrt(claimed / runs as f64), "bias {m}");
+        assert!((var / claimed - 1.0).abs() < 0.21, "{var} vs {claimed}");
+    }
+
+    /// A step of 11 standard deviations is caught in one period and leaves the state as it
+    /// was; 3000 periods of consistent noise give no alarm (fixed seed); a period without a
+    /// measurement is the prediction only.
     #[test]
     fn finds_steps_and_tolerates_noise() {
         let t = AmplitudeTracker {
             process_noise: 1e-8,
         };
-        let r = 1e-4f32;
-        let mut st = AmplitudeTrackerState::start(0.0, 1e-6);
+        let log_a0 = libm::logf(0.735);
+        let mut st = AmplitudeTrackerState::start(log_a0, 1e-4, None);
         let mut seed = 42u64;
-        for _ in 0..5000 {
-            let z = 0.01 * lcg(&mut seed);
-            assert!(matches!(
-                t.process(&mut st, (z, r)),
-                TrackerOutcome::Updated { .. }
-            ));
+        for k in 0..3000 {
+            let m = period(k, log_a0, 0.0, Some(&mut seed));
+            assert!(
+                matches!(t.process(&mut st, Some(&m)), TrackerOutcome::Updated { .. }),
+                "period {k}: {st:?}"
+            );
         }
         let before = st;
+        let m = period(0, log_a0, 0.0, None);
+        let shift = 11.0 * libm::sqrtf(m.amplitude_variance() + st.variance());
+        // a0 stepped by `shift`: the period's amplitude error reads `shift`, its amplitude
+        // the same.
+        let stepped = period(0, log_a0, shift, Some(&mut seed));
         assert_eq!(
-            t.process(&mut st, (0.115, r)),
+            t.process(&mut st, Some(&stepped)),
             TrackerOutcome::Inconsistent,
             "{st:?}"
         );
         assert_eq!(st, before);
-        // No information: the prediction only.
         let mut s2 = st;
-        t.process(&mut s2, (0.5, f32::INFINITY));
-        assert_eq!(s2.log_amplitude, st.log_amplitude);
-        assert!(s2.variance > st.variance);
+        t.process(&mut s2, None);
+        assert_eq!(s2.state, st.state);
+        assert!(s2.variance() > st.variance());
     }
 }

@@ -284,12 +284,21 @@ impl SawtoothModel {
             z4.im,
         ];
         if offset_change_rad != 0.0 {
-            let v = w * (Cf32::from_polar(1.0, offset_change_rad) - Cf32::ONE);
-            for (k, o) in out.iter_mut().enumerate() {
-                *o += v.re * self.transient[0][k] + v.im * self.transient[1][k];
+            let t = self.transient(w, offset_change_rad);
+            for (o, t) in out.iter_mut().zip(t) {
+                *o += t;
             }
         }
         out
+    }
+
+    /// The transient statistics per unit `C′` (or per the unit of `w`) that a change of the
+    /// centre phase by `offset_change_rad` at the period's start adds for the lock-in-frame
+    /// polarisation `w`: `v = w (e^{iΔφ} − 1)` on the transient's two columns.
+    #[inline]
+    pub fn transient(&self, w: Cf32, offset_change_rad: f32) -> [f32; STATISTICS] {
+        let v = w * (Cf32::from_polar(1.0, offset_change_rad) - Cf32::ONE);
+        core::array::from_fn(|k| v.re * self.transient[0][k] + v.im * self.transient[1][k])
     }
 
     /// `∂/∂x` of the statistics per unit `C′` at `x = 0`, for the lock-in-frame polarisation

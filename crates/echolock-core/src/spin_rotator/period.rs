@@ -8,7 +8,7 @@
 use super::config::SpinRotatorConfig;
 use super::state::{Mode, Pending, SpinRotatorState};
 use crate::amplitude_estimate::{PeriodFit, RESIDUAL_DOF, fit_period, level_columns};
-use crate::amplitude_tracker::{AmplitudeTrackerState, TrackerOutcome};
+use crate::amplitude_tracker::{AmplitudeTrackerState, TrackerMeasurement, TrackerOutcome};
 use crate::complex::Cf32;
 use crate::process::Process;
 use crate::response::ResponseModel;
@@ -29,6 +29,10 @@ const NOISE_PERIODS: u32 = 32;
 const POLARISATION_CUSUM_LIMIT: f32 = 20.0;
 /// Decision limit of the residual's CUSUM (see `SpinRotatorConfig::model_misfit`).
 const RESIDUAL_CUSUM_LIMIT: f32 = 20.0;
+/// An amplitude change at a period's start, as the offset change whose transient it makes:
+/// the previous ramp ended `Δa` lower than the model's periodic one, and only its end is
+/// still in the response's memory.
+const AMPLITUDE_CHANGE_WEIGHT: f32 = 1.0;
 /// Estimator uncertainty (relative) below which a period enters the window read-out.
 const WINDOW_UNCERTAINTY: f32 = 0.01;
 
@@ -69,7 +73,9 @@ impl SpinRotatorConfig {
         let log_a = libm::logf(p.amplitude_a);
         let offset = Offset {
             phase_rad: core::f32::consts::PI * p.offset_a / p.amplitude_a,
-            change_rad: core::f32::consts::PI * p.offset_change_a / p.amplitude_a,
+            change_rad: core::f32::consts::PI
+                * (p.offset_change_a + AMPLITUDE_CHANGE_WEIGHT * p.amplitude_change_a)
+                / p.amplitude_a,
         };
         if (offset.phase_rad.abs() - st.model.centre_phase_rad()).abs() > 1e-3 {
             st.model.set_centre_phase(offset.phase_rad);
@@ -162,8 +168,17 @@ impl SpinRotatorConfig {
             .as_ref()
             .map_or((0.0, Cf32::default()), |q| (q.c_prime, q.w));
         // The detector takes the measured 1f and 2f values (it compensates the 1f → 2f lag
-        // itself) and the coil-side phase.
-        let x = &p.averages.x;
+        // itself) and the coil-side phase, less the transient of the period's change of
+        // amplitude and offset (after a Newton step of tens of per cent the previous ramp
+        // ended a radian away from where the periodic signal the detector assumes would
+        // have: uncorrected, the step's error reads about 0.3 of the step larger).
+        let mut x = [p.averages.x[0], p.averages.x[1]];
+        if o.change_rad != 0.0 {
+            let t = st.model.transient(w, o.change_rad);
+            let hc = &st.harmonic_correction;
+            x[0] = x[0] - Cf32::new(t[1], t[2]) / hc[0];
+            x[1] = x[1] - Cf32::new(t[3], t[4]) / hc[1];
+        }
         let e = self
             .detector
             .process(&mut st.detector, (c_prime, x[0], x[1], cos_2delta(w)));
@@ -209,7 +224,20 @@ impl SpinRotatorConfig {
                 st.noise_var * f.variance_per_noise * self.noise_correlation
             });
             let p0 = (self.lock_tolerance * self.lock_tolerance).max(g / (2.0 - g) * r);
-            st.tracker = AmplitudeTrackerState::start(st.acquisition_log_amplitude, p0);
+            let m = fit
+                .filter(|_| st.noise_n > 0)
+                .map(|f| self.measurement(st, f, o, log_a));
+            // The prior from the acquisition, then the period's own fit (its nuisance and its
+            // amplitude error: within the tolerance the fit's linearisation holds).
+            st.tracker = AmplitudeTrackerState::start(st.acquisition_log_amplitude, p0, None);
+            if matches!(
+                self.tracker.process(&mut st.tracker, m.as_ref()),
+                TrackerOutcome::Inconsistent
+            ) {
+                st.tracker =
+                    AmplitudeTrackerState::start(st.acquisition_log_amplitude, p0, m.as_ref());
+            }
+            st.tracker.cusum = (0.0, 0.0);
             st.mode = Mode::Tracking;
             st.p_ref_n = st.p_ref_n.min(1);
             st.p_ref_cusum = 0.0;
@@ -222,8 +250,8 @@ impl SpinRotatorConfig {
     /// inconsistent innovation unlocks at once (and the period becomes an acquisition step).
     fn track(&self, st: &mut SpinRotatorState, p: &Pending, h: &Harmonics, o: Offset, log_a: f32) {
         let c_ref = Self::level_reference(st, h);
-        let x_prior = log_a - st.tracker.log_amplitude;
-        let prior_var = st.tracker.variance;
+        let x_prior = log_a - st.tracker.log_amplitude();
+        let prior_var = st.tracker.variance();
         let mut fit = self.fit(st, h, o, c_ref);
         // A polarisation that has changed (or vanished) restarts the reference, and the
         // period is fitted again with the amplitude error's column of its own polarisation;
@@ -238,36 +266,39 @@ impl SpinRotatorConfig {
             fit = self.fit(st, h, o, c_ref);
             changed = true;
         }
-        let r = match (&fit, st.noise_n > 0 && !changed) {
-            (Some(f), true) => st.noise_var * f.variance_per_noise * self.noise_correlation,
-            _ => f32::INFINITY,
-        };
+        let m = fit
+            .filter(|_| st.noise_n > 0)
+            .map(|f| self.measurement(st, f, o, log_a));
+        if let (true, Some(m)) = (changed, &m) {
+            st.tracker.restart_nuisance(m);
+        }
+        let m = m.filter(|_| !changed);
+        let r = m.map_or(f32::INFINITY, |m| m.amplitude_variance());
         st.readout.error = 0.0;
         st.readout.amplitude_error = fit.map_or(f32::NAN, |f| f.amplitude_error);
-        let z = fit.map_or(f32::NAN, |f| log_a - f.amplitude_error);
         // (A period in which the polarisation changed is not tested: the change may have
         // come within it.)
         let misfit = !changed && fit.is_some_and(|f| self.model_misfit(st, &f));
         if misfit
             || matches!(
-                self.tracker.process(&mut st.tracker, (z, r)),
+                self.tracker.process(&mut st.tracker, m.as_ref()),
                 TrackerOutcome::Inconsistent
             )
         {
             st.mode = Mode::Acquiring;
             st.lock_count = 0;
-            st.acquisition_log_amplitude = st.tracker.log_amplitude;
+            st.acquisition_log_amplitude = st.tracker.log_amplitude();
             st.readout.holding = false;
             self.acquire(st, p, h, o, log_a);
             return;
         }
-        st.amplitude_new_a = self.clamp_amplitude(libm::expf(st.tracker.log_amplitude));
+        st.amplitude_new_a = self.clamp_amplitude(libm::expf(st.tracker.log_amplitude()));
         // Holding: the period's gain is below a tenth of the steady state's for its own
         // noise, K < 0.1 √(q/R), i.e. q R > 100 P⁻² (|P| has all but vanished).
         st.readout.holding = self.tracker.process_noise * r > 100.0 * prior_var * prior_var;
         // Locked: the estimate is precise, the amplitude at it, and the period informative
         // (a hold has no evidence that a0 is still where it was).
-        st.readout.locked = libm::sqrtf(st.tracker.variance) <= self.lock_uncertainty
+        st.readout.locked = libm::sqrtf(st.tracker.variance()) <= self.lock_uncertainty
             && x_prior.abs() <= 0.01
             && !st.readout.holding;
         let pol = fit.and_then(|f| Self::fitted_polarisation(&f, rot));
@@ -290,6 +321,22 @@ impl SpinRotatorConfig {
         }
         if let Some(f) = &fit {
             Self::update_noise(st, f.residual, c_ref);
+        }
+    }
+
+    /// The period's measurement for the tracker.
+    fn measurement(
+        &self,
+        st: &SpinRotatorState,
+        fit: PeriodFit,
+        o: Offset,
+        log_a: f32,
+    ) -> TrackerMeasurement {
+        TrackerMeasurement {
+            fit,
+            log_amplitude: log_a,
+            centre_phase_rad: o.phase_rad,
+            noise_variance: st.noise_var * self.noise_correlation,
         }
     }
 
@@ -437,8 +484,8 @@ impl SpinRotatorConfig {
             }
             Mode::Tracking => {
                 r.tracking = true;
-                r.amplitude_estimate_a = libm::expf(st.tracker.log_amplitude);
-                r.amplitude_uncertainty_rel = libm::sqrtf(st.tracker.variance);
+                r.amplitude_estimate_a = libm::expf(st.tracker.log_amplitude());
+                r.amplitude_uncertainty_rel = libm::sqrtf(st.tracker.variance());
             }
         }
     }
@@ -451,7 +498,7 @@ impl SpinRotatorConfig {
             return;
         };
         let a0 = match st.mode {
-            Mode::Tracking => libm::expf(st.tracker.log_amplitude),
+            Mode::Tracking => libm::expf(st.tracker.log_amplitude()),
             Mode::Acquiring => return,
         };
         if !(reference > 0.0) || (a0 / st.response_amplitude_a - 1.0).abs() < 1e-3 {

@@ -46,6 +46,7 @@ impl SpinRotatorConfig {
             };
             st.next_offset_positive = !st.next_offset_positive;
             st.period_offset_change_a = c - st.period_offset_a;
+            st.period_amplitude_change_a = a - st.period_amplitude_a;
             st.period_amplitude_a = a;
             st.period_offset_a = c;
         }
@@ -152,6 +153,7 @@ impl SpinRotatorConfig {
             amplitude_a: st.period_amplitude_a,
             offset_a: st.period_offset_a,
             offset_change_a: st.period_offset_change_a,
+            amplitude_change_a: st.period_amplitude_change_a,
         });
     }
 

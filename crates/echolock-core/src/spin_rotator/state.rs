@@ -72,6 +72,8 @@ pub(super) struct Pending {
     pub(super) offset_a: f32,
     /// The change of the centre offset at the period's start (A).
     pub(super) offset_change_a: f32,
+    /// The change of the amplitude at the period's start (A).
+    pub(super) amplitude_change_a: f32,
 }
 
 /// Acquiring (the universal-curve Newton steps) or tracking (the Kalman filter).
@@ -100,6 +102,7 @@ pub struct SpinRotatorState {
     pub(super) period_amplitude_a: f32,
     pub(super) period_offset_a: f32,
     pub(super) period_offset_change_a: f32,
+    pub(super) period_amplitude_change_a: f32,
     pub(super) next_offset_positive: bool,
     /// What the last processed period asks for, the amplitude and whether to offset the
     /// centre (tracking); they take effect at the next period end (so that when the
@@ -158,6 +161,7 @@ impl SpinRotatorState {
             period_amplitude_a: a,
             period_offset_a: 0.0,
             period_offset_change_a: 0.0,
+            period_amplitude_change_a: 0.0,
             next_offset_positive: true,
             amplitude_new_a: a,
             offset_on_new: false,
