@@ -4,8 +4,9 @@
 //! the host and the microcontroller must produce the same text, bit for bit; the QEMU test
 //! (`tests/qemu.rs`) runs it under `qemu-system-arm` and compares it with the host's.
 //!
-//! The run (at 1 kHz): lock from 0.6 A onto a perfect amplitude of 0.55 A; at 8 s the beam
-//! "changes energy" (perfect amplitude 0.58 A); from 12 s to 14 s the polarisation vanishes
+//! The run (at 1 kHz): lock from 0.6 A onto a perfect amplitude of 0.55 A (the controller is
+//! told the vector's instrument); at 8 s the beam "changes energy" (perfect amplitude 0.58 A);
+//! from 12 s to 14 s the polarisation vanishes
 //! (the hold); commands arrive at 5 s (accepted: tracking bandwidth and centre offset) and at
 //! 6 s (refused: an unstable acquisition bandwidth), and an unknown command at 7 s. The main
 //! loop's work (a period's end, [`Board::idle`]) runs between samples; when it runs does not
@@ -125,7 +126,23 @@ pub fn run_with_idle<W: Write, C: Clock>(
 ) -> Result<Cost, core::fmt::Error> {
     let hw = vector_hardware().map_err(|_| core::fmt::Error)?;
     let mut store = MemoryStore::default();
-    let defaults = default_settings();
+    // The controller is told the vector's instrument (below): one detector pole at 15 Hz,
+    // the delay of 6 samples, a single velocity (no wavelength spread). Told the paper's
+    // instrument instead (a second pole at 84.6 Hz, 0.33 ms more delay), its model is off by
+    // 0.14 rad at 2f: the two signs of the centre offset read |P| 8 % apart and the
+    // polarisation test restarts its reference every few periods (holds and unlocks); a
+    // delay 0.5 ms off already costs a few unlocks in the 100 periods.
+    let mut defaults = default_settings();
+    for (key, value) in [
+        ("response_f1_hz", "15"),
+        ("response_f2_hz", "inf"),
+        ("response_tau_s", "0.006"),
+        ("wavelength_spread_rel", "0"),
+    ] {
+        defaults
+            .set_text(key, value)
+            .map_err(|_| core::fmt::Error)?;
+    }
     // A small output queue: the vector reads the link after every sample, and the emulated
     // Cortex-M0 has 16 kB of RAM.
     // Borrowed where it was started, not moved out of the result: one copy on the stack.

@@ -190,12 +190,12 @@ fn board_set_applies_whole_or_refuses_with_the_reason() {
         "the refused command changed nothing"
     );
     assert_eq!(s["lock_periods"], 4);
-    assert_eq!(s["acquisition_bandwidth_hz"], 0.5);
+    assert_eq!(s["acquisition_bandwidth_hz"], 0.6);
 
     let reset = run(&["board", "reset", "--port", &pty]);
     assert!(reset.status.success());
     let s: Value = serde_json::from_slice(&reset.stdout).unwrap();
-    assert_eq!(s["settings"]["lock_periods"], 3);
+    assert_eq!(s["settings"]["lock_periods"], 2);
     board.kill().unwrap();
     board.wait().unwrap();
 

@@ -138,8 +138,10 @@ fn live_values_settings_and_refusals() {
         sse.contains("data: {") && sse.contains("\"full\":true"),
         "{sse}"
     );
+    // The history holds the run so far: the acquisition, then locked bins (state 1).
     let h = m.get("/api/history");
-    assert!(h["bins"].as_array().unwrap().len() > 5, "{h}");
+    let bins = h["bins"].as_array().unwrap();
+    assert!(bins.len() >= 3 && bins.iter().any(|b| b[4] == 1), "{h}");
 
     // The page and its files, embedded.
     let page = m.request("GET", "/", &[], None);
@@ -303,7 +305,7 @@ fn beyond_loopback_writes_need_the_token() {
         )
     };
     assert_eq!(with("0123456789abcdef0123456789abcdef").status, 401);
-    assert_eq!(m.get("/api/settings")["lock_periods"], 3);
+    assert_eq!(m.get("/api/settings")["lock_periods"], 2);
     let r = with(&token);
     assert_eq!(r.status, 200, "{}", r.body);
     assert_eq!(m.get("/api/settings")["lock_periods"], 5);

@@ -101,7 +101,7 @@ pub fn fit_period(
             n[q][r] = n[r][q];
         }
     }
-    let inv = invert4(&n)?;
+    let inv = invert(&n)?;
     let beta: [f32; 4] = core::array::from_fn(|q| (0..4).map(|r| inv[q][r] * b[r]).sum());
     let mut rss = 0.0f32;
     for k in 0..STATISTICS {
@@ -125,20 +125,20 @@ pub fn fit_period(
     .then_some(fit)
 }
 
-/// Inverse of a symmetric positive-definite 4×4 matrix (Cholesky, scaled to unit diagonal
+/// Inverse of a symmetric positive-definite N×N matrix (Cholesky, scaled to unit diagonal
 /// first: the columns' units differ); `None` if it is not positive definite.
-pub(crate) fn invert4(a: &[[f32; 4]; 4]) -> Option<[[f32; 4]; 4]> {
-    let mut d = [0.0f32; 4];
-    for i in 0..4 {
+pub(crate) fn invert<const N: usize>(a: &[[f32; N]; N]) -> Option<[[f32; N]; N]> {
+    let mut d = [0.0f32; N];
+    for i in 0..N {
         if !(a[i][i] > 0.0) || !a[i][i].is_finite() {
             return None;
         }
         d[i] = 1.0 / libm::sqrtf(a[i][i]);
     }
-    let s: [[f32; 4]; 4] =
+    let s: [[f32; N]; N] =
         core::array::from_fn(|i| core::array::from_fn(|j| a[i][j] * d[i] * d[j]));
-    let mut l = [[0.0f32; 4]; 4];
-    for i in 0..4 {
+    let mut l = [[0.0f32; N]; N];
+    for i in 0..N {
         for j in 0..=i {
             let mut v = s[i][j];
             for k in 0..j {
@@ -154,9 +154,9 @@ pub(crate) fn invert4(a: &[[f32; 4]; 4]) -> Option<[[f32; 4]; 4]> {
             }
         }
     }
-    let mut li = [[0.0f32; 4]; 4];
-    for c in 0..4 {
-        for i in c..4 {
+    let mut li = [[0.0f32; N]; N];
+    for c in 0..N {
+        for i in c..N {
             let mut v = if i == c { 1.0 } else { 0.0 };
             for k in c..i {
                 v -= l[i][k] * li[k][c];
@@ -164,11 +164,11 @@ pub(crate) fn invert4(a: &[[f32; 4]; 4]) -> Option<[[f32; 4]; 4]> {
             li[i][c] = v / l[i][i];
         }
     }
-    let mut inv = [[0.0f32; 4]; 4];
-    for i in 0..4 {
-        for j in 0..4 {
+    let mut inv = [[0.0f32; N]; N];
+    for i in 0..N {
+        for j in 0..N {
             let mut v = 0.0;
-            for k in i.max(j)..4 {
+            for k in i.max(j)..N {
                 v += li[k][i] * li[k][j];
             }
             inv[i][j] = v * d[i] * d[j];

@@ -1,19 +1,27 @@
 //! The spin-rotator's estimator of the perfect amplitude once acquired: a Kalman filter of
-//! `θ = ln a0` jointly with the period's nuisance parameters — the level `C′` and the
-//! sample-referred polarisation `W_s = C′ p` — each a random walk, and a two-sided CUSUM
-//! test of the amplitude's innovations that says when the model no longer holds (a
-//! beam-energy step).
+//! `θ = ln a0` jointly with the periods' nuisance parameters — the level `C′` and the
+//! sample-referred polarisation `W = C′ p`, once as the periods of positive centre phase see
+//! it (`W₊`) and once as those of negative centre phase (`W₋`) — each a random walk, and a
+//! two-sided CUSUM test of the amplitude's innovations that says when the model no longer
+//! holds (a beam-energy step).
 //!
 //! Each period's least-squares fit ([`crate::amplitude_estimate`]) estimates
 //! `β = (C′, Re W, Im W, x)` with the information `N/σ²` (`N` its normal matrix). With
-//! `x = ln a − θ` (`a` the period's amplitude) and `W = W_s e^{−iφ}` (`φ` the centre phase),
-//! `β = A s + c` for the state `s = (C′, Re W_s, Im W_s, θ)`, `A` orthogonal; so the period
-//! measures `s` as `m = Aᵀ(β − c)` with the information `Λ_m = AᵀNA/σ²`. The update in
-//! information form, with the prior `(ŝ⁻, P⁻)`:
+//! `x = ln a − θ` (`a` the period's amplitude) and `W = W_± e^{−iφ}` (`φ` the centre phase),
+//! `β = A s + c` for the period's entries `s = (C′, Re W_±, Im W_±, θ)` of the state, `A`
+//! orthogonal; so the period measures them as `m = Aᵀ(β − c)` with the information
+//! `Λ_m = AᵀNA/σ²`. The update in information form, with the prior `(ŝ⁻, P⁻)`:
 //!
 //! ```text
 //! Λ = (P⁻)⁻¹ + Λ_m,   ŝ = Λ⁻¹ ((P⁻)⁻¹ ŝ⁻ + Λ_m m),   then P⁻ ← Λ⁻¹ + Q
 //! ```
+//!
+//! `W₊` and `W₋` are kept apart although the model says they are one: whatever the model
+//! misses of the signal (the envelope's shape, the response) shows differently at the two
+//! centre phases, and one `W` for both would turn it into a bias of `θ` against the periods'
+//! own estimates, which the innovation test would report as a step (it did, on the board's
+//! test vector, whose instrument is simpler than the model). Within one sign only the
+//! noise differs.
 //!
 //! Because the level and the polarisation are shared by the periods (within the memory
 //! their process noise gives), the part of a period's information on `x` that its own fit
@@ -37,7 +45,7 @@
 //! at 5 Hz), while a shift of `μ` standard deviations is found after about
 //! `(h + 1.17)/(μ − κ)` periods (one or two for a 10 % step at the default count rate).
 
-use crate::amplitude_estimate::{PeriodFit, invert4};
+use crate::amplitude_estimate::{PeriodFit, invert};
 use crate::process::Process;
 
 /// CUSUM reference value κ (standard deviations).
@@ -48,9 +56,23 @@ pub const CUSUM_LIMIT: f32 = 10.0;
 pub const LEVEL_MEMORY_PERIODS: f32 = 16.0;
 /// Memory of the polarisation `W_s` (periods).
 pub const POLARISATION_MEMORY_PERIODS: f32 = 64.0;
+/// Variance of a nuisance the tracker knows nothing about (detector units², far above any
+/// level's: detector units are volts at the ADC).
+const UNKNOWN_VARIANCE: f32 = 1e6;
 
+/// Entries of the state.
+pub const STATE: usize = 6;
 /// Index of `θ = ln a0` in the state.
-const THETA: usize = 3;
+const THETA: usize = 5;
+
+/// The state entries a period measures: `C′`, the `W_s` of its centre phase's sign, `θ`.
+fn entries(centre_phase_rad: f32) -> [usize; 4] {
+    if centre_phase_rad < 0.0 {
+        [0, 3, 4, THETA]
+    } else {
+        [0, 1, 2, THETA]
+    }
+}
 
 /// Tracker configuration: the process noise of `θ` per period.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -62,11 +84,13 @@ pub struct AmplitudeTracker {
 /// Tracker state.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct AmplitudeTrackerState {
-    /// `ŝ = (C′, Re W_s, Im W_s, ln a0)` (detector units; ln A).
-    pub state: [f32; 4],
+    /// `ŝ = (C′, Re W₊, Im W₊, Re W₋, Im W₋, ln a0)` (detector units; ln A): `W₊`, `W₋` the
+    /// sample-referred polarisation times `C′` as the periods of positive and of negative
+    /// centre phase see it.
+    pub state: [f32; STATE],
     /// `P⁻`, the covariance of `ŝ` as a prediction for the next period.
-    pub covariance: [[f32; 4]; 4],
-    /// The process noise of the nuisance (`C′`, each component of `W_s`) per period.
+    pub covariance: [[f32; STATE]; STATE],
+    /// The process noise of the nuisance (`C′`, each component of `W₊` and `W₋`) per period.
     pub nuisance_noise: [f32; 2],
     /// CUSUM sums `(g+, g−)`.
     pub cusum: (f32, f32),
@@ -86,7 +110,8 @@ pub struct TrackerMeasurement {
 }
 
 impl TrackerMeasurement {
-    /// `(m, Λ_m)`: the state as the period measures it, and the information it has on it.
+    /// `(m, Λ_m)`: the period's four state entries ([`entries`]) as it measures them, and
+    /// the information it has on them.
     fn in_state_coordinates(&self) -> ([f32; 4], [[f32; 4]; 4]) {
         let f = &self.fit;
         let (sn, cs) = libm::sincosf(self.centre_phase_rad);
@@ -97,7 +122,12 @@ impl TrackerMeasurement {
             [0.0, -sn, cs, 0.0],
             [0.0, 0.0, 0.0, -1.0],
         ];
-        let beta = [f.c_prime, f.w.re, f.w.im, f.amplitude_error - self.log_amplitude];
+        let beta = [
+            f.c_prime,
+            f.w.re,
+            f.w.im,
+            f.amplitude_error - self.log_amplitude,
+        ];
         let m: [f32; 4] = core::array::from_fn(|i| (0..4).map(|k| a[k][i] * beta[k]).sum());
         let inv_s2 = 1.0 / self.noise_variance;
         let mut info = [[0.0f32; 4]; 4];
@@ -147,20 +177,18 @@ impl AmplitudeTrackerState {
     /// `m` (its values and marginal variances, uncorrelated with `θ`), or unknown without one.
     pub fn start(log_amplitude: f32, variance: f32, m: Option<&TrackerMeasurement>) -> Self {
         let mut st = AmplitudeTrackerState {
-            state: [0.0, 0.0, 0.0, log_amplitude],
-            covariance: [[0.0; 4]; 4],
+            state: [0.0; STATE],
+            covariance: [[0.0; STATE]; STATE],
             nuisance_noise: [0.0; 2],
             cusum: (0.0, 0.0),
         };
+        st.state[THETA] = log_amplitude;
         st.covariance[THETA][THETA] = variance;
-        match m {
-            Some(m) => st.restart_nuisance(m),
-            None => {
-                // Unknown: a variance far above any level's (detector units are volts).
-                for i in 0..THETA {
-                    st.covariance[i][i] = 1e6;
-                }
-            }
+        for i in 0..THETA {
+            st.covariance[i][i] = UNKNOWN_VARIANCE;
+        }
+        if let Some(m) = m {
+            st.restart_nuisance(m);
         }
         st
     }
@@ -178,22 +206,26 @@ impl AmplitudeTrackerState {
     }
 
     /// Take the nuisance from the period `m` alone (the sample or the intensity changed):
-    /// its values and marginal variances, uncorrelated with `θ`; `θ` is not updated.
+    /// `C′` and its sign's `W` from it, with its marginal variances, the other sign's `W`
+    /// unknown, all uncorrelated with `θ`; `θ` is not updated.
     pub fn restart_nuisance(&mut self, m: &TrackerMeasurement) {
         let (v, _) = m.in_state_coordinates();
         let [vc, vw] = m.nuisance_variances();
+        let e = entries(m.centre_phase_rad);
         for i in 0..THETA {
-            self.state[i] = v[i];
-            for j in 0..4 {
-                if i != j || j == THETA {
-                    self.covariance[i][j] = 0.0;
-                    self.covariance[j][i] = 0.0;
-                }
+            for j in 0..STATE {
+                self.covariance[i][j] = 0.0;
+                self.covariance[j][i] = 0.0;
             }
+            self.covariance[i][i] = UNKNOWN_VARIANCE;
+            self.state[i] = 0.0;
+        }
+        for k in 0..3 {
+            self.state[e[k]] = v[k];
         }
         self.covariance[0][0] = vc;
-        self.covariance[1][1] = vw;
-        self.covariance[2][2] = vw;
+        self.covariance[e[1]][e[1]] = vw;
+        self.covariance[e[2]][e[2]] = vw;
         self.nuisance_noise = [
             vc / (LEVEL_MEMORY_PERIODS * LEVEL_MEMORY_PERIODS),
             vw / (POLARISATION_MEMORY_PERIODS * POLARISATION_MEMORY_PERIODS),
@@ -204,8 +236,9 @@ impl AmplitudeTrackerState {
     #[inline]
     pub fn predict(&mut self, tracker: &AmplitudeTracker) {
         self.covariance[0][0] += self.nuisance_noise[0];
-        self.covariance[1][1] += self.nuisance_noise[1];
-        self.covariance[2][2] += self.nuisance_noise[1];
+        for i in 1..THETA {
+            self.covariance[i][i] += self.nuisance_noise[1];
+        }
         self.covariance[THETA][THETA] += tracker.process_noise;
     }
 }
@@ -242,30 +275,34 @@ impl Process<Option<&TrackerMeasurement>, TrackerOutcome, AmplitudeTrackerState>
             return TrackerOutcome::Inconsistent;
         }
         let (v, info_m) = m.in_state_coordinates();
-        let Some(prior_info) = invert4(&st.covariance) else {
+        let e = entries(m.centre_phase_rad);
+        let Some(mut info) = invert(&st.covariance) else {
             st.predict(self);
             return none;
         };
-        let info: [[f32; 4]; 4] =
-            core::array::from_fn(|i| core::array::from_fn(|j| prior_info[i][j] + info_m[i][j]));
-        let Some(post) = invert4(&info) else {
+        // ŝ = ŝ⁻ + Λ⁻¹ Λ_m (m − ŝ⁻), in the period's entries (the state taken relative to the
+        // prior: no cancellation of the large ln a0 against itself).
+        let d: [f32; 4] = core::array::from_fn(|i| v[i] - st.state[e[i]]);
+        let mut g = [0.0f32; STATE];
+        for i in 0..4 {
+            g[e[i]] = (0..4).map(|k| info_m[i][k] * d[k]).sum();
+            for j in 0..4 {
+                info[e[i]][e[j]] += info_m[i][j];
+            }
+        }
+        let Some(post) = invert(&info) else {
             st.predict(self);
             return none;
         };
-        // η = (P⁻)⁻¹ ŝ⁻ + Λ_m m, with the state taken relative to the prior (no cancellation
-        // of the large ln a0 against itself): ŝ = ŝ⁻ + Λ⁻¹ Λ_m (m − ŝ⁻).
-        let d: [f32; 4] = core::array::from_fn(|i| v[i] - st.state[i]);
-        let g: [f32; 4] = core::array::from_fn(|i| (0..4).map(|k| info_m[i][k] * d[k]).sum());
-        let step: [f32; 4] = core::array::from_fn(|i| (0..4).map(|k| post[i][k] * g[k]).sum());
+        let step: [f32; STATE] =
+            core::array::from_fn(|i| (0..STATE).map(|k| post[i][k] * g[k]).sum());
         if !step.iter().all(|s| s.is_finite()) {
             st.predict(self);
             return none;
         }
-        for i in 0..4 {
+        for i in 0..STATE {
             st.state[i] += step[i];
-        }
-        for i in 0..4 {
-            for j in 0..4 {
+            for j in 0..STATE {
                 st.covariance[i][j] = 0.5 * (post[i][j] + post[j][i]);
             }
         }
@@ -377,12 +414,13 @@ mod tests {
     /// independently: every period's state an unknown, the start's prior, the random walk
     /// between periods with the process noise the filter uses, each period's fit as a
     /// measurement of `(C′, Re(W_s e^{−iφ}), Im(W_s e^{−iφ}), ln a − θ)` with its normal
-    /// matrix over σ² (the map taken numerically from that formula); the filter's last
+    /// matrix over σ², the positive centre phase's `W` apart from the negative's (the map
+    /// taken numerically from that formula); the filter's last
     /// estimate is the batch's estimate of the last state.
     #[test]
     fn equals_the_batch_solution_of_its_model() {
-        batch::<3, 12>();
-        batch::<10, 40>();
+        batch::<3, 18>();
+        batch::<10, 60>();
     }
 
     fn batch<const N: usize, const U: usize>() {
@@ -391,7 +429,9 @@ mod tests {
         let log_a0 = libm::logf(0.735);
         let (theta0, p0) = (log_a0 + 0.01, 4e-4f32);
         let mut seed = 7u64;
-        let xs = [0.004f32, -0.003, 0.002, 0.006, -0.001, 0.0, 0.003, -0.004, 0.001, 0.002];
+        let xs = [
+            0.004f32, -0.003, 0.002, 0.006, -0.001, 0.0, 0.003, -0.004, 0.001, 0.002,
+        ];
         let xs = &xs[..N];
         let ms: [TrackerMeasurement; N] =
             core::array::from_fn(|k| period(k, log_a0 + xs[k], xs[k], Some(&mut seed)));
@@ -405,25 +445,32 @@ mod tests {
         let mut a = [[0.0f64; U]; U];
         let mut b = [0.0f64; U];
         // The start's prior (the nuisance unknown: variance 1e6).
-        let prior = [1e6f64, 1e6, 1e6, p0 as f64];
-        let prior_mean = [0.0, 0.0, 0.0, theta0 as f64];
-        for i in 0..4 {
+        let prior = [1e6f64, 1e6, 1e6, 1e6, 1e6, p0 as f64];
+        let prior_mean = [0.0, 0.0, 0.0, 0.0, 0.0, theta0 as f64];
+        for i in 0..6 {
             a[i][i] += 1.0 / prior[i];
             b[i] += prior_mean[i] / prior[i];
         }
         let s2 = (SIGMA * SIGMA) as f64;
         for (k, m) in ms.iter().enumerate() {
             let phi = m.centre_phase_rad as f64;
-            let h = |s: [f64; 4]| -> [f64; 4] {
+            // The positive centre phase's W in entries 1–2, the negative's in 3–4.
+            let h = |s: [f64; 6]| -> [f64; 4] {
+                let (wr, wi) = if phi < 0.0 {
+                    (s[3], s[4])
+                } else {
+                    (s[1], s[2])
+                };
                 let (re, im) = (
-                    s[1] * libm::cos(phi) + s[2] * libm::sin(phi),
-                    -s[1] * libm::sin(phi) + s[2] * libm::cos(phi),
+                    wr * libm::cos(phi) + wi * libm::sin(phi),
+                    -wr * libm::sin(phi) + wi * libm::cos(phi),
                 );
-                [s[0], re, im, m.log_amplitude as f64 - s[3]]
+                [s[0], re, im, m.log_amplitude as f64 - s[5]]
             };
-            let c0 = h([0.0; 4]);
-            let cols: [[f64; 4]; 4] = core::array::from_fn(|j| {
-                let mut e = [0.0; 4];
+            let c0 = h([0.0; 6]);
+            // cols[j][i] = ∂β_i/∂s_j.
+            let cols: [[f64; 4]; 6] = core::array::from_fn(|j| {
+                let mut e = [0.0; 6];
                 e[j] = 1.0;
                 let v = h(e);
                 core::array::from_fn(|i| v[i] - c0[i])
@@ -436,15 +483,15 @@ mod tests {
                 f.amplitude_error as f64,
             ];
             let nn = |i: usize, j: usize| f.normal[i][j] as f64 / s2;
-            for i in 0..4 {
-                for j in 0..4 {
+            for i in 0..6 {
+                for j in 0..6 {
                     let mut v = 0.0;
                     for p in 0..4 {
                         for r in 0..4 {
                             v += cols[i][p] * nn(p, r) * cols[j][r];
                         }
                     }
-                    a[4 * k + i][4 * k + j] += v;
+                    a[6 * k + i][6 * k + j] += v;
                 }
                 let mut v = 0.0;
                 for p in 0..4 {
@@ -452,14 +499,14 @@ mod tests {
                         v += cols[i][p] * nn(p, r) * (beta[r] - c0[r]);
                     }
                 }
-                b[4 * k + i] += v;
+                b[6 * k + i] += v;
             }
             if k + 1 < N {
                 let cv = &f.covariance_per_noise;
                 let vc = cv[0][0] as f64 * s2 / 256.0;
                 let vw = 0.5 * (cv[1][1] + cv[2][2]) as f64 * s2 / 4096.0;
-                for (i, qi) in [vc, vw, vw, q as f64].into_iter().enumerate() {
-                    let (u, v) = (4 * k + i, 4 * (k + 1) + i);
+                for (i, qi) in [vc, vw, vw, vw, vw, q as f64].into_iter().enumerate() {
+                    let (u, v) = (6 * k + i, 6 * (k + 1) + i);
                     a[u][u] += 1.0 / qi;
                     a[v][v] += 1.0 / qi;
                     a[u][v] -= 1.0 / qi;
@@ -477,17 +524,24 @@ mod tests {
         );
         // The filter's variance is the prediction's: the batch's plus q.
         let v = st.variance() as f64 - q as f64;
-        assert!((v / var_theta - 1.0).abs() < 1e-3, "{N}: {v} vs {var_theta}");
-        for i in 0..3 {
-            let want = y[U - 4 + i];
-            assert!((st.state[i] as f64 - want).abs() < 1e-4 * C as f64, "{i}: {want}");
+        assert!(
+            (v / var_theta - 1.0).abs() < 1e-3,
+            "{N}: {v} vs {var_theta}"
+        );
+        for i in 0..5 {
+            let want = y[U - 6 + i];
+            assert!(
+                (st.state[i] as f64 - want).abs() < 1e-4 * C as f64,
+                "{i}: {want}"
+            );
         }
         // Sharing the nuisance recovers information: the θ variance is below that of the
-        // periods' own estimates averaged (W free in each): 0.79 of it here after ten
-        // periods (the prior's share included), more as the nuisance's memory fills.
+        // periods' own estimates averaged (W free in each): 0.96 of it here after ten
+        // periods, five of each sign (the prior's share included), more as the nuisance's
+        // memory fills.
         let alone = 1.0 / ms.iter().map(|m| 1.0 / m.amplitude_variance()).sum::<f32>();
         if N >= 10 {
-            assert!(v < 0.85 * alone as f64, "{v} vs {alone}");
+            assert!(v < 0.98 * alone as f64, "{v} vs {alone}");
         }
     }
 
@@ -527,7 +581,10 @@ mod tests {
             claimed / runs as f64,
         );
         // Monte Carlo errors: the mean ±σ/√400, the variance ±√(2/400) = ±7 %; 3 of each.
-        assert!(m.abs() < 3.0 * libm::sqrt(claimed / runs as f64), "bias {m}");
+        assert!(
+            m.abs() < 3.0 * libm::sqrt(claimed / runs as f64),
+            "bias {m}"
+        );
         assert!((var / claimed - 1.0).abs() < 0.21, "{var} vs {claimed}");
     }
 

@@ -241,6 +241,7 @@ impl SpinRotatorConfig {
             st.mode = Mode::Tracking;
             st.p_ref_n = st.p_ref_n.min(1);
             st.p_ref_cusum = 0.0;
+            st.p_ref_restarts = 0;
             st.residual_cusum = 0.0;
             st.lock_count = 0;
         }
@@ -272,13 +273,27 @@ impl SpinRotatorConfig {
         if let (true, Some(m)) = (changed, &m) {
             st.tracker.restart_nuisance(m);
         }
-        let m = m.filter(|_| !changed);
+        // A period run at an amplitude far from the estimate (the one or two periods after
+        // the hand-over still run at what the acquisition asked for) is beyond the fit's
+        // linearisation in `x`: it is not a measurement. (`x_prior` is the commanded
+        // amplitude against the estimate, not a noisy quantity.)
+        let m = m.filter(|_| !changed && x_prior.abs() <= self.lock_tolerance);
         let r = m.map_or(f32::INFINITY, |m| m.amplitude_variance());
         st.readout.error = 0.0;
         st.readout.amplitude_error = fit.map_or(f32::NAN, |f| f.amplitude_error);
         // (A period in which the polarisation changed is not tested: the change may have
-        // come within it.)
-        let misfit = !changed && fit.is_some_and(|f| self.model_misfit(st, &f));
+        // come within it. But a sample that changes once matches its new reference from the
+        // next period on, or the one after if the change came within a period; a reference
+        // restarted in three periods running — each an alarm a true sample gives about once
+        // in 10⁷ periods — means the model itself no longer holds, as when an energy step
+        // has left the amplitude tens of per cent off.)
+        st.p_ref_restarts = if changed {
+            st.p_ref_restarts.saturating_add(1)
+        } else {
+            0
+        };
+        let misfit =
+            st.p_ref_restarts >= 3 || (!changed && fit.is_some_and(|f| self.model_misfit(st, &f)));
         if misfit
             || matches!(
                 self.tracker.process(&mut st.tracker, m.as_ref()),

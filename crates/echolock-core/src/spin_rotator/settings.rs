@@ -53,7 +53,7 @@ crate::settings! {
         /// handing over to the tracking estimator.
         lock_tolerance: f32 = 0.05, "relative amplitude error", open_closed(0, 1);
         /// Consecutive acquisition periods within tolerance that hand over to tracking.
-        lock_periods: u32 = 3, "periods", int(1, 10000);
+        lock_periods: u32 = 2, "periods", int(1, 10000);
         /// The tracking estimator's uncertainty of a0 at and below which the loop reports lock
         /// (relative; with the period's amplitude within 1 % of the estimate).
         lock_uncertainty_rel: f32 = 0.0033, "relative", open_closed(0, 0.1);

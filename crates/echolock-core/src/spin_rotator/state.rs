@@ -126,6 +126,8 @@ pub struct SpinRotatorState {
     /// CUSUM of the periods' departures from the polarisation reference (see
     /// `period::POLARISATION_CUSUM_LIMIT`).
     pub(super) p_ref_cusum: f32,
+    /// Consecutive periods whose polarisation restarted the reference.
+    pub(super) p_ref_restarts: u8,
     /// CUSUM of the fits' residuals against the measured noise.
     pub(super) residual_cusum: f32,
     pub(super) c_ref: f32,
@@ -177,6 +179,7 @@ impl SpinRotatorState {
             p_ref: Cf32::default(),
             p_ref_n: 0,
             p_ref_cusum: 0.0,
+            p_ref_restarts: 0,
             residual_cusum: 0.0,
             c_ref: 0.0,
             c_ref_n: 0,
