@@ -1,6 +1,7 @@
 //! The board logic on the chip's instruction set: the test vector built for
 //! `thumbv6m-none-eabi` (`firmware/qemu-check`) runs on the Cortex-M0 that `qemu-system-arm
-//! -machine microbit` emulates, and its output must equal the host build's bit for bit.
+//! -machine microbit` emulates (with 32 kB of RAM), and its output must equal the host build's
+//! bit for bit.
 //!
 //! The ELF comes from `ECHOLOCK_QEMU_ELF`, or from the firmware's build folder (`scripts/test`
 //! builds it first). Without the ELF or the emulator the test is skipped with a message,
@@ -54,6 +55,9 @@ fn emulate(qemu: &str, elf: &Path) -> String {
         .args([
             "-machine",
             "microbit",
+            // 32 kB of RAM instead of the nRF51822's 16 kB (see firmware/qemu-check/memory.x).
+            "-global",
+            "nrf51-soc.sram-size=32768",
             "-nographic",
             "-monitor",
             "none",

@@ -1,5 +1,6 @@
 //! The board logic's deterministic test vector ([`echolock_board::vector`]) on an emulated
-//! Cortex-M0: `qemu-system-arm -machine microbit -icount shift=0 -semihosting-config
+//! Cortex-M0: `qemu-system-arm -machine microbit -global nrf51-soc.sram-size=32768 -icount
+//! shift=0 -semihosting-config
 //! enable=on,target=native -nographic -kernel <this ELF>` prints the vector's text over
 //! semihosting, then the per-sample cost in SysTick ticks and a calibration of ticks against
 //! instructions. The host test `crates/echolock-board/tests/qemu.rs` compares the text with
