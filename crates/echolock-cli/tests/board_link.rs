@@ -190,7 +190,7 @@ fn board_set_applies_whole_or_refuses_with_the_reason() {
         "the refused command changed nothing"
     );
     assert_eq!(s["lock_periods"], 4);
-    assert_eq!(s["acquisition_bandwidth_hz"], 0.6);
+    assert_eq!(s["acquisition_bandwidth_hz"], 0.65);
 
     let reset = run(&["board", "reset", "--port", &pty]);
     assert!(reset.status.success());

@@ -44,7 +44,7 @@ crate::settings! {
         max_amplitude_a: f32 = 1.0, "A", positive, restart;
         /// Gain of the acquisition, as a loop bandwidth (Hz): the fraction `2π B/f` of each
         /// period's Newton step that is taken.
-        acquisition_bandwidth_hz: f32 = 0.6, "Hz", positive;
+        acquisition_bandwidth_hz: f32 = 0.65, "Hz", positive;
         /// The tracking estimator's bandwidth at a per-period amplitude noise of 1 % (Hz):
         /// its process noise is `q = (2π B/f · 1 %)²` per period, and its bandwidth scales
         /// with the square root of the information (faster at high |P|, frozen at |P| = 0).
