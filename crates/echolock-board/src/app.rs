@@ -10,8 +10,8 @@
 //! (a copy of a few hundred bytes). A command is applied whole or not at all.
 
 use crate::hardware::{CoilOutput, DetectorInput, Hardware, SettingsStore};
-use crate::method::{Controller, Method};
-use crate::prepare::{Prepared, prepare};
+use crate::method::{Controller, Method, MethodConfig};
+use crate::prepare::{Prepared, prepare, validate};
 use crate::settings::{BoardSettings, default_settings, keys};
 use crate::store;
 use crate::tx::TxQueue;
@@ -47,8 +47,24 @@ pub struct Board<const TX: usize = TX_CAPACITY> {
     hardware_errors: u32,
     dropped_frames: u32,
     rx_errors: u32,
+    /// Settings installed so far (a [`PeriodWork`] from before an install is stale).
+    generation: u32,
+    /// Accepted settings restart the method, which is being built ([`Board::accept`]):
+    /// meanwhile the coil current is held at zero.
+    paused: bool,
     rx: FrameDecoder,
     tx: TxQueue<TX>,
+}
+
+/// A period's end taken away from the board to be processed outside the sample step
+/// ([`Board::period_work`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PeriodWork {
+    /// The copy of the method: run [`Controller::idle`] on it, then step it with the samples
+    /// the board takes meanwhile.
+    pub method: Method,
+    periods: u32,
+    generation: u32,
 }
 
 /// What to do about one received frame (see [`plan`]).
@@ -69,6 +85,16 @@ pub enum Plan {
         /// The settings and their method.
         prepared: Prepared,
     },
+    /// Accept validated settings ([`plan_deferred`]): answer `Applied` at once, build or
+    /// retune the method afterwards ([`Board::accept`]).
+    Accept {
+        /// Sequence number of the command.
+        to_seq: u32,
+        /// The settings.
+        settings: BoardSettings,
+        /// Their method's coefficients.
+        config: MethodConfig,
+    },
     /// Nothing to answer (a damaged frame, or the first partial one).
     Ignore,
 }
@@ -81,6 +107,51 @@ pub fn plan(
     info: &BoardInfo,
     received: Result<Frame, DecodeError>,
 ) -> Plan {
+    decide(current, hw, info, received, false)
+}
+
+/// [`plan`] for a board that answers first and builds the method afterwards (the firmware:
+/// building the method's state takes ≈ 0.8 s on the RP2040, checking the settings ≈ 1 ms): a
+/// valid change is [`Plan::Accept`], with the coefficients only.
+pub fn plan_deferred(
+    current: &BoardSettings,
+    hw: &Hardware,
+    info: &BoardInfo,
+    received: Result<Frame, DecodeError>,
+) -> Plan {
+    decide(current, hw, info, received, true)
+}
+
+fn decide(
+    current: &BoardSettings,
+    hw: &Hardware,
+    info: &BoardInfo,
+    received: Result<Frame, DecodeError>,
+    deferred: bool,
+) -> Plan {
+    let install = |to_seq: u32, settings: BoardSettings| {
+        if deferred {
+            match validate(&settings, hw) {
+                Ok(config) => Plan::Accept {
+                    to_seq,
+                    settings,
+                    config,
+                },
+                Err(r) => Plan::Answer {
+                    to_seq,
+                    outcome: Outcome::Refused(r),
+                },
+            }
+        } else {
+            match prepare(&settings, hw) {
+                Ok(prepared) => Plan::Install { to_seq, prepared },
+                Err(r) => Plan::Answer {
+                    to_seq,
+                    outcome: Outcome::Refused(r),
+                },
+            }
+        }
+    };
     let frame = match received {
         Ok(f) => f,
         Err(DecodeError::UnknownMessage { seq }) => {
@@ -124,17 +195,11 @@ pub fn plan(
                 return refuse(Refusal::new("command", "`set` without any setting"));
             }
             match with_changes(current, &changes) {
-                Ok(next) => match prepare(&next, hw) {
-                    Ok(prepared) => Plan::Install { to_seq, prepared },
-                    Err(r) => refuse(r),
-                },
+                Ok(next) => install(to_seq, next),
                 Err(r) => refuse(r),
             }
         }
-        Command::RestoreDefaults => match prepare(&default_settings(), hw) {
-            Ok(prepared) => Plan::Install { to_seq, prepared },
-            Err(r) => refuse(r),
-        },
+        Command::RestoreDefaults => install(to_seq, default_settings()),
     }
 }
 
@@ -215,6 +280,8 @@ impl<const TX: usize> Board<TX> {
             hardware_errors: 0,
             dropped_frames: 0,
             rx_errors: 0,
+            generation: 0,
+            paused: false,
             rx: FrameDecoder::new(),
             tx: TxQueue::new(),
         };
@@ -243,18 +310,29 @@ impl<const TX: usize> Board<TX> {
         Ok((prepare(&settings, hw)?, source))
     }
 
+    /// The detector level the method is given for an ADC code (`None`: a failed conversion,
+    /// NaN), exactly as [`Self::sample`] gives it.
+    #[inline]
+    pub fn detector_volts(&self, adc_code: Option<u16>) -> f32 {
+        match adc_code {
+            Some(c) => self.hw.adc.volts(c),
+            None => f32::NAN,
+        }
+    }
+
     /// One sample: the ADC code just converted (`None` if the conversion failed) → the DAC
     /// code to write now. Queues a telemetry frame every `telemetry_every_samples` samples.
     #[inline]
     pub fn sample(&mut self, adc_code: Option<u16>) -> u16 {
-        let v = match adc_code {
-            Some(c) => self.hw.adc.volts(c),
-            None => {
-                self.hardware_errors = self.hardware_errors.saturating_add(1);
-                f32::NAN
-            }
+        let v = self.detector_volts(adc_code);
+        if adc_code.is_none() {
+            self.hardware_errors = self.hardware_errors.saturating_add(1);
+        }
+        let command_a = if self.paused {
+            0.0
+        } else {
+            self.method.step(v)
         };
-        let command_a = self.method.step(v);
         let code = self.hw.dac.code(command_a);
         self.sample_index = self.sample_index.wrapping_add(1);
         self.countdown -= 1;
@@ -273,6 +351,43 @@ impl<const TX: usize> Board<TX> {
     #[inline(never)]
     pub fn idle(&mut self) -> bool {
         self.method.idle()
+    }
+
+    /// A period's end to process away from the sample step (a firmware's main loop, with the
+    /// sample interrupt still running), or `None` if none waits (or the method is paused for a
+    /// restart): a copy of the method to run
+    /// [`Controller::idle`] on, then to step with the same detector levels the board's
+    /// [`Self::sample`] is given meanwhile ([`Self::detector_volts`] of the same codes), and to
+    /// hand back to [`Self::finish_period_work`].
+    ///
+    /// Sound because a period's update takes effect only from the period after next (see
+    /// `SpinRotator::finish_period`): the copy, processed early and stepped alongside, is the
+    /// state the board would have had with [`Self::idle`] called at the moment of the copy.
+    pub fn period_work(&self) -> Option<PeriodWork> {
+        if self.paused || !self.method.period_pending() {
+            return None;
+        }
+        Some(PeriodWork {
+            method: self.method,
+            periods: self.method.status().periods,
+            generation: self.generation,
+        })
+    }
+
+    /// Put a processed [`PeriodWork`] in place of the running method, if it is still the
+    /// same run: no settings installed since the copy, and no period's end processed by the
+    /// sample step itself (which happens when the work came too late). The caller must have
+    /// stepped the copy with every sample taken since the copy. Returns whether it was used.
+    pub fn finish_period_work(&mut self, work: PeriodWork) -> bool {
+        if work.generation != self.generation
+            || self.method.status().periods != work.periods
+            || !self.method.period_pending()
+            || work.method.period_pending()
+        {
+            return false;
+        }
+        self.method = work.method;
+        true
     }
 
     /// [`Self::sample`] with the hardware: convert, step, write. Failures are counted in
@@ -373,8 +488,57 @@ impl<const TX: usize> Board<TX> {
                     },
                 );
             }
+            Plan::Accept {
+                to_seq,
+                settings,
+                config,
+            } => {
+                let prepared = Prepared {
+                    settings,
+                    method: Method::from_config(&config),
+                };
+                self.carry_out(Plan::Install { to_seq, prepared }, store);
+            }
             Plan::Ignore => self.rx_errors = self.rx_errors.saturating_add(1),
         }
+    }
+
+    /// Take validated settings ([`Plan::Accept`]) for the link and the telemetry at once,
+    /// before the method has them: the caller then builds the method
+    /// ([`Method::from_config`], if this returns true: a restart) or retunes a copy of it
+    /// ([`Self::method_copy`], [`Method::retune_config`], stepped with the samples taken
+    /// meanwhile), and swaps it in with [`Self::finish_rebuild`]. Returns whether the
+    /// method restarts.
+    pub fn accept(&mut self, settings: BoardSettings) -> bool {
+        let restart =
+            self.settings.needs_restart(&settings) || settings.board.method != self.method.kind();
+        let every = settings.board.telemetry_every_samples;
+        if every != self.settings.board.telemetry_every_samples {
+            self.countdown = every;
+        }
+        self.settings = settings;
+        self.generation = self.generation.wrapping_add(1);
+        // A restart: the running method's results no longer count; until the new one is in
+        // place the coil current is held at zero (mid-scale) and the method is not stepped.
+        self.paused |= restart;
+        restart
+    }
+
+    /// A copy of the running method and the settings' generation (for [`Self::accept`]).
+    pub fn method_copy(&self) -> (Method, u32) {
+        (self.method, self.generation)
+    }
+
+    /// Put a rebuilt or retuned method in place, if no other settings were accepted since
+    /// its copy (generation `generation`), and end a restart's pause. Returns whether it was
+    /// used.
+    pub fn finish_rebuild(&mut self, method: Method, generation: u32) -> bool {
+        if generation != self.generation {
+            return false;
+        }
+        self.method = method;
+        self.paused = false;
+        true
     }
 
     /// Swap in validated settings. The method restarts when the sampling changed
@@ -386,6 +550,7 @@ impl<const TX: usize> Board<TX> {
         if restart {
             self.method = prepared.method;
         }
+        self.generation = self.generation.wrapping_add(1);
         let every = prepared.settings.board.telemetry_every_samples;
         if every != self.settings.board.telemetry_every_samples {
             self.countdown = every;

@@ -21,15 +21,19 @@ pub trait CoilOutput {
     fn write_code(&mut self, code: u16) -> Result<(), Self::Error>;
 }
 
-/// Non-volatile storage for one settings record (a flash sector, a file, RAM in tests).
+/// Non-volatile storage for the settings journal ([`crate::store`]): a flash sector, a file,
+/// RAM in tests, with flash's rules (programming only clears bits; erasing sets them all).
 pub trait SettingsStore {
-    /// Why a read or write failed.
+    /// Why a read, program or erase failed.
     type Error: core::fmt::Debug;
-    /// Copy the stored bytes into `buf` (the whole record area, whatever it holds: an erased
-    /// area reads as `0xFF`).
-    fn read(&mut self, buf: &mut [u8]) -> Result<(), Self::Error>;
-    /// Replace the stored bytes with `record`.
-    fn write(&mut self, record: &[u8]) -> Result<(), Self::Error>;
+    /// Bytes of the area (a multiple of [`crate::store::SLOT`]).
+    fn capacity(&self) -> usize;
+    /// Copy the bytes at `offset` into `buf` (an erased area reads as `0xFF`).
+    fn read(&mut self, offset: usize, buf: &mut [u8]) -> Result<(), Self::Error>;
+    /// Program `bytes` at `offset` (within one slot, into erased bytes).
+    fn program(&mut self, offset: usize, bytes: &[u8]) -> Result<(), Self::Error>;
+    /// Erase the whole area.
+    fn erase(&mut self) -> Result<(), Self::Error>;
 }
 
 /// The fixed facts of a board: its converters, its name, and the fastest sample rate its

@@ -41,9 +41,9 @@ pub mod tx;
 pub mod vector;
 pub mod wire;
 
-pub use app::{Board, FIRMWARE, Plan, plan};
+pub use app::{Board, FIRMWARE, PeriodWork, Plan, plan, plan_deferred};
 pub use hardware::{CoilOutput, DetectorInput, Hardware, SettingsStore};
-pub use method::{Controller, Method, MethodStatus};
-pub use prepare::{Prepared, prepare};
+pub use method::{Controller, Method, MethodConfig, MethodStatus};
+pub use prepare::{Prepared, prepare, validate};
 pub use settings::{BoardOptions, BoardSettings, MethodKind, default_settings, keys};
 pub use store::MemoryStore;

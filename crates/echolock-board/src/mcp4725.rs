@@ -98,14 +98,20 @@ impl<I2C: I2c> Mcp4725<I2C> {
         }
     }
 
+    /// The two bytes of a fast write of `code` in the current power-down mode (for a caller
+    /// that queues them on the bus itself, without waiting).
+    pub fn fast_write_bytes(&self, code: u16) -> Result<[u8; 2], Error<I2C::Error>> {
+        Self::check(code)?;
+        Ok([
+            ((self.power_down as u8) << 4) | (code >> 8) as u8,
+            (code & 0xFF) as u8,
+        ])
+    }
+
     /// Fast write of `code` (2 bytes; ≈ 29 bit times of the bus, 73 µs at 400 kHz) in the
     /// current power-down mode.
     pub fn fast_write(&mut self, code: u16) -> Result<(), Error<I2C::Error>> {
-        Self::check(code)?;
-        let bytes = [
-            ((self.power_down as u8) << 4) | (code >> 8) as u8,
-            (code & 0xFF) as u8,
-        ];
+        let bytes = self.fast_write_bytes(code)?;
         self.i2c.write(self.address, &bytes).map_err(Error::I2c)
     }
 
@@ -155,6 +161,16 @@ impl<I2C: I2c> Mcp4725<I2C> {
             self.power_down = previous;
         }
         r
+    }
+
+    /// Talk to the device at `address` from now on (a search of the bus at start-up).
+    pub fn set_address(&mut self, address: u8) {
+        self.address = address;
+    }
+
+    /// The address the driver writes to.
+    pub fn address(&self) -> u8 {
+        self.address
     }
 
     /// The power-down mode the driver writes with.

@@ -46,6 +46,10 @@ pub trait Controller {
     fn idle(&mut self) -> bool {
         false
     }
+    /// Whether work waits for [`Self::idle`].
+    fn period_pending(&self) -> bool {
+        false
+    }
 }
 
 impl Controller for SpinRotator {
@@ -56,6 +60,10 @@ impl Controller for SpinRotator {
 
     fn idle(&mut self) -> bool {
         self.finish_period()
+    }
+
+    fn period_pending(&self) -> bool {
+        SpinRotator::period_pending(self)
     }
 
     fn status(&self) -> MethodStatus {
@@ -83,9 +91,35 @@ pub enum Method {
     SpinRotator(SpinRotator),
 }
 
+/// A method's coefficients, validated, without its run-time state: what checking a change of
+/// settings needs (cheap), apart from what running it needs (building the state, the
+/// statistics' model, is the costly part: ≈ 0.8 s on the RP2040).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[allow(clippy::large_enum_variant)] // one variant today
+pub enum MethodConfig {
+    /// The spin-rotator's.
+    SpinRotator(SpinRotatorConfig),
+}
+
 impl Method {
     /// Validate `b` for `hw` and build its method in its initial state.
     pub fn build(b: &BoardSettings, hw: &Hardware) -> Result<Method, Refusal> {
+        Ok(Self::from_config(&Self::configure(b, hw)?))
+    }
+
+    /// The method of `config` in its initial state (the costly part of [`Self::build`]).
+    pub fn from_config(config: &MethodConfig) -> Method {
+        match *config {
+            MethodConfig::SpinRotator(config) => Method::SpinRotator(SpinRotator {
+                config,
+                state: echolock_core::SpinRotatorState::new(&config),
+            }),
+        }
+    }
+
+    /// Validate `b` for `hw` and derive the method's coefficients (every check of
+    /// [`Self::build`], none of its cost).
+    pub fn configure(b: &BoardSettings, hw: &Hardware) -> Result<MethodConfig, Refusal> {
         match b.board.method {
             MethodKind::SpinRotator => {
                 // The detector's valid range is the ADC's: its rails are saturation.
@@ -107,11 +141,7 @@ impl Method {
                     r.limit = Some(dac_max);
                     return Err(r);
                 }
-                let sr = SpinRotator {
-                    config,
-                    state: echolock_core::SpinRotatorState::new(&config),
-                };
-                Ok(Method::SpinRotator(sr))
+                Ok(MethodConfig::SpinRotator(config))
             }
             MethodKind::FourPoint => Err(Refusal::new(
                 "method",
@@ -131,9 +161,16 @@ impl Method {
     /// same sampling, see [`BoardSettings::needs_restart`]). Returns false, changing nothing,
     /// if the kinds differ.
     pub fn retune(&mut self, new: &Method) -> bool {
+        match new {
+            Method::SpinRotator(n) => self.retune_config(&MethodConfig::SpinRotator(n.config)),
+        }
+    }
+
+    /// [`Self::retune`] from the coefficients alone.
+    pub fn retune_config(&mut self, new: &MethodConfig) -> bool {
         match (self, new) {
-            (Method::SpinRotator(old), Method::SpinRotator(n)) => {
-                old.retune(n.config);
+            (Method::SpinRotator(old), MethodConfig::SpinRotator(n)) => {
+                old.retune(*n);
                 true
             }
         }
@@ -157,6 +194,12 @@ impl Controller for Method {
     fn idle(&mut self) -> bool {
         match self {
             Method::SpinRotator(m) => Controller::idle(m),
+        }
+    }
+
+    fn period_pending(&self) -> bool {
+        match self {
+            Method::SpinRotator(m) => Controller::period_pending(m),
         }
     }
 }

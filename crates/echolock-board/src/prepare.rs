@@ -3,7 +3,7 @@
 //! any of it is used, so a refused command changes nothing.
 
 use crate::hardware::Hardware;
-use crate::method::Method;
+use crate::method::{Method, MethodConfig};
 use crate::settings::{BoardSettings, refusal};
 use echolock_protocol::Refusal;
 
@@ -21,6 +21,17 @@ pub struct Prepared {
 /// Settings the current choice does not use are checked all the same, so that switching to
 /// them later cannot reveal a bad value, and a stored record is always sane.
 pub fn prepare(b: &BoardSettings, hw: &Hardware) -> Result<Prepared, Refusal> {
+    let config = validate(b, hw)?;
+    Ok(Prepared {
+        settings: *b,
+        method: Method::from_config(&config),
+    })
+}
+
+/// Every check of [`prepare`], and the method's coefficients, without building its state
+/// (the costly part): what a board that answers a command at once and builds the method
+/// afterwards needs ([`crate::plan_deferred`]).
+pub fn validate(b: &BoardSettings, hw: &Hardware) -> Result<MethodConfig, Refusal> {
     b.validate().map_err(|e| refusal(&e))?;
     let fs = b.instrument.sample_rate_hz;
     if !(fs <= hw.max_sample_rate_hz) {
@@ -34,9 +45,5 @@ pub fn prepare(b: &BoardSettings, hw: &Hardware) -> Result<Prepared, Refusal> {
         r.limit = Some(hw.max_sample_rate_hz);
         return Err(r);
     }
-    let method = Method::build(b, hw)?;
-    Ok(Prepared {
-        settings: *b,
-        method,
-    })
+    Method::configure(b, hw)
 }

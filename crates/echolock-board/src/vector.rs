@@ -124,7 +124,8 @@ pub fn run_with_idle<W: Write, C: Clock>(
     idle_every: Option<u32>,
 ) -> Result<Cost, core::fmt::Error> {
     let hw = vector_hardware().map_err(|_| core::fmt::Error)?;
-    let mut store = MemoryStore::default();
+    // Two slots: the emulated Cortex-M0 has 16 kB of RAM.
+    let mut store = MemoryStore::<{ crate::store::SLOT * 2 }>::default();
     let defaults = default_settings();
     // A small output queue: the vector reads the link after every sample, and the emulated
     // Cortex-M0 has 16 kB of RAM.

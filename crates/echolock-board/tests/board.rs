@@ -590,3 +590,117 @@ fn a_reply_is_never_dropped_for_telemetry() {
         );
     }
 }
+
+/// A crude closed loop for the period-work test: the detector follows the DAC code with
+/// noise from a fixed-seed generator.
+struct Loop {
+    code: u16,
+    rng: u32,
+}
+
+impl Loop {
+    fn next(&mut self, dac: u16) -> Option<u16> {
+        self.rng = self.rng.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        let noise = (self.rng >> 24) as i32 - 128;
+        let x = 1600 + (dac as i32 - 2048) / 3 + noise / 8;
+        self.code = x.clamp(0, 4095) as u16;
+        // Now and then a failed conversion.
+        if self.rng % 997 == 0 {
+            None
+        } else {
+            Some(self.code)
+        }
+    }
+}
+
+/// A period's end processed on a copy away from the sample step ([`Board::period_work`]),
+/// stepped with the samples taken meanwhile and handed back, gives the board, bit for bit, the
+/// state of [`Board::idle`] called at the moment of the copy — whatever the delay; work that
+/// comes too late (after the next period's end) or after new settings is refused.
+#[test]
+fn period_work_on_a_copy_is_the_same_as_idle_in_place() {
+    let mut store_a = MemoryStore::default();
+    let mut store_b = MemoryStore::default();
+    let mut a = board(&mut store_a);
+    let mut b = board(&mut store_b);
+    let (mut la, mut lb) = (Loop { code: 0, rng: 7 }, Loop { code: 0, rng: 7 });
+    let (mut ca, mut cb) = (Some(1600u16), Some(1600u16));
+    let (mut da, mut db) = (FrameDecoder::synchronised(), FrameDecoder::synchronised());
+    // The delays (samples) between the copy and the hand-back, in turn; 0 is "at once".
+    let delays = [0usize, 1, 7, 33, 120, 3, 64];
+    let mut pending: Option<(PeriodWork, Vec<Option<u16>>, usize)> = None;
+    let mut used = 0;
+    let mut refused = 0;
+    let mut works = 0;
+    for k in 0..20_000usize {
+        let out_a = a.sample(ca);
+        let out_b = b.sample(cb);
+        assert_eq!(out_a, out_b, "DAC code at sample {k}");
+        // B: take a period's end away, process it, replay, hand back after the delay.
+        let mut due_now = false;
+        if let Some((_, log, due)) = pending.as_mut() {
+            log.push(cb);
+            if *due == 0 {
+                due_now = true;
+            } else {
+                *due -= 1;
+            }
+        } else if let Some(w) = b.period_work() {
+            let delay = delays[works % delays.len()];
+            works += 1;
+            pending = Some((w, Vec::new(), delay));
+            due_now = delay == 0;
+        }
+        if due_now {
+            let (mut w, log, _) = pending.take().unwrap();
+            w.method.idle();
+            for c in &log {
+                w.method.step(b.detector_volts(*c));
+            }
+            assert!(
+                b.finish_period_work(w),
+                "work handed back in time, sample {k}"
+            );
+            used += 1;
+            // A: the same period's end, in place, at the same moment.
+            assert!(a.idle());
+        }
+        assert_eq!(
+            frames_out(&mut a, &mut da),
+            frames_out(&mut b, &mut db),
+            "frames after sample {k}"
+        );
+        ca = la.next(out_a);
+        cb = lb.next(out_b);
+    }
+    assert!(used > 50, "{used} period ends processed on a copy");
+
+    // Too late: the sample step processed the period itself; and stale after new settings.
+    let mut store = MemoryStore::default();
+    let mut c = board(&mut store);
+    let mut l = Loop { code: 0, rng: 3 };
+    let mut code = Some(1600);
+    let mut work = None;
+    for _ in 0..5_000 {
+        let out = c.sample(code);
+        code = l.next(out);
+        if work.is_none() {
+            work = c.period_work();
+        }
+    }
+    let mut w = work.unwrap();
+    w.method.idle();
+    if !c.finish_period_work(w) {
+        refused += 1;
+    }
+    let w = c.period_work().unwrap();
+    let mut s = *c.settings();
+    s.controller.lock_tolerance *= 1.5;
+    assert!(!c.install(prepare(&s, c.hardware()).unwrap()));
+    let mut w2 = w;
+    w2.method.idle();
+    if !c.finish_period_work(w2) {
+        refused += 1;
+    }
+    assert_eq!(refused, 2, "late and stale work refused");
+}

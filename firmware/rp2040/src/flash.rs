@@ -1,15 +1,17 @@
-//! The settings record in the last 4 kB sector of the Pico's flash, written through the
-//! RP2040 boot ROM's flash routines (datasheet §2.8.3.1.3).
+//! The settings journal in the last 4 kB sector of the Pico's flash
+//! ([`echolock_board::store`]: 16 slots of one page), written through the RP2040 boot ROM's
+//! flash routines (datasheet §2.8.3.1.3).
 //!
-//! While the flash is erased and programmed it cannot be read, so nothing may run from it:
-//! interrupts are off (the control loop pauses: a sector erase takes 45 ms typically, up to
-//! 400 ms, and the missed samples are counted as overruns), the routine that drives the ROM
-//! calls runs from RAM, and at the end the second-stage boot loader (copied to RAM first)
-//! restores fast XIP. This follows the `rp2040-flash` crate and the Pico SDK's
-//! `flash_range_erase` / `flash_range_program`.
+//! While the flash is erased or programmed it cannot be read, so nothing may run from it:
+//! interrupts are off (the control loop pauses: a page program takes 0.4 ms typically, up to
+//! 3 ms; a sector erase, needed every 16th change, 45 ms typically and up to 400 ms; missed
+//! samples are counted as overruns), the routine that drives the ROM calls runs from RAM,
+//! and at the end the second-stage boot loader (copied to RAM first) restores fast XIP. This
+//! follows the `rp2040-flash` crate and the Pico SDK's `flash_range_erase` /
+//! `flash_range_program`.
 
 use echolock_board::SettingsStore;
-use echolock_board::store::RECORD_CAPACITY;
+use echolock_board::store::{JOURNAL_BYTES, SLOT};
 use rp2040_hal::rom_data;
 
 /// Flash size of the Pico (bytes).
@@ -23,7 +25,7 @@ pub const SETTINGS_OFFSET: u32 = FLASH_SIZE - SECTOR;
 /// Where the flash appears in the address space (XIP).
 const XIP_BASE: u32 = 0x1000_0000;
 
-const _: () = assert!(RECORD_CAPACITY <= PAGE);
+const _: () = assert!(SLOT == PAGE && JOURNAL_BYTES == SECTOR as usize);
 
 /// The ROM's flash functions and the routine that restores XIP.
 #[repr(C)]
@@ -36,23 +38,26 @@ struct FlashFunctions {
     enter_xip: unsafe extern "C" fn(),
 }
 
-/// Erase the settings sector and program `page` at its start. Runs from RAM; everything it
-/// touches is in RAM or ROM.
+/// Erase the settings sector (`page` null) or program `page` at `offset`. Runs from RAM;
+/// everything it touches is in RAM or ROM.
 ///
 /// # Safety
 /// Interrupts must be off, core 1 must not run from flash, no DMA may read flash.
 #[allow(unsafe_code)] // calls ROM routines through pointers while XIP is off
 #[inline(never)]
 #[unsafe(link_section = ".data.ram_func")]
-unsafe fn erase_and_program_in_ram(f: &FlashFunctions, offset: u32, page: *const u8) {
+unsafe fn erase_or_program_in_ram(f: &FlashFunctions, offset: u32, page: *const u8) {
     // SAFETY: the pointers come from the ROM's function table (or the RAM copy of boot2);
     // the caller guarantees that nothing reads flash meanwhile.
     unsafe {
         (f.connect_internal_flash)();
         (f.flash_exit_xip)();
-        // 1 << 31 with command 0: no block erase, sector erases only.
-        (f.flash_range_erase)(offset, SECTOR as usize, 1 << 31, 0);
-        (f.flash_range_program)(offset, page, PAGE);
+        if page.is_null() {
+            // 1 << 31 with command 0: no block erase, sector erases only.
+            (f.flash_range_erase)(offset, SECTOR as usize, 1 << 31, 0);
+        } else {
+            (f.flash_range_program)(offset, page, PAGE);
+        }
         (f.flash_flush_cache)();
         (f.enter_xip)();
     }
@@ -61,62 +66,82 @@ unsafe fn erase_and_program_in_ram(f: &FlashFunctions, offset: u32, page: *const
 /// The settings sector.
 pub struct FlashStore;
 
-/// A record too long for the sector's first page.
+/// An access outside the sector, or a program across a page.
 #[derive(Debug)]
-pub struct RecordTooLong;
+pub struct OutOfSector;
+
+/// Run the ROM routine: erase the sector (`page` null) or program one page at `offset`
+/// within it.
+fn flash_op(offset: u32, page: *const u8) {
+    // The second-stage boot loader, copied while XIP still works; calling it at the end
+    // puts the flash back into fast quad-SPI XIP (the ROM's own `flash_enter_cmd_xip`
+    // would leave the slow 03h read mode).
+    let mut boot2 = [0u32; 64];
+    #[allow(unsafe_code)]
+    // SAFETY: the first 256 bytes of flash (boot2) are readable through XIP here.
+    unsafe {
+        core::ptr::copy_nonoverlapping(XIP_BASE as *const u32, boot2.as_mut_ptr(), 64);
+    }
+    #[allow(unsafe_code)]
+    // SAFETY: boot2 is position-independent Thumb code that returns to its caller when
+    // called with a non-zero LR; the address gets the Thumb bit.
+    let enter_xip = unsafe {
+        core::mem::transmute::<usize, unsafe extern "C" fn()>(boot2.as_ptr() as usize | 1)
+    };
+    let f = FlashFunctions {
+        connect_internal_flash: rom_data::connect_internal_flash::ptr(),
+        flash_exit_xip: rom_data::flash_exit_xip::ptr(),
+        flash_range_erase: rom_data::flash_range_erase::ptr(),
+        flash_range_program: rom_data::flash_range_program::ptr(),
+        flash_flush_cache: rom_data::flash_flush_cache::ptr(),
+        enter_xip,
+    };
+    cortex_m::interrupt::free(|_| {
+        // SAFETY: interrupts are off; core 1 sleeps in the ROM; the firmware uses no DMA.
+        #[allow(unsafe_code)]
+        unsafe {
+            erase_or_program_in_ram(&f, offset, page);
+        }
+    });
+}
 
 impl SettingsStore for FlashStore {
-    type Error = RecordTooLong;
+    type Error = OutOfSector;
 
-    fn read(&mut self, buf: &mut [u8]) -> Result<(), RecordTooLong> {
+    fn capacity(&self) -> usize {
+        JOURNAL_BYTES
+    }
+
+    fn read(&mut self, offset: usize, buf: &mut [u8]) -> Result<(), OutOfSector> {
+        if offset + buf.len() > SECTOR as usize {
+            return Err(OutOfSector);
+        }
         let base = (XIP_BASE + SETTINGS_OFFSET) as *const u8;
-        for (i, b) in buf.iter_mut().enumerate().take(SECTOR as usize) {
-            // SAFETY: the sector is mapped read-only by XIP, inside the flash, and reserved
-            // for this record in memory.x.
+        for (i, b) in buf.iter_mut().enumerate() {
+            // SAFETY: inside the sector (checked above), mapped read-only by XIP, reserved
+            // for the journal in memory.x.
             #[allow(unsafe_code)]
             unsafe {
-                *b = core::ptr::read_volatile(base.add(i));
+                *b = core::ptr::read_volatile(base.add(offset + i));
             }
         }
         Ok(())
     }
 
-    fn write(&mut self, record: &[u8]) -> Result<(), RecordTooLong> {
-        if record.len() > PAGE {
-            return Err(RecordTooLong);
+    fn program(&mut self, offset: usize, record: &[u8]) -> Result<(), OutOfSector> {
+        let start = offset % PAGE;
+        if offset + record.len() > SECTOR as usize || start + record.len() > PAGE {
+            return Err(OutOfSector);
         }
+        // A whole page: 0xFF leaves the bytes around the record as they are.
         let mut page = [0xFFu8; PAGE];
-        page[..record.len()].copy_from_slice(record);
-        // The second-stage boot loader, copied while XIP still works; calling it at the end
-        // puts the flash back into fast quad-SPI XIP (the ROM's own `flash_enter_cmd_xip`
-        // would leave the slow 03h read mode).
-        let mut boot2 = [0u32; 64];
-        #[allow(unsafe_code)]
-        // SAFETY: the first 256 bytes of flash (boot2) are readable through XIP here.
-        unsafe {
-            core::ptr::copy_nonoverlapping(XIP_BASE as *const u32, boot2.as_mut_ptr(), 64);
-        }
-        #[allow(unsafe_code)]
-        // SAFETY: boot2 is position-independent Thumb code that returns to its caller when
-        // called with a non-zero LR; the address gets the Thumb bit.
-        let enter_xip = unsafe {
-            core::mem::transmute::<usize, unsafe extern "C" fn()>(boot2.as_ptr() as usize | 1)
-        };
-        let f = FlashFunctions {
-            connect_internal_flash: rom_data::connect_internal_flash::ptr(),
-            flash_exit_xip: rom_data::flash_exit_xip::ptr(),
-            flash_range_erase: rom_data::flash_range_erase::ptr(),
-            flash_range_program: rom_data::flash_range_program::ptr(),
-            flash_flush_cache: rom_data::flash_flush_cache::ptr(),
-            enter_xip,
-        };
-        cortex_m::interrupt::free(|_| {
-            // SAFETY: interrupts are off; core 1 sleeps in the ROM; the firmware uses no DMA.
-            #[allow(unsafe_code)]
-            unsafe {
-                erase_and_program_in_ram(&f, SETTINGS_OFFSET, page.as_ptr());
-            }
-        });
+        page[start..start + record.len()].copy_from_slice(record);
+        flash_op(SETTINGS_OFFSET + (offset - start) as u32, page.as_ptr());
+        Ok(())
+    }
+
+    fn erase(&mut self) -> Result<(), OutOfSector> {
+        flash_op(SETTINGS_OFFSET, core::ptr::null());
         Ok(())
     }
 }

@@ -16,10 +16,12 @@ pub const XTAL_FREQ_HZ: u32 = 12_000_000;
 pub const I2C_FREQ_HZ: u32 = 400_000;
 /// The DAC's I²C address (A0 low).
 pub const DAC_ADDRESS: u8 = echolock_board::mcp4725::DEFAULT_ADDRESS;
-/// The MCP4725's supply, which is its full scale (V).
-pub const DAC_FULL_SCALE_V: f32 = 5.0;
-/// Transconductance of the coil current amplifier (A/V; the paper's 0.428).
-pub const AMPS_PER_VOLT: f32 = 0.428;
+/// The MCP4725's supply, which is its full scale (V): 3.3 V, the Pico's, so that its I²C
+/// levels and pull-ups are the RP2040's (GP4/GP5 are not 5 V tolerant).
+pub const DAC_FULL_SCALE_V: f32 = 3.3;
+/// Transconductance of the coil current amplifier (A/V): the paper's 0.428 A/V with a 5 V
+/// DAC, scaled by 5/3.3 for the 3.3 V DAC so that the current range (±1.07 A) stays the same.
+pub const AMPS_PER_VOLT: f32 = 0.65;
 /// The RP2040 ADC: 12 bits over 3.3 V.
 pub const ADC_BITS: u32 = 12;
 /// ADC reference (V).

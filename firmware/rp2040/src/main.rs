@@ -2,9 +2,18 @@
 //!
 //! * A fixed-rate loop on the timer's alarm 0 interrupt: at each tick the ADC converts the
 //!   electrometer's output, [`echolock_board::Board::sample`] runs the method (the
-//!   spin-rotator) and the MCP4725 gets the new code by an I²C fast write. The next alarm is
+//!   spin-rotator) and the MCP4725 gets the new code by an I²C fast write ([`i2c`]: every
+//!   wait bounded, every NAK counted in the telemetry's `hardware_errors`). The next alarm is
 //!   due at an absolute time (nanosecond bookkeeping, so the mean rate is exact); a tick that
-//!   comes too late is skipped and counted in the telemetry's `overruns`.
+//!   comes too late is skipped and counted in the telemetry's `overruns`. The tick feeds the
+//!   watchdog (1 s): a hang resets the chip, and the boot sets the DAC to mid-scale (zero
+//!   current) again; a panic sets it to mid-scale first, then waits for the watchdog.
+//! * The DAC is looked for at boot on 0x60 … 0x67 (a read-back confirms it); without one the
+//!   board runs on, counting a hardware error every sample, and looks again every second.
+//! * A period's end (the least-squares fit, the filter, the references) runs in the main loop
+//!   on a copy of the method while the interrupt goes on sampling
+//!   ([`echolock_board::Board::period_work`]); the copy is stepped with the samples taken
+//!   meanwhile and swapped in.
 //! * The main loop serves USB (CDC-ACM serial): it moves telemetry from the board's queue to
 //!   the host, decodes commands, validates them *outside* the critical section
 //!   ([`echolock_board::plan`]), swaps the result in inside it, stores the settings in flash
@@ -18,20 +27,25 @@
 mod adc;
 mod flash;
 mod hardware;
+mod i2c;
 
 use core::cell::RefCell;
+use core::sync::atomic::{AtomicU8, Ordering};
 use critical_section::Mutex;
 use echolock_board::mcp4725::{Mcp4725, PowerDown};
 use echolock_board::wire::{Frame, FrameDecoder, Outcome};
-use echolock_board::{Board, Plan, default_settings, plan, store};
+use echolock_board::{
+    Board, Controller, DetectorInput, Method, MethodConfig, PeriodWork, Plan, default_settings,
+    plan_deferred, store,
+};
 use hal::Clock;
+use hal::fugit::ExtU32;
 use hal::fugit::RateExtU32;
 use hal::gpio::bank0::{Gpio4, Gpio5, Gpio26};
-use hal::gpio::{FunctionI2C, FunctionSioInput, Pin, PullNone, PullUp};
+use hal::gpio::{FunctionI2C, FunctionSioInput, Pin, PullNone};
 use hal::pac;
 use hal::pac::interrupt;
 use hal::timer::{Alarm, Alarm0, Instant};
-use panic_halt as _;
 use rp2040_hal as hal;
 use usb_device::UsbError;
 use usb_device::class_prelude::UsbBusAllocator;
@@ -44,28 +58,84 @@ use usbd_serial::SerialPort;
 #[used]
 pub static BOOT2_FIRMWARE: [u8; 256] = rp2040_boot2::BOOT_LOADER_W25Q080;
 
-type I2cBus = hal::I2C<
+/// I²C0 on GP4/GP5 with the pads' pull-ups off: the bus needs external 2.2–4.7 kΩ pull-ups
+/// to 3.3 V (the internal 50–80 kΩ are far too weak for 400 kHz).
+type HalI2c = hal::I2C<
     pac::I2C0,
     (
-        Pin<Gpio4, FunctionI2C, PullUp>,
-        Pin<Gpio5, FunctionI2C, PullUp>,
+        Pin<Gpio4, FunctionI2C, PullNone>,
+        Pin<Gpio5, FunctionI2C, PullNone>,
     ),
 >;
-type Dac = Mcp4725<I2cBus>;
+type Dac = Mcp4725<i2c::Bus<HalI2c>>;
 type Detector = adc::PicoAdc<hal::adc::AdcPin<Pin<Gpio26, FunctionSioInput, PullNone>>>;
 
 /// Earliest an alarm may be set ahead of the present (ns).
 const LEAD_NS: u64 = 5_000;
+
+/// The watchdog's period (µs): fed at every sample, so only a loop stopped for a second
+/// (a hang, a panic) lets it reset the chip. The longest legitimate pause, a flash sector
+/// erase with interrupts off, takes 45 ms typically and 400 ms at most.
+const WATCHDOG_US: u32 = 1_000_000;
+
+/// The DAC's address once found (0: none), for the panic handler.
+static DAC_FOUND: AtomicU8 = AtomicU8::new(0);
+/// Mid-scale (zero coil current) of the 12-bit DAC.
+const DAC_MID: u16 = 2048;
+
+/// Samples between two searches for a missing DAC (about a second at 1 kHz).
+const PROBE_EVERY_SAMPLES: u32 = 1_000;
+
+/// Samples the main loop's period work can lag behind the interrupt (their ADC codes are
+/// kept for it to replay); longer than any period the firmware accepts.
+const REPLAY_CAPACITY: usize = 4096;
+
+/// ADC codes taken while a period's end is processed in the main loop.
+struct ReplayLog {
+    active: bool,
+    overflow: bool,
+    len: usize,
+    codes: [u16; REPLAY_CAPACITY],
+}
+
+/// A failed conversion in the log.
+const NO_CODE: u16 = u16::MAX;
 
 /// Everything the sample interrupt touches.
 struct SampleLoop {
     board: Board,
     detector: Detector,
     dac: Dac,
+    dac_present: bool,
+    /// A DAC write is queued on the bus.
+    dac_busy: bool,
+    since_probe: u32,
     alarm: Alarm0,
     timer: hal::Timer,
+    watchdog: hal::Watchdog,
     next_ns: u64,
     period_ns: u64,
+    log: ReplayLog,
+}
+
+/// Look for an MCP4725 on 0x60 … 0x67: one that answers a read, takes mid-scale and reads it
+/// back. Bounded: each address costs one failed or one good transfer (≤ 1 ms).
+fn probe(dac: &mut Dac) -> Option<u8> {
+    for address in 0x60..=0x67u8 {
+        dac.set_address(address);
+        if dac.read_status().is_err() {
+            continue;
+        }
+        if dac.write_dac(DAC_MID, PowerDown::Normal).is_err() {
+            continue;
+        }
+        if let Ok(s) = dac.read_status()
+            && s.code == DAC_MID
+        {
+            return Some(address);
+        }
+    }
+    None
 }
 
 static LOOP: Mutex<RefCell<Option<SampleLoop>>> = Mutex::new(RefCell::new(None));
@@ -79,10 +149,54 @@ impl SampleLoop {
         self.timer.get_counter().ticks() * 1000
     }
 
-    /// One tick: convert, step, write, and set the next alarm.
+    /// One tick: convert, step, write, feed the watchdog, and set the next alarm.
     fn tick(&mut self) {
         self.alarm.clear_interrupt();
-        self.board.step_hardware(&mut self.detector, &mut self.dac);
+        self.watchdog.feed();
+        let code = self.detector.read_code().ok();
+        if self.log.active {
+            if self.log.len < REPLAY_CAPACITY {
+                self.log.codes[self.log.len] = code.unwrap_or(NO_CODE);
+                self.log.len += 1;
+            } else {
+                self.log.overflow = true;
+            }
+        }
+        // How the previous sample's DAC write ended (it had a whole interval; one still
+        // running is stuck and given up).
+        if self.dac_busy {
+            self.dac_busy = false;
+            match i2c::poll_write() {
+                Some(Ok(())) => {}
+                Some(Err(_)) => self.board.note_hardware_error(),
+                None => {
+                    i2c::cancel_write();
+                    self.board.note_hardware_error();
+                }
+            }
+        }
+        let out = self.board.sample(code);
+        if self.dac_present {
+            // Queued, not waited for: the bus sends it while the loop goes on.
+            match self.dac.fast_write_bytes(out) {
+                Ok(bytes) if i2c::start_write(self.dac.address(), &bytes).is_ok() => {
+                    self.dac_busy = true;
+                }
+                _ => self.board.note_hardware_error(),
+            }
+        } else {
+            // No DAC: every sample it is missing is a hardware error; look again now and
+            // then (a bounded search, ≤ 8 failed transfers).
+            self.board.note_hardware_error();
+            self.since_probe += 1;
+            if self.since_probe >= PROBE_EVERY_SAMPLES {
+                self.since_probe = 0;
+                if let Some(a) = probe(&mut self.dac) {
+                    DAC_FOUND.store(a, Ordering::Relaxed);
+                    self.dac_present = true;
+                }
+            }
+        }
         self.next_ns += self.period_ns;
         let now = self.now_ns();
         if self.next_ns < now + LEAD_NS {
@@ -124,17 +238,142 @@ fn with_loop<R>(f: impl FnOnce(&mut SampleLoop) -> R) -> Option<R> {
     critical_section::with(|cs| LOOP.borrow_ref_mut(cs).as_mut().map(f))
 }
 
-/// Nothing sensible is left to do (the hardware could not be brought up): stop here, with
-/// the DAC at whatever it last had.
+/// Nothing sensible is left to do (the hardware could not be brought up): stop here; the
+/// DAC was set to mid-scale first if it was found, and the watchdog, if it runs, resets.
 fn halt() -> ! {
     loop {
         cortex_m::asm::wfi();
     }
 }
 
-/// Answer one received frame: validate outside the critical section, swap in inside it,
-/// store, reply.
-fn handle(received: Result<Frame, echolock_protocol::DecodeError>, flash: &mut flash::FlashStore) {
+/// A panic: the DAC to mid-scale (zero coil current) first, with interrupts off and a bounded
+/// I²C write, then wait for the watchdog (which the sample tick no longer feeds) to reset
+/// the chip.
+#[panic_handler]
+fn panic(_: &core::panic::PanicInfo<'_>) -> ! {
+    cortex_m::interrupt::disable();
+    let address = DAC_FOUND.load(Ordering::Relaxed);
+    if address != 0 {
+        let _ = i2c::write(
+            address,
+            &[0x40, (DAC_MID >> 4) as u8, ((DAC_MID & 0x0F) << 4) as u8],
+        );
+    }
+    loop {
+        cortex_m::asm::nop();
+    }
+}
+
+/// Step `method`, a copy of the running one taken when the replay log started, with every
+/// sample the interrupt has taken since (outside the critical section until few are left),
+/// then hand it to `finish` inside the critical section, where no sample can come between.
+/// `None` if the log overflowed (the copy fell too far behind).
+fn replay<F: FnOnce(&mut Board, Method) -> bool>(mut method: Method, finish: F) -> Option<bool> {
+    let adc = with_loop(|l| l.board.hardware().adc)?;
+    let mut done = 0usize;
+    let mut chunk = [0u16; 64];
+    let mut finish = Some(finish);
+    loop {
+        let got = with_loop(|l| {
+            if l.log.overflow {
+                l.log.active = false;
+                return None;
+            }
+            if l.log.len - done <= chunk.len() / 4 {
+                // Few left: finish inside, so that none is taken meanwhile.
+                for &c in &l.log.codes[done..l.log.len] {
+                    method.step(if c == NO_CODE { f32::NAN } else { adc.volts(c) });
+                }
+                l.log.active = false;
+                let f = finish.take()?;
+                return Some((0, f(&mut l.board, method)));
+            }
+            let n = (l.log.len - done).min(chunk.len());
+            chunk[..n].copy_from_slice(&l.log.codes[done..done + n]);
+            Some((n, false))
+        })
+        .flatten();
+        match got {
+            None => return None,
+            Some((0, used)) => return Some(used),
+            Some((n, _)) => {
+                for &c in &chunk[..n] {
+                    method.step(if c == NO_CODE { f32::NAN } else { adc.volts(c) });
+                }
+                done += n;
+            }
+        }
+    }
+}
+
+/// Start the replay log (inside the critical section, with the copy taken there).
+fn start_log(l: &mut SampleLoop) {
+    l.log.active = true;
+    l.log.overflow = false;
+    l.log.len = 0;
+}
+
+/// The period's end, in the main loop: process a copy of the method while the interrupt
+/// samples on, replay the samples it took meanwhile, and swap the copy in (refused if the
+/// interrupt processed the period itself, having come to the next period's end first).
+/// Returns whether a period was processed here.
+fn period_work() -> bool {
+    let Some(mut work) = with_loop(|l| {
+        let w = l.board.period_work()?;
+        start_log(l);
+        Some(w)
+    })
+    .flatten() else {
+        return false;
+    };
+    work.method.idle();
+    replay(work.method, move |board, method| {
+        let mut w: PeriodWork = work;
+        w.method = method;
+        board.finish_period_work(w)
+    })
+    .unwrap_or(false)
+}
+
+/// Settings accepted and answered, whose method is still to be built (a restart) or
+/// retuned: done in the main loop, outside the critical section (building the method's state
+/// takes ≈ 0.8 s; the sample interrupt runs on with the previous method meanwhile).
+#[derive(Clone, Copy)]
+struct Rebuild {
+    config: MethodConfig,
+    restart: bool,
+    /// Main-loop rounds to wait first, so that the reply goes out before the long work.
+    wait: u32,
+}
+
+fn rebuild(job: Rebuild) {
+    if job.restart {
+        let method = Method::from_config(&job.config);
+        let Some((_, generation)) = with_loop(|l| l.board.method_copy()) else {
+            return;
+        };
+        with_loop(|l| l.board.finish_rebuild(method, generation));
+        return;
+    }
+    let Some((mut method, generation)) = with_loop(|l| {
+        let c = l.board.method_copy();
+        start_log(l);
+        c
+    }) else {
+        return;
+    };
+    method.retune_config(&job.config);
+    let _ = replay(method, move |board, m| board.finish_rebuild(m, generation));
+}
+
+/// Answer one received frame: validate outside the critical section (cheap: the method's
+/// coefficients only), accept the settings inside it, store them, reply — at once; the
+/// method itself is rebuilt afterwards ([`rebuild`]).
+fn handle(
+    received: Result<Frame, echolock_protocol::DecodeError>,
+    flash: &mut flash::FlashStore,
+    job: &mut Option<Rebuild>,
+) {
     let Some((settings, hw, info)) = with_loop(|l| {
         (
             *l.board.settings(),
@@ -144,33 +383,43 @@ fn handle(received: Result<Frame, echolock_protocol::DecodeError>, flash: &mut f
     }) else {
         return;
     };
-    match plan(&settings, &hw, &info, received) {
+    match plan_deferred(&settings, &hw, &info, received) {
         Plan::Answer { to_seq, outcome } => {
             with_loop(|l| l.board.reply(to_seq, outcome));
         }
-        Plan::Install { to_seq, prepared } => {
+        Plan::Accept {
+            to_seq,
+            settings: next,
+            config,
+        } => {
+            let unchanged = next == settings;
             let restarted = with_loop(|l| {
-                let r = l.board.install(prepared);
+                let r = l.board.accept(next);
                 l.retime();
                 r
             })
             .unwrap_or(false);
-            let stored = store::save(flash, &prepared.settings);
-            // The loop stood still while the flash was written; the alarm that fell due
-            // meanwhile fires as soon as interrupts are back, and its tick counts the samples
-            // it missed as overruns.
+            // Unchanged settings write nothing (the journal keeps them already).
+            let stored = store::save(flash, &next);
             with_loop(|l| {
                 l.board.reply(
                     to_seq,
                     Outcome::Applied {
-                        settings: prepared.settings,
+                        settings: next,
                         restarted,
                         stored,
                     },
                 )
             });
+            if !unchanged || restarted {
+                *job = Some(Rebuild {
+                    config,
+                    restart: restarted,
+                    wait: 20,
+                });
+            }
         }
-        Plan::Ignore => {}
+        Plan::Install { .. } | Plan::Ignore => {}
     }
 }
 
@@ -201,9 +450,9 @@ fn main() -> ! {
     let mut timer = hal::Timer::new(pac.TIMER, &mut pac.RESETS, &clocks);
 
     // The DAC on I²C0, at mid-scale (zero coil current) before the loop starts.
-    let sda: Pin<Gpio4, FunctionI2C, PullUp> = pins.gpio4.reconfigure();
-    let scl: Pin<Gpio5, FunctionI2C, PullUp> = pins.gpio5.reconfigure();
-    let i2c = hal::I2C::i2c0(
+    let sda: Pin<Gpio4, FunctionI2C, PullNone> = pins.gpio4.reconfigure();
+    let scl: Pin<Gpio5, FunctionI2C, PullNone> = pins.gpio5.reconfigure();
+    let i2c = hal::I2C::i2c0_with_external_pull_up(
         pac.I2C0,
         sda,
         scl,
@@ -211,12 +460,16 @@ fn main() -> ! {
         &mut pac.RESETS,
         clocks.system_clock.freq(),
     );
-    let mut dac = Mcp4725::new(i2c, hardware::DAC_ADDRESS);
+    let mut dac = Mcp4725::new(i2c::Bus::new(i2c), hardware::DAC_ADDRESS);
     let Ok(hw) = hardware::hardware() else { halt() };
-    let mid = hw.dac.code(0.0);
-    // A DAC that does not answer is reported in the telemetry (hardware_errors) and the
-    // board keeps trying at every sample.
-    let dac_ok = dac.write_dac(mid, PowerDown::Normal).is_ok();
+    // A DAC that does not answer is reported in the telemetry (hardware_errors, every
+    // sample) and looked for again every second.
+    let found = probe(&mut dac);
+    if let Some(a) = found {
+        DAC_FOUND.store(a, Ordering::Relaxed);
+    } else {
+        dac.set_address(hardware::DAC_ADDRESS);
+    }
 
     let adc = hal::Adc::new(pac.ADC, &mut pac.RESETS);
     let Ok(adc_pin) = hal::adc::AdcPin::new(pins.gpio26.into_floating_input()) else {
@@ -225,26 +478,35 @@ fn main() -> ! {
     let detector = adc::PicoAdc::new(adc, adc_pin);
 
     let mut flash = flash::FlashStore;
-    let Ok(mut board) = Board::start(hw, &mut flash, &default_settings()) else {
+    let Ok(board) = Board::start(hw, &mut flash, &default_settings()) else {
         halt()
     };
-    if !dac_ok {
-        board.note_hardware_error();
-    }
 
     let Some(mut alarm) = timer.alarm_0() else {
         halt()
     };
     alarm.enable_interrupt();
     let period = period_ns(board.settings().instrument.sample_rate_hz);
+    watchdog.pause_on_debug(true);
+    watchdog.start(WATCHDOG_US.micros());
     let mut sample_loop = SampleLoop {
         board,
         detector,
         dac,
+        dac_present: found.is_some(),
+        dac_busy: false,
+        since_probe: 0,
         alarm,
         timer,
+        watchdog,
         next_ns: 0,
         period_ns: period,
+        log: ReplayLog {
+            active: false,
+            overflow: false,
+            len: 0,
+            codes: [0; REPLAY_CAPACITY],
+        },
     };
     sample_loop.next_ns = sample_loop.now_ns() + period;
     sample_loop.schedule();
@@ -273,18 +535,37 @@ fn main() -> ! {
     else {
         halt()
     };
+    // 64-byte control packets, as the Pico SDK uses (the emulator's USB host reads a
+    // descriptor in one packet).
+    let Ok(builder) = builder.max_packet_size_0(64) else {
+        halt()
+    };
     let mut usb = builder.device_class(usbd_serial::USB_CLASS_CDC).build();
 
     let mut decoder = FrameDecoder::new();
     let mut out = [0u8; 64];
     let (mut out_pos, mut out_len) = (0usize, 0usize);
+    let mut job: Option<Rebuild> = None;
     loop {
+        // The period's end first; a retune starts right after one (it takes ≈ 0.3 s, and
+        // must be swapped in before the period after next ends, or that period's end falls
+        // into the sample interrupt); a restart at once (the method is paused meanwhile).
+        let processed = period_work();
+        match job.as_mut() {
+            Some(j) if j.wait > 0 => j.wait -= 1,
+            Some(j) if j.restart || processed => {
+                let j = *j;
+                job = None;
+                rebuild(j);
+            }
+            _ => {}
+        }
         if usb.poll(&mut [&mut serial]) {
             let mut buf = [0u8; 64];
             if let Ok(n) = serial.read(&mut buf) {
                 for &b in &buf[..n] {
                     if let Some(r) = decoder.push(b) {
-                        handle(r, &mut flash);
+                        handle(r, &mut flash, &mut job);
                     }
                 }
             }
@@ -301,6 +582,11 @@ fn main() -> ! {
                 // until it drops whole frames, which the host sees as sequence gaps.
                 Err(_) => out_pos = out_len,
             }
+        }
+        // Sleep until the next interrupt (the sample tick, at the latest): USB is served
+        // once per sample interval, and the core idles in between.
+        if out_pos == out_len {
+            cortex_m::asm::wfi();
         }
     }
 }

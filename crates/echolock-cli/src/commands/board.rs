@@ -37,6 +37,39 @@ enum BoardCommand {
     Get(PortArgs),
     /// Restore a board's built-in defaults.
     Reset(PortArgs),
+    /// The simulated instrument and a pseudo-terminal for an emulated board: runs COMMAND (an
+    /// RP2040 emulator running the real firmware image, `firmware/emulate`) with its standard
+    /// input and output as the link (one request line, one answer line; see below).
+    Bridge(BridgeArgs),
+}
+
+/// Options of `echolock board bridge`.
+///
+/// The child (the emulator) writes one request per line on its standard output and, where
+/// it asks for one, reads one answer line on its standard input:
+///
+/// | request | answer |
+/// |---|---|
+/// | `s CODE N`: hold DAC code `CODE` for `N` ≥ 0 sample intervals | the ADC code converted at the start of the next interval |
+/// | `w HEX`: bytes from the board's USB serial port to the host | none (they go to the pseudo-terminal; dropped while nobody has it open) |
+/// | `r`: bytes from the host | `HEX`, or `-` for none |
+/// | `t`: the simulated truth | `P SAMPLES`: the true \|P\| and the intervals simulated |
+///
+/// Before the first request the bridge sends `ready ADC FS DAC_BITS DAC_FULL_SCALE_V
+/// AMPS_PER_VOLT ADC_BITS ADC_FULL_SCALE_V`: the first ADC code, the sample rate (Hz) and the
+/// simulated converters, which the child checks against the firmware's.
+#[derive(Args, Debug)]
+pub struct BridgeArgs {
+    #[command(flatten)]
+    config: ConfigArgs,
+    /// The emulator and its arguments (after `--`).
+    #[arg(
+        value_name = "COMMAND",
+        required = true,
+        trailing_var_arg = true,
+        allow_hyphen_values = true
+    )]
+    command: Vec<String>,
 }
 
 /// Options of `echolock board virtual`.
@@ -103,6 +136,7 @@ pub fn run(a: BoardArgs) -> Result<(), CliError> {
             }
         }
         BoardCommand::Reset(p) => report(ask(&p, Command::RestoreDefaults)?),
+        BoardCommand::Bridge(b) => run_bridge(b),
     }
 }
 
@@ -228,32 +262,59 @@ pub fn one_command(
     Ok(out)
 }
 
-/// The settings record in a file, as the firmware keeps it in its flash sector.
+/// The settings journal in a file, as the firmware keeps it in its flash sector (with
+/// flash's rules: programming only clears bits; erasing sets them all).
 struct FileStore {
     path: PathBuf,
+}
+
+impl FileStore {
+    fn contents(&self) -> Result<Vec<u8>, std::io::Error> {
+        let mut bytes = match std::fs::read(&self.path) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+            Err(e) => return Err(e),
+        };
+        bytes.resize(echolock_board::store::JOURNAL_BYTES, 0xFF);
+        Ok(bytes)
+    }
+
+    fn replace(&self, bytes: &[u8]) -> Result<(), std::io::Error> {
+        // Write then rename: a crash leaves the old contents or the new ones, never half.
+        let tmp = self.path.with_extension("tmp");
+        std::fs::write(&tmp, bytes)?;
+        std::fs::rename(&tmp, &self.path)
+    }
 }
 
 impl SettingsStore for FileStore {
     type Error = std::io::Error;
 
-    fn read(&mut self, buf: &mut [u8]) -> Result<(), std::io::Error> {
-        buf.fill(0xFF);
-        match std::fs::read(&self.path) {
-            Ok(bytes) => {
-                let n = bytes.len().min(buf.len());
-                buf[..n].copy_from_slice(&bytes[..n]);
-                Ok(())
-            }
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
-            Err(e) => Err(e),
-        }
+    fn capacity(&self) -> usize {
+        echolock_board::store::JOURNAL_BYTES
     }
 
-    fn write(&mut self, record: &[u8]) -> Result<(), std::io::Error> {
-        // Write then rename: a crash leaves the old record or the new one, never half.
-        let tmp = self.path.with_extension("tmp");
-        std::fs::write(&tmp, record)?;
-        std::fs::rename(&tmp, &self.path)
+    fn read(&mut self, offset: usize, buf: &mut [u8]) -> Result<(), std::io::Error> {
+        let bytes = self.contents()?;
+        for (i, b) in buf.iter_mut().enumerate() {
+            *b = bytes.get(offset + i).copied().unwrap_or(0xFF);
+        }
+        Ok(())
+    }
+
+    fn program(&mut self, offset: usize, record: &[u8]) -> Result<(), std::io::Error> {
+        let mut bytes = self.contents()?;
+        if offset + record.len() > bytes.len() {
+            return Err(std::io::Error::other("program past the end of the journal"));
+        }
+        for (i, &b) in record.iter().enumerate() {
+            bytes[offset + i] &= b;
+        }
+        self.replace(&bytes)
+    }
+
+    fn erase(&mut self) -> Result<(), std::io::Error> {
+        self.replace(&vec![0xFF; echolock_board::store::JOURNAL_BYTES])
     }
 }
 
@@ -294,17 +355,31 @@ enum Store {
 impl SettingsStore for Store {
     type Error = String;
 
-    fn read(&mut self, buf: &mut [u8]) -> Result<(), String> {
+    fn capacity(&self) -> usize {
         match self {
-            Store::Memory(m) => m.read(buf).map_err(|e| format!("{e:?}")),
-            Store::File(f) => f.read(buf).map_err(|e| e.to_string()),
+            Store::Memory(m) => m.capacity(),
+            Store::File(f) => f.capacity(),
         }
     }
 
-    fn write(&mut self, record: &[u8]) -> Result<(), String> {
+    fn read(&mut self, offset: usize, buf: &mut [u8]) -> Result<(), String> {
         match self {
-            Store::Memory(m) => m.write(record).map_err(|e| format!("{e:?}")),
-            Store::File(f) => f.write(record).map_err(|e| e.to_string()),
+            Store::Memory(m) => m.read(offset, buf).map_err(|e| format!("{e:?}")),
+            Store::File(f) => f.read(offset, buf).map_err(|e| e.to_string()),
+        }
+    }
+
+    fn program(&mut self, offset: usize, record: &[u8]) -> Result<(), String> {
+        match self {
+            Store::Memory(m) => m.program(offset, record).map_err(|e| format!("{e:?}")),
+            Store::File(f) => f.program(offset, record).map_err(|e| e.to_string()),
+        }
+    }
+
+    fn erase(&mut self) -> Result<(), String> {
+        match self {
+            Store::Memory(m) => m.erase().map_err(|e| format!("{e:?}")),
+            Store::File(f) => f.erase().map_err(|e| e.to_string()),
         }
     }
 }
@@ -354,7 +429,7 @@ pub fn run_in_process(
     use echolock_board::wire::{FrameDecoder, Message};
     let mut config = config.clone();
     config.validate()?;
-    let mut store = MemoryStore::default();
+    let mut store: MemoryStore = MemoryStore::default();
     let mut board = start_board(&config, &mut store)?;
     let fs_hz = board.settings().instrument.sample_rate_hz as f64;
     config.run.sample_rate_hz = fs_hz;
@@ -578,4 +653,173 @@ fn run_virtual(a: VirtualArgs) -> Result<(), CliError> {
         done as f64 / fs_hz
     );
     Ok(())
+}
+
+/// A pseudo-terminal whose path is printed first (`pty: PATH`), non-blocking, reading EIO
+/// while nobody has it open.
+fn open_pty() -> Result<(serialport::TTYPort, std::os::fd::RawFd), CliError> {
+    let (master, slave) = serialport::TTYPort::pair()
+        .map_err(|e| CliError::failure(format!("cannot open a pseudo-terminal: {e}")))?;
+    let name = slave
+        .name()
+        .ok_or_else(|| CliError::failure("the pseudo-terminal has no name"))?;
+    drop(slave);
+    let fd = master.as_raw_fd();
+    nix::fcntl::fcntl(
+        fd,
+        nix::fcntl::FcntlArg::F_SETFL(nix::fcntl::OFlag::O_NONBLOCK),
+    )
+    .map_err(|e| CliError::failure(format!("pseudo-terminal: {e}")))?;
+    nix::fcntl::fcntl(
+        fd,
+        nix::fcntl::FcntlArg::F_SETFD(nix::fcntl::FdFlag::FD_CLOEXEC),
+    )
+    .map_err(|e| CliError::failure(format!("pseudo-terminal: {e}")))?;
+    let mut stdout = std::io::stdout().lock();
+    writeln!(stdout, "pty: {name}")
+        .and_then(|_| stdout.flush())
+        .map_err(CliError::failure)?;
+    Ok((master, fd))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn unhex(text: &str) -> Option<Vec<u8>> {
+    if text.len() % 2 != 0 {
+        return None;
+    }
+    (0..text.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(text.get(i..i + 2)?, 16).ok())
+        .collect()
+}
+
+/// Most sample intervals one `s` request may ask for (an hour at 1 kHz).
+const MAX_BRIDGE_STEP: u64 = 3_600_000;
+
+fn run_bridge(a: BridgeArgs) -> Result<(), CliError> {
+    use std::io::BufRead;
+    let config = a.config.load()?;
+    config.validate()?;
+    let fs_hz = config.run.sample_rate_hz;
+    let mut inst = config.new_instrument()?;
+    let (_master, fd) = open_pty()?;
+    let (program, args) = a
+        .command
+        .split_first()
+        .ok_or_else(|| CliError::input("board bridge: no COMMAND given after `--`"))?;
+    let mut child = std::process::Command::new(program)
+        .args(args)
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .map_err(|e| CliError::failure(format!("board bridge: cannot start `{program}`: {e}")))?;
+    let (Some(child_in), Some(child_out)) = (child.stdin.take(), child.stdout.take()) else {
+        return Err(CliError::failure("board bridge: the child has no pipes"));
+    };
+    let mut to_child = std::io::BufWriter::new(child_in);
+    let from_child = std::io::BufReader::new(child_out);
+    let d = &config.coil_driver;
+    let de = &config.detector;
+    let mut code_in = inst.adc_code(inst.probe().detector_a);
+    let mut intervals: u64 = 0;
+    writeln!(
+        to_child,
+        "ready {code_in} {fs_hz} {} {} {} {} {}",
+        d.dac_bits, d.dac_full_scale_v, d.amps_per_volt, de.adc_bits, de.adc_full_scale_v
+    )
+    .and_then(|_| to_child.flush())
+    .map_err(|e| CliError::failure(format!("board bridge: the child's input: {e}")))?;
+    let mut rx = [0u8; 1024];
+    let mut listener = false;
+    let mut protocol_error = None;
+    for line in from_child.lines() {
+        let Ok(line) = line else { break };
+        let mut words = line.split_whitespace();
+        let answer = match (words.next(), words.next(), words.next()) {
+            (Some("s"), Some(code), Some(n)) => match (code.parse::<u16>(), n.parse::<u64>()) {
+                (Ok(code), Ok(n)) if n <= MAX_BRIDGE_STEP => {
+                    for _ in 0..n {
+                        code_in = inst.step_raw(code);
+                    }
+                    intervals += n;
+                    Some(code_in.to_string())
+                }
+                _ => {
+                    protocol_error = Some(line.clone());
+                    break;
+                }
+            },
+            (Some("w"), Some(h), None) => {
+                let Some(bytes) = unhex(h) else {
+                    protocol_error = Some(line.clone());
+                    break;
+                };
+                if listener {
+                    let mut sent = 0;
+                    while sent < bytes.len() {
+                        match nix::unistd::write(fd, &bytes[sent..]) {
+                            Ok(n) if n > 0 => sent += n,
+                            Err(nix::errno::Errno::EAGAIN) => {
+                                std::thread::sleep(Duration::from_millis(1))
+                            }
+                            _ => break,
+                        }
+                    }
+                }
+                None
+            }
+            (Some("r"), None, None) => match nix::unistd::read(fd, &mut rx) {
+                Ok(n) if n > 0 => {
+                    listener = true;
+                    Some(hex(&rx[..n]))
+                }
+                Ok(_) | Err(nix::errno::Errno::EAGAIN) => {
+                    listener = true;
+                    Some("-".to_string())
+                }
+                Err(_) => {
+                    listener = false;
+                    Some("-".to_string())
+                }
+            },
+            (Some("t"), None, None) => {
+                Some(format!("{} {intervals}", inst.true_polarisation().norm()))
+            }
+            _ => {
+                protocol_error = Some(line.clone());
+                break;
+            }
+        };
+        if let Some(text) = answer
+            && writeln!(to_child, "{text}")
+                .and_then(|_| to_child.flush())
+                .is_err()
+        {
+            break;
+        }
+    }
+    drop(to_child);
+    let status = child
+        .wait()
+        .map_err(|e| CliError::failure(format!("board bridge: waiting for the child: {e}")))?;
+    if let Some(l) = protocol_error {
+        let _ = child.kill();
+        return Err(CliError::failure(format!(
+            "board bridge: request not understood: {l:?} (see `echolock board bridge --help`)"
+        )));
+    }
+    eprintln!(
+        "board bridge: {intervals} sample intervals simulated ({:.3} s)",
+        intervals as f64 / fs_hz
+    );
+    if status.success() {
+        Ok(())
+    } else {
+        Err(CliError::failure(format!(
+            "board bridge: `{program}` {status}"
+        )))
+    }
 }
