@@ -21,7 +21,7 @@ const fs = require('fs');
 
 const USAGE = `harness.js --elf FILE --bootrom FILE [--duration-s T] [--dac-address ADDR|none|nak]
     [--flash FILE] [--hang-at-s T] [--panic-at-s T] [--cut-power-at-program N] [--stats FILE]
-    [--profile-until-s T]`;
+    [--profile-until-s T] [--cycles-from-s T]`;
 
 function fail(message) {
   process.stderr.write(`firmware/emulate: ${message}\n`);
@@ -39,6 +39,7 @@ function parseArgs(argv) {
     cutPowerAtProgram: null,
     stats: null,
     profileUntilS: null,
+    cyclesFromS: null,
     panicAtS: null,
     validateOnly: false,
   };
@@ -63,6 +64,9 @@ function parseArgs(argv) {
       case '--stats': o.stats = value(); break;
       case '--duration-s':
         o.durationS = number(a, value(), (v) => v > 0 && v <= 3600, 'a number of seconds in (0, 3600]');
+        break;
+      case '--cycles-from-s':
+        o.cyclesFromS = number(a, value(), (v) => v >= 0, 'a number of seconds ≥ 0');
         break;
       case '--profile-until-s':
         o.profileUntilS = number(a, value(), (v) => v > 0, 'a number of seconds > 0');
@@ -511,6 +515,40 @@ const TIMER_EXCEPTION = 16;
 let isrEntered = null;
 let isrCycles = 0;
 const isr = { n: 0, total: 0, max: 0, maxAtS: 0, maxIndex: 0, list: [] };
+// Each interrupt classed by what it ran (functions of the image the PC entered): a telemetry
+// frame encoded; a period's last sample (its averages); a period's end processed in the
+// interrupt itself (the main loop had not done it in time).
+const MARKS = [
+  ['telemetry', /echolock_protocol5frame6encode|echolock_protocol::frame::encode/],
+  ['period_end', /period_averages/],
+  ['period_work', /process_period/],
+];
+const markRanges = (() => {
+  const functions = elfFunctions(opt.elf);
+  return MARKS.map(([name, re]) => {
+    const f = functions.filter((x) => re.test(x.name));
+    return { name, ranges: f.map((x) => [x.value, x.value + x.size]) };
+  });
+})();
+let isrMarks = 0;
+function markOf(pc) {
+  let m = 0;
+  for (let k = 0; k < markRanges.length; k++) {
+    for (const [lo, hi] of markRanges[k].ranges) if (pc >= lo && pc < hi) m |= 1 << k;
+  }
+  return m;
+}
+const classes = new Map(); // class name → { count, total, max }
+function classify(marks, c) {
+  const names = markRanges.filter((_, k) => marks & (1 << k)).map((r) => r.name);
+  // A period's work done in the interrupt is its own class, whatever else the sample did.
+  const name = names.includes('period_work') ? 'period_work' : names.length ? names.join('+') : 'plain';
+  const e = classes.get(name) ?? { count: 0, total: 0, max: 0 };
+  e.count++;
+  e.total += c;
+  e.max = Math.max(e.max, c);
+  classes.set(name, e);
+}
 let cycles = 0;
 let idleCycles = 0;
 
@@ -532,6 +570,13 @@ function finish(reason) {
     usb_enumerated: enumerated,
     dac: { kind: opt.dac.kind, address: opt.dac.address ?? null, code: dac.code, writes: dac.writes, naks: dac.naks, history: dac.history },
     interrupt_cycles: { count: isr.n, mean, max: isr.max, max_at_s: isr.maxAtS, max_index: isr.maxIndex, p50: pct(0.5), p99: pct(0.99), p999: pct(0.999) },
+    // By what the interrupt ran (from --cycles-from-s on): `plain`, `telemetry`,
+    // `period_end`, `period_end+telemetry`, `period_work` (a period's end processed in the
+    // interrupt).
+    interrupt_cycles_by_kind: Object.fromEntries(
+      [...classes].map(([k, e]) => [k, { count: e.count, mean: e.total / e.count, max: e.max }]),
+    ),
+    interrupt_cycles_from_s: opt.cyclesFromS ?? 0,
     cpu_cycles: cycles,
     sleeping_cycles: idleCycles,
     true_polarisation: Number(truth[0]),
@@ -656,8 +701,10 @@ while (now() < endNs) {
         if (isrEntered === null) {
           isrEntered = true;
           isrCycles = 0;
+          isrMarks = 0;
         }
         isrCycles += c;
+        isrMarks |= markOf(core.PC);
       } else if (isrEntered !== null) {
         isr.n++;
         isr.total += isrCycles;
@@ -667,6 +714,7 @@ while (now() < endNs) {
           isr.maxIndex = isr.n;
         }
         if (isr.list.length < 200000) isr.list.push(isrCycles);
+        if (now() >= (opt.cyclesFromS ?? 0) * 1e9) classify(isrMarks, isrCycles);
         isrEntered = null;
       }
     }

@@ -185,6 +185,8 @@ fn real_image_locks_closed_loop_and_streams_every_frame() {
             "14",
             "--dac-address",
             "0x62",
+            "--cycles-from-s",
+            "2",
             "--stats",
             stats.to_str().unwrap(),
         ],
@@ -204,6 +206,16 @@ fn real_image_locks_closed_loop_and_streams_every_frame() {
         .output()
         .unwrap();
     let (_, s) = finish(child, &stats);
+    // The README's cycle figures: the sample interrupt by what it ran, from 2 s of emulated
+    // time on (after the boot and the restart the settings cause).
+    eprintln!(
+        "sample interrupt cycles by kind: {}",
+        s["interrupt_cycles_by_kind"]
+    );
+    let kinds = &s["interrupt_cycles_by_kind"];
+    for k in ["plain", "telemetry", "period_end"] {
+        assert!(kinds[k]["count"].as_u64().unwrap_or(0) > 0, "{k}: {kinds}");
+    }
     let log_err = String::from_utf8_lossy(&log.stderr);
     let summary: Value = serde_json::from_slice(&log.stdout)
         .unwrap_or_else(|e| panic!("logger output: {e}; {log_err}"));
@@ -416,8 +428,7 @@ fn a_hang_or_a_panic_resets_by_the_watchdog_with_the_dac_at_zero() {
         let code_at = |t: f64| {
             history
                 .iter()
-                .filter(|h| h[0].as_f64().unwrap() <= t)
-                .last()
+                .rfind(|h| h[0].as_f64().unwrap() <= t)
                 .map(|h| h[1].as_u64().unwrap())
         };
         // Driven by the loop before; at mid-scale (2048: zero current) right after the
