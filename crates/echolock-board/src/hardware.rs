@@ -48,4 +48,11 @@ pub struct Hardware {
     pub name: &'static str,
     /// Highest `sample_rate_hz` accepted (Hz).
     pub max_sample_rate_hz: f32,
+    /// Sample intervals from the sample that computes a DAC code to the one at whose start
+    /// it is written: 0, written at once (the virtual board); 1, written at the start of the
+    /// next sample, at the same point of every sample whatever the computation took (the
+    /// RP2040 firmware). The method's response model adds it to the instrument's delays
+    /// (`response_tau_s`, `response_fixed_delay_s`, which are the instrument's, from the
+    /// DAC's output on); the settings reported stay as given.
+    pub output_delay_samples: u8,
 }

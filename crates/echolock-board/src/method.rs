@@ -127,7 +127,14 @@ impl Method {
                     min: hw.adc.min_volts(),
                     max: hw.adc.max_volts(),
                 };
-                let config = SpinRotatorConfig::new(&b.controller, &b.instrument, guard)
+                // The board's own output delay is part of the response the method models.
+                let mut instrument = b.instrument;
+                if hw.output_delay_samples > 0 {
+                    let d = hw.output_delay_samples as f32 / instrument.sample_rate_hz;
+                    instrument.response_tau_s += d;
+                    instrument.response_fixed_delay_s += d;
+                }
+                let config = SpinRotatorConfig::new(&b.controller, &instrument, guard)
                     .map_err(|e| refusal(&e))?;
                 let dac_max = config.dac_limited_max_amplitude_a(&hw.dac);
                 let max = b.controller.max_amplitude_a;

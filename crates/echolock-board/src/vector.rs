@@ -75,6 +75,7 @@ pub fn vector_hardware() -> Result<Hardware, SettingError> {
         adc: DetectorAdc::new(12, 3.3)?,
         name: "vector",
         max_sample_rate_hz: 100_000.0,
+        output_delay_samples: 0,
     })
 }
 

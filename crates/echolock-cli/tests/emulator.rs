@@ -182,7 +182,7 @@ fn real_image_locks_closed_loop_and_streams_every_frame() {
         &elf,
         &[
             "--duration-s",
-            "14",
+            "24",
             "--dac-address",
             "0x62",
             "--cycles-from-s",
@@ -266,7 +266,9 @@ fn real_image_locks_closed_loop_and_streams_every_frame() {
     eprintln!("locked {locked_at:.2} s after the settings were applied");
     assert!(locked_at < 10.0, "locked at {locked_at} s");
     let truth = s["true_polarisation"].as_f64().unwrap();
-    // |P|: the mean of the read-outs (one per period) once locked.
+    // |P|: the mean of the read-outs (one per period) once locked, over the ≈ 14 s that
+    // follow the lock (≈ 70 periods: the first 20 alone read ≈ 1 % low, the method still
+    // settling after the restart's stalls; README, firmware section).
     let mut per_period = std::collections::BTreeMap::new();
     for t in telemetry.iter().filter(|t| t["locked"] == true) {
         per_period.insert(
@@ -275,7 +277,7 @@ fn real_image_locks_closed_loop_and_streams_every_frame() {
         );
     }
     assert!(
-        per_period.len() >= 10,
+        per_period.len() >= 50,
         "{} locked periods",
         per_period.len()
     );

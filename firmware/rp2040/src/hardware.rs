@@ -42,5 +42,7 @@ pub fn hardware() -> Result<Hardware, SettingError> {
         adc: DetectorAdc::new(ADC_BITS, ADC_FULL_SCALE_V)?,
         name: "rp2040",
         max_sample_rate_hz: MAX_SAMPLE_RATE_HZ,
+        // The DAC gets each code at the start of the next sample (`main.rs`, `tick`).
+        output_delay_samples: 1,
     })
 }

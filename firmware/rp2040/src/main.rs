@@ -1,9 +1,11 @@
 //! echolock board firmware for the Raspberry Pi Pico (RP2040, Cortex-M0+ at 125 MHz, no FPU).
 //!
 //! * A fixed-rate loop on the timer's alarm 0 interrupt: at each tick the ADC converts the
-//!   electrometer's output, [`echolock_board::Board::sample`] runs the method (the
-//!   spin-rotator) and the MCP4725 gets the new code by an I²C fast write ([`i2c`]: every
-//!   wait bounded, every NAK counted in the telemetry's `hardware_errors`). The next alarm is
+//!   electrometer's output, the MCP4725 gets the code the previous tick computed by an I²C
+//!   fast write ([`i2c`]: every wait bounded, every NAK counted in the telemetry's
+//!   `hardware_errors`), at the same point of every sample, and
+//!   [`echolock_board::Board::sample`] runs the method (the spin-rotator) for the next code:
+//!   a fixed one-sample output delay, part of the method's response model. The next alarm is
 //!   due at an absolute time (nanosecond bookkeeping, so the mean rate is exact); a tick that
 //!   comes too late is skipped and counted in the telemetry's `overruns`. The tick feeds the
 //!   watchdog (1 s): a hang resets the chip, and the boot sets the DAC to mid-scale (zero
@@ -107,6 +109,8 @@ struct SampleLoop {
     detector: Detector,
     dac: Dac,
     dac_present: bool,
+    /// The DAC code computed at the last sample, written at the start of the next.
+    next_code: u16,
     /// A DAC write is queued on the bus.
     dac_busy: bool,
     since_probe: u32,
@@ -175,7 +179,11 @@ impl SampleLoop {
                 }
             }
         }
-        let out = self.board.sample(code);
+        // The code the previous sample computed, written here, at the same point of every
+        // sample (right after the conversion), whatever the computation takes: a fixed
+        // one-sample output delay, which the method's model includes
+        // (`Hardware::output_delay_samples`).
+        let out = self.next_code;
         if self.dac_present {
             // Queued, not waited for: the bus sends it while the loop goes on.
             match self.dac.fast_write_bytes(out) {
@@ -197,6 +205,7 @@ impl SampleLoop {
                 }
             }
         }
+        self.next_code = self.board.sample(code);
         self.next_ns += self.period_ns;
         let now = self.now_ns();
         if self.next_ns < now + LEAD_NS {
@@ -494,6 +503,7 @@ fn main() -> ! {
         detector,
         dac,
         dac_present: found.is_some(),
+        next_code: DAC_MID,
         dac_busy: false,
         since_probe: 0,
         alarm,

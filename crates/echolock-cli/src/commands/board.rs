@@ -404,6 +404,7 @@ fn start_board<S: SettingsStore>(
         adc,
         name: "virtual",
         max_sample_rate_hz: 100_000.0,
+        output_delay_samples: 0,
     };
     let defaults = BoardSettings {
         board: BoardOptions::default(),
