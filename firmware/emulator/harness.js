@@ -430,12 +430,15 @@ function frameScanner(onFrame) {
     block = [];
   };
 }
-const link = { commands: [], replies: [], telemetry: 0, hello: 0 };
+const link = { commands: [], replies: [], telemetry: 0, hello: 0, firstTelemetryS: null };
 const scanFromHost = frameScanner((seq, index) => {
   if (index === 3 && link.commands.length < 1000) link.commands.push({ seq, at_s: now() / 1e9 });
 });
 const scanToHost = frameScanner((seq, index, first) => {
-  if (index === 0) link.telemetry++;
+  if (index === 0) {
+    link.telemetry++;
+    if (link.firstTelemetryS === null) link.firstTelemetryS = now() / 1e9;
+  }
   else if (index === 1) link.hello++;
   else if (index === 2 && link.replies.length < 1000) link.replies.push({ to_seq: first, at_s: now() / 1e9 });
 });
@@ -583,6 +586,9 @@ function finish(reason) {
     flash_programs: programs,
     link: {
       telemetry_frames: link.telemetry,
+      // Emulated time from power-up (the last one, after a watchdog reset: the whole run's
+      // clock) of the first telemetry frame the board sent.
+      first_telemetry_s: link.firstTelemetryS,
       hello_frames: link.hello,
       commands: link.commands,
       replies: link.replies,

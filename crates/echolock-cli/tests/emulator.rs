@@ -389,6 +389,11 @@ fn a_missing_or_naking_dac_is_reported_and_usb_keeps_answering() {
             let e = t["hardware_errors"].as_u64().unwrap();
             assert!(e + 1 >= k && e <= k, "{mode}: {t}");
         }
+        // Reported within 1 s of power-up: the first frame the board sends (after USB
+        // enumerates) already counts the missing DAC (checked above for every frame logged).
+        let first = s["link"]["first_telemetry_s"].as_f64().unwrap();
+        eprintln!("{mode}: first telemetry frame {first:.3} s after power-up");
+        assert!(first < 1.0, "{mode}: first telemetry at {first} s");
         // USB answered while the loop ran: the `get` above, and the replies the emulator saw.
         assert_eq!(s["link"]["replies"].as_array().unwrap().len(), 1, "{mode}");
     }
