@@ -453,6 +453,7 @@ function attachUsb() {
   cdc.onDeviceConnected = () => {
     enumerated = true;
     note('USB: enumerated (CDC-ACM configured, DTR set)');
+    clock.createAlarm(askSerialNumber).schedule(1e6);
   };
   // A bulk OUT buffer the firmware arms while the host has nothing to send waits (a real
   // host NAKs until it has data); rp2040js' host would complete it at once with nothing, or,
@@ -481,6 +482,48 @@ function attachUsb() {
   };
 }
 
+// The flash chip's unique ID (command 4Bh through the SSI, which rp2040js passes through
+// without a flash behind it): answered here, the rest of the SSI left as rp2040js has it.
+const FLASH_UNIQUE_ID = [0xe6, 0x60, 0x58, 0x38, 0x83, 0x1a, 0x2b, 0x2c];
+const FLASH_UNIQUE_ID_HEX = FLASH_UNIQUE_ID.map((b) => b.toString(16).padStart(2, '0')).join('').toUpperCase();
+function attachFlashId(ssi) {
+  const DR0 = 0x60;
+  const write = ssi.writeUint32.bind(ssi);
+  const read = ssi.readUint32.bind(ssi);
+  let step = -1; // bytes of a 4Bh command sent so far (-1: none running)
+  const answers = [];
+  ssi.writeUint32 = (offset, value) => {
+    if (offset === DR0 && (step >= 0 || value === 0x4b)) {
+      step++;
+      answers.push(step >= 5 ? FLASH_UNIQUE_ID[step - 5] : 0);
+      if (step === 12) step = -1;
+      return;
+    }
+    write(offset, value);
+  };
+  ssi.readUint32 = (offset) => (offset === DR0 && answers.length ? answers.shift() : read(offset));
+}
+
+// The USB serial number (string descriptor 3), asked for once the device is configured.
+let usbSerialNumber = null;
+function askSerialNumber() {
+  const usb = mcu.usbCtrl;
+  const onWrite = usb.onEndpointWrite;
+  usb.onEndpointWrite = (endpoint, buffer) => {
+    if (endpoint === 0 && buffer.length >= 2 && buffer[1] === 3) {
+      let text = '';
+      for (let i = 2; i + 1 < buffer[0] && i + 1 < buffer.length; i += 2) text += String.fromCharCode(buffer[i] | (buffer[i + 1] << 8));
+      usbSerialNumber = text;
+      usb.onEndpointWrite = onWrite;
+      note(`USB: serial number "${text}"`);
+      return;
+    }
+    onWrite(endpoint, buffer);
+  };
+  // GET_DESCRIPTOR (string 3, US English).
+  usb.sendSetupPacket(new Uint8Array([0x80, 0x06, 0x03, 0x03, 0x09, 0x04, 0xff, 0x00]));
+}
+
 let resets = 0;
 let stopped = false;
 function powerUp() {
@@ -493,6 +536,7 @@ function powerUp() {
   mcu.flash.set(flash);
   mcu.onBreak = onBreak;
   attachDac(mcu.i2c[0]);
+  attachFlashId(mcu.peripherals[0x18000]);
   attachAdc(mcu.adc);
   attachUsb();
   enumerated = false;
@@ -571,6 +615,8 @@ function finish(reason) {
     sample_rate_hz: sampleRateHz,
     watchdog_resets: resets,
     usb_enumerated: enumerated,
+    usb_serial_number: usbSerialNumber,
+    flash_unique_id: FLASH_UNIQUE_ID_HEX,
     dac: { kind: opt.dac.kind, address: opt.dac.address ?? null, code: dac.code, writes: dac.writes, naks: dac.naks, history: dac.history },
     interrupt_cycles: { count: isr.n, mean, max: isr.max, max_at_s: isr.maxAtS, max_index: isr.maxIndex, p50: pct(0.5), p99: pct(0.99), p999: pct(0.999) },
     // By what the interrupt ran (from --cycles-from-s on): `plain`, `telemetry`,

@@ -224,6 +224,8 @@ fn real_image_locks_closed_loop_and_streams_every_frame() {
     assert_eq!(summary["gaps"], 0, "{summary}");
     assert_eq!(summary["decode_errors"], 0, "{summary}");
     assert_eq!(s["usb_enumerated"], true);
+    // The USB serial number is the flash chip's unique ID (the emulator's, in hex).
+    assert_eq!(s["usb_serial_number"], s["flash_unique_id"], "{s}");
     assert_eq!(s["watchdog_resets"], 0);
     // The boot's search: 0x60 and 0x61 do not acknowledge their address, 0x62 answers.
     assert_eq!(s["dac"]["naks"], 2, "{}", s["dac"]);

@@ -63,6 +63,68 @@ unsafe fn erase_or_program_in_ram(f: &FlashFunctions, offset: u32, page: *const 
     }
 }
 
+/// Read the flash chip's 64-bit unique ID (command 4Bh: four dummy bytes, then the ID) with
+/// chip select forced low, as the Pico SDK's `flash_get_unique_id` does. Runs from RAM,
+/// touching only SSI and IO_QSPI registers, ROM routines and RAM.
+///
+/// # Safety
+/// As [`erase_or_program_in_ram`].
+#[allow(unsafe_code)] // raw SSI registers and ROM calls while XIP is off
+#[inline(never)]
+#[unsafe(link_section = ".data.ram_func")]
+unsafe fn unique_id_in_ram(f: &FlashFunctions, id: &mut [u8; 8]) {
+    const SSI_SR: *mut u32 = 0x1800_0028 as *mut u32;
+    const SSI_DR0: *mut u32 = 0x1800_0060 as *mut u32;
+    /// IO_QSPI GPIO_QSPI_SS_CTRL: OUTOVER (bits 8–9) 2 drives CSn low, 3 high.
+    const SS_CTRL: *mut u32 = 0x4001_800c as *mut u32;
+    const SR_TFNF: u32 = 1 << 1;
+    const SR_RFNE: u32 = 1 << 3;
+    const N: usize = 1 + 4 + 8;
+    // SAFETY: the caller guarantees that nothing reads flash meanwhile; the addresses are the
+    // RP2040's SSI and IO_QSPI registers (datasheet §4.10.13, §2.19.6.2).
+    unsafe {
+        (f.connect_internal_flash)();
+        (f.flash_exit_xip)();
+        let ctrl = core::ptr::read_volatile(SS_CTRL) & !(3 << 8);
+        core::ptr::write_volatile(SS_CTRL, ctrl | (2 << 8));
+        let (mut tx, mut rx) = (0usize, 0usize);
+        // At most 14 bytes in flight (the FIFOs hold 16), as the SDK's `flash_do_cmd`.
+        while tx < N || rx < N {
+            let sr = core::ptr::read_volatile(SSI_SR);
+            if sr & SR_TFNF != 0 && tx < N && tx - rx < 14 {
+                core::ptr::write_volatile(SSI_DR0, if tx == 0 { 0x4B } else { 0 });
+                tx += 1;
+            }
+            if sr & SR_RFNE != 0 && rx < N {
+                let b = core::ptr::read_volatile(SSI_DR0) as u8;
+                if rx >= 5 {
+                    id[rx - 5] = b;
+                }
+                rx += 1;
+            }
+        }
+        core::ptr::write_volatile(SS_CTRL, ctrl | (3 << 8));
+        // Also releases the chip-select override (the ROM's flash_flush_cache).
+        (f.flash_flush_cache)();
+        (f.enter_xip)();
+    }
+}
+
+/// The flash chip's 64-bit unique ID: the board's USB serial number (interrupts are off
+/// meanwhile; call it at boot).
+pub fn unique_id() -> [u8; 8] {
+    let mut id = [0u8; 8];
+    with_flash_functions(|f| {
+        // SAFETY: interrupts are off (`with_flash_functions`); core 1 sleeps in the ROM; the
+        // firmware uses no DMA.
+        #[allow(unsafe_code)]
+        unsafe {
+            unique_id_in_ram(f, &mut id)
+        }
+    });
+    id
+}
+
 /// The settings sector.
 pub struct FlashStore;
 
@@ -70,9 +132,8 @@ pub struct FlashStore;
 #[derive(Debug)]
 pub struct OutOfSector;
 
-/// Run the ROM routine: erase the sector (`page` null) or program one page at `offset`
-/// within it.
-fn flash_op(offset: u32, page: *const u8) {
+/// Run `op` with the ROM's flash functions and the RAM copy of boot2, interrupts off.
+fn with_flash_functions(op: impl FnOnce(&FlashFunctions)) {
     // The second-stage boot loader, copied while XIP still works; calling it at the end
     // puts the flash back into fast quad-SPI XIP (the ROM's own `flash_enter_cmd_xip`
     // would leave the slow 03h read mode).
@@ -96,11 +157,18 @@ fn flash_op(offset: u32, page: *const u8) {
         flash_flush_cache: rom_data::flash_flush_cache::ptr(),
         enter_xip,
     };
-    cortex_m::interrupt::free(|_| {
-        // SAFETY: interrupts are off; core 1 sleeps in the ROM; the firmware uses no DMA.
+    cortex_m::interrupt::free(|_| op(&f));
+}
+
+/// Run the ROM routine: erase the sector (`page` null) or program one page at `offset`
+/// within it.
+fn flash_op(offset: u32, page: *const u8) {
+    with_flash_functions(|f| {
+        // SAFETY: interrupts are off (`with_flash_functions`); core 1 sleeps in the ROM; the
+        // firmware uses no DMA.
         #[allow(unsafe_code)]
         unsafe {
-            erase_or_program_in_ram(&f, offset, page);
+            erase_or_program_in_ram(f, offset, page);
         }
     });
 }

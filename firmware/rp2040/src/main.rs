@@ -537,10 +537,19 @@ fn main() -> ! {
         &mut pac.RESETS,
     ));
     let mut serial = SerialPort::new(&usb_bus);
+    // The serial number: the flash chip's unique ID in hex, so that boards on one host differ.
+    let id = flash::unique_id();
+    let mut serial_text = [0u8; 16];
+    for (i, b) in id.iter().enumerate() {
+        const HEX: &[u8; 16] = b"0123456789ABCDEF";
+        serial_text[2 * i] = HEX[(b >> 4) as usize];
+        serial_text[2 * i + 1] = HEX[(b & 0xF) as usize];
+    }
+    let serial_number = core::str::from_utf8(&serial_text).unwrap_or("rp2040");
     let strings = [StringDescriptors::default()
         .manufacturer("echolock")
         .product("echolock board")
-        .serial_number("rp2040")];
+        .serial_number(serial_number)];
     let Ok(builder) = UsbDeviceBuilder::new(&usb_bus, UsbVidPid(0x16c0, 0x27dd)).strings(&strings)
     else {
         halt()
