@@ -76,6 +76,7 @@ pub fn vector_hardware() -> Result<Hardware, SettingError> {
         adc: DetectorAdc::new(12, 3.3)?,
         name: "vector",
         max_sample_rate_hz: 100_000.0,
+        output_delay_samples: 0,
     })
 }
 
@@ -125,7 +126,8 @@ pub fn run_with_idle<W: Write, C: Clock>(
     idle_every: Option<u32>,
 ) -> Result<Cost, core::fmt::Error> {
     let hw = vector_hardware().map_err(|_| core::fmt::Error)?;
-    let mut store = MemoryStore::default();
+    // Two slots: the emulated Cortex-M0 has little RAM.
+    let mut store = MemoryStore::<{ crate::store::SLOT * 2 }>::default();
     // The controller is told the vector's instrument (below): one detector pole at 15 Hz,
     // the delay of 6 samples, a single velocity (no wavelength spread). Told the paper's
     // instrument instead (a second pole at 84.6 Hz, 0.33 ms more delay), its model is off by
