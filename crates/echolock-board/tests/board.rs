@@ -144,19 +144,30 @@ fn accepted_settings_apply_together_are_stored_and_survive_a_reset() {
     let (Method::SpinRotator(old), Method::SpinRotator(new)) = (before, *b.method());
     assert_eq!(old.state, new.state);
     assert_ne!(old.config, new.config);
-    // A sampling change restarts it.
+    // A sampling change restarts it (at 4 Hz the acquisition's stability limit is
+    // 4/(2π) = 0.64 Hz, below the default bandwidth: both change together).
     b.receive(
-        &command(42, set(&[("sawtooth_frequency_hz", "4")])),
+        &command(
+            42,
+            set(&[
+                ("sawtooth_frequency_hz", "4"),
+                ("acquisition_bandwidth_hz", "0.5"),
+            ]),
+        ),
         &mut store,
     );
     let r = replies(&frames_out(&mut b, &mut d));
-    assert!(matches!(
-        r[0].outcome,
-        Outcome::Applied {
-            restarted: true,
-            ..
-        }
-    ));
+    assert!(
+        matches!(
+            r[0].outcome,
+            Outcome::Applied {
+                restarted: true,
+                ..
+            }
+        ),
+        "{:?}",
+        r[0]
+    );
     assert_eq!(store.writes, 2);
 
     // Reset: the stored settings come back.
