@@ -300,12 +300,12 @@ impl Process<Option<&TrackerMeasurement>, TrackerOutcome, AmplitudeTrackerState>
             st.predict(self);
             return none;
         }
-        for i in 0..STATE {
-            st.state[i] += step[i];
-            for j in 0..STATE {
-                st.covariance[i][j] = 0.5 * (post[i][j] + post[j][i]);
-            }
+        for (s, d) in st.state.iter_mut().zip(step) {
+            *s += d;
         }
+        // The posterior covariance, symmetrised.
+        st.covariance =
+            core::array::from_fn(|i| core::array::from_fn(|j| 0.5 * (post[i][j] + post[j][i])));
         st.cusum = (gp, gm);
         let [vc, vw] = m.nuisance_variances();
         if vc.is_finite() && vw.is_finite() {
