@@ -199,6 +199,18 @@ impl AmplitudeTrackerState {
         self.state[THETA]
     }
 
+    /// Keep `θ̂` within `[lo, hi]` (ln A, the amplitude limits): an estimate beyond them
+    /// cannot be commanded, so every period would run at the limit, away from the estimate,
+    /// and never be taken as a measurement of it (the estimate would stay where it is).
+    pub fn clamp_log_amplitude(&mut self, lo: f32, hi: f32) {
+        let t = self.state[THETA];
+        if t > hi {
+            self.state[THETA] = hi;
+        } else if t < lo {
+            self.state[THETA] = lo;
+        }
+    }
+
     /// `P⁻_θθ`, the variance of `θ̂` as a prediction for the next period.
     #[inline]
     pub fn variance(&self) -> f32 {

@@ -537,3 +537,29 @@ fn locks_at_11_mev_from_both_sides_at_every_phase() {
         times[times.len() - 1]
     );
 }
+
+/// A hand-over from a noisy acquisition at |P| 0.03 (white-noise case, sample phase 6.0,
+/// seed 29017) put the estimate at 1.44 a0, beyond the 1-A limit (1.36 a0): every period
+/// then ran at the limit, 5.6 % from the estimate, none was taken as a measurement, and
+/// the loop held there for good (found by the operating-range Monte Carlo). The estimate
+/// is now kept within the amplitude limits: the loop recovers and tracks within 3 % of a0
+/// by 60 s.
+#[test]
+fn an_estimate_beyond_the_amplitude_limit_does_not_stick() {
+    use echolock_runs::compare::Case;
+    let base = Config::default();
+    let mut c = Case::White.apply(&base);
+    c.sample.polarisation = 0.03 / c.beam.polarisation;
+    c.sample.phase_rad = 6.0;
+    c.run.seed = base.run.seed.wrapping_add(1000 * 29 + 17);
+    c.run.duration_s = 60.0;
+    let mut p = Periods(Vec::new());
+    run_closed_loop(&c, None, &mut p).unwrap();
+    let last = p.0.last().unwrap();
+    let off = last.amplitude_a / last.perfect_amplitude_a - 1.0;
+    println!(
+        "|P| 0.03, seed 29017: at 60 s a/a0 − 1 = {off:+.4}, tracking {}",
+        last.tracking
+    );
+    assert!(last.tracking && off.abs() < 0.03, "a/a0 − 1 = {off}");
+}

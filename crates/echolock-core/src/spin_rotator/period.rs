@@ -238,6 +238,10 @@ impl SpinRotatorConfig {
                     AmplitudeTrackerState::start(st.acquisition_log_amplitude, p0, m.as_ref());
             }
             st.tracker.cusum = (0.0, 0.0);
+            st.tracker.clamp_log_amplitude(
+                libm::logf(self.min_amplitude_a),
+                libm::logf(self.max_amplitude_a),
+            );
             st.mode = Mode::Tracking;
             st.p_ref_n = st.p_ref_n.min(1);
             st.p_ref_cusum = 0.0;
@@ -307,6 +311,10 @@ impl SpinRotatorConfig {
             self.acquire(st, p, h, o, log_a);
             return;
         }
+        st.tracker.clamp_log_amplitude(
+            libm::logf(self.min_amplitude_a),
+            libm::logf(self.max_amplitude_a),
+        );
         st.amplitude_new_a = self.clamp_amplitude(libm::expf(st.tracker.log_amplitude()));
         // Holding: the period's gain is below a tenth of the steady state's for its own
         // noise, K < 0.1 √(q/R), i.e. q R > 100 P⁻² (|P| has all but vanished).
