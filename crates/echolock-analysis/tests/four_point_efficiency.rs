@@ -1,9 +1,11 @@
 //! Monte Carlo of the four-point estimator on counting (Poisson) data with the paper's
 //! numbers (C′ = 1 nA, 3.6e5 counts/s at C, |P| = 0.3582, δ = 0.4 rad, Ω = 4.273 rad/A,
 //! 1 s dwell, 71 ms settling): the reported uncertainties (pooled residual noise) match
-//! the observed scatter within 10 %, and the efficiency against the Cramér–Rao bounds is
-//! reported — against the four-point design's own bound, and against the PHYSICS.md §7
-//! limit for the counting time alone and for the whole time including the settling.
+//! the observed scatter within 10 %, and the efficiency against the Cramér–Rao bounds — the
+//! four-point design's own bound and the PHYSICS.md §7 limit (counting time) — is what least
+//! squares on counts must give (its sandwich covariance) to 3 Monte Carlo standard errors;
+//! the §7 limit is checked against a quadrature of its Fisher information. The efficiency
+//! including the settling time is printed.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use echolock_analysis::cramer_rao::{ReadingNoise, SignalModel, bounds, poisson_even};
@@ -140,17 +142,55 @@ fn four_point_efficiency_against_cramer_rao() {
     eprintln!(
         "  efficiency vs the §7 limit, incl. settling time: |P| {e_total_p:.3}, δ {e_total_d:.3}"
     );
-    // The least-squares estimator is (nearly) efficient for its design: within the MC error
-    // (2/√trials ≈ 1.4 % on a variance ratio) plus the small loss of unweighted least squares.
-    for e in [e_design_p, e_design_d] {
-        assert!((0.95..1.03).contains(&e), "{e}");
+    // What the efficiencies must be: unweighted least squares on Poisson readings has the
+    // sandwich covariance X⁺ V X⁺ᵀ (V = the true counting variances), first-order propagated
+    // to |P| and δ; evaluated at the noiseless readings, it is the variance the Monte Carlo
+    // should show, and bound / it the efficiency it should find. The Monte Carlo's own error
+    // on a variance is √(2/(trials − 1)) = 1.0 % (Gaussian-distributed estimates); the
+    // efficiencies must agree with the expected ones to 3 of those, above and below.
+    let exact: Vec<f64> = currents.iter().map(|&i| truth.mean(i)).collect();
+    let sandwich = design
+        .estimate(&design.fit(&exact).unwrap(), NoiseModel::Shot(1.0 / s), bkg)
+        .unwrap();
+    let (sw_p, sw_d) = (sandwich.p_mag_err.powi(2), sandwich.phase_err_rad.powi(2));
+    let mc = 3.0 * (2.0 / (trials - 1) as f64).sqrt();
+    let expected = [
+        (
+            "design |P|",
+            e_design_p,
+            design_bound.var_polarisation / sw_p,
+        ),
+        ("design δ", e_design_d, design_bound.var_phase_rad2 / sw_d),
+        ("§7 |P|", e_count_p, lim_p_count * to_p * to_p / sw_p),
+        ("§7 δ", e_count_d, lim_d_count / sw_d),
+    ];
+    for (name, got, want) in expected {
+        eprintln!("  {name}: efficiency {got:.4}, expected {want:.4}");
+        assert!(
+            (got / want - 1.0).abs() < mc,
+            "{name}: {got} against {want} ± {mc}"
+        );
+        // No estimator beats a Cramér–Rao bound; least squares loses a few per cent here.
+        assert!(want <= 1.0 + 1e-9 && want > 0.9, "{name}: expected {want}");
     }
-    // Dead time costs exactly the fraction of time not counted.
-    let frac = dwell_s / (dwell_s + settle_s);
-    assert!((e_total_p / e_count_p - frac).abs() < 1e-12);
-    assert!((e_total_d / e_count_d - frac).abs() < 1e-12);
-    // No estimator beats the limit.
-    for e in [e_count_p, e_count_d] {
-        assert!(e < 1.03, "{e}");
+    // The §7 limit itself, against its definition: the Fisher information of counts at
+    // rate ∝ 1 + P′cos θ (θ uniform over a period, N counts in all) per unit count is
+    // ⟨cos²θ/(1 + P′cos θ)⟩ for P′ and P′²⟨sin²θ/(1 + P′cos θ)⟩ for δ, here by midpoint
+    // quadrature (error ≪ 1e-9 for a smooth periodic integrand). Including the settling
+    // time, the counts are fewer by `dwell/(dwell + settle)` and the efficiency with them.
+    let k = 4096;
+    let (mut i_p, mut i_d) = (0.0, 0.0);
+    for j in 0..k {
+        let th = core::f64::consts::TAU * (j as f64 + 0.5) / k as f64;
+        let rate = 1.0 + visibility * th.cos();
+        i_p += th.cos().powi(2) / rate / k as f64;
+        i_d += visibility * visibility * th.sin().powi(2) / rate / k as f64;
+    }
+    for (n, lim_p, lim_d) in [
+        (n_count, lim_p_count, lim_d_count),
+        (n_total, lim_p_total, lim_d_total),
+    ] {
+        assert!((lim_p * n * i_p - 1.0).abs() < 1e-9, "var P′ {lim_p}");
+        assert!((lim_d * n * i_d - 1.0).abs() < 1e-9, "var δ {lim_d}");
     }
 }

@@ -113,6 +113,27 @@ mod tests {
         }
     }
 
+    /// Input without zeros costs one code byte per 254 bytes plus the final one, which is
+    /// `max_encoded_len`: the encoder writes exactly that many bytes, into a buffer of that
+    /// size but not one byte shorter.
+    #[test]
+    fn the_largest_overhead_fits_exactly() {
+        for (len, want) in [
+            (0usize, 1usize),
+            (1, 2),
+            (253, 254),
+            (254, 256),
+            (508, 511),
+            (1000, 1004),
+        ] {
+            assert_eq!(max_encoded_len(len), want, "{len}");
+            let input = [0x5Au8; 1000];
+            let mut out = [0u8; 1100];
+            assert_eq!(encode(&input[..len], &mut out[..want]), Some(want), "{len}");
+            assert_eq!(encode(&input[..len], &mut out[..want - 1]), None, "{len}");
+        }
+    }
+
     #[test]
     fn malformed_blocks_are_errors() {
         assert_eq!(

@@ -6,6 +6,7 @@ use echolock_protocol::{
     BoardInfo, CRC, Change, Command, DecodeError, MAX_CHANGES, MAX_WIRE_BYTES, Outcome,
     PROTOCOL_VERSION, Refusal, Reply, SettingsSource, Telemetry, bounded, cobs, decode_raw, encode,
 };
+use echolock_protocol::{EncodeError, MAX_FRAME_BYTES};
 use proptest::prelude::*;
 
 fn any_f32() -> impl Strategy<Value = f32> {
@@ -426,4 +427,165 @@ fn corrupted_stream_loses_only_damaged_frames() {
     }
     assert_eq!(lost, damaged_count);
     assert!(errors as usize >= damaged_count, "errors not counted");
+}
+
+/// The shortest frame is version, a one-byte `seq`, a one-byte message and the CRC: 7
+/// bytes. Anything shorter is `TooShort` even with a valid CRC; 7 bytes are read.
+#[test]
+fn frames_shorter_than_seven_bytes_are_too_short() {
+    let decode = |raw: &[u8]| decode_raw::<Record, Method>(raw);
+    for len in 0..7usize {
+        let mut raw: Vec<u8> = [2u8, 5, 9][..len.saturating_sub(4).min(3)].to_vec();
+        if len >= 4 {
+            raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
+        } else {
+            raw.resize(len, 0x11);
+        }
+        assert_eq!(raw.len(), len);
+        assert_eq!(decode(&raw), Err(DecodeError::TooShort), "{len} bytes");
+    }
+    let mut raw = vec![2u8, 5, 9];
+    raw.extend_from_slice(&CRC.checksum(&raw).to_le_bytes());
+    assert_eq!(decode(&raw), Err(DecodeError::UnknownMessage { seq: 5 }));
+}
+
+/// A settings record of `len` bytes, for frames of a chosen length.
+type Blob = heapless::Vec<u8, 400>;
+
+/// `Reply { to_seq: 1, Settings(blob) }` with a blob of `len` bytes `0x55`, and its raw
+/// frame as the wire-format table spells it: version 2, seq (one byte), Reply (2), to_seq 1,
+/// Settings (1), the length as a two-byte varint, the bytes, the CRC: `len + 11` bytes (for
+/// 128 ≤ len < 16384). The `seq` is chosen so that no byte of the CRC is zero: the frame then
+/// has no zero at all and COBS adds its largest overhead.
+fn blob_frame(len: usize) -> (echolock_protocol::Frame<Blob, Method>, Vec<u8>) {
+    assert!((128..16384).contains(&len));
+    let blob: Blob = core::iter::repeat_n(0x55, len).collect();
+    for seq in 1..100u8 {
+        let mut raw = vec![2, seq, 2, 1, 1, (len as u8 & 0x7F) | 0x80, (len >> 7) as u8];
+        raw.extend_from_slice(&blob);
+        let crc = CRC.checksum(&raw).to_le_bytes();
+        raw.extend_from_slice(&crc);
+        if !raw.contains(&0) {
+            assert_eq!(raw.len(), len + 11);
+            let frame = echolock_protocol::Frame {
+                seq: seq.into(),
+                message: echolock_protocol::Message::Reply(Reply {
+                    to_seq: 1,
+                    outcome: Outcome::Settings(blob),
+                }),
+            };
+            return (frame, raw);
+        }
+    }
+    unreachable!("some seq below 100 has a CRC without zero bytes")
+}
+
+/// The largest frame, `MAX_FRAME_BYTES` raw bytes without a zero, is `MAX_WIRE_BYTES` on the
+/// wire (320 + one COBS code per 254 bytes + the final code + two delimiters = 324), fits an
+/// output buffer of exactly that size (not one byte less) and decodes; one raw byte more is
+/// refused by the encoder, and by the decoder when it arrives anyway.
+#[test]
+fn the_largest_frame_fits_exactly() {
+    assert_eq!(MAX_FRAME_BYTES, 320);
+    let (frame, raw) = blob_frame(MAX_FRAME_BYTES - 11);
+    assert_eq!(raw.len(), MAX_FRAME_BYTES);
+    let mut wire = vec![0u8; MAX_WIRE_BYTES];
+    let n = encode(&frame, &mut wire).unwrap();
+    assert_eq!((n, MAX_WIRE_BYTES), (324, 324));
+    // Byte for byte: the raw frame between the delimiters.
+    let mut block = wire[1..n - 1].to_vec();
+    let k = cobs::decode_in_place(&mut block).unwrap();
+    assert_eq!(&block[..k], &raw[..]);
+    let mut short = vec![0u8; MAX_WIRE_BYTES - 1];
+    assert_eq!(encode(&frame, &mut short), Err(EncodeError::TooLong));
+    let mut d = echolock_protocol::FrameDecoder::<Blob, Method>::synchronised();
+    let got: Vec<_> = wire[..n].iter().filter_map(|&b| d.push(b)).collect();
+    assert_eq!(got, vec![Ok(frame)]);
+
+    let (frame, raw) = blob_frame(MAX_FRAME_BYTES - 10);
+    assert_eq!(
+        encode(&frame, &mut vec![0u8; 1000]),
+        Err(EncodeError::TooLong)
+    );
+    // Sent anyway (a peer with a larger limit): 321 decoded bytes, intact, are refused.
+    let mut block = vec![0u8; cobs::max_encoded_len(raw.len())];
+    let m = cobs::encode(&raw, &mut block).unwrap();
+    let mut d = echolock_protocol::FrameDecoder::<Blob, Method>::synchronised();
+    let got: Vec<_> = block[..m]
+        .iter()
+        .chain(&[0u8])
+        .filter_map(|&b| d.push(b))
+        .collect();
+    assert_eq!(got, vec![Err(DecodeError::TooLong)]);
+}
+
+/// `pending` counts the bytes of the open block: up to the buffer's size, then it stays
+/// there (the block is over-long), and back to 0 at a delimiter.
+#[test]
+fn pending_counts_the_open_block() {
+    let mut d = FrameDecoder::synchronised();
+    assert_eq!(d.pending(), 0);
+    for k in 1..=MAX_WIRE_BYTES + 5 {
+        assert_eq!(decode_all(&mut d, &[0x42]), vec![]);
+        assert_eq!(d.pending(), k.min(MAX_WIRE_BYTES));
+    }
+    assert_eq!(decode_all(&mut d, &[0]), vec![Err(DecodeError::TooLong)]);
+    assert_eq!(d.pending(), 0);
+}
+
+/// The errors' messages, as the logger prints them.
+#[test]
+fn decode_errors_say_what_happened() {
+    let text = |e: DecodeError| e.to_string();
+    assert_eq!(text(DecodeError::Crc), "CRC mismatch");
+    assert_eq!(text(DecodeError::TooLong), "frame longer than 320 bytes");
+    assert_eq!(
+        text(DecodeError::Version(1)),
+        "protocol version 1 (this side speaks version 2)"
+    );
+    assert_eq!(
+        text(DecodeError::UnknownMessage { seq: 9 }),
+        "unknown message in frame 9"
+    );
+}
+
+/// Texts are cut to capacity at a character boundary: never a partial UTF-8 sequence.
+#[test]
+fn texts_are_cut_at_a_character() {
+    assert_eq!(bounded::<8>("ping").as_str(), "ping");
+    // "é" is two bytes: "hé" is 3, and the "l" that would make 4 of a 3-byte string is cut.
+    assert_eq!(bounded::<3>("héllo").as_str(), "hé");
+    assert_eq!(bounded::<2>("hé").as_str(), "h");
+    let r = Refusal::formatted("gain", format_args!("{} above {:.1}", 7, 2.5));
+    assert_eq!((r.key.as_str(), r.reason.as_str()), ("gain", "7 above 2.5"));
+    assert_eq!(r.limit, None);
+    let long = "ü".repeat(100); // 200 bytes
+    let r = Refusal::formatted("k", format_args!("{long}"));
+    assert_eq!(r.reason.len(), 160);
+    assert_eq!(r.reason.as_str(), "ü".repeat(80));
+    let r = Refusal::new(&"x".repeat(50), &long);
+    assert_eq!((r.key.len(), r.reason.len()), (40, 160));
+}
+
+/// Corruption (a damaged block: length, COBS, CRC) is told apart from intact frames that are
+/// not understood and from the partial frame before the first delimiter: the logger counts
+/// only the first kind as link errors.
+#[test]
+fn corruption_is_told_apart_from_frames_not_understood() {
+    for e in [
+        DecodeError::TooLong,
+        DecodeError::Cobs,
+        DecodeError::TooShort,
+        DecodeError::Crc,
+    ] {
+        assert!(e.is_corruption(), "{e:?}");
+    }
+    for e in [
+        DecodeError::Unsynchronised,
+        DecodeError::Version(1),
+        DecodeError::Malformed,
+        DecodeError::UnknownMessage { seq: 3 },
+    ] {
+        assert!(!e.is_corruption(), "{e:?}");
+    }
 }

@@ -1,0 +1,118 @@
+#!/usr/bin/env bash
+# Issue 21: mutation testing with cargo-mutants over the modules the issue lists, each module
+# mutated in its own run and each mutant tested only with the tests of the crate that holds
+# the mutated code (`--test-package`). Installs the pinned cargo-mutants once (idempotent).
+#
+#   tools/mutants.sh                      # every module (days on this machine: README, Tests)
+#   tools/mutants.sh protocol four-point  # some, by name
+#   tools/mutants.sh calibration:0/40     # a sample: shard 0 of 40 (every 40th mutant, round robin)
+#
+# Modules (name: files):
+#   protocol     crates/echolock-protocol (all of it)
+#   four-point   the least-squares N-point fit (analysis/src/four_point.rs), the facility's
+#                reduction that calls it (facility/src/reduction.rs); the board's sequencer
+#                (core/src/four_point.rs) is in `core`
+#   calibration  analysis/src/calibration.rs
+#   response     analysis/src/response/
+#   core         core/src outside the spin-rotator's amplitude loop
+#   core-loop    the spin rotator's amplitude loop (spin_rotator/, amplitude_estimate.rs,
+#                amplitude_tracker.rs, error_detector.rs, window.rs)
+#
+# Environment:
+#   MUTANTS_OUT         results folder (default /tmp/echolock-mutants; one subfolder per
+#                       module, cargo-mutants' `mutants.out` layout: outcomes.json, caught.txt,
+#                       missed.txt, timeout.txt, unviable.txt)
+#   MUTANTS_JOBS        parallel mutants (default 1: a shared two-core machine)
+#   MUTANTS_BUDGET_MIN  wall-time budget per module in minutes (default 120); a module cut
+#                       off by it keeps the outcomes of the mutants it finished
+#   MUTANTS_TIMEOUT     test timeout per mutant in seconds (default 300)
+#
+# Builds go to $MUTANTS_OUT/target (kept between runs, so the dependencies build once) and
+# the mutated copies to $MUTANTS_OUT/tmp. The facility tests look for the Cambridge data at
+# `../shared/data/cambridge` beside the workspace root, so $MUTANTS_OUT/tmp/shared links to
+# this checkout's `../shared` when it exists (otherwise those tests skip, as in a clone).
+#
+# Only unit and integration tests run (`cargo test --lib --tests`): doc tests compile one
+# program each, which would make every mutant minutes longer. In echolock-analysis (whose
+# unit tests take ~50 s unoptimised, most of it in the ISF and sawtooth-bound tests) only the
+# module's own tests run, by name: the unit tests of the module and the integration tests
+# written for it. A mutant those miss counts as missed even if another test would catch it.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root="$PWD"
+
+version=27.1.0
+if ! cargo mutants --version 2>/dev/null | grep -qx "cargo-mutants $version"; then
+    cargo install --locked --version "$version" cargo-mutants
+fi
+
+out="${MUTANTS_OUT:-/tmp/echolock-mutants}"
+jobs="${MUTANTS_JOBS:-1}"
+budget_min="${MUTANTS_BUDGET_MIN:-120}"
+timeout_s="${MUTANTS_TIMEOUT:-300}"
+mkdir -p "$out/tmp"
+if [ -d "$root/../shared" ]; then
+    ln -sfn "$(cd "$root/../shared" && pwd)" "$out/tmp/shared"
+fi
+export TMPDIR="$out/tmp"
+export CARGO_TARGET_DIR="$out/target"
+
+a=crates/echolock-analysis/src
+c=crates/echolock-core/src
+loop_files=("$c/spin_rotator/**" "$c/amplitude_estimate.rs" "$c/amplitude_tracker.rs"
+    "$c/error_detector.rs" "$c/window.rs")
+
+# name → the cargo-mutants arguments that select it
+module_args() {
+    case "$1" in
+    protocol) echo "-p echolock-protocol --test-package echolock-protocol|" ;;
+    four-point)
+        echo "-p echolock-analysis -f $a/four_point.rs --test-package echolock-analysis|four_point"
+        echo "-p echolock-facility -f crates/echolock-facility/src/reduction.rs --test-package echolock-facility|"
+        ;;
+    calibration) echo "-p echolock-analysis -f $a/calibration.rs --test-package echolock-analysis|calibration:: matches_scipy_curve_fit" ;;
+    response) echo "-p echolock-analysis -f $a/response/** --test-package echolock-analysis|response:: never_panics" ;;
+    core)
+        local ex=""
+        for f in "${loop_files[@]}"; do ex+=" -e $f"; done
+        echo "-p echolock-core -f $c/** $ex --test-package echolock-core|"
+        ;;
+    core-loop)
+        local fs=""
+        for f in "${loop_files[@]}"; do fs+=" -f $f"; done
+        echo "-p echolock-core $fs --test-package echolock-core|"
+        ;;
+    *)
+        echo "tools/mutants.sh: unknown module '$1' (protocol four-point calibration response core core-loop)" >&2
+        return 1
+        ;;
+    esac
+}
+
+modules=("$@")
+[ ${#modules[@]} -gt 0 ] || modules=(protocol four-point calibration response core core-loop)
+# The globs in the arguments are for cargo-mutants, not the shell.
+set -f
+status=0
+for spec in "${modules[@]}"; do
+    m="${spec%%:*}"
+    shard=()
+    [ "$m" = "$spec" ] || shard=(--shard "${spec#*:}" --sharding round-robin)
+    part=0
+    while IFS='|' read -r args filters; do
+        part=$((part + 1))
+        dir="$out/$m-$part"
+        echo "== $spec ($args; tests: ${filters:-all}) → $dir"
+        # shellcheck disable=SC2086 # $args and $filters are lists
+        timeout --signal=INT "${budget_min}m" cargo mutants $args "${shard[@]}" \
+            --jobs "$jobs" --timeout "$timeout_s" --build-timeout 900 \
+            --no-shuffle --output "$dir" -- --lib --tests -- $filters || status=$?
+        o="$dir/mutants.out"
+        for k in caught missed timeout unviable; do
+            printf '%s %s: %s\n' "$m-$part" "$k" "$( (cat "$o/$k.txt" 2>/dev/null || true) | wc -l)"
+        done
+    done < <(module_args "$m")
+done
+# cargo-mutants exits 2 when a mutant was missed, 3 on timeouts, 4 when the tree fails
+# without mutations; 124 is the budget running out.
+exit "$status"
