@@ -155,4 +155,15 @@ mod tests {
         assert!(DetectorAdc::new(0, 5.0).is_err());
         assert!(CoilDac::new(12, 5.0, 0.0).is_err());
     }
+
+    /// The paper's ADC (10 bit over 5 V): 4.883 mV per code; the rails read as the centres
+    /// of the end bins, ½ and 1023½ codes; codes above the largest read as the largest.
+    #[test]
+    fn paper_adc_rails() {
+        let a = DetectorAdc::new(10, 5.0).unwrap();
+        assert_eq!(a.volts_per_code(), 5.0 / 1024.0);
+        assert_eq!(a.min_volts(), 0.5 * 5.0 / 1024.0);
+        assert_eq!(a.max_volts(), 1023.5 * 5.0 / 1024.0);
+        assert_eq!(a.volts(4000), a.max_volts());
+    }
 }

@@ -197,6 +197,23 @@ mod tests {
         assert!((ends as i32 - 700).abs() <= 1, "{ends}");
     }
 
+    /// A fractional-mode period that is a power of two of samples (1000/128 Hz at 1 kHz:
+    /// the phase increment 2³²/128 is exact) wraps exactly onto zero: each period then starts
+    /// once and ends once, at the same samples as exact mode's.
+    #[test]
+    fn fractional_period_of_whole_samples_starts_once() {
+        let s = Sawtooth::new(1000.0 / 128.0, 1000.0, false).unwrap();
+        assert_eq!(s.whole_samples_per_period(), None);
+        assert_eq!(s.step_turns(), 1.0 / 128.0);
+        let mut st = SawtoothState::default();
+        for k in 0..512 {
+            let t = s.process(&mut st, ());
+            assert_eq!(t.period_start, k % 128 == 0, "sample {k}");
+            assert_eq!(t.period_end, k % 128 == 127, "sample {k}");
+            assert_eq!(t.turns, (k % 128) as f32 / 128.0, "sample {k}");
+        }
+    }
+
     #[test]
     fn refuses_bad_frequencies() {
         assert_eq!(
