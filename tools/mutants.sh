@@ -25,7 +25,8 @@
 #   MUTANTS_JOBS        parallel mutants (default 1: a shared two-core machine)
 #   MUTANTS_BUDGET_MIN  wall-time budget per module in minutes (default 120); a module cut
 #                       off by it keeps the outcomes of the mutants it finished
-#   MUTANTS_TIMEOUT     test timeout per mutant in seconds (default 300)
+#   MUTANTS_TIMEOUT     test timeout per mutant in seconds (default: cargo-mutants' own, 5×
+#                       the unmutated tests' time, at least 30 s)
 #
 # Builds go to $MUTANTS_OUT/target (kept between runs, so the dependencies build once) and
 # the mutated copies to $MUTANTS_OUT/tmp. The facility tests look for the Cambridge data at
@@ -49,7 +50,8 @@ fi
 out="${MUTANTS_OUT:-/tmp/echolock-mutants}"
 jobs="${MUTANTS_JOBS:-1}"
 budget_min="${MUTANTS_BUDGET_MIN:-120}"
-timeout_s="${MUTANTS_TIMEOUT:-300}"
+timeout=(--minimum-test-timeout 30)
+[ -z "${MUTANTS_TIMEOUT:-}" ] || timeout=(--timeout "$MUTANTS_TIMEOUT")
 mkdir -p "$out/tmp"
 if [ -d "$root/../shared" ]; then
     ln -sfn "$(cd "$root/../shared" && pwd)" "$out/tmp/shared"
@@ -105,7 +107,7 @@ for spec in "${modules[@]}"; do
         echo "== $spec ($args; tests: ${filters:-all}) → $dir"
         # shellcheck disable=SC2086 # $args and $filters are lists
         timeout --signal=INT "${budget_min}m" cargo mutants $args "${shard[@]}" \
-            --jobs "$jobs" --timeout "$timeout_s" --build-timeout 900 \
+            --jobs "$jobs" "${timeout[@]}" --build-timeout 900 \
             --no-shuffle --output "$dir" -- --lib --tests -- $filters || status=$?
         o="$dir/mutants.out"
         for k in caught missed timeout unviable; do

@@ -872,6 +872,55 @@ mod tests {
         }
     }
 
+    /// The phase spread, worked by hand: evenly spread phases give 0.5 (the covariance of
+    /// (cos θ, sin θ) is I/2), for 3, 4 or 7 points; phases 0, π/2 and π give the covariance
+    /// diag(2/3, 2/9) (means (0, 1/3)), whose smaller eigenvalue is 2/9; a tilted copy of the
+    /// same three points (rotated by 0.3 rad) the same 2/9.
+    #[test]
+    fn phase_spread_known_answers() {
+        let row = |th: f64| [th.cos(), th.sin(), 1.0];
+        for n in [3usize, 4, 7] {
+            let rows: Vec<_> = (0..n)
+                .map(|k| row(0.2 + core::f64::consts::TAU * k as f64 / n as f64))
+                .collect();
+            assert!((phase_spread(&rows) - 0.5).abs() < 1e-15, "{n}");
+        }
+        let half_pi = core::f64::consts::FRAC_PI_2;
+        for tilt in [0.0, 0.3] {
+            let rows = [row(tilt), row(tilt + half_pi), row(tilt + 2.0 * half_pi)];
+            assert!((phase_spread(&rows) - 2.0 / 9.0).abs() < 1e-15, "{tilt}");
+        }
+    }
+
+    /// `with_phase_factors` (the phases about I0 by angle addition from `cos ΩI`, `sin ΩI`)
+    /// gives the design `new` computes directly, and `phase_factors` are those cosines and
+    /// sines.
+    #[test]
+    fn phase_factors_give_the_direct_design() {
+        let m = model();
+        let currents = [0.3, 1.1, 1.9, 2.2, 3.4];
+        let f = NPointDesign::phase_factors(m.omega_rad_per_a, &currents);
+        assert_eq!(f.len(), currents.len());
+        for (&(c, s), &i) in f.iter().zip(&currents) {
+            assert_eq!(
+                (c, s),
+                ((m.omega_rad_per_a * i).cos(), (m.omega_rad_per_a * i).sin())
+            );
+        }
+        let direct = NPointDesign::new(&m, &currents).unwrap();
+        let added = NPointDesign::with_phase_factors(&m, &currents, &f).unwrap();
+        for k in 0..currents.len() {
+            let (a, b) = (direct.row(k).unwrap(), added.row(k).unwrap());
+            for j in 0..3 {
+                assert!((a[j] - b[j]).abs() < 1e-14, "row {k}: {a:?} vs {b:?}");
+            }
+        }
+        assert!(matches!(
+            NPointDesign::with_phase_factors(&m, &currents, &f[..4]),
+            Err(FitError::LengthMismatch { .. })
+        ));
+    }
+
     #[test]
     fn four_quarter_period_points_have_the_textbook_covariance() {
         // Without envelope, 4 points a quarter period apart: var(A) = var(B) = σ²/2,
