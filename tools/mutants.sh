@@ -28,7 +28,8 @@
 #   MUTANTS_TIMEOUT     test timeout per mutant in seconds (default: cargo-mutants' own, 5×
 #                       the unmutated tests' time, at least 30 s)
 #
-# Builds go to $MUTANTS_OUT/target (kept between runs, so the dependencies build once) and
+# Builds go to $MUTANTS_TARGET_DIR (default $MUTANTS_OUT/target; kept between runs, so the
+# dependencies build once) and
 # the mutated copies to $MUTANTS_OUT/tmp. The facility tests look for the Cambridge data at
 # `../shared/data/cambridge` beside the workspace root, so $MUTANTS_OUT/tmp/shared links to
 # this checkout's `../shared` when it exists (otherwise those tests skip, as in a clone).
@@ -57,7 +58,7 @@ if [ -d "$root/../shared" ]; then
     ln -sfn "$(cd "$root/../shared" && pwd)" "$out/tmp/shared"
 fi
 export TMPDIR="$out/tmp"
-export CARGO_TARGET_DIR="$out/target"
+export CARGO_TARGET_DIR="${MUTANTS_TARGET_DIR:-$out/target}"
 
 a=crates/echolock-analysis/src
 c=crates/echolock-core/src
