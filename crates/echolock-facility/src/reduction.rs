@@ -810,6 +810,36 @@ mod tests {
         assert!(g.max() > 1e-4, "{g:?}");
     }
 
+    /// A facility table that lacks a set, or holds sets the readings do not, is refused,
+    /// with the set (1-based loop and point) or the count named.
+    #[test]
+    fn facility_tables_of_another_shape_are_refused() {
+        let m = synthetic(315.0, "deltafine", 2, 5, 4);
+        let r = reduce(&m, NoiseChoice::Given(1e-13)).unwrap();
+        let mut short = m.facility.clone().unwrap();
+        short[1].truncate(3);
+        let e = compare(&r, &short).unwrap_err();
+        assert_eq!(
+            e,
+            CompareError::Missing {
+                loop_number: 2,
+                point: 4
+            }
+        );
+        assert_eq!(
+            e.to_string(),
+            "the facility's results have no value for loop 2, point 4"
+        );
+        let mut long = m.facility.clone().unwrap();
+        long.push(long[0][..2].to_vec());
+        let e = compare(&r, &long).unwrap_err();
+        assert_eq!(e, CompareError::Extra(2));
+        assert_eq!(
+            e.to_string(),
+            "the facility's results hold 2 sets the raw readings do not have"
+        );
+    }
+
     #[test]
     fn truncated_last_loop_and_bad_inputs() {
         let mut m = synthetic(315.0, "deltafine", 3, 6, 4);
