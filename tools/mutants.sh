@@ -14,9 +14,10 @@
 #                (core/src/four_point.rs) is in `core`
 #   calibration  analysis/src/calibration.rs
 #   response     analysis/src/response/
-#   core         core/src outside the spin-rotator's amplitude loop
-#   core-loop    the spin rotator's amplitude loop (spin_rotator/, amplitude_estimate.rs,
-#                amplitude_tracker.rs, error_detector.rs, window.rs)
+#   core         core/src outside the files being rewritten on other branches
+#   core-rewrite the files being rewritten (spin_rotator/, amplitude_estimate.rs,
+#                amplitude_tracker.rs, sawtooth_model.rs): not in the default list, since
+#                their tests are being replaced; run by name
 #
 # Environment:
 #   MUTANTS_OUT         results folder (default /tmp/echolock-mutants; one subfolder per
@@ -63,7 +64,7 @@ export CARGO_TARGET_DIR="${MUTANTS_TARGET_DIR:-$out/target}"
 a=crates/echolock-analysis/src
 c=crates/echolock-core/src
 loop_files=("$c/spin_rotator/**" "$c/amplitude_estimate.rs" "$c/amplitude_tracker.rs"
-    "$c/error_detector.rs" "$c/window.rs")
+    "$c/sawtooth_model.rs")
 
 # name → the cargo-mutants arguments that select it
 module_args() {
@@ -80,20 +81,20 @@ module_args() {
         for f in "${loop_files[@]}"; do ex+=" -e $f"; done
         echo "-p echolock-core -f $c/** $ex --test-package echolock-core|"
         ;;
-    core-loop)
+    core-rewrite)
         local fs=""
         for f in "${loop_files[@]}"; do fs+=" -f $f"; done
         echo "-p echolock-core $fs --test-package echolock-core|"
         ;;
     *)
-        echo "tools/mutants.sh: unknown module '$1' (protocol four-point calibration response core core-loop)" >&2
+        echo "tools/mutants.sh: unknown module '$1' (protocol four-point calibration response core core-rewrite)" >&2
         return 1
         ;;
     esac
 }
 
 modules=("$@")
-[ ${#modules[@]} -gt 0 ] || modules=(protocol four-point calibration response core core-loop)
+[ ${#modules[@]} -gt 0 ] || modules=(protocol four-point calibration response core)
 # The globs in the arguments are for cargo-mutants, not the shell.
 set -f
 status=0
