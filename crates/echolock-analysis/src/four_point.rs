@@ -1053,7 +1053,17 @@ mod tests {
     }
 
     /// Monte Carlo: the reported uncertainties (given noise, and pooled residual noise)
-    /// match the observed scatter of every quantity within 10 %, for N = 4 and N = 6.
+    /// match the observed scatter of every quantity to 3 standard errors of the Monte Carlo,
+    /// for N = 4 and N = 6.
+    ///
+    /// The tolerances: the sample standard deviation of `trials` near-normal values has a
+    /// relative standard error 1/√(2(trials − 1)) = 0.50 % at 20 000 trials, so the reported
+    /// uncertainty (worked out at the true A, B, C, so that it carries no scatter of its own)
+    /// must match the observed one to 3 × 0.50 % = 1.5 %. The pooled noise estimate has its
+    /// own relative error 1/√(2 dof) (dof = trials (N − 3): 0.50 % for N = 4, 0.29 % for N = 6),
+    /// checked to 3 of those, and the uncertainty from it to 3 × √(1/(2(trials − 1)) +
+    /// 1/(2 dof)). At |P| / σ_P ≈ 100 the linearised propagation's own error is O(10⁻⁴),
+    /// negligible against these.
     #[test]
     fn reported_uncertainties_match_monte_carlo_scatter() {
         let m = model();
@@ -1079,9 +1089,16 @@ mod tests {
                 est.push(fit);
             }
             let pooled = (rss / dof as f64).sqrt();
-            assert!((pooled / sigma - 1.0).abs() < 0.03, "pooled {pooled}");
-            let reported = d.estimate(&est[0], NoiseModel::White(sigma), bkg).unwrap();
-            let reported_pooled = d.estimate(&est[0], NoiseModel::White(pooled), bkg).unwrap();
+            let se_sd = 1.0 / (2.0 * (trials - 1) as f64).sqrt();
+            let se_pooled = 1.0 / (2.0 * dof as f64).sqrt();
+            assert!(
+                (pooled / sigma - 1.0).abs() < 3.0 * se_pooled,
+                "pooled {pooled}, tolerance {}",
+                3.0 * se_pooled
+            );
+            let exact = d.fit(&truth).unwrap();
+            let reported = d.estimate(&exact, NoiseModel::White(sigma), bkg).unwrap();
+            let reported_pooled = d.estimate(&exact, NoiseModel::White(pooled), bkg).unwrap();
             let values: Vec<PolarisationEstimate> = est
                 .iter()
                 .map(|f| d.estimate(f, NoiseModel::White(sigma), bkg).unwrap())
@@ -1120,14 +1137,16 @@ mod tests {
                     reported_pooled.phase_err_rad,
                 ),
             ];
+            let tol_given = 3.0 * se_sd;
+            let tol_pooled = 3.0 * (se_sd * se_sd + se_pooled * se_pooled).sqrt();
             for (name, observed, given, pooled) in checks {
                 assert!(
-                    (given / observed - 1.0).abs() < 0.10,
-                    "N={n} {name}: reported {given} observed {observed}"
+                    (given / observed - 1.0).abs() < tol_given,
+                    "N={n} {name}: reported {given} observed {observed}, tolerance {tol_given}"
                 );
                 assert!(
-                    (pooled / observed - 1.0).abs() < 0.10,
-                    "N={n} {name}: pooled {pooled} observed {observed}"
+                    (pooled / observed - 1.0).abs() < tol_pooled,
+                    "N={n} {name}: pooled {pooled} observed {observed}, tolerance {tol_pooled}"
                 );
             }
         }
