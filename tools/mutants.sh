@@ -6,6 +6,7 @@
 #   tools/mutants.sh                      # every module (days on this machine: README, Tests)
 #   tools/mutants.sh protocol four-point  # some, by name
 #   tools/mutants.sh calibration:0/40     # a sample: shard 0 of 40 (every 40th mutant, round robin)
+#   tools/mutants.sh four-point.2         # one part of a module (here the facility's reduction)
 #
 # Modules (name: files):
 #   protocol     crates/echolock-protocol (all of it)
@@ -38,8 +39,8 @@
 # Only unit and integration tests run (`cargo test --lib --tests`): doc tests compile one
 # program each, which would make every mutant minutes longer. In echolock-analysis (whose
 # unit tests take ~50 s unoptimised, most of it in the ISF and sawtooth-bound tests) only the
-# module's own tests run, by name: the unit tests of the module and the integration tests
-# written for it. A mutant those miss counts as missed even if another test would catch it.
+# module's own tests run, by name: the unit tests of the module and the integration test
+# written for it (the only integration test built for each mutant). A mutant those miss counts as missed even if another test would catch it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root="$PWD"
@@ -66,25 +67,26 @@ c=crates/echolock-core/src
 loop_files=("$c/spin_rotator/**" "$c/amplitude_estimate.rs" "$c/amplitude_tracker.rs"
     "$c/sawtooth_model.rs")
 
-# name → the cargo-mutants arguments that select it
+# name → one line per part: the cargo-mutants arguments that select it | the test targets
+# built for each mutant | the test-name filters
 module_args() {
     case "$1" in
-    protocol) echo "-p echolock-protocol --test-package echolock-protocol|" ;;
+    protocol) echo "-p echolock-protocol --test-package echolock-protocol|--lib --tests|" ;;
     four-point)
-        echo "-p echolock-analysis -f $a/four_point.rs --test-package echolock-analysis|four_point"
-        echo "-p echolock-facility -f crates/echolock-facility/src/reduction.rs --test-package echolock-facility|"
+        echo "-p echolock-analysis -f $a/four_point.rs --test-package echolock-analysis|--lib --test four_point_efficiency|four_point"
+        echo "-p echolock-facility -f crates/echolock-facility/src/reduction.rs --test-package echolock-facility|--lib --tests|"
         ;;
-    calibration) echo "-p echolock-analysis -f $a/calibration.rs --test-package echolock-analysis|calibration:: matches_scipy_curve_fit" ;;
-    response) echo "-p echolock-analysis -f $a/response/** --test-package echolock-analysis|response:: never_panics" ;;
+    calibration) echo "-p echolock-analysis -f $a/calibration.rs --test-package echolock-analysis|--lib --test calibration_golden|calibration:: matches_scipy_curve_fit" ;;
+    response) echo "-p echolock-analysis -f $a/response/** --test-package echolock-analysis|--lib --test response_properties|response:: never_panics" ;;
     core)
         local ex=""
         for f in "${loop_files[@]}"; do ex+=" -e $f"; done
-        echo "-p echolock-core -f $c/** $ex --test-package echolock-core|"
+        echo "-p echolock-core -f $c/** $ex --test-package echolock-core|--lib --tests|"
         ;;
     core-rewrite)
         local fs=""
         for f in "${loop_files[@]}"; do fs+=" -f $f"; done
-        echo "-p echolock-core $fs --test-package echolock-core|"
+        echo "-p echolock-core $fs --test-package echolock-core|--lib --tests|"
         ;;
     *)
         echo "tools/mutants.sh: unknown module '$1' (protocol four-point calibration response core core-rewrite)" >&2
@@ -102,15 +104,21 @@ for spec in "${modules[@]}"; do
     m="${spec%%:*}"
     shard=()
     [ "$m" = "$spec" ] || shard=(--shard "${spec#*:}" --sharding round-robin)
+    # four-point.2: only the second part of a module
+    only_part=""
+    case "$m" in *.*) only_part="${m#*.}" m="${m%%.*}" ;; esac
     part=0
-    while IFS='|' read -r args filters; do
+    while IFS='|' read -r args targets filters; do
         part=$((part + 1))
         dir="$out/$m-$part"
-        echo "== $spec ($args; tests: ${filters:-all}) → $dir"
-        # shellcheck disable=SC2086 # $args and $filters are lists
+        if [ -n "$only_part" ] && [ "$part" != "$only_part" ]; then
+            continue
+        fi
+        echo "== $spec ($args; $targets; tests: ${filters:-all}) → $dir"
+        # shellcheck disable=SC2086 # $args, $targets and $filters are lists
         timeout --signal=INT "${budget_min}m" cargo mutants $args "${shard[@]}" \
             --jobs "$jobs" "${timeout[@]}" --build-timeout 900 \
-            --no-shuffle --output "$dir" -- --lib --tests -- $filters || status=$?
+            --no-shuffle --output "$dir" -- $targets -- $filters || status=$?
         o="$dir/mutants.out"
         for k in caught missed timeout unviable; do
             printf '%s %s: %s\n' "$m-$part" "$k" "$( (cat "$o/$k.txt" 2>/dev/null || true) | wc -l)"
