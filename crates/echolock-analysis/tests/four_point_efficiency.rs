@@ -1,7 +1,7 @@
 //! Monte Carlo of the four-point estimator on counting (Poisson) data with the paper's
 //! numbers (C′ = 1 nA, 3.6e5 counts/s at C, |P| = 0.3582, δ = 0.4 rad, Ω = 4.273 rad/A,
-//! 1 s dwell, 71 ms settling): the reported uncertainties (pooled residual noise) match
-//! the observed scatter within 10 %, and the efficiency against the Cramér–Rao bounds — the
+//! 1 s dwell, 71 ms settling): the reported uncertainties match the observed scatter (the
+//! counting-noise model to 3 Monte Carlo errors, the white-noise model within 10 %), and the efficiency against the Cramér–Rao bounds — the
 //! four-point design's own bound and the PHYSICS.md §7 limit (counting time) — is what least
 //! squares on counts must give (its sandwich covariance) to 3 Monte Carlo standard errors;
 //! the §7 limit is checked against a quadrature of its Fisher information. The efficiency
@@ -75,9 +75,13 @@ fn four_point_efficiency_against_cramer_rao() {
     let (mean_d, var_d) = stat(&|e| e.phase_rad);
     let rep_p = (est.iter().map(|e| e.p_mag_err.powi(2)).sum::<f64>() / trials as f64).sqrt();
     let rep_d = (est.iter().map(|e| e.phase_err_rad.powi(2)).sum::<f64>() / trials as f64).sqrt();
-    // Unbiased (well within the scatter) and honest uncertainties.
-    assert!((mean_p - p).abs() < 0.05 * var_p.sqrt(), "{mean_p}");
-    assert!((mean_d - delta).abs() < 0.05 * var_d.sqrt(), "{mean_d}");
+    // Unbiased to 3 standard errors of the Monte Carlo mean (sd/√trials: 0.71 % of the
+    // scatter; |P|'s own bias, ~σ_P/(2|P|) ≈ 0.1 % of its scatter here, is far below it).
+    let sem = 3.0 / (trials as f64).sqrt();
+    assert!((mean_p - p).abs() < sem * var_p.sqrt(), "{mean_p}");
+    assert!((mean_d - delta).abs() < sem * var_d.sqrt(), "{mean_d}");
+    // The white-noise model gives every reading the pooled variance, which counts do not
+    // have (their variance ∝ their mean): a model error, not a Monte Carlo one, hence 10 %.
     assert!(
         (rep_p / var_p.sqrt() - 1.0).abs() < 0.10,
         "|P|: reported {rep_p} observed {}",
@@ -101,8 +105,17 @@ fn four_point_efficiency_against_cramer_rao() {
     eprintln!(
         "  reported with the white model: |P| {rep_p:.3e}, δ {rep_d:.3e}; with the shot model: |P| {shot_p:.3e}, δ {shot_d:.3e}"
     );
-    assert!((shot_p / var_p.sqrt() - 1.0).abs() < 0.03, "{shot_p}");
-    assert!((shot_d / var_d.sqrt() - 1.0).abs() < 0.03, "{shot_d}");
+    // To 3 Monte Carlo errors: the observed sd's, 1/√(2(trials − 1)) = 0.50 %, and half
+    // κ's relative error √(2/dof) (κ scales a variance; dof = trials): 0.50 %.
+    let mc_sd = 3.0 * (0.5 / (trials - 1) as f64 + 0.5 / dof as f64).sqrt();
+    assert!(
+        (shot_p / var_p.sqrt() - 1.0).abs() < mc_sd,
+        "{shot_p} ± {mc_sd}"
+    );
+    assert!(
+        (shot_d / var_d.sqrt() - 1.0).abs() < mc_sd,
+        "{shot_d} ± {mc_sd}"
+    );
 
     // Bounds. The design's own (Poisson, these four currents, counting time only):
     let design_bound = bounds(
