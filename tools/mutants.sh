@@ -24,17 +24,18 @@
 #   MUTANTS_OUT         results folder (default /tmp/echolock-mutants; one subfolder per
 #                       module, cargo-mutants' `mutants.out` layout: outcomes.json, caught.txt,
 #                       missed.txt, timeout.txt, unviable.txt)
-#   MUTANTS_JOBS        parallel mutants (default 1: a shared two-core machine)
 #   MUTANTS_BUDGET_MIN  wall-time budget per module in minutes (default 120); a module cut
 #                       off by it keeps the outcomes of the mutants it finished
 #   MUTANTS_TIMEOUT     test timeout per mutant in seconds (default: cargo-mutants' own, 5×
 #                       the unmutated tests' time, at least 30 s)
 #
-# Builds go to $MUTANTS_TARGET_DIR (default $MUTANTS_OUT/target; kept between runs, so the
-# dependencies build once) and
-# the mutated copies to $MUTANTS_OUT/tmp. The facility tests look for the Cambridge data at
-# `../shared/data/cambridge` beside the workspace root, so $MUTANTS_OUT/tmp/shared links to
-# this checkout's `../shared` when it exists (otherwise those tests skip, as in a clone).
+# The tree is copied to $MUTANTS_OUT/src/echolock and mutated there in place (one mutant at
+# a time; cargo-mutants puts each file back after its mutant, and the next run copies the
+# tree again). Builds go to $MUTANTS_TARGET_DIR (default $MUTANTS_OUT/target; kept between
+# runs, so that only what a mutant touches rebuilds). The facility tests look for the
+# Cambridge data at `../shared/data/cambridge` beside the workspace root, so
+# $MUTANTS_OUT/src/shared links to this checkout's `../shared` when it exists (otherwise
+# those tests skip, as in a clone). Delete $MUTANTS_OUT when done: the build is ~3 GB.
 #
 # Only unit and integration tests run (`cargo test --lib --tests`): doc tests compile one
 # program each, which would make every mutant minutes longer. In echolock-analysis (whose
@@ -51,14 +52,21 @@ if ! cargo mutants --version 2>/dev/null | grep -qx "cargo-mutants $version"; th
 fi
 
 out="${MUTANTS_OUT:-/tmp/echolock-mutants}"
-jobs="${MUTANTS_JOBS:-1}"
 budget_min="${MUTANTS_BUDGET_MIN:-120}"
 timeout=(--minimum-test-timeout 30)
 [ -z "${MUTANTS_TIMEOUT:-}" ] || timeout=(--timeout "$MUTANTS_TIMEOUT")
-mkdir -p "$out/tmp"
+mkdir -p "$out/tmp" "$out/src/echolock"
 if [ -d "$root/../shared" ]; then
-    ln -sfn "$(cd "$root/../shared" && pwd)" "$out/tmp/shared"
+    ln -sfn "$(cd "$root/../shared" && pwd)" "$out/src/shared"
 fi
+# One copy of the tree (tracked and untracked files, not ignored ones), mutated in place:
+# its path stays the same from run to run, so the workspace's crates are built once and
+# each mutant rebuilds only what it touches. Copied with their times (cp -p), files that did
+# not change do not rebuild.
+src="$out/src/echolock"
+git ls-files -z --cached --others --exclude-standard |
+    while IFS= read -r -d '' f; do [ -f "$f" ] && printf '%s\0' "$f"; done |
+    xargs -0 cp -p --parents -t "$src"
 export TMPDIR="$out/tmp"
 export CARGO_TARGET_DIR="${MUTANTS_TARGET_DIR:-$out/target}"
 
@@ -116,8 +124,8 @@ for spec in "${modules[@]}"; do
         fi
         echo "== $spec ($args; $targets; tests: ${filters:-all}) → $dir"
         # shellcheck disable=SC2086 # $args, $targets and $filters are lists
-        timeout --signal=INT "${budget_min}m" cargo mutants $args "${shard[@]}" \
-            --jobs "$jobs" "${timeout[@]}" --build-timeout 900 \
+        timeout --signal=INT "${budget_min}m" cargo mutants -d "$src" --in-place $args "${shard[@]}" \
+            "${timeout[@]}" --build-timeout 900 \
             --no-shuffle --output "$dir" -- $targets -- $filters || status=$?
         o="$dir/mutants.out"
         for k in caught missed timeout unviable; do

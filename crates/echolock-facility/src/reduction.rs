@@ -902,6 +902,42 @@ mod tests {
             }
         ));
         assert!(reduce(&m, NoiseChoice::Given(-1.0)).is_err());
+        for s in [0.0, f64::INFINITY, f64::NAN] {
+            assert!(
+                matches!(
+                    reduce(&m, NoiseChoice::Given(s)),
+                    Err(ReductionError::Calibration { field: "noise", .. })
+                ),
+                "noise {s}"
+            );
+        }
+    }
+
+    /// The counting-noise model: κ pooled from the residuals of every set, each set's
+    /// uncertainty from it; sets that leave no residual give no κ.
+    #[test]
+    fn pooled_shot_noise() {
+        let mut m = synthetic(315.0, "deltafine", 2, 4, 4);
+        for (k, l) in m.loops.iter_mut().enumerate() {
+            for (j, set) in l.sets.iter_mut().enumerate() {
+                for (i, y) in set.readings_a.iter_mut().enumerate() {
+                    *y += 1e-13 * ((17 * k + 5 * j + 3 * i) as f64).sin();
+                }
+            }
+        }
+        let r = reduce(&m, NoiseChoice::PooledShot).unwrap();
+        assert_eq!(r.sets.len(), 8);
+        assert!(r.noise_a > 0.0 && r.noise_a.is_finite(), "{}", r.noise_a);
+        let white = reduce(&m, NoiseChoice::Pooled).unwrap();
+        for (shot, white) in r.sets.iter().zip(&white.sets) {
+            assert_eq!(shot.fit, white.fit);
+            assert!(shot.estimate.p_mag_err > 0.0, "{:?}", shot.estimate);
+        }
+        let three = synthetic(315.0, "deltafine", 2, 3, 3);
+        assert_eq!(
+            reduce(&three, NoiseChoice::PooledShot).unwrap_err(),
+            ReductionError::NoNoiseEstimate
+        );
     }
 
     #[test]

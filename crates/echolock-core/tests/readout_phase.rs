@@ -1,0 +1,82 @@
+//! The spin-rotator's noiseless read-out through its public interface, kept apart from
+//! `spin_rotator/` (which is being rewritten) so that the lock-in reference's phase stays
+//! pinned whatever the module's own tests become (issue 21: a reference shifted by 0.0005
+//! turn, 3.1 mrad, must fail the core's tests).
+//!
+//! The instrument is ideal (no delay, no poles, no noise): the detector sample taken at the
+//! end of an interval sees the ramp there, `y = C (1 + P cos(Ω0 I − δ))` with `I` half a step
+//! above the command, C = 1, |P| = 0.36, Ω0 = π/a0. After 200 periods the last period's
+//! read-out is off by at most 2.4e-4 rad in δ (f32 arithmetic and the amplitude filter's
+//! finite convergence, over these 16 phases and two starting amplitudes), 1.6e-4 in |P| and
+//! 1.5e-4 in a/a0 (measured; printed); the bounds are 3–4× that, and a 3.1-mrad reference
+//! error is 3× the δ bound.
+#![allow(clippy::unwrap_used)]
+
+use echolock_core::{
+    InputGuard, InstrumentSettings, Readout, ResponseSource, SpinRotator, SpinRotatorSettings,
+};
+
+fn run_ideal(start: f32, a0: f32, delta: f32, periods: usize) -> Readout {
+    let settings = SpinRotatorSettings {
+        response: ResponseSource::None,
+        envelope_correction: false,
+        initial_amplitude_a: start * a0,
+        ..Default::default()
+    };
+    let mut sr = SpinRotator::new(
+        &settings,
+        &InstrumentSettings::default(),
+        InputGuard::UNBOUNDED,
+    )
+    .unwrap();
+    let omega = core::f32::consts::PI / a0;
+    let n = sr.config.samples_per_period();
+    let mut y = 1.0f32;
+    for _ in 0..(periods as f32 * n) as usize {
+        let command = sr.step(y);
+        let half_step = sr.readout().amplitude_a / n;
+        y = 1.0 + 0.36 * libm::cosf(omega * (command + half_step) - delta);
+    }
+    *sr.readout()
+}
+
+#[test]
+fn noiseless_readout_has_no_phase_offset() {
+    let a0 = 0.5;
+    let mut worst = [0.0f32; 3];
+    for k in 0..16 {
+        let delta = k as f32 * core::f32::consts::TAU / 16.0 - 3.0;
+        for start in [0.3f32, 1.7] {
+            let r = run_ideal(start, a0, delta, 200);
+            assert!(r.locked, "δ={delta} start={start}: {r:?}");
+            let dd = libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU);
+            let errs = [
+                (r.amplitude_a / a0 - 1.0).abs(),
+                (r.polarisation - 0.36).abs(),
+                dd.abs(),
+            ];
+            for (w, e) in worst.iter_mut().zip(errs) {
+                *w = w.max(e);
+            }
+            assert!(
+                errs[0] < 5e-4,
+                "δ={delta} start={start}: a/a0 − 1 = {}",
+                errs[0]
+            );
+            assert!(
+                errs[1] < 7e-4,
+                "δ={delta} start={start}: |P| {}",
+                r.polarisation
+            );
+            assert!(
+                errs[2] < 1e-3,
+                "δ={delta} start={start}: δ read {}",
+                r.phase_rad
+            );
+        }
+    }
+    eprintln!(
+        "noiseless read-out, worst of 32 runs: a/a0 {:.1e}, |P| {:.1e}, δ {:.1e} rad",
+        worst[0], worst[1], worst[2]
+    );
+}
