@@ -26,6 +26,8 @@
 #                       missed.txt, timeout.txt, unviable.txt)
 #   MUTANTS_BUDGET_MIN  wall-time budget per module in minutes (default 120); a module cut
 #                       off by it keeps the outcomes of the mutants it finished
+#   MUTANTS_EXTRA       more cargo-mutants arguments, e.g. `--re 'reduction.rs:(322|415):'`
+#                       to test again the mutants a new test should kill
 #   MUTANTS_TIMEOUT     test timeout per mutant in seconds (default: cargo-mutants' own, 5×
 #                       the unmutated tests' time, at least 30 s)
 #
@@ -123,8 +125,8 @@ for spec in "${modules[@]}"; do
             continue
         fi
         echo "== $spec ($args; $targets; tests: ${filters:-all}) → $dir"
-        # shellcheck disable=SC2086 # $args, $targets and $filters are lists
-        timeout --signal=INT "${budget_min}m" cargo mutants -d "$src" --in-place $args "${shard[@]}" \
+        # shellcheck disable=SC2086 # $args, $targets, $filters and $MUTANTS_EXTRA are lists
+        timeout --signal=INT "${budget_min}m" cargo mutants -d "$src" --in-place $args "${shard[@]}" ${MUTANTS_EXTRA:-} \
             "${timeout[@]}" --build-timeout 900 \
             --no-shuffle --output "$dir" -- $targets -- $filters || status=$?
         o="$dir/mutants.out"

@@ -2,7 +2,7 @@
 //! seeds (the defaults' seed; run k of a cell has seed 1 + 1000 k + 17).
 //!
 //! * the spin-rotator's steady-state |P| efficiency under white noise is ≥ 0.8 (400 runs of
-//!   300 s: the efficiency is known to ±7 %);
+//!   300 s: the efficiency is known to ±7 %), its |P| and δ biases far below one run's spread;
 //! * under beam-energy drift the four-point method's bias shows (many times the bound and
 //!   its own spread), the spin-rotator's does not (below the bound);
 //! * bad options are refused with the option named.
@@ -68,8 +68,21 @@ fn spin_rotator_steady_state_efficiency_under_white_noise() {
     // Not above the bound beyond the Monte Carlo's own uncertainty (an estimator cannot beat
     // the Cramér–Rao bound; a value far above 1 would mean a wrong bound).
     assert!(steady_p < 1.35 && steady_d < 1.35, "{steady_p} {steady_d}");
-    // Bias far below the spread of one run.
-    assert!(f(r, "polarisation_bias").abs() < 0.3 * f(r, "polarisation_std"));
+    // Bias far below the spread of one run, in |P| and δ: 0.3 σ is 6 standard errors of
+    // the 400-run mean (σ/√400 = 0.05 σ). Not 3: the mean need not be exactly unbiased
+    // (the README's table shows −1.7e-5 in |P|, 0.3 of the 1800-s σ, for both methods),
+    // and a 3.1-mrad phase error (issue 21) is ≈ 8 σ of one run's δ here.
+    for (bias, std) in [
+        ("polarisation_bias", "polarisation_std"),
+        ("phase_bias_rad", "phase_std_rad"),
+    ] {
+        assert!(
+            f(r, bias).abs() < 0.3 * f(r, std),
+            "{bias} {} against {std} {}",
+            f(r, bias),
+            f(r, std)
+        );
+    }
 }
 
 #[test]

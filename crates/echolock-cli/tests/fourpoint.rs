@@ -452,11 +452,32 @@ fn simulate_four_point_and_the_drift_bias() {
     assert_eq!(cal["duration_s"], 300.0);
     assert_eq!(v["samples"], 420_000);
     assert!((v["sim_seconds"].as_f64().unwrap() - 420.0).abs() < 1e-6);
+    // The efficiencies against the §7 limit: least squares on counts reaches 0.96 of the
+    // counting-time limit (`four_point_efficiency.rs`, 20 000 sets); here the observed
+    // variance comes from this run's sets alone, whose relative Monte Carlo error is
+    // √(2/(sets − 1)) (15 % for the 93 sets of 120 s), so the efficiency must lie within
+    // 3 of those of 0.96, both ways; including the settling time it is smaller by exactly
+    // the fraction of time counted.
+    let cr = &v["cramer_rao"];
+    let sets = v["sets"].as_f64().unwrap();
+    let mc = 3.0 * (2.0 / (sets - 1.0)).sqrt();
+    assert!(mc < 0.6, "{sets} sets");
     for key in [
         "efficiency_counting_polarisation",
-        "efficiency_total_polarisation",
+        "efficiency_counting_phase",
     ] {
-        assert!(v["cramer_rao"][key].as_f64().unwrap() > 0.0, "{key}");
+        let e = cr[key].as_f64().unwrap();
+        assert!(
+            (0.96 / (1.0 + mc)..0.96 / (1.0 - mc)).contains(&e),
+            "{key} {e}, {sets} sets"
+        );
+    }
+    let frac = v["dwell_s"].as_f64().unwrap()
+        / (v["dwell_s"].as_f64().unwrap() + v["settle_s"].as_f64().unwrap());
+    for q in ["polarisation", "phase"] {
+        let counting = cr[format!("efficiency_counting_{q}")].as_f64().unwrap();
+        let total = cr[format!("efficiency_total_{q}")].as_f64().unwrap();
+        assert!((total / counting - frac).abs() < 1e-9, "{q}: {total} {counting}");
     }
     for f in [
         "summary.json",
