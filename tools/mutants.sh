@@ -26,7 +26,8 @@
 #                       missed.txt, timeout.txt, unviable.txt)
 #   MUTANTS_BUDGET_MIN  wall-time budget per module in minutes (default 120); a module cut
 #                       off by it keeps the outcomes of the mutants it finished
-#   MUTANTS_EXTRA       more cargo-mutants arguments, e.g. `--re 'reduction.rs:(322|415):'`
+#   MUTANTS_EXTRA       more cargo-mutants arguments, split at spaces, unquoted, e.g.
+#                       `--re reduction.rs:(322|415):`
 #                       to test again the mutants a new test should kill
 #   MUTANTS_TIMEOUT     test timeout per mutant in seconds (default: cargo-mutants' own, 5×
 #                       the unmutated tests' time, at least 30 s)
