@@ -858,6 +858,57 @@ mod tests {
     use rand_distr::{Distribution, Normal};
     use rand_xoshiro::Xoshiro256PlusPlus;
 
+    /// The starting values: at the true (ω, u) the linear part is solved exactly (noiseless
+    /// readings give back C, a, b and an RSS of rounding), on a uniform and a non-uniform grid.
+    /// (The fit converges from poorer starting values too, so the fit's tests alone do not
+    /// show this.)
+    #[test]
+    fn linear_part_is_exact_at_the_true_frequency_and_width() {
+        let (c, a, b, w, u) = (0.7, 1.3, -0.4, 2.1, 0.05);
+        for uniform in [true, false] {
+            let x: Vec<f64> = (0..41)
+                .map(|k| {
+                    let k = k as f64;
+                    -4.0 + 0.2 * k + if uniform { 0.0 } else { 0.003 * (k * k).sin() }
+                })
+                .collect();
+            let y: Vec<f64> = x
+                .iter()
+                .map(|&xk| {
+                    c + (-0.5 * u * xk * xk).exp() * (a * (w * xk).cos() + b * (w * xk).sin())
+                })
+                .collect();
+            let grid = Grid::new(&x);
+            let mut work = Work::new(x.len());
+            let (c1, a1, b1, rss) = linear_part(&grid, &y, w, u, &mut work).unwrap();
+            for (got, want) in [(c1, c), (a1, a), (b1, b)] {
+                assert!(
+                    (got - want).abs() < 1e-10,
+                    "uniform {uniform}: {got} vs {want}"
+                );
+            }
+            // RSS = yᵀy − hᵀβ: rounding of yᵀy ≈ 20.
+            assert!(rss < 1e-10, "uniform {uniform}: rss {rss}");
+        }
+    }
+
+    /// The spectral peak is interpolated between the bins of its (zero-padded) transform: a
+    /// sinusoid half-way between two bins is found to a tenth of a bin (the bin alone would
+    /// be half a bin off).
+    #[test]
+    fn spectral_peak_interpolates_between_bins() {
+        let n = 64;
+        let m = 512.0; // (4n).next_power_of_two().max(512)
+        let x: Vec<f64> = (0..n).map(|k| k as f64).collect();
+        let bin = core::f64::consts::TAU / m;
+        for k in [40.5, 60.5, 81.5] {
+            let w = k * bin;
+            let y: Vec<f64> = x.iter().map(|&xk| (w * xk + 0.3).cos()).collect();
+            let got = spectral_peak(&x, &y).unwrap();
+            assert!((got - w).abs() < 0.1 * bin, "bin {k}: {} bins", got / bin);
+        }
+    }
+
     fn synthetic(seed: u64, noise: f64) -> (Vec<f64>, Vec<f64>) {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
         let nd = Normal::new(0.0, noise).unwrap();

@@ -1152,6 +1152,36 @@ mod tests {
         }
     }
 
+    /// The counting-noise model reports as its noise level the rms of the readings'
+    /// variances κ μ; a polarisation that overflows (C′ tiny, not 0) is refused as C′ = 0 is.
+    #[test]
+    fn shot_noise_level_and_an_overflowing_polarisation() {
+        let m = model();
+        let currents = evenly_spaced_currents(0.1, m.omega_rad_per_a, 4);
+        let d = NPointDesign::new(&m, &currents).unwrap();
+        let y: Vec<f64> = (0..4)
+            .map(|k| d.predict(k, 0.3, 0.1, 1.0).unwrap())
+            .collect();
+        let fit = d.fit(&y).unwrap();
+        let kappa = 0.01;
+        let e = d.estimate(&fit, NoiseModel::Shot(kappa), 0.0).unwrap();
+        let want = (y.iter().map(|mu| kappa * mu).sum::<f64>() / 4.0).sqrt();
+        assert!(
+            (e.noise - want).abs() < 1e-12 * want,
+            "{} vs {want}",
+            e.noise
+        );
+        for (a, b) in [(1e10, 0.0), (0.0, 1e10)] {
+            assert!(
+                matches!(
+                    polarisation(a, b, 1e-300, [[0.0; 3]; 3], 0.0, 1.0),
+                    Err(FitError::NoPolarisation { .. })
+                ),
+                "A {a}, B {b}"
+            );
+        }
+    }
+
     #[test]
     fn exact_data_are_recovered_and_zero_polarisation_stays_finite() {
         let m = model();
