@@ -638,6 +638,27 @@ mod tests {
     use super::*;
     use crate::response::bode::{ComplexMean, Linearity};
 
+    /// The whitening of a point's 2×2 covariance: W Σ Wᵀ = I for a regular one; a singular
+    /// (or not positive) one falls back to circular noise of the mean variance (a + c)/2.
+    #[test]
+    fn whitening_whitens_and_falls_back_to_circular() {
+        let (a, b, c) = (4.0, 1.2, 2.5);
+        let (w11, w21, w22) = whitening(a, b, c);
+        // W = [[w11, 0], [w21, w22]]
+        let wsw = [
+            w11 * w11 * a,
+            w11 * (w21 * a + w22 * b),
+            w21 * w21 * a + 2.0 * w21 * w22 * b + w22 * w22 * c,
+        ];
+        for (got, want) in wsw.iter().zip([1.0, 0.0, 1.0]) {
+            assert!((got - want).abs() < 1e-14, "{wsw:?}");
+        }
+        for (a, b, c) in [(4.0, 2.0, 1.0), (0.0, 0.0, 2.0), (-1.0, 0.0, 3.0)] {
+            let s = (0.5 * (a + c)).sqrt();
+            assert_eq!(whitening(a, b, c), (1.0 / s, 0.0, 1.0 / s), "{a} {b} {c}");
+        }
+    }
+
     fn bode_from(h: &ApparatusResponse, f: f64, k_max: u32, rel_sigma: f64) -> BodeData {
         let points = (1..=k_max)
             .step_by(2)
