@@ -744,6 +744,40 @@ mod tests {
         }
     }
 
+    /// What both fits report as a covariance is one: symmetric, and its correlation matrix
+    /// positive definite (so every correlation within ±1), the paper fit's τ row (τ from the
+    /// phases at the gain fit's f1, f2) included.
+    #[test]
+    fn reported_covariances_are_covariances() {
+        for h in [
+            ApparatusResponse {
+                dc_gain: -11.66,
+                f1_hz: 14.61,
+                f2_hz: 84.6,
+                tau_s: 6.328e-3,
+            },
+            ApparatusResponse {
+                dc_gain: 0.37,
+                f1_hz: 45.0,
+                f2_hz: 260.0,
+                tau_s: 1.9e-3,
+            },
+        ] {
+            let b = bode_from(&h, 10.0, 39, 1e-3);
+            for m in [FitMethod::Paper, FitMethod::Joint] {
+                let c = fit(&b, m).unwrap().covariance;
+                let rho = nalgebra::Matrix4::from_fn(|r, k| c[r][k] / (c[r][r] * c[k][k]).sqrt());
+                for r in 0..4 {
+                    assert!(c[r][r] > 0.0, "{m:?}: {c:?}");
+                    for k in 0..4 {
+                        assert_eq!(c[r][k], c[k][r], "{m:?}: {c:?}");
+                    }
+                }
+                assert!(rho.cholesky().is_some(), "{m:?}: correlations {rho}");
+            }
+        }
+    }
+
     #[test]
     fn both_fits_recover_exact_data_and_start_near_it() {
         for h in [
