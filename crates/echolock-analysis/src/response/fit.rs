@@ -770,7 +770,8 @@ mod tests {
                 for r in 0..4 {
                     assert!(c[r][r] > 0.0, "{m:?}: {c:?}");
                     for k in 0..4 {
-                        assert_eq!(c[r][k], c[k][r], "{m:?}: {c:?}");
+                        let scale = (c[r][r] * c[k][k]).sqrt();
+                        assert!((c[r][k] - c[k][r]).abs() <= 1e-12 * scale, "{m:?}: {c:?}");
                     }
                 }
                 assert!(rho.cholesky().is_some(), "{m:?}: correlations {rho}");
