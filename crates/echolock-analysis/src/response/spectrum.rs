@@ -514,6 +514,46 @@ mod tests {
         assert!((b.edge_frequency_hz - 10.0).abs() < 1e-6);
     }
 
+    /// Segments with independent (white) detector noise: the lag-one correlation of their
+    /// ratios, its −1/M bias removed, averages to 0 within its Monte Carlo error (≈ 1/√M =
+    /// 0.16 per harmonic for M = 40, less averaged over harmonics; the bound is 3 of the
+    /// per-harmonic one).
+    #[test]
+    fn independent_segments_show_no_correlation() {
+        let h = ApparatusResponse {
+            dc_gain: -4.0,
+            f1_hz: 20.0,
+            f2_hz: 90.0,
+            tau_s: 3.1e-3,
+        };
+        let clean = synthetic(&h, 2000.0, 10.0, 40);
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let det: Vec<f64> = clean
+            .detector()
+            .iter()
+            .map(|d| {
+                // xorshift64*: uniform on [−0.5, 0.5), independent from sample to sample
+                state ^= state >> 12;
+                state ^= state << 25;
+                state ^= state >> 27;
+                let u =
+                    (state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64;
+                d + 0.02 * (u - 0.5)
+            })
+            .collect();
+        let tr = Trace::new(clean.t_s().to_vec(), clean.coil_a().to_vec(), det).unwrap();
+        let mut o = AnalysisOptions::new(10.0);
+        o.max_frequency_hz = Some(90.0);
+        let b = analyse(&tr, &o).unwrap();
+        assert_eq!(b.segments, 40);
+        let bound = 3.0 / (b.segments as f64).sqrt();
+        assert!(
+            b.segment_correlation.abs() < bound,
+            "{} (bound {bound})",
+            b.segment_correlation
+        );
+    }
+
     #[test]
     fn fractional_cycles_use_longer_segments() {
         let h = ApparatusResponse {
