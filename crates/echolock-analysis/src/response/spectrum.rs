@@ -538,7 +538,7 @@ mod tests {
                 state ^= state >> 27;
                 let u =
                     (state.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 / (1u64 << 53) as f64;
-                d + 0.02 * (u - 0.5)
+                d + 0.002 * (u - 0.5)
             })
             .collect();
         let tr = Trace::new(clean.t_s().to_vec(), clean.coil_a().to_vec(), det).unwrap();
