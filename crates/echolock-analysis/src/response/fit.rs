@@ -653,7 +653,7 @@ mod tests {
         for (got, want) in wsw.iter().zip([1.0, 0.0, 1.0]) {
             assert!((got - want).abs() < 1e-14, "{wsw:?}");
         }
-        for (a, b, c) in [(4.0, 2.0, 1.0), (0.0, 0.0, 2.0), (-1.0, 0.0, 3.0)] {
+        for (a, b, c) in [(4.0f64, 2.0, 1.0), (0.0, 0.0, 2.0), (-1.0, 0.0, 3.0)] {
             let s = (0.5 * (a + c)).sqrt();
             assert_eq!(whitening(a, b, c), (1.0 / s, 0.0, 1.0 / s), "{a} {b} {c}");
         }
