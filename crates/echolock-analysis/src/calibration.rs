@@ -893,15 +893,15 @@ mod tests {
     }
 
     /// The spectral peak is interpolated between the bins of its (zero-padded) transform: a
-    /// sinusoid half-way between two bins is found to a tenth of a bin (the bin alone would
-    /// be half a bin off).
+    /// sinusoid between two bins (50–75 cycles over 256 readings, so that the image at −ω
+    /// leaks little) is found to a tenth of a bin; the bin alone would be 0.3–0.5 bin off.
     #[test]
     fn spectral_peak_interpolates_between_bins() {
-        let n = 64;
-        let m = 512.0; // (4n).next_power_of_two().max(512)
+        let n = 256;
+        let m = 1024.0; // (4n).next_power_of_two().max(512)
         let x: Vec<f64> = (0..n).map(|k| k as f64).collect();
         let bin = core::f64::consts::TAU / m;
-        for k in [40.5, 60.5, 81.5] {
+        for k in [200.5, 300.5, 250.3] {
             let w = k * bin;
             let y: Vec<f64> = x.iter().map(|&xk| (w * xk + 0.3).cos()).collect();
             let got = spectral_peak(&x, &y).unwrap();
