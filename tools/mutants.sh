@@ -64,12 +64,18 @@ if [ -d "$root/../shared" ]; then
 fi
 # One copy of the tree (tracked and untracked files, not ignored ones), mutated in place:
 # its path stays the same from run to run, so the workspace's crates are built once and
-# each mutant rebuilds only what it touches. Copied with their times (cp -p), files that did
-# not change do not rebuild.
+# each mutant rebuilds only what it touches. Only files whose content differs are copied,
+# with a new time: a file put back by cargo-mutants after the previous run's last mutant is
+# newer than that mutant's build, so it rebuilds (copying with the original's older time
+# would leave the last mutant's build in place, and the baseline would test it).
 src="$out/src/echolock"
 git ls-files -z --cached --others --exclude-standard |
-    while IFS= read -r -d '' f; do [ -f "$f" ] && printf '%s\0' "$f"; done |
-    xargs -0 cp -p --parents -t "$src"
+    while IFS= read -r -d '' f; do
+        if [ -f "$f" ] && ! cmp -s "$f" "$src/$f"; then
+            mkdir -p "$src/$(dirname "$f")"
+            cp "$f" "$src/$f"
+        fi
+    done
 export TMPDIR="$out/tmp"
 export CARGO_TARGET_DIR="${MUTANTS_TARGET_DIR:-$out/target}"
 
