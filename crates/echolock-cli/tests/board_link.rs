@@ -98,6 +98,9 @@ fn virtual_board_to_logger_every_frame_no_gaps() {
     }
     // Up to the very last frame the board numbered.
     let numbered = field(&board_err, "frames");
+    // The board numbered every telemetry frame of its 6 s (100 a second: the README's 600),
+    // and the logger has each from the first it saw to the last, contiguous (above).
+    assert!(numbered >= 600, "the board numbered {numbered} frames");
     assert_eq!(file.last().unwrap()["seq"].as_u64().unwrap(), numbered - 1);
     assert_eq!(field(&board_err, "frames_dropped"), 0);
     // The virtual instrument locks within the run (paper instrument, 5 Hz sawtooth).

@@ -477,7 +477,10 @@ fn simulate_four_point_and_the_drift_bias() {
     for q in ["polarisation", "phase"] {
         let counting = cr[format!("efficiency_counting_{q}")].as_f64().unwrap();
         let total = cr[format!("efficiency_total_{q}")].as_f64().unwrap();
-        assert!((total / counting - frac).abs() < 1e-9, "{q}: {total} {counting}");
+        assert!(
+            (total / counting - frac).abs() < 1e-9,
+            "{q}: {total} {counting}"
+        );
     }
     for f in [
         "summary.json",
