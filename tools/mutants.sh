@@ -64,10 +64,10 @@ if [ -d "$root/../shared" ]; then
 fi
 # One copy of the tree (tracked and untracked files, not ignored ones), mutated in place:
 # its path stays the same from run to run, so the workspace's crates are built once and
-# each mutant rebuilds only what it touches. Only files whose content differs are copied,
-# with a new time: a file put back by cargo-mutants after the previous run's last mutant is
-# newer than that mutant's build, so it rebuilds (copying with the original's older time
-# would leave the last mutant's build in place, and the baseline would test it).
+# each mutant rebuilds only what it touches. Only files whose content differs are copied;
+# then every source file of the workspace's crates is touched, because cargo-mutants puts a
+# file back with its old time: the previous run's last mutant would otherwise stay built,
+# and the next baseline would test it (within a run each mutant's own write rebuilds).
 src="$out/src/echolock"
 git ls-files -z --cached --others --exclude-standard |
     while IFS= read -r -d '' f; do
@@ -76,6 +76,7 @@ git ls-files -z --cached --others --exclude-standard |
             cp "$f" "$src/$f"
         fi
     done
+find "$src/crates" -name '*.rs' -exec touch {} +
 export TMPDIR="$out/tmp"
 export CARGO_TARGET_DIR="${MUTANTS_TARGET_DIR:-$out/target}"
 
