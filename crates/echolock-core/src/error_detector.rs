@@ -177,6 +177,13 @@ mod tests {
                 if x > -0.8 {
                     let back = amplitude_error_from_error(raw);
                     assert!((back - x).abs() < 3e-3, "x={x} δ={delta}: x̂={back}");
+                    // With the slope normalised the detector reads −x itself, for every δ.
+                    let normalised = ErrorDetector {
+                        kind: ErrorDetectorKind::PhaseReferenced,
+                        normalise_slope: true,
+                    };
+                    let out = normalised.process(&mut st, (1.0, x1y1, x2y2, c2d));
+                    assert!((out + x).abs() < 3e-3, "x={x} δ={delta}: normalised {out}");
                 }
             }
         }

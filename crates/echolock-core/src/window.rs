@@ -430,5 +430,15 @@ mod tests {
         };
         win.add(&unusable, &model);
         assert_eq!(win.periods(), 40);
+        // Nor a period without a reference level (C′_ref = 0 scales its columns to zero).
+        let dark = PeriodStatistics {
+            usable: true,
+            noise_variance: 1e-6,
+            reference_level: 0.0,
+            ..Default::default()
+        };
+        win.add(&dark, &model);
+        assert_eq!(win.periods(), 40);
+        assert_eq!(win.estimate().unwrap(), e);
     }
 }
