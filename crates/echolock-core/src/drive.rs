@@ -136,4 +136,17 @@ mod tests {
         }
         assert!(worst < 2e-5, "{worst}");
     }
+
+    /// `with_coil_lag` installs the L/R compensation: the drive's headroom becomes the lag's
+    /// own `(1 + α)/(1 − α)`, above 1; without it, 1.
+    #[test]
+    fn with_coil_lag_installs_the_compensation() {
+        let fs = 1000.0f32;
+        let d = SawtoothDrive::new(5.0, fs, true, 0.0).unwrap();
+        assert_eq!(d.lag_headroom(), 1.0);
+        let lagged = d.with_coil_lag(2e-3, fs).unwrap();
+        let lag = CoilLag::new(2e-3, fs).unwrap();
+        assert_eq!(lagged.lag_headroom(), lag.headroom());
+        assert!(lagged.lag_headroom() > 1.0, "{}", lagged.lag_headroom());
+    }
 }
