@@ -144,8 +144,8 @@ mod tests {
         let fs = 1000.0f32;
         let d = SawtoothDrive::new(5.0, fs, true, 0.0).unwrap();
         assert_eq!(d.lag_headroom(), 1.0);
-        let lagged = d.with_coil_lag(2e-3, fs).unwrap();
-        let lag = CoilLag::new(2e-3, fs).unwrap();
+        let lagged = d.with_coil_lag(1e-4, fs).unwrap();
+        let lag = CoilLag::new(1e-4, fs).unwrap();
         assert_eq!(lagged.lag_headroom(), lag.headroom());
         assert!(lagged.lag_headroom() > 1.0, "{}", lagged.lag_headroom());
     }
