@@ -35,7 +35,8 @@
 # The tree is copied to $MUTANTS_OUT/src/echolock and mutated there in place (one mutant at
 # a time; cargo-mutants puts each file back after its mutant, and the next run copies the
 # tree again). Builds go to $MUTANTS_TARGET_DIR (default $MUTANTS_OUT/target; kept between
-# runs, so that only what a mutant touches rebuilds). The facility tests look for the
+# runs: the dependencies build once, the workspace's crates once per run, and each mutant
+# then rebuilds what it touches). The facility tests look for the
 # Cambridge data at `../shared/data/cambridge` beside the workspace root, so
 # $MUTANTS_OUT/src/shared links to this checkout's `../shared` when it exists (otherwise
 # those tests skip, as in a clone). Delete $MUTANTS_OUT when done: the build is ~3 GB.
