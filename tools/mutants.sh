@@ -39,7 +39,7 @@
 # then rebuilds what it touches). The facility tests look for the
 # Cambridge data at `../shared/data/cambridge` beside the workspace root, so
 # $MUTANTS_OUT/src/shared links to this checkout's `../shared` when it exists (otherwise
-# those tests skip, as in a clone). Delete $MUTANTS_OUT when done: the build is ~3 GB.
+# those tests skip, as in a clone). Delete $MUTANTS_OUT when done: the build is ~2 GB.
 #
 # Only unit and integration tests run (`cargo test --lib --tests`): doc tests compile one
 # program each, which would make every mutant minutes longer. In echolock-analysis (whose
