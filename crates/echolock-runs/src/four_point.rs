@@ -1015,7 +1015,7 @@ mod tests {
 
     /// Monte Carlo through the whole simulated instrument (raw codes, detector poles, ADC,
     /// counting and electronic noise; the slow intensity drift off): the reported
-    /// uncertainties match the set-to-set scatter within 10 %, and the efficiency against
+    /// uncertainties match the set-to-set scatter to 3 Monte Carlo errors, and the efficiency against
     /// the Cramér–Rao bounds is reported with and without the settling dead time.
     #[test]
     fn reported_uncertainties_match_the_scatter_and_efficiency_is_reported() {
@@ -1058,15 +1058,26 @@ mod tests {
             e.counting_phase,
             e.total_phase
         );
-        assert!((s.reported_polarisation_err / s.polarisation_std - 1.0).abs() < 0.10);
-        assert!((s.reported_phase_err_rad / s.phase_std_rad - 1.0).abs() < 0.10);
-        // The estimator is close to efficient for its design; the dead time costs the
-        // fraction of time not counted (here 71 of 171 ms).
-        assert!((0.8..1.15).contains(&e.design_polarisation), "{e:?}");
-        assert!((0.8..1.15).contains(&e.design_phase), "{e:?}");
+        // To 3 Monte Carlo errors of the observed spread: 3/√(2(sets − 1)) = 6.1 % for 1200
+        // sets (measured +2.9 % in |P|, +1.0 % in δ).
+        let mc = 3.0 / (2.0 * (sets - 1.0)).sqrt();
+        assert!((s.reported_polarisation_err / s.polarisation_std - 1.0).abs() < mc);
+        assert!((s.reported_phase_err_rad / s.phase_std_rad - 1.0).abs() < mc);
+        // The estimator is close to efficient for its design (the variance's own Monte Carlo
+        // error is √(2/(sets − 1)) = 4.1 %, the bounds are about 4 of those around 0.97), and
+        // against the counting-time limit too (measured 0.99 and 0.96); the dead time
+        // costs exactly the fraction of time not counted (here 71 of 171 ms).
+        for eff in [
+            e.design_polarisation,
+            e.design_phase,
+            e.counting_polarisation,
+            e.counting_phase,
+        ] {
+            assert!((0.8..1.15).contains(&eff), "{e:?}");
+        }
         let frac = s.dwell_s / (s.dwell_s + s.settle_s);
         assert!((e.total_polarisation / e.counting_polarisation - frac).abs() < 1e-9);
-        assert!(e.total_polarisation < 0.7);
+        assert!((e.total_phase / e.counting_phase - frac).abs() < 1e-9);
         // Unbiased within 4 standard errors (plus the settling tail, ≪ the noise).
         let sem = s.polarisation_std / (s.sets.len() as f64).sqrt();
         assert!(
