@@ -126,7 +126,9 @@ fn harmonics_zero_crossing_near_perfect_amplitude() {
     let v = json(&o);
     let a0 = v["perfect_amplitude_a"].as_f64().unwrap();
     let z = v["zero_crossing_2f_a"].as_f64().unwrap();
-    assert!((z / a0 - 1.0).abs() < 2e-3, "{z} vs {a0}");
+    // The 2f zero sits at a0 less the Gaussian envelope's shift, −1.556e-4 (the instrument's
+    // dynamics add < 1e-6: `echolock-runs` open_loop tests); the README's −0.0155 %.
+    assert!((-1.6e-4..-1.5e-4).contains(&(z / a0 - 1.0)), "{z} vs {a0}");
     let rows = v["rows"].as_array().unwrap();
     assert_eq!(rows.len(), 31);
     for k in ["amplitude_a", "h1", "h2", "h3"] {

@@ -373,17 +373,38 @@ mod tests {
 
     #[test]
     fn zero_crossing_is_at_the_perfect_amplitude() {
+        let zero = |c: &Config| {
+            let sweep = harmonic_sweep(c, 0.3 * 0.735, 1.1, 21, |_| {}).unwrap();
+            sweep.zero_crossing_2f_a.unwrap() / sweep.perfect_amplitude_a - 1.0
+        };
+        // Without the instrument's dynamics the zero sits at a0 (the analytic DFT: c2
+        // vanishes there), shifted only by the Gaussian envelope: a0/σ = π × the wavelength
+        // spread whatever the energy, so the shift is one number.
+        let mut ideal_env = ideal();
+        ideal_env.beam.wavelength_spread_rel = Config::default().beam.wavelength_spread_rel;
+        let shift = zero(&ideal_env);
+        let none = zero(&ideal());
+        eprintln!("2f zero: ideal {none:.3e}, envelope shift {shift:.3e}");
+        // The bisection stops at 1e-7 of a0 (measured 8.8e-9).
+        assert!(none.abs() < 2e-7, "ideal instrument: {none}");
+        // The README's −0.0156 % (measured −1.556e-4; the simulator's envelope, not an
+        // independent reference).
+        assert!(
+            (-1.6e-4..-1.5e-4).contains(&shift),
+            "envelope shift {shift}"
+        );
+        // The instrument's dynamics (AC coupling, L/R, flight time, detector poles) are
+        // compensated in the 2f read-out: on top of the envelope they move the zero by
+        // 9.1e-7 to 9.6e-7 of a0 (measured), checked to 2e-6 (the bound was 2e-3, 13× the
+        // envelope shift itself).
         for &e in &[6.0, 8.0, 12.0] {
             let mut c = Config::default();
             c.noise.enabled = false;
             c.beam.energy_mev = e;
-            let sweep = harmonic_sweep(&c, 0.3 * 0.735, 1.1, 21, |_| {}).unwrap();
-            let z = sweep.zero_crossing_2f_a.unwrap();
-            let rel = z / sweep.perfect_amplitude_a - 1.0;
+            let rel = zero(&c);
             assert!(
-                rel.abs() < 2e-3,
-                "E={e}: zero at {z}, a0 {}",
-                sweep.perfect_amplitude_a
+                (rel - shift).abs() < 2e-6,
+                "E={e}: zero at a0 × (1 {rel:+.4e}), envelope shift {shift:.4e}"
             );
         }
     }
