@@ -872,6 +872,55 @@ mod tests {
         }
     }
 
+    /// The phase spread, worked by hand: evenly spread phases give 0.5 (the covariance of
+    /// (cos θ, sin θ) is I/2), for 3, 4 or 7 points; phases 0, π/2 and π give the covariance
+    /// diag(2/3, 2/9) (means (0, 1/3)), whose smaller eigenvalue is 2/9; a tilted copy of the
+    /// same three points (rotated by 0.3 rad) the same 2/9.
+    #[test]
+    fn phase_spread_known_answers() {
+        let row = |th: f64| [th.cos(), th.sin(), 1.0];
+        for n in [3usize, 4, 7] {
+            let rows: Vec<_> = (0..n)
+                .map(|k| row(0.2 + core::f64::consts::TAU * k as f64 / n as f64))
+                .collect();
+            assert!((phase_spread(&rows) - 0.5).abs() < 1e-15, "{n}");
+        }
+        let half_pi = core::f64::consts::FRAC_PI_2;
+        for tilt in [0.0, 0.3] {
+            let rows = [row(tilt), row(tilt + half_pi), row(tilt + 2.0 * half_pi)];
+            assert!((phase_spread(&rows) - 2.0 / 9.0).abs() < 1e-15, "{tilt}");
+        }
+    }
+
+    /// `with_phase_factors` (the phases about I0 by angle addition from `cos ΩI`, `sin ΩI`)
+    /// gives the design `new` computes directly, and `phase_factors` are those cosines and
+    /// sines.
+    #[test]
+    fn phase_factors_give_the_direct_design() {
+        let m = model();
+        let currents = [0.3, 1.1, 1.9, 2.2, 3.4];
+        let f = NPointDesign::phase_factors(m.omega_rad_per_a, &currents);
+        assert_eq!(f.len(), currents.len());
+        for (&(c, s), &i) in f.iter().zip(&currents) {
+            assert_eq!(
+                (c, s),
+                ((m.omega_rad_per_a * i).cos(), (m.omega_rad_per_a * i).sin())
+            );
+        }
+        let direct = NPointDesign::new(&m, &currents).unwrap();
+        let added = NPointDesign::with_phase_factors(&m, &currents, &f).unwrap();
+        for k in 0..currents.len() {
+            let (a, b) = (direct.row(k).unwrap(), added.row(k).unwrap());
+            for j in 0..3 {
+                assert!((a[j] - b[j]).abs() < 1e-14, "row {k}: {a:?} vs {b:?}");
+            }
+        }
+        assert!(matches!(
+            NPointDesign::with_phase_factors(&m, &currents, &f[..4]),
+            Err(FitError::LengthMismatch { .. })
+        ));
+    }
+
     #[test]
     fn four_quarter_period_points_have_the_textbook_covariance() {
         // Without envelope, 4 points a quarter period apart: var(A) = var(B) = σ²/2,
@@ -1004,7 +1053,17 @@ mod tests {
     }
 
     /// Monte Carlo: the reported uncertainties (given noise, and pooled residual noise)
-    /// match the observed scatter of every quantity within 10 %, for N = 4 and N = 6.
+    /// match the observed scatter of every quantity to 3 standard errors of the Monte Carlo,
+    /// for N = 4 and N = 6.
+    ///
+    /// The tolerances: the sample standard deviation of `trials` near-normal values has a
+    /// relative standard error 1/√(2(trials − 1)) = 0.50 % at 20 000 trials, so the reported
+    /// uncertainty (worked out at the true A, B, C, so that it carries no scatter of its own)
+    /// must match the observed one to 3 × 0.50 % = 1.5 %. The pooled noise estimate has its
+    /// own relative error 1/√(2 dof) (dof = trials (N − 3): 0.50 % for N = 4, 0.29 % for N = 6),
+    /// checked to 3 of those, and the uncertainty from it to 3 × √(1/(2(trials − 1)) +
+    /// 1/(2 dof)). At |P| / σ_P ≈ 100 the linearised propagation's own error is O(10⁻⁴),
+    /// negligible against these.
     #[test]
     fn reported_uncertainties_match_monte_carlo_scatter() {
         let m = model();
@@ -1030,9 +1089,16 @@ mod tests {
                 est.push(fit);
             }
             let pooled = (rss / dof as f64).sqrt();
-            assert!((pooled / sigma - 1.0).abs() < 0.03, "pooled {pooled}");
-            let reported = d.estimate(&est[0], NoiseModel::White(sigma), bkg).unwrap();
-            let reported_pooled = d.estimate(&est[0], NoiseModel::White(pooled), bkg).unwrap();
+            let se_sd = 1.0 / (2.0 * (trials - 1) as f64).sqrt();
+            let se_pooled = 1.0 / (2.0 * dof as f64).sqrt();
+            assert!(
+                (pooled / sigma - 1.0).abs() < 3.0 * se_pooled,
+                "pooled {pooled}, tolerance {}",
+                3.0 * se_pooled
+            );
+            let exact = d.fit(&truth).unwrap();
+            let reported = d.estimate(&exact, NoiseModel::White(sigma), bkg).unwrap();
+            let reported_pooled = d.estimate(&exact, NoiseModel::White(pooled), bkg).unwrap();
             let values: Vec<PolarisationEstimate> = est
                 .iter()
                 .map(|f| d.estimate(f, NoiseModel::White(sigma), bkg).unwrap())
@@ -1071,16 +1137,48 @@ mod tests {
                     reported_pooled.phase_err_rad,
                 ),
             ];
+            let tol_given = 3.0 * se_sd;
+            let tol_pooled = 3.0 * (se_sd * se_sd + se_pooled * se_pooled).sqrt();
             for (name, observed, given, pooled) in checks {
                 assert!(
-                    (given / observed - 1.0).abs() < 0.10,
-                    "N={n} {name}: reported {given} observed {observed}"
+                    (given / observed - 1.0).abs() < tol_given,
+                    "N={n} {name}: reported {given} observed {observed}, tolerance {tol_given}"
                 );
                 assert!(
-                    (pooled / observed - 1.0).abs() < 0.10,
-                    "N={n} {name}: pooled {pooled} observed {observed}"
+                    (pooled / observed - 1.0).abs() < tol_pooled,
+                    "N={n} {name}: pooled {pooled} observed {observed}, tolerance {tol_pooled}"
                 );
             }
+        }
+    }
+
+    /// The counting-noise model reports as its noise level the rms of the readings'
+    /// variances κ μ; a polarisation that overflows (C′ tiny, not 0) is refused as C′ = 0 is.
+    #[test]
+    fn shot_noise_level_and_an_overflowing_polarisation() {
+        let m = model();
+        let currents = evenly_spaced_currents(0.1, m.omega_rad_per_a, 4);
+        let d = NPointDesign::new(&m, &currents).unwrap();
+        let y: Vec<f64> = (0..4)
+            .map(|k| d.predict(k, 0.3, 0.1, 1.0).unwrap())
+            .collect();
+        let fit = d.fit(&y).unwrap();
+        let kappa = 0.01;
+        let e = d.estimate(&fit, NoiseModel::Shot(kappa), 0.0).unwrap();
+        let want = (y.iter().map(|mu| kappa * mu).sum::<f64>() / 4.0).sqrt();
+        assert!(
+            (e.noise - want).abs() < 1e-12 * want,
+            "{} vs {want}",
+            e.noise
+        );
+        for (a, b) in [(1e10, 0.0), (0.0, 1e10)] {
+            assert!(
+                matches!(
+                    polarisation(a, b, 1e-300, [[0.0; 3]; 3], 0.0, 1.0),
+                    Err(FitError::NoPolarisation { .. })
+                ),
+                "A {a}, B {b}"
+            );
         }
     }
 

@@ -1,9 +1,11 @@
 //! Monte Carlo of the four-point estimator on counting (Poisson) data with the paper's
 //! numbers (C′ = 1 nA, 3.6e5 counts/s at C, |P| = 0.3582, δ = 0.4 rad, Ω = 4.273 rad/A,
-//! 1 s dwell, 71 ms settling): the reported uncertainties (pooled residual noise) match
-//! the observed scatter within 10 %, and the efficiency against the Cramér–Rao bounds is
-//! reported — against the four-point design's own bound, and against the PHYSICS.md §7
-//! limit for the counting time alone and for the whole time including the settling.
+//! 1 s dwell, 71 ms settling): the reported uncertainties match the observed scatter (the
+//! counting-noise model to 3 Monte Carlo errors, the white-noise model within 10 %), and the efficiency against the Cramér–Rao bounds — the
+//! four-point design's own bound and the PHYSICS.md §7 limit (counting time) — is what least
+//! squares on counts must give (its sandwich covariance) to 3 Monte Carlo standard errors;
+//! the §7 limit is checked against a quadrature of its Fisher information. The efficiency
+//! including the settling time is printed.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use echolock_analysis::cramer_rao::{ReadingNoise, SignalModel, bounds, poisson_even};
@@ -73,9 +75,13 @@ fn four_point_efficiency_against_cramer_rao() {
     let (mean_d, var_d) = stat(&|e| e.phase_rad);
     let rep_p = (est.iter().map(|e| e.p_mag_err.powi(2)).sum::<f64>() / trials as f64).sqrt();
     let rep_d = (est.iter().map(|e| e.phase_err_rad.powi(2)).sum::<f64>() / trials as f64).sqrt();
-    // Unbiased (well within the scatter) and honest uncertainties.
-    assert!((mean_p - p).abs() < 0.05 * var_p.sqrt(), "{mean_p}");
-    assert!((mean_d - delta).abs() < 0.05 * var_d.sqrt(), "{mean_d}");
+    // Unbiased to 3 standard errors of the Monte Carlo mean (sd/√trials: 0.71 % of the
+    // scatter; |P|'s own bias, ~σ_P/(2|P|) ≈ 0.1 % of its scatter here, is far below it).
+    let sem = 3.0 / (trials as f64).sqrt();
+    assert!((mean_p - p).abs() < sem * var_p.sqrt(), "{mean_p}");
+    assert!((mean_d - delta).abs() < sem * var_d.sqrt(), "{mean_d}");
+    // The white-noise model gives every reading the pooled variance, which counts do not
+    // have (their variance ∝ their mean): a model error, not a Monte Carlo one, hence 10 %.
     assert!(
         (rep_p / var_p.sqrt() - 1.0).abs() < 0.10,
         "|P|: reported {rep_p} observed {}",
@@ -99,8 +105,17 @@ fn four_point_efficiency_against_cramer_rao() {
     eprintln!(
         "  reported with the white model: |P| {rep_p:.3e}, δ {rep_d:.3e}; with the shot model: |P| {shot_p:.3e}, δ {shot_d:.3e}"
     );
-    assert!((shot_p / var_p.sqrt() - 1.0).abs() < 0.03, "{shot_p}");
-    assert!((shot_d / var_d.sqrt() - 1.0).abs() < 0.03, "{shot_d}");
+    // To 3 Monte Carlo errors: the observed sd's, 1/√(2(trials − 1)) = 0.50 %, and half
+    // κ's relative error √(2/dof) (κ scales a variance; dof = trials): 0.50 %.
+    let mc_sd = 3.0 * (0.5 / (trials - 1) as f64 + 0.5 / dof as f64).sqrt();
+    assert!(
+        (shot_p / var_p.sqrt() - 1.0).abs() < mc_sd,
+        "{shot_p} ± {mc_sd}"
+    );
+    assert!(
+        (shot_d / var_d.sqrt() - 1.0).abs() < mc_sd,
+        "{shot_d} ± {mc_sd}"
+    );
 
     // Bounds. The design's own (Poisson, these four currents, counting time only):
     let design_bound = bounds(
@@ -140,17 +155,55 @@ fn four_point_efficiency_against_cramer_rao() {
     eprintln!(
         "  efficiency vs the §7 limit, incl. settling time: |P| {e_total_p:.3}, δ {e_total_d:.3}"
     );
-    // The least-squares estimator is (nearly) efficient for its design: within the MC error
-    // (2/√trials ≈ 1.4 % on a variance ratio) plus the small loss of unweighted least squares.
-    for e in [e_design_p, e_design_d] {
-        assert!((0.95..1.03).contains(&e), "{e}");
+    // What the efficiencies must be: unweighted least squares on Poisson readings has the
+    // sandwich covariance X⁺ V X⁺ᵀ (V = the true counting variances), first-order propagated
+    // to |P| and δ; evaluated at the noiseless readings, it is the variance the Monte Carlo
+    // should show, and bound / it the efficiency it should find. The Monte Carlo's own error
+    // on a variance is √(2/(trials − 1)) = 1.0 % (Gaussian-distributed estimates); the
+    // efficiencies must agree with the expected ones to 3 of those, above and below.
+    let exact: Vec<f64> = currents.iter().map(|&i| truth.mean(i)).collect();
+    let sandwich = design
+        .estimate(&design.fit(&exact).unwrap(), NoiseModel::Shot(1.0 / s), bkg)
+        .unwrap();
+    let (sw_p, sw_d) = (sandwich.p_mag_err.powi(2), sandwich.phase_err_rad.powi(2));
+    let mc = 3.0 * (2.0 / (trials - 1) as f64).sqrt();
+    let expected = [
+        (
+            "design |P|",
+            e_design_p,
+            design_bound.var_polarisation / sw_p,
+        ),
+        ("design δ", e_design_d, design_bound.var_phase_rad2 / sw_d),
+        ("§7 |P|", e_count_p, lim_p_count * to_p * to_p / sw_p),
+        ("§7 δ", e_count_d, lim_d_count / sw_d),
+    ];
+    for (name, got, want) in expected {
+        eprintln!("  {name}: efficiency {got:.4}, expected {want:.4}");
+        assert!(
+            (got / want - 1.0).abs() < mc,
+            "{name}: {got} against {want} ± {mc}"
+        );
+        // No estimator beats a Cramér–Rao bound; least squares loses a few per cent here.
+        assert!(want <= 1.0 + 1e-9 && want > 0.9, "{name}: expected {want}");
     }
-    // Dead time costs exactly the fraction of time not counted.
-    let frac = dwell_s / (dwell_s + settle_s);
-    assert!((e_total_p / e_count_p - frac).abs() < 1e-12);
-    assert!((e_total_d / e_count_d - frac).abs() < 1e-12);
-    // No estimator beats the limit.
-    for e in [e_count_p, e_count_d] {
-        assert!(e < 1.03, "{e}");
+    // The §7 limit itself, against its definition: the Fisher information of counts at
+    // rate ∝ 1 + P′cos θ (θ uniform over a period, N counts in all) per unit count is
+    // ⟨cos²θ/(1 + P′cos θ)⟩ for P′ and P′²⟨sin²θ/(1 + P′cos θ)⟩ for δ, here by midpoint
+    // quadrature (error ≪ 1e-9 for a smooth periodic integrand). Including the settling
+    // time, the counts are fewer by `dwell/(dwell + settle)` and the efficiency with them.
+    let k = 4096;
+    let (mut i_p, mut i_d) = (0.0, 0.0);
+    for j in 0..k {
+        let th = core::f64::consts::TAU * (j as f64 + 0.5) / k as f64;
+        let rate = 1.0 + visibility * th.cos();
+        i_p += th.cos().powi(2) / rate / k as f64;
+        i_d += visibility * visibility * th.sin().powi(2) / rate / k as f64;
+    }
+    for (n, lim_p, lim_d) in [
+        (n_count, lim_p_count, lim_d_count),
+        (n_total, lim_p_total, lim_d_total),
+    ] {
+        assert!((lim_p * n * i_p - 1.0).abs() < 1e-9, "var P′ {lim_p}");
+        assert!((lim_d * n * i_d - 1.0).abs() < 1e-9, "var δ {lim_d}");
     }
 }

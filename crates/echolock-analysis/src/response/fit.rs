@@ -638,6 +638,27 @@ mod tests {
     use super::*;
     use crate::response::bode::{ComplexMean, Linearity};
 
+    /// The whitening of a point's 2×2 covariance: W Σ Wᵀ = I for a regular one; a singular
+    /// (or not positive) one falls back to circular noise of the mean variance (a + c)/2.
+    #[test]
+    fn whitening_whitens_and_falls_back_to_circular() {
+        let (a, b, c) = (4.0, 1.2, 2.5);
+        let (w11, w21, w22) = whitening(a, b, c);
+        // W = [[w11, 0], [w21, w22]]
+        let wsw = [
+            w11 * w11 * a,
+            w11 * (w21 * a + w22 * b),
+            w21 * w21 * a + 2.0 * w21 * w22 * b + w22 * w22 * c,
+        ];
+        for (got, want) in wsw.iter().zip([1.0, 0.0, 1.0]) {
+            assert!((got - want).abs() < 1e-14, "{wsw:?}");
+        }
+        for (a, b, c) in [(4.0f64, 2.0, 1.0), (0.0, 0.0, 2.0), (-1.0, 0.0, 3.0)] {
+            let s = (0.5 * (a + c)).sqrt();
+            assert_eq!(whitening(a, b, c), (1.0 / s, 0.0, 1.0 / s), "{a} {b} {c}");
+        }
+    }
+
     fn bode_from(h: &ApparatusResponse, f: f64, k_max: u32, rel_sigma: f64) -> BodeData {
         let points = (1..=k_max)
             .step_by(2)
@@ -719,6 +740,41 @@ mod tests {
                 b[c] -= 1e-6;
                 let num = (gain_model(f, &a).0 - gain_model(f, &b).0) / 2e-6;
                 assert!((num - d[c]).abs() < 1e-6 * (1.0 + d[c].abs()));
+            }
+        }
+    }
+
+    /// What both fits report as a covariance is one: symmetric, and its correlation matrix
+    /// positive definite (so every correlation within ±1), the paper fit's τ row (τ from the
+    /// phases at the gain fit's f1, f2) included.
+    #[test]
+    fn reported_covariances_are_covariances() {
+        for h in [
+            ApparatusResponse {
+                dc_gain: -11.66,
+                f1_hz: 14.61,
+                f2_hz: 84.6,
+                tau_s: 6.328e-3,
+            },
+            ApparatusResponse {
+                dc_gain: 0.37,
+                f1_hz: 45.0,
+                f2_hz: 260.0,
+                tau_s: 1.9e-3,
+            },
+        ] {
+            let b = bode_from(&h, 10.0, 39, 1e-3);
+            for m in [FitMethod::Paper, FitMethod::Joint] {
+                let c = fit(&b, m).unwrap().covariance;
+                let rho = nalgebra::Matrix4::from_fn(|r, k| c[r][k] / (c[r][r] * c[k][k]).sqrt());
+                for r in 0..4 {
+                    assert!(c[r][r] > 0.0, "{m:?}: {c:?}");
+                    for k in 0..4 {
+                        let scale = (c[r][r] * c[k][k]).sqrt();
+                        assert!((c[r][k] - c[k][r]).abs() <= 1e-12 * scale, "{m:?}: {c:?}");
+                    }
+                }
+                assert!(rho.cholesky().is_some(), "{m:?}: correlations {rho}");
             }
         }
     }
