@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
-use common::{bin, children_under_1gb, run, tmp};
+use common::{bin, children_under_1gb, log_to_end, run, tmp};
 
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read};
@@ -63,17 +63,7 @@ fn virtual_board_to_logger_every_frame_no_gaps() {
     let (mut board, pty) = virtual_board(&["--duration-s", "6"]);
     // No --duration-s: the logger stops when the board closes the link, keeps every frame
     // and says so with exit code 1 (the link failed).
-    let log = bin()
-        .args([
-            "log",
-            "--port",
-            &pty,
-            "--out",
-            out.to_str().unwrap(),
-            "--json",
-        ])
-        .output()
-        .unwrap();
+    let log = log_to_end(&pty, &out);
     let log_err = String::from_utf8_lossy(&log.stderr);
     assert_eq!(log.status.code(), Some(1), "{log_err}");
     assert!(log_err.contains("the link to"), "{log_err}");

@@ -10,7 +10,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
-use common::{bin, tmp};
+use common::{bin, log_to_end, tmp};
 
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read};
@@ -194,17 +194,7 @@ fn real_image_locks_closed_loop_and_streams_every_frame() {
     // The instrument's settings first, as on a Pico in the lab; then the logger.
     let applied = set(&pty, &instrument_settings());
     assert_eq!(applied["outcome"], "applied", "{applied}");
-    let log = bin()
-        .args([
-            "log",
-            "--port",
-            &pty,
-            "--out",
-            out.to_str().unwrap(),
-            "--json",
-        ])
-        .output()
-        .unwrap();
+    let log = log_to_end(&pty, &out);
     let (_, s) = finish(child, &stats);
     // The README's cycle figures: the sample interrupt by what it ran, from 2 s of emulated
     // time on (after the boot and the restart the settings cause).
@@ -362,17 +352,7 @@ fn a_missing_or_naking_dac_is_reported_and_usb_keeps_answering() {
             "{mode}: {}",
             String::from_utf8_lossy(&get.stderr)
         );
-        let log = bin()
-            .args([
-                "log",
-                "--port",
-                &pty,
-                "--out",
-                out.to_str().unwrap(),
-                "--json",
-            ])
-            .output()
-            .unwrap();
+        let log = log_to_end(&pty, &out);
         let (_, s) = finish(child, &stats);
         let summary: Value = serde_json::from_slice(&log.stdout).unwrap();
         assert_eq!(summary["crc_errors"], 0, "{mode}: {summary}");

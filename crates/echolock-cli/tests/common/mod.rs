@@ -27,6 +27,11 @@ pub fn run(args: &[&str]) -> Output {
     bin().args(args).output().unwrap()
 }
 
+/// `echolock log --port PORT --out OUT --json`, run until the link ends (or its own end).
+pub fn log_to_end(port: &str, out: &Path) -> Output {
+    run(&["log", "--port", port, "--out", s(out), "--json"])
+}
+
 /// The JSON on standard output of a run that must have succeeded.
 pub fn json(out: &Output) -> serde_json::Value {
     assert!(
