@@ -187,10 +187,10 @@ fn emulated_cortex_m0_matches_the_host_bit_for_bit() {
         2.0 * max < 0.5 * cycles_per_sample_2khz,
         "worst sample {max:.0} instructions: too slow for 2 kHz"
     );
-    // The period's work (in the main loop here) is not yet within 2 kHz: its mean (0.83 M
-    // instructions when written) would fit, its worst (13.5 M) would not; the firmware still
-    // runs it at the period's end (README, "What does not work yet"). A guard against it
-    // growing further:
+    // The period's work (in the main loop here and in the firmware) is not yet within 2 kHz
+    // everywhere: its mean (0.88 M instructions, 2026-12-18) fits, its worst (11.5 M, the
+    // f64 soft-float model after a restart) does not (README, "What does not work yet"). A
+    // guard against it growing further:
     assert!(
         idle_max < 2.0e7 && idle_mean < 1.5e6,
         "period work mean {idle_mean:.0}, max {idle_max:.0} instructions"
