@@ -15,8 +15,8 @@
 #                (core/src/four_point.rs) is in `core`
 #   calibration  analysis/src/calibration.rs
 #   response     analysis/src/response/
-#   core         core/src outside the files being rewritten on other branches
-#   core-rewrite the files being rewritten (spin_rotator/, amplitude_estimate.rs,
+#   core         core/src outside the files rewritten for issue 14
+#   core-rewrite the files rewritten for issue 14 (spin_rotator/, amplitude_estimate.rs,
 #                amplitude_tracker.rs, sawtooth_model.rs): not in the default list, since
 #                their tests are being replaced; run by name
 #

@@ -1,5 +1,5 @@
 //! The spin-rotator's noiseless read-out through its public interface, kept apart from
-//! `spin_rotator/` (which is being rewritten) so that the lock-in reference's phase stays
+//! `spin_rotator/` (whose own tests change with the controller) so that the lock-in reference's phase stays
 //! pinned whatever the module's own tests become (issue 21: a reference shifted by 0.0005
 //! turn, 3.1 mrad, must fail the core's tests).
 //!
