@@ -1,6 +1,6 @@
 //! The spin-rotator's noiseless read-out through its public interface, kept apart from
-//! `spin_rotator/` (whose own tests change with the controller) so that the lock-in reference's phase stays
-//! pinned whatever the module's own tests become (issue 21: a reference shifted by 0.0005
+//! `spin_rotator/` (whose own tests change with the controller) so that the lock-in
+//! reference's phase stays pinned whatever the module's own tests become (issue 21: a reference shifted by 0.0005
 //! turn, 3.1 mrad, must fail the core's tests).
 //!
 //! The instrument is ideal (no delay, no poles, no noise): the detector sample taken at the
