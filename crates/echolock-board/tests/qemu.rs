@@ -187,12 +187,30 @@ fn emulated_cortex_m0_matches_the_host_bit_for_bit() {
         2.0 * max < 0.5 * cycles_per_sample_2khz,
         "worst sample {max:.0} instructions: too slow for 2 kHz"
     );
-    // The period's work (in the main loop here and in the firmware) is not yet within 2 kHz
-    // everywhere: its mean (0.88 M instructions, 2026-12-18) fits, its worst (11.5 M, the
-    // f64 soft-float model after a restart) does not (README, "What does not work yet"). A
-    // guard against it growing further:
+    // The period's work runs in the main loop (here and in the firmware) while the sample
+    // interrupt keeps running. At 2 kHz with the default 5 Hz sawtooth a period is 400
+    // samples, 0.2 s = 25 M cycles, of which the interrupt takes 400 × its mean; the worst
+    // period's work must fit in the rest with 30 % margin (two cycles per instruction). With
+    // the model's sums in closed form (2026-12-18: mean 0.32 M, worst 0.45 M instructions;
+    // before, 0.88 M and 11.5 M) it takes a few per cent of it, and sawtooth frequencies up to
+    // the printed one fit too.
+    let clock_hz = 125e6;
+    let fs = 2000.0;
+    let load = 2.0 * mean * fs / clock_hz;
+    let fastest_sawtooth_hz = clock_hz * (1.0 - load) * 0.7 / (2.0 * idle_max);
+    eprintln!(
+        "at 2 kHz: sample interrupt {:.0} % of the core on average; a period's worst work fits \
+         with 30 % margin for sawtooth frequencies up to {fastest_sawtooth_hz:.0} Hz",
+        100.0 * load
+    );
     assert!(
-        idle_max < 2.0e7 && idle_mean < 1.5e6,
+        fastest_sawtooth_hz >= 20.0,
+        "period work mean {idle_mean:.0}, max {idle_max:.0} instructions: a 20 Hz sawtooth \
+         at 2 kHz no longer fits"
+    );
+    // A guard against the period's work growing back.
+    assert!(
+        idle_max < 1.0e6 && idle_mean < 0.5e6,
         "period work mean {idle_mean:.0}, max {idle_max:.0} instructions"
     );
 }

@@ -50,6 +50,7 @@ pub mod guard;
 pub mod integrator;
 pub mod lockin;
 pub mod lowpass;
+mod model_sums;
 pub mod period_average;
 pub mod pre_emphasis;
 pub mod process;

@@ -125,6 +125,16 @@ pub struct SampledFilter {
 }
 
 impl SampledFilter {
+    /// The whole-sample part `d` of the delay.
+    pub(crate) fn delay(&self) -> usize {
+        self.delay
+    }
+
+    /// The sections `(a0, a1, p, w)`.
+    pub(crate) fn sections(&self) -> &[(f64, f64, f64, f64)] {
+        &self.sections[..self.count]
+    }
+
     /// Run the filter from rest over the levels `u`, writing the readings `y_m`
     /// (`m = 0 … u.len() − 1`) to `y` (the shorter of the two).
     pub fn run(&self, u: &[f64], y: &mut [f64]) {

@@ -51,14 +51,11 @@
 //! The model is linear in `w` (so in `p`), which the estimator and the window use.
 
 use crate::complex::Cf32;
+use crate::model_sums::{self, C64, MAX_MOMENT};
 use crate::response::SampledFilter;
 
 /// Number of reals in a period's statistics.
 pub const STATISTICS: usize = 9;
-
-/// Most samples per period for which the transient of an offset change is modelled (the
-/// work buffers are on the stack; beyond, the transient is taken as zero).
-pub const MAX_SAMPLES: usize = 500;
 
 /// One period's statistics: DC level above background and the 1f–4f harmonics
 /// (response-corrected, lock-in frame).
@@ -112,6 +109,11 @@ pub struct SawtoothModel {
     envelope: [[Cf32; 6]; 2],
     /// `m_0 … m_5`.
     ramp: [Cf32; 6],
+    /// The phase moments `M_{j,k}` for `j = 2 …` ([`model_sums::phase_moments`]'s layout), for
+    /// the envelope's series; rows beyond `2 series_terms` are zero.
+    moments: [[f32; 6]; MAX_MOMENT + 1],
+    /// Terms of the envelope's exponential series the moments allow (0 without envelope).
+    series_terms: u8,
     /// The statistics of the transient per unit `C′` for `v = 1` and `v = i`.
     transient: [[f32; STATISTICS]; 2],
     /// The centre phase magnitude `φ ≥ 0` the envelope moments are for (rad).
@@ -124,38 +126,93 @@ pub struct SawtoothModel {
 impl SawtoothModel {
     /// The model for a period of `samples_per_period` samples (rounded; at least 10), a
     /// relative wavelength spread `spread_rel` (0: no envelope) and the centre phase
-    /// `centre_phase_rad` (the envelope's centre). Sums in f64, `6 N` complex terms.
+    /// `centre_phase_rad` (the envelope's centre). The ramp moments in closed form; with an
+    /// envelope, the phase moments of its series (f64 over half a period, no sine per
+    /// sample), so that a new centre phase costs a few dozen operations.
     pub fn new(samples_per_period: f32, spread_rel: f32, centre_phase_rad: f32) -> Self {
         let n = libm::roundf(samples_per_period).max(10.0) as u32;
+        let series_terms = series_terms_for(envelope_a(spread_rel), MAX_CENTRE_PHASE_RAD)
+            .unwrap_or(MAX_SERIES_TERMS);
+        let moments = model_sums::phase_moments(n, 2 * series_terms as usize);
         let mut m = SawtoothModel {
             envelope: [[Cf32::default(); 6]; 2],
-            ramp: [Cf32::default(); 6],
+            ramp: model_sums::ramp_moments(n).map(|c| Cf32::new(c.re as f32, c.im as f32)),
+            moments: moments.map(|row| row.map(|v| v as f32)),
+            series_terms,
             transient: [[0.0; STATISTICS]; 2],
             envelope_phase_rad: f32::NAN,
             samples: n,
             spread_rel,
         };
-        let mut ramp = [(0.0f64, 0.0f64); 6];
-        for_each_phase(n, |psi, powers| {
-            for (k, r) in ramp.iter_mut().enumerate() {
-                r.0 += psi * powers[k].0;
-                r.1 += psi * powers[k].1;
-            }
-        });
-        let nn = n as f64;
-        m.ramp = ramp.map(|(re, im)| Cf32::new((re / nn) as f32, (im / nn) as f32));
         m.set_centre_phase(centre_phase_rad);
         m
     }
 
     /// Recompute the envelope moments for the centre phases `±φ` (`φ` = the magnitude of
-    /// `centre_phase_rad`); nothing to do if they are the ones the moments are for.
+    /// `centre_phase_rad`); nothing to do if they are the ones the moments are for. From the
+    /// series `E_k(φ) = Σ_j c_j(φ) M_{j,k}` (the exponential's series in `a (ψ + φ)²`,
+    /// `a = s²/2`, truncated where its remainder is below 1e-9), or, for a spread too large
+    /// for the stored terms, by the direct sum over the samples (costly on a board).
     pub fn set_centre_phase(&mut self, centre_phase_rad: f32) {
         let phi0 = centre_phase_rad.abs();
         if phi0 == self.envelope_phase_rad {
             return;
         }
         self.envelope_phase_rad = phi0;
+        let a = envelope_a(self.spread_rel);
+        match series_terms_for(a, phi0 as f64) {
+            Some(k) if k <= self.series_terms => self.envelope_from_series(a, phi0 as f64, k),
+            _ => self.envelope_direct(phi0),
+        }
+    }
+
+    /// [`Self::set_centre_phase`] by the series of `k` terms.
+    fn envelope_from_series(&mut self, a: f64, phi: f64, k: u8) {
+        let k = k as usize;
+        // c_j(φ) = Σ_{K ≥ j/2} (−a)^K / K! · C(2K, j) φ^{2K − j}.
+        let mut c = [0.0f64; MAX_MOMENT + 1];
+        let mut coef = 1.0f64; // (−a)^K / K!
+        for big_k in 0..=k {
+            if big_k > 0 {
+                coef *= -a / big_k as f64;
+            }
+            let top = 2 * big_k;
+            let mut binom = 1.0f64; // C(top, j), from j = 0
+            for (j, cj) in c.iter_mut().enumerate().take(top + 1) {
+                if j > 0 {
+                    binom = binom * (top + 1 - j) as f64 / j as f64;
+                }
+                *cj += coef * binom * model_sums::powi(phi, (top - j) as u32);
+            }
+        }
+        let nn = self.samples as f64;
+        for (side, sign) in [(0usize, 1.0f64), (1, -1.0)] {
+            let e: [Cf32; 6] = core::array::from_fn(|kk| {
+                let alt = if kk % 2 == 0 { 1.0 } else { -1.0 };
+                let mut sum = C64::new(if kk == 0 { c[0] } else { 0.0 }, 0.0);
+                let ramp = self.ramp[kk];
+                sum = sum + C64::new(ramp.re as f64, ramp.im as f64).scale(sign * c[1]);
+                for (j, &cj) in c.iter().enumerate().take(2 * k + 1).skip(2) {
+                    let w = if j % 2 == 0 { cj } else { sign * cj };
+                    let stored = self.moments[j][kk] as f64;
+                    let m = if j % 2 == 0 {
+                        C64::new(stored, 0.0)
+                    } else {
+                        C64::new(
+                            -model_sums::powi(core::f64::consts::PI, j as u32) * alt / nn,
+                            stored,
+                        )
+                    };
+                    sum = sum + m.scale(w);
+                }
+                Cf32::new(sum.re as f32, sum.im as f32)
+            });
+            self.envelope[side] = e;
+        }
+    }
+
+    /// [`Self::set_centre_phase`] by the direct sum over the samples, in f64.
+    fn envelope_direct(&mut self, phi0: f32) {
         let s2 = self.spread_rel as f64 * self.spread_rel as f64;
         let nn = self.samples as f64;
         for (side, phi) in [(0usize, phi0 as f64), (1, -(phi0 as f64))] {
@@ -176,6 +233,13 @@ impl SawtoothModel {
         }
     }
 
+    /// Whether this is the model [`Self::new`] makes for `samples_per_period` and
+    /// `spread_rel` (whatever its centre phase and transient).
+    pub fn is_for(&self, samples_per_period: f32, spread_rel: f32) -> bool {
+        self.samples == libm::roundf(samples_per_period).max(10.0) as u32
+            && self.spread_rel.to_bits() == spread_rel.to_bits()
+    }
+
     /// The centre phase magnitude the envelope moments are for (rad).
     pub fn centre_phase_rad(&self) -> f32 {
         self.envelope_phase_rad
@@ -193,14 +257,41 @@ impl SawtoothModel {
 
     /// Compute the transient of an offset change for the response `filter` (the sampled
     /// response's difference equation) and the response corrections `1/conj(h(n f))` of the
-    /// harmonics (`correction[n − 1]`; the DC gain is 1). In f64: `8 N` filter steps, with
-    /// the phases by rotation.
+    /// harmonics (`correction[n − 1]`; the DC gain is 1). In closed form
+    /// ([`model_sums::transient_sums`]: a few hundred f64 operations); for a delay of more
+    /// than `N − 3` samples by the direct sum, `8 N` filter steps.
     pub fn set_transient(&mut self, filter: &SampledFilter, correction: &[Cf32; 4]) {
-        let n = self.samples as usize;
-        if n > MAX_SAMPLES {
-            self.transient = [[0.0; STATISTICS]; 2];
-            return;
+        let nn = self.samples as f64;
+        let columns = match model_sums::transient_sums(filter, self.samples) {
+            Some((b, c)) => {
+                // v = 1: Σ y e^{ihψ} = (B_h + C_h)/2; v = i: i (C_h − B_h)/2; the lock-ins
+                // take 2/N of it (1/N for the DC level).
+                let one: [C64; 5] = core::array::from_fn(|h| b[h] + c[h]);
+                let i: [C64; 5] = core::array::from_fn(|h| {
+                    let d = c[h] - b[h];
+                    C64::new(-d.im, d.re)
+                });
+                [
+                    (b[0].re / nn, one.map(|z| z.scale(1.0 / nn))),
+                    (b[0].im / nn, i.map(|z| z.scale(1.0 / nn))),
+                ]
+            }
+            None => self.transient_direct(filter),
+        };
+        for (t, (dc, z)) in self.transient.iter_mut().zip(columns) {
+            t[0] = dc as f32;
+            for h in 1..=4 {
+                let zc = Cf32::new(z[h].re as f32, z[h].im as f32) * correction[h - 1];
+                t[2 * h - 1] = zc.re;
+                t[2 * h] = zc.im;
+            }
         }
+    }
+
+    /// The transient's DC level and harmonics (`[1..=4]`; index 0 unused) for `v = 1` and
+    /// `v = i`, uncorrected, by running `filter` over the four periods sample by sample.
+    fn transient_direct(&self, filter: &SampledFilter) -> [(f64, [C64; 5]); 2] {
+        let n = self.samples as usize;
         // e^{iψ} by rotation (no trigonometry per sample: soft-float on the board).
         let step = (
             libm::cos(core::f64::consts::TAU / n as f64),
@@ -209,6 +300,7 @@ impl SawtoothModel {
         let rotate = |a: (f64, f64), b: (f64, f64)| (a.0 * b.0 - a.1 * b.1, a.0 * b.1 + a.1 * b.0);
         let mid0 = core::f64::consts::PI * (1.0 / n as f64 - 1.0);
         let mid0 = (libm::cos(mid0), libm::sin(mid0));
+        let mut out = [(0.0, [C64::ZERO; 5]); 2];
         for (b, v) in [(1.0f64, 0.0f64), (0.0, 1.0)].into_iter().enumerate() {
             // Levels of periods k−3 and k−1 (mid-interval phases): Re(v̄ e^{iψ}); the
             // readings of period k (the fourth) summed into its harmonics as they come.
@@ -244,15 +336,9 @@ impl SawtoothModel {
                 }
             });
             let nn = n as f64;
-            let mut out = [0.0f32; STATISTICS];
-            out[0] = (z[0].0 / nn) as f32;
-            for h in 1..=4 {
-                let zc = Cf32::new((z[h].0 / nn) as f32, (z[h].1 / nn) as f32) * correction[h - 1];
-                out[2 * h - 1] = zc.re;
-                out[2 * h] = zc.im;
-            }
-            self.transient[b] = out;
+            out[b] = (z[0].0 / nn, z.map(|(re, im)| C64::new(re / nn, im / nn)));
         }
+        out
     }
 
     /// The statistics per unit `C′` at `x = 0` for the lock-in-frame polarisation `w` in a
@@ -349,6 +435,34 @@ impl SawtoothModel {
             (m00 * z1.im - m10 * z1.re) / det,
         ))
     }
+}
+
+/// Largest centre phase the spin-rotator uses (`centre_offset_rel ≤ 0.5`): the moments are
+/// stored for the series up to it.
+const MAX_CENTRE_PHASE_RAD: f64 = core::f64::consts::FRAC_PI_2;
+
+/// Most terms of the envelope's series ([`MAX_MOMENT`] = 2 × this).
+const MAX_SERIES_TERMS: u8 = (MAX_MOMENT / 2) as u8;
+
+/// The envelope's exponent coefficient `a = s²/2` (`e(u) = e^{−a u²}`).
+fn envelope_a(spread_rel: f32) -> f64 {
+    0.5 * spread_rel as f64 * spread_rel as f64
+}
+
+/// Fewest terms `K` (at most [`MAX_SERIES_TERMS`]) after which the exponential series of
+/// `e^{−X}`, `X = a (π + |φ|)²` (the largest exponent over a period), leaves a remainder of
+/// at most `X^{K+1}/(K+1)! ≤ 1e-9`; `None` if more would be needed.
+fn series_terms_for(a: f64, phi_rad: f64) -> Option<u8> {
+    let u = core::f64::consts::PI + phi_rad.abs();
+    let x = a * u * u;
+    let mut bound = x; // X^{K+1}/(K+1)! for K = 0
+    for k in 0..=MAX_SERIES_TERMS {
+        if bound <= 1e-9 {
+            return Some(k);
+        }
+        bound *= x / (k as f64 + 2.0);
+    }
+    None
 }
 
 /// For each lock-in phase `ψ_i = π(2i/N − 1)` of a period: `f(ψ_i, [e^{ikψ_i}, k = 0 … 5])`,
@@ -533,6 +647,107 @@ mod tests {
             assert!(worst < 2e-5, "period {k}: {worst} ({got:?} vs {want:?})");
             // Not a trivial check: the transient itself is large.
             assert!(transient > 1e-2, "{transient}");
+        }
+    }
+
+    /// The series of the envelope's moments against the direct sum, over the spreads and
+    /// centre phases it serves; beyond its reach the direct sum is used.
+    #[test]
+    fn envelope_series_matches_the_direct_sum() {
+        for &n in &[10u32, 37, 200, 400] {
+            for &spread in &[0.0f32, 0.0105, 0.03, 0.06] {
+                let base = SawtoothModel::new(n as f32, spread, 0.0);
+                assert!(base.series_terms <= MAX_SERIES_TERMS);
+                for &phi in &[0.0f32, 0.3, core::f32::consts::FRAC_PI_4, -1.1, 1.55] {
+                    let mut series = base;
+                    series.set_centre_phase(phi);
+                    let mut direct = base;
+                    direct.envelope_phase_rad = phi.abs();
+                    direct.envelope_direct(phi.abs());
+                    for side in [false, true] {
+                        for k in 0..6 {
+                            let (a, b) = (
+                                series.envelope_moment(k, side),
+                                direct.envelope_moment(k, side),
+                            );
+                            assert!(
+                                (a - b).norm() < 2e-7,
+                                "N {n} s {spread} φ {phi} k {k}: {a:?} vs {b:?}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        // A spread too large for the stored terms falls back to the direct sum.
+        assert!(series_terms_for(envelope_a(0.3), MAX_CENTRE_PHASE_RAD).is_none());
+        let mut wide = SawtoothModel::new(200.0, 0.3, 0.0);
+        wide.set_centre_phase(0.7);
+        let mut direct = wide;
+        direct.envelope_direct(0.7);
+        assert_eq!(wide.envelope, direct.envelope);
+    }
+
+    /// The closed-form transient against the filter run sample by sample, for one- and
+    /// two-pole responses, a pure delay, fractional delays and periods from 10 samples up.
+    #[test]
+    fn closed_form_transient_matches_the_filter_run() {
+        use crate::response::ResponseModel;
+        let responses = [
+            (6.328e-3, 14.61, 84.6),
+            (6.0e-3, 15.0, f32::INFINITY),
+            (0.0, f32::INFINITY, f32::INFINITY),
+            (2.5e-3, f32::INFINITY, f32::INFINITY),
+            (0.4e-3, 3.0, 400.0),
+            (1.7e-3, 0.5, f32::INFINITY),
+        ];
+        let correction = [
+            Cf32::ONE,
+            Cf32::new(0.0, 1.0),
+            Cf32::new(0.6, -0.8),
+            Cf32::new(-1.0, 0.0),
+        ];
+        for &(tau, f1, f2) in &responses {
+            let filter = ResponseModel {
+                tau_s: tau,
+                f1_hz: f1,
+                f2_hz: f2,
+            }
+            .sampled_filter(1000.0);
+            for &n in &[10u32, 13, 37, 200, 401, 1200] {
+                let mut model = SawtoothModel::new(n as f32, 0.0, 0.5);
+                if filter.delay() + 3 > n as usize {
+                    continue;
+                }
+                model.set_transient(&filter, &correction);
+                let closed = model.transient;
+                let direct = model.transient_direct(&filter);
+                let mut slow = model;
+                for (t, (dc, z)) in slow.transient.iter_mut().zip(direct) {
+                    t[0] = dc as f32;
+                    for h in 1..=4 {
+                        let zc = Cf32::new(z[h].re as f32, z[h].im as f32) * correction[h - 1];
+                        t[2 * h - 1] = zc.re;
+                        t[2 * h] = zc.im;
+                    }
+                }
+                let size = slow
+                    .transient
+                    .iter()
+                    .flatten()
+                    .fold(0.0f32, |m, v| m.max(v.abs()));
+                for (a, b) in closed.iter().flatten().zip(slow.transient.iter().flatten()) {
+                    assert!(
+                        (a - b).abs() <= 2e-6 * size.max(1e-3),
+                        "τ {tau} f1 {f1} f2 {f2} N {n}: {closed:?} vs {:?}",
+                        slow.transient
+                    );
+                }
+                // Not trivially zero where the response has memory.
+                if tau > 1e-3 || f1.is_finite() {
+                    assert!(size > 1e-4, "τ {tau} f1 {f1} N {n}: {size}");
+                }
+            }
         }
     }
 

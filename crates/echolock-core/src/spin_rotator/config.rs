@@ -376,12 +376,17 @@ impl SpinRotatorConfig {
             self.model_spread_rel,
             core::f32::consts::PI * self.centre_offset_rel,
         );
+        self.set_model_transient(&mut m);
+        m
+    }
+
+    /// The offset transient of the configured response (at the configured delay) in `model`.
+    pub(super) fn set_model_transient(&self, model: &mut SawtoothModel) {
         let filter = self
             .response
             .unwrap_or(ResponseModel::IDENTITY)
             .sampled_filter(self.sample_rate_hz);
-        m.set_transient(&filter, &self.harmonic_correction);
-        m
+        model.set_transient(&filter, &self.harmonic_correction);
     }
 
     /// Loop gains per period `(acquisition, tracking)`.

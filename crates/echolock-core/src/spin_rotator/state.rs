@@ -210,9 +210,17 @@ impl SpinRotatorState {
         self.harmonic_correction = config.harmonic_correction;
         self.response_amplitude_a = config.reference_amplitude_a;
         self.transient_amplitude_a = config.reference_amplitude_a;
-        // The new model, at the centre phase the state's periods run at.
+        // The model for the configuration (its phase moments kept if the period and the
+        // spread are the same), at the centre phase the state's periods run at.
         let phase_rad = self.model.centre_phase_rad();
-        self.model = config.new_model();
+        if self
+            .model
+            .is_for(config.samples_per_period(), config.model_spread_rel)
+        {
+            config.set_model_transient(&mut self.model);
+        } else {
+            self.model = config.new_model();
+        }
         if (self.model.centre_phase_rad() - phase_rad).abs() > 1e-3 {
             self.model.set_centre_phase(phase_rad);
         }
