@@ -191,7 +191,7 @@ fn emulated_cortex_m0_matches_the_host_bit_for_bit() {
     // interrupt keeps running. At 2 kHz with the default 5 Hz sawtooth a period is 400
     // samples, 0.2 s = 25 M cycles, of which the interrupt takes 400 × its mean; the worst
     // period's work must fit in the rest with 30 % margin (two cycles per instruction). With
-    // the model's sums in closed form (2026-12-18: mean 0.32 M, worst 0.45 M instructions;
+    // the model's sums in closed form (2026-12-18: mean 0.31 M, worst 0.35 M instructions;
     // before, 0.88 M and 11.5 M) it takes a few per cent of it, and sawtooth frequencies up to
     // the printed one fit too.
     let clock_hz = 125e6;

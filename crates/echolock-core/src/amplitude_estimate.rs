@@ -180,13 +180,14 @@ pub(crate) fn invert<const N: usize>(a: &[[f32; N]; N]) -> Option<[[f32; N]; N]>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sawtooth_model::OffsetHistory;
     use crate::sawtooth_model::SawtoothModel;
 
     fn columns(model: &SawtoothModel) -> [[f32; STATISTICS]; 3] {
         level_columns(
-            &model.mean(Cf32::new(0.0, 0.0), 0.6, 0.0),
-            &model.mean(Cf32::new(1.0, 0.0), 0.6, 0.0),
-            &model.mean(Cf32::new(0.0, 1.0), 0.6, 0.0),
+            &model.mean(Cf32::new(0.0, 0.0), 0.6, &OffsetHistory::NONE),
+            &model.mean(Cf32::new(1.0, 0.0), 0.6, &OffsetHistory::NONE),
+            &model.mean(Cf32::new(0.0, 1.0), 0.6, &OffsetHistory::NONE),
         )
     }
 
@@ -211,7 +212,7 @@ mod tests {
         let c = 2.0f32;
         for k in 0..6 {
             let w = Cf32::from_polar(0.3, k as f32 * 1.1 - 3.0);
-            let mean = model.mean(w, phi, 0.0);
+            let mean = model.mean(w, phi, &OffsetHistory::NONE);
             let col = model.x_column(w, phi);
             let x = 0.004f32;
             let z: [f32; STATISTICS] = core::array::from_fn(|j| c * (mean[j] + x * col[j]));
@@ -223,11 +224,12 @@ mod tests {
             // A changed sample (|P| and δ) with the old reference: x̂ stays, scaled.
             let w2 = Cf32::from_polar(0.1, k as f32 * 1.1 - 1.0);
             let z2: [f32; STATISTICS] = core::array::from_fn(|j| {
-                c * (model.mean(w2, phi, 0.0)[j] + x * model.x_column(w2, phi)[j])
+                c * (model.mean(w2, phi, &OffsetHistory::NONE)[j] + x * model.x_column(w2, phi)[j])
             });
             let f2 = fit_period(&z2, &level, &col, c).unwrap();
             assert!(f2.amplitude_error.abs() < 2.0 * x, "{f2:?}");
-            let z0: [f32; STATISTICS] = core::array::from_fn(|j| c * model.mean(w2, phi, 0.0)[j]);
+            let z0: [f32; STATISTICS] =
+                core::array::from_fn(|j| c * model.mean(w2, phi, &OffsetHistory::NONE)[j]);
             let f0 = fit_period(&z0, &level, &col, c).unwrap();
             assert!(f0.amplitude_error.abs() < 1e-6, "{f0:?}");
             // Noise: σ per component, σ/√2 on the DC.

@@ -340,6 +340,7 @@ mod tests {
     use super::*;
     use crate::amplitude_estimate::{fit_period, level_columns};
     use crate::complex::Cf32;
+    use crate::sawtooth_model::OffsetHistory;
     use crate::sawtooth_model::{STATISTICS, SawtoothModel, WHITE_WEIGHTS};
 
     fn gauss(state: &mut u64) -> f32 {
@@ -368,7 +369,7 @@ mod tests {
         let phi = if k % 2 == 0 { PHI } else { -PHI };
         let model = SawtoothModel::new(200.0, 0.0105, PHI);
         let w = sample_polarisation() * Cf32::from_polar(1.0, -phi);
-        let mean = model.mean(w, phi, 0.0);
+        let mean = model.mean(w, phi, &OffsetHistory::NONE);
         let col = model.x_column(w, phi);
         let mut z: [f32; STATISTICS] = core::array::from_fn(|j| C * (mean[j] + x * col[j]));
         if let Some(state) = noise {
@@ -377,9 +378,9 @@ mod tests {
             }
         }
         let level = level_columns(
-            &model.mean(Cf32::new(0.0, 0.0), phi, 0.0),
-            &model.mean(Cf32::new(1.0, 0.0), phi, 0.0),
-            &model.mean(Cf32::new(0.0, 1.0), phi, 0.0),
+            &model.mean(Cf32::new(0.0, 0.0), phi, &OffsetHistory::NONE),
+            &model.mean(Cf32::new(1.0, 0.0), phi, &OffsetHistory::NONE),
+            &model.mean(Cf32::new(0.0, 1.0), phi, &OffsetHistory::NONE),
         );
         TrackerMeasurement {
             fit: fit_period(&z, &level, &col, C).unwrap(),

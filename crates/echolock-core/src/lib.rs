@@ -71,7 +71,7 @@ pub use four_point::{
 pub use guard::InputGuard;
 pub use process::Process;
 pub use response::{ResponseModel, ResponseSource};
-pub use sawtooth_model::{Harmonics, SawtoothModel};
+pub use sawtooth_model::{Harmonics, OffsetHistory, SawtoothModel};
 pub use settings::{Key, SetError, SettingError, SettingValue};
 pub use spin_rotator::{
     Averaging, InstrumentSettings, Readout, SpinRotator, SpinRotatorConfig, SpinRotatorSettings,

@@ -160,18 +160,27 @@ pub(crate) fn phase_moments(n: u32, max_j: usize) -> [[f64; 6]; MAX_MOMENT + 1] 
     acc
 }
 
-/// The transient's sums over the readings of the fourth of four periods,
-/// `B_h = Σ_j Y_j e^{ihψ_j}` and `C_h = Σ_j conj(Y_j) e^{ihψ_j}` (h = 0 … 4), where `Y` is
-/// the response of `filter` (from rest) to the complex levels `U_i = e^{iθ_i}` in the first
-/// and third periods and 0 in the second and fourth. The real levels `Re(v̄ e^{iθ})` then give
-/// `Σ_j y_j e^{ihψ_j} = (v̄ B_h + v C_h)/2` (the filter's coefficients are real).
-///
-/// The levels are geometric in `ρ` within a period (`U_i = g ρ^i`, `g = e^{iθ_0}`), so each
-/// section `S_m = p S_{m−1} + a0 U_{m−1−d} + a1 U_{m−2−d}` crosses a stretch of `L` steps
-/// of forcing `K ρ^m` in closed form, `S ← p^L S + K ρ^{m_a} (ρ^L − p^L)/(ρ − p)`, and its
-/// free decay after the last level is a geometric sum against the harmonics. `None` when
-/// the delay `d` is not below `N − 2` samples (the stretches would overlap).
-pub(crate) fn transient_sums(filter: &SampledFilter, n: u32) -> Option<([C64; 5], [C64; 5])> {
+/// The transient's sums: `B_h = Σ_j Y_j e^{ihψ_j}` and `C_h = Σ_j conj(Y_j) e^{ihψ_j}`
+/// (h = 0 … 4) over a period's readings, `Y` the response of `filter` (from rest) to the
+/// complex levels `U_i = e^{iθ_i}` of the period before and 0 after (`near`), and, for each
+/// section, to those levels two periods before (`far`). The real levels `Re(v̄ e^{iθ})` then
+/// give `Σ_j y_j e^{ihψ_j} = (v̄ B_h + v C_h)/2` (the filter's coefficients are real).
+pub(crate) struct TransientSums {
+    pub near: ([C64; 5], [C64; 5]),
+    pub far: [([C64; 5], [C64; 5]); 2],
+    /// Each section's decay over a period, `p^N`.
+    pub period_decay: [f64; 2],
+    /// Sections used.
+    pub sections: usize,
+}
+
+/// [`TransientSums`] in closed form. The levels are geometric in `ρ` within a period
+/// (`U_i = g ρ^i`, `g = e^{iθ_0}`), so each section `S_m = p S_{m−1} + a0 U_{m−1−d} +
+/// a1 U_{m−2−d}` crosses a stretch of `L` steps of forcing `K ρ^m` in closed form,
+/// `S ← p^L S + K ρ^{m_a} (ρ^L − p^L)/(ρ − p)`, and its free decay after the last level is a
+/// geometric sum against the harmonics. `None` when the delay `d` is not below `N − 2`
+/// samples (the stretches would overlap).
+pub(crate) fn transient_sums(filter: &SampledFilter, n: u32) -> Option<TransientSums> {
     let d = filter.delay();
     let nn = n as usize;
     if d + 3 > nn {
@@ -180,34 +189,32 @@ pub(crate) fn transient_sums(filter: &SampledFilter, n: u32) -> Option<([C64; 5]
     let nf = n as f64;
     let rho = C64::from_angle(TAU / nf);
     let rho_inv = rho.conj();
-    // ρ^{d+1}: the stretches start at m = d + 2 and 2N + d + 2 (ρ^{d+2}), the forcing's
-    // constant has ρ^{−1−d}, the last stretch is N − d − 2 long (ρ^{−d−2}).
+    // ρ^{d+1}: the stretch starts at m = d + 2 (ρ^{d+2}), the forcing's constant has
+    // ρ^{−1−d}, the stretch is N − d − 2 long (ρ^{−d−2}).
     let rho_d1 = C64::from_angle(TAU * ((d + 1) % nn) as f64 / nf);
     let rho_d2 = rho_d1 * rho;
     let g = C64::from_angle(PI / nf - PI);
-    let mut b = [C64::ZERO; 5];
-    let mut c = [C64::ZERO; 5];
-    for &(a0, a1, p, w) in filter.sections() {
+    let mut out = TransientSums {
+        near: ([C64::ZERO; 5], [C64::ZERO; 5]),
+        far: [([C64::ZERO; 5], [C64::ZERO; 5]); 2],
+        period_decay: [0.0; 2],
+        sections: filter.sections().len(),
+    };
+    for (sec, &(a0, a1, p, w)) in filter.sections().iter().enumerate() {
+        let (b, c) = (&mut out.near.0, &mut out.near.1);
         // Both levels in a period: F_m = K ρ^m.
         let k_both = g * rho_d1.conj() * (C64::new(a0, 0.0) + rho_inv.scale(a1));
         // The a1 term of a period's last level alone: a1 g ρ^{N−1}.
         let last = (g * rho_inv).scale(a1);
-        let stretch = |s: C64, start: C64, len: usize, rho_len: C64| {
-            let pl = powi(p, len as u32);
-            s.scale(pl) + k_both * start * (rho_len - C64::new(pl, 0.0)).div(rho - C64::new(p, 0.0))
-        };
-        // m ≤ d: at rest. m = d + 1: the first level's a0 term.
+        // Readings m = N + j of the period after the levels (m = 0 … N − 1).
+        // m ≤ d: at rest. m = d + 1: the first level's a0 term; then both terms up to
+        // m = N − 1 (N − d − 2 steps).
         let mut s = g.scale(a0);
-        // m ∈ [d + 2, N + d + 1): both terms; N − 1 steps (ρ^{N−1} = ρ^{−1}).
-        s = stretch(s, rho_d2, nn - 1, rho_inv);
-        // m = N + d + 1, then the second period's N − 1 steps without input.
-        s = s.scale(p) + last;
-        s = s.scale(powi(p, n - 1));
-        // m = 2N + d + 1: the third period's first level; then both terms up to m = 3N − 1.
-        s = s.scale(p) + g.scale(a0);
-        s = stretch(s, rho_d2, nn - d - 2, rho_d2.conj());
-        // The fourth period's readings m = 3N + j: for j ≤ d the third period's levels still
-        // arrive (F = K ρ^j), at j = d + 1 its last level's a1 term.
+        let pl = powi(p, (nn - d - 2) as u32);
+        s = s.scale(pl)
+            + k_both * rho_d2 * (rho_d2.conj() - C64::new(pl, 0.0)).div(rho - C64::new(p, 0.0));
+        // For j ≤ d the levels still arrive (F = K ρ^{N+j} = K ρ^j), at j = d + 1 the last
+        // level's a1 term.
         let mut rj = C64::ONE;
         for j in 0..=d + 1 {
             s = s.scale(p) + if j <= d { k_both * rj } else { last };
@@ -222,11 +229,16 @@ pub(crate) fn transient_sums(filter: &SampledFilter, n: u32) -> Option<([C64; 5]
             rj = rj * rho;
         }
         // j ∈ [d + 2, N): free decay S_{d+1+u} = p^u S, against e^{ihψ_j} = (−1)^h ρ^{hj}:
-        // Σ_{u=1}^{L} (p ρ^h)^u = q (1 − q^L)/(1 − q), L = N − d − 2.
+        // Σ_{u=1}^{L} (p ρ^h)^u = q (1 − q^L)/(1 − q), L = N − d − 2. Two periods after the
+        // levels every reading is free decay: S_j = p^{N − d − 1 + j} S, j = 0 … N − 1, and
+        // Σ_{j<N} (p ρ^h)^j = (1 − p^N)/(1 − p ρ^h) (ρ^{hN} = 1).
         let len = (nn - d - 2) as u32;
         let pl = powi(p, len);
+        let p_n = powi(p, n);
+        let s_far = s.scale(powi(p, (nn - d - 1) as u32));
         let rho_len = rho_d2.conj();
         let (mut rh, mut rh_len, mut rh_j1) = (C64::ONE, C64::ONE, C64::ONE);
+        let (fb, fc) = (&mut out.far[sec].0, &mut out.far[sec].1);
         for h in 0..5 {
             let q = rh.scale(p);
             let ql = rh_len.scale(pl);
@@ -235,12 +247,16 @@ pub(crate) fn transient_sums(filter: &SampledFilter, n: u32) -> Option<([C64; 5]
             let gh = (rh_j1 * geo).scale(sign * w);
             b[h] = b[h] + s * gh;
             c[h] = c[h] + s.conj() * gh;
+            let g_far = C64::new(sign * w * (1.0 - p_n), 0.0).div(C64::ONE - q);
+            fb[h] = s_far * g_far;
+            fc[h] = s_far.conj() * g_far;
             rh = rh * rho;
             rh_len = rh_len * rho_len;
             rh_j1 = rh_j1 * rho_d1;
         }
+        out.period_decay[sec] = p_n;
     }
-    Some((b, c))
+    Some(out)
 }
 
 #[cfg(test)]

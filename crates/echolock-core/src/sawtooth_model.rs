@@ -38,8 +38,8 @@
 //!
 //! # The alternating centre offset
 //!
-//! The spin-rotator alternates the offset's sign from period to period (`φ_k = ±φ`), so
-//! that the signal is periodic over two periods, not one. The detector's memory (the delay
+//! The spin-rotator changes the offset's sign every few periods (`φ_k = ±φ`), so that the
+//! signal is periodic over several periods, not one. The detector's memory (the delay
 //! and the poles) carries the end of period `k − 1`, with the other offset, into the start
 //! of period `k`: to the model of a one-period-periodic signal at `φ_k` it adds the
 //! response to the difference of the levels of the earlier periods, `Δu_i = C′ Re(v̄ e^{iψ})`
@@ -101,6 +101,58 @@ impl Harmonics {
 /// half the variance of each component of a harmonic (`var Z_0 = v/N`, `var X_n = 2v/N`).
 pub const WHITE_WEIGHTS: [f32; STATISTICS] = [2.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0];
 
+/// The centre offsets before a period, as far as the detector's memory carries them into
+/// it (see [`SawtoothModel::transient`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct OffsetHistory {
+    /// The change of the centre phase at the period's start (rad), with the equivalent of
+    /// the amplitude's change.
+    pub change_rad: f32,
+    /// The change of the centre phase at the last change of the offset's sign (rad): the
+    /// periods of the other sign before differ from this one's by it (0: no such periods).
+    pub flip_rad: f32,
+    /// Periods since the sign last changed (0: at this period's start).
+    pub periods_since_flip: u32,
+}
+
+impl OffsetHistory {
+    /// Every period before at this one's centre phase: no transient.
+    pub const NONE: OffsetHistory = OffsetHistory {
+        change_rad: 0.0,
+        flip_rad: 0.0,
+        periods_since_flip: 0,
+    };
+
+    /// Whether there is nothing to model.
+    pub fn is_none(&self) -> bool {
+        self.change_rad == 0.0 && self.flip_rad == 0.0
+    }
+}
+
+/// `Σ q^{l−2}` over the lags `l ≥ 2` of the periods of the other sign, for a sign held `m`
+/// periods at a time and `since` periods after it changed: the periods `l ∈ [since + 1,
+/// since + m] + 2 m r` (r = 0, 1, …).
+fn far_weight(q: f32, m: u32, since: u32) -> f32 {
+    if !(q > 0.0) {
+        return 0.0;
+    }
+    let q = q as f64;
+    let pow = |k: u32| model_sums::powi(q, k);
+    // Σ_{i<n} q^{a+i}
+    let geo = |a: u32, n: u32| pow(a) * (1.0 - pow(n)) / (1.0 - q);
+    let (j, m) = (since, m.max(1));
+    let lo = (j + 1).max(2);
+    let hi = j + m;
+    let near = if lo <= hi {
+        geo(lo - 2, hi - lo + 1)
+    } else {
+        0.0
+    };
+    // r ≥ 1: Σ_r q^{j − 1 + 2mr} (1 − q^m)/(1 − q).
+    let far = geo(2 * m + j - 1, m) / (1.0 - pow(2 * m));
+    (near + far) as f32
+}
+
 /// The moments of the lock-in phases and of the envelope, and the transient of an offset
 /// change, that the model needs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -114,8 +166,16 @@ pub struct SawtoothModel {
     moments: [[f32; 6]; MAX_MOMENT + 1],
     /// Terms of the envelope's exponential series the moments allow (0 without envelope).
     series_terms: u8,
-    /// The statistics of the transient per unit `C′` for `v = 1` and `v = i`.
+    /// The statistics of the transient per unit `C′` for `v = 1` and `v = i`: the response
+    /// to the levels of the one period before (lag 1).
     transient: [[f32; STATISTICS]; 2],
+    /// For each section of the response, the statistics of the response to the levels of
+    /// the period two before (lag 2; lag `l` is `q^{l−2}` of it), `v = 1` and `v = i`.
+    transient_far: [[[f32; STATISTICS]; 2]; 2],
+    /// Each section's decay over a period, `q = p^N` (0 for an unused section).
+    period_decay: [f32; 2],
+    /// Periods the centre offset keeps its sign (`M`).
+    sign_periods: u32,
     /// The centre phase magnitude `φ ≥ 0` the envelope moments are for (rad).
     envelope_phase_rad: f32,
     /// Samples per period and relative wavelength spread.
@@ -140,6 +200,9 @@ impl SawtoothModel {
             moments: moments.map(|row| row.map(|v| v as f32)),
             series_terms,
             transient: [[0.0; STATISTICS]; 2],
+            transient_far: [[[0.0; STATISTICS]; 2]; 2],
+            period_decay: [0.0; 2],
+            sign_periods: 1,
             envelope_phase_rad: f32::NAN,
             samples: n,
             spread_rel,
@@ -257,39 +320,68 @@ impl SawtoothModel {
 
     /// Compute the transient of an offset change for the response `filter` (the sampled
     /// response's difference equation) and the response corrections `1/conj(h(n f))` of the
-    /// harmonics (`correction[n − 1]`; the DC gain is 1). In closed form
+    /// harmonics (`correction[n − 1]`; the DC gain is 1): the response in a period to the
+    /// levels of the period before, and, section by section, to those of the period two
+    /// before (the detector's memory reaching further). In closed form
     /// ([`model_sums::transient_sums`]: a few hundred f64 operations); for a delay of more
-    /// than `N − 3` samples by the direct sum, `8 N` filter steps.
+    /// than `N − 3` samples by running the filter, `4 N` steps, lag 1 only (such a response
+    /// is refused with a sign held for more than a period, see [`Self::set_sign_periods`]).
     pub fn set_transient(&mut self, filter: &SampledFilter, correction: &[Cf32; 4]) {
         let nn = self.samples as f64;
-        let columns = match model_sums::transient_sums(filter, self.samples) {
-            Some((b, c)) => {
-                // v = 1: Σ y e^{ihψ} = (B_h + C_h)/2; v = i: i (C_h − B_h)/2; the lock-ins
-                // take 2/N of it (1/N for the DC level).
-                let one: [C64; 5] = core::array::from_fn(|h| b[h] + c[h]);
-                let i: [C64; 5] = core::array::from_fn(|h| {
-                    let d = c[h] - b[h];
-                    C64::new(-d.im, d.re)
-                });
-                [
-                    (b[0].re / nn, one.map(|z| z.scale(1.0 / nn))),
-                    (b[0].im / nn, i.map(|z| z.scale(1.0 / nn))),
-                ]
-            }
-            None => self.transient_direct(filter),
+        // v = 1: Σ y e^{ihψ} = (B_h + C_h)/2; v = i: i (C_h − B_h)/2; the lock-ins take 2/N
+        // of it (1/N for the DC level).
+        let columns = |b: &[C64; 5], c: &[C64; 5]| {
+            let one: [C64; 5] = core::array::from_fn(|h| (b[h] + c[h]).scale(1.0 / nn));
+            let i: [C64; 5] = core::array::from_fn(|h| {
+                let d = c[h] - b[h];
+                C64::new(-d.im, d.re).scale(1.0 / nn)
+            });
+            [(b[0].re / nn, one), (b[0].im / nn, i)]
         };
-        for (t, (dc, z)) in self.transient.iter_mut().zip(columns) {
-            t[0] = dc as f32;
-            for h in 1..=4 {
-                let zc = Cf32::new(z[h].re as f32, z[h].im as f32) * correction[h - 1];
-                t[2 * h - 1] = zc.re;
-                t[2 * h] = zc.im;
+        let to_statistics = |cols: [(f64, [C64; 5]); 2]| {
+            cols.map(|(dc, z)| {
+                let mut t = [0.0f32; STATISTICS];
+                t[0] = dc as f32;
+                for h in 1..=4 {
+                    let zc = Cf32::new(z[h].re as f32, z[h].im as f32) * correction[h - 1];
+                    t[2 * h - 1] = zc.re;
+                    t[2 * h] = zc.im;
+                }
+                t
+            })
+        };
+        self.transient_far = [[[0.0; STATISTICS]; 2]; 2];
+        self.period_decay = [0.0; 2];
+        match model_sums::transient_sums(filter, self.samples) {
+            Some(sums) => {
+                self.transient = to_statistics(columns(&sums.near.0, &sums.near.1));
+                // A memory below f32's resolution of the transient is left out (the paper's
+                // detector at 5 Hz keeps 1e-8 of a period's state after a period).
+                for (s, far) in sums.far.iter().enumerate().take(sums.sections) {
+                    if sums.period_decay[s] >= 1e-7 {
+                        self.transient_far[s] = to_statistics(columns(&far.0, &far.1));
+                        self.period_decay[s] = sums.period_decay[s] as f32;
+                    }
+                }
             }
+            None => self.transient = to_statistics(self.transient_direct(filter)),
         }
     }
 
-    /// The transient's DC level and harmonics (`[1..=4]`; index 0 unused) for `v = 1` and
-    /// `v = i`, uncorrected, by running `filter` over the four periods sample by sample.
+    /// Set the periods `M` the centre offset keeps its sign (at least 1), for
+    /// [`Self::transient`]'s history.
+    pub fn set_sign_periods(&mut self, periods: u32) {
+        self.sign_periods = periods.max(1);
+    }
+
+    /// The largest decay of the response over one period, `max p^N` over its sections: how
+    /// far the detector's memory reaches beyond the period before.
+    pub fn period_memory(&self) -> f32 {
+        self.period_decay[0].max(self.period_decay[1])
+    }
+
+    /// The lag-1 transient's DC level and harmonics (`[1..=4]`; index 0 unused) for `v = 1`
+    /// and `v = i`, uncorrected, by running `filter` over two periods sample by sample.
     fn transient_direct(&self, filter: &SampledFilter) -> [(f64, [C64; 5]); 2] {
         let n = self.samples as usize;
         // e^{iψ} by rotation (no trigonometry per sample: soft-float on the board).
@@ -302,8 +394,8 @@ impl SawtoothModel {
         let mid0 = (libm::cos(mid0), libm::sin(mid0));
         let mut out = [(0.0, [C64::ZERO; 5]); 2];
         for (b, v) in [(1.0f64, 0.0f64), (0.0, 1.0)].into_iter().enumerate() {
-            // Levels of periods k−3 and k−1 (mid-interval phases): Re(v̄ e^{iψ}); the
-            // readings of period k (the fourth) summed into its harmonics as they come.
+            // Levels of period k−1 (mid-interval phases): Re(v̄ e^{iψ}); the readings of
+            // period k summed into its harmonics as they come.
             let mut mid = mid0;
             let level = |i: usize| {
                 let e = mid;
@@ -312,16 +404,12 @@ impl SawtoothModel {
                 } else {
                     rotate(mid, step)
                 };
-                if (i / n) % 2 == 1 {
-                    0.0
-                } else {
-                    v.0 * e.0 + v.1 * e.1
-                }
+                if i < n { v.0 * e.0 + v.1 * e.1 } else { 0.0 }
             };
             let mut z = [(0.0f64, 0.0f64); 5];
             let mut at = (-1.0f64, 0.0f64);
-            filter.run_with(4 * n, level, |m, yj| {
-                if m < 3 * n {
+            filter.run_with(2 * n, level, |m, yj| {
+                if m < n {
                     return;
                 }
                 // ψ_j = π(2j/n − 1): e^{iψ_0} = −1, then one step per reading.
@@ -342,14 +430,14 @@ impl SawtoothModel {
     }
 
     /// The statistics per unit `C′` at `x = 0` for the lock-in-frame polarisation `w` in a
-    /// period of centre phase `centre_phase_rad` (its sign picks the envelope moments) after
-    /// one of centre phase `centre_phase_rad − offset_change_rad`.
+    /// period of centre phase `centre_phase_rad` (its sign picks the envelope moments) with
+    /// the offsets before it as `history` says.
     #[inline]
     pub fn mean(
         &self,
         w: Cf32,
         centre_phase_rad: f32,
-        offset_change_rad: f32,
+        history: &OffsetHistory,
     ) -> [f32; STATISTICS] {
         let e = &self.envelope[(centre_phase_rad < 0.0) as usize];
         let wc = w.conj();
@@ -369,8 +457,8 @@ impl SawtoothModel {
             z4.re,
             z4.im,
         ];
-        if offset_change_rad != 0.0 {
-            let t = self.transient(w, offset_change_rad);
+        if !history.is_none() {
+            let t = self.transient(w, history);
             for (o, t) in out.iter_mut().zip(t) {
                 *o += t;
             }
@@ -378,13 +466,31 @@ impl SawtoothModel {
         out
     }
 
-    /// The transient statistics per unit `C′` (or per the unit of `w`) that a change of the
-    /// centre phase by `offset_change_rad` at the period's start adds for the lock-in-frame
-    /// polarisation `w`: `v = w (e^{iΔφ} − 1)` on the transient's two columns.
+    /// The transient statistics per unit `C′` (or per the unit of `w`) that the offsets
+    /// before a period add for the lock-in-frame polarisation `w`: the change at its start
+    /// through the response to the period before (`v = w (e^{iΔφ} − 1)`), and the periods of
+    /// the other sign further back (the sign held `M` periods at a time, `periods_since_flip`
+    /// since it last changed, by `flip_rad`) through the response's memory beyond a period,
+    /// section by section `Σ_l q^{l−2}` over their lags `l ≥ 2`.
     #[inline]
-    pub fn transient(&self, w: Cf32, offset_change_rad: f32) -> [f32; STATISTICS] {
-        let v = w * (Cf32::from_polar(1.0, offset_change_rad) - Cf32::ONE);
-        core::array::from_fn(|k| v.re * self.transient[0][k] + v.im * self.transient[1][k])
+    pub fn transient(&self, w: Cf32, history: &OffsetHistory) -> [f32; STATISTICS] {
+        let v = w * (Cf32::from_polar(1.0, history.change_rad) - Cf32::ONE);
+        let mut out: [f32; STATISTICS] =
+            core::array::from_fn(|k| v.re * self.transient[0][k] + v.im * self.transient[1][k]);
+        if history.flip_rad != 0.0 && self.period_memory() > 0.0 {
+            let vf = w * (Cf32::from_polar(1.0, history.flip_rad) - Cf32::ONE);
+            for (s, &q) in self.period_decay.iter().enumerate() {
+                let weight = far_weight(q, self.sign_periods, history.periods_since_flip);
+                if weight == 0.0 {
+                    continue;
+                }
+                let t = &self.transient_far[s];
+                for (k, o) in out.iter_mut().enumerate() {
+                    *o += weight * (vf.re * t[0][k] + vf.im * t[1][k]);
+                }
+            }
+        }
+        out
     }
 
     /// `∂/∂x` of the statistics per unit `C′` at `x = 0`, for the lock-in-frame polarisation
@@ -520,7 +626,7 @@ mod tests {
                     let (c, p) = (1.7, 0.358);
                     let w = Cf32::from_polar(p as f32, (delta - phi as f64) as f32);
                     let base = direct(n, c, p, delta, 0.0, phi as f64, spread as f64);
-                    let mean = model.mean(w, phi, 0.0);
+                    let mean = model.mean(w, phi, &OffsetHistory::NONE);
                     for j in 0..STATISTICS {
                         assert!(
                             (base[j] - c * mean[j] as f64).abs() < 2e-6,
@@ -570,12 +676,12 @@ mod tests {
     fn first_harmonic_inverts_the_envelope() {
         let model = SawtoothModel::new(200.0, 0.05, 0.9);
         let w = Cf32::from_polar(0.4, 2.1);
-        let mean = model.mean(w, 0.9, 0.0);
+        let mean = model.mean(w, 0.9, &OffsetHistory::NONE);
         let back = model
             .solve_first_harmonic(Cf32::new(mean[1], mean[2]), 0.9)
             .unwrap();
         assert!((back - w).norm() < 1e-6, "{back:?}");
-        let mean = model.mean(w, -0.9, 0.0);
+        let mean = model.mean(w, -0.9, &OffsetHistory::NONE);
         let back = model
             .solve_first_harmonic(Cf32::new(mean[1], mean[2]), -0.9)
             .unwrap();
@@ -583,70 +689,104 @@ mod tests {
     }
 
     /// The model with its transient against the sampled system itself: a signal whose
-    /// centre offset alternates every period, as mid-interval levels through the sampled
-    /// response's difference equation, read at the interval ends; each period's lock-in
-    /// statistics, response-corrected, equal the model's.
+    /// centre offset changes sign every `M` periods (the controller's pattern, half a block
+    /// first), as mid-interval levels through the sampled response's difference equation,
+    /// read at the interval ends; each period's lock-in statistics, response-corrected,
+    /// equal the model's with the period's offset history. Cases: the paper's response at
+    /// 5 Hz (its memory gone within a period) for M = 1 and 4, and a 50 Hz sawtooth (20
+    /// samples a period) whose slow pole carries 16 % of a period's state into the next, for
+    /// M = 1, 3 and 4.
     #[test]
-    fn alternating_offsets_match_the_sampled_system() {
+    fn offset_patterns_match_the_sampled_system() {
         use crate::response::ResponseModel;
-        const N: usize = 200;
-        const PERIODS: usize = 12;
+        const PERIODS: usize = 48;
         let r = ResponseModel {
             tau_s: 6.328e-3,
             f1_hz: 14.61,
             f2_hz: 84.6,
         };
-        let (fs, f) = (1000.0f32, 5.0f32);
-        let filter = r.sampled_filter(fs);
-        let correction: [Cf32; 4] =
-            core::array::from_fn(|k| Cf32::ONE / r.eval_sampled((k + 1) as f32 * f, fs).conj());
-        let phi0 = core::f32::consts::FRAC_PI_4;
-        let mut model = SawtoothModel::new(N as f32, 0.0, phi0);
-        model.set_transient(&filter, &correction);
-        let (c, p, delta) = (1.3f64, 0.358f64, 0.4f64);
-        let mut u = [0.0f64; N * PERIODS];
-        for k in 0..PERIODS {
-            let phi = if k % 2 == 0 { phi0 } else { -phi0 } as f64;
-            for i in 0..N {
-                let psi = core::f64::consts::PI * (2.0 * (i as f64 + 0.5) / N as f64 - 1.0);
-                u[k * N + i] = c * (1.0 + p * libm::cos(psi + phi - delta));
-            }
-        }
-        let mut y = [0.0f64; N * PERIODS];
-        filter.run(&u, &mut y);
-        for k in 8..PERIODS {
-            let phi = if k % 2 == 0 { phi0 } else { -phi0 };
-            let mut z = [(0.0f64, 0.0f64); 5];
-            for j in 0..N {
-                let yj = y[k * N + j];
-                let psi = core::f64::consts::PI * (2.0 * j as f64 / N as f64 - 1.0);
-                z[0].0 += yj / N as f64;
-                for (h, zh) in z.iter_mut().enumerate().skip(1) {
-                    zh.0 += 2.0 * yj * libm::cos(h as f64 * psi) / N as f64;
-                    zh.1 += 2.0 * yj * libm::sin(h as f64 * psi) / N as f64;
+        let fs = 1000.0f32;
+        for (f, m) in [(5.0f32, 1u32), (5.0, 4), (50.0, 1), (50.0, 3), (50.0, 4)] {
+            let n = (fs / f) as usize;
+            let filter = r.sampled_filter(fs);
+            let correction: [Cf32; 4] =
+                core::array::from_fn(|k| Cf32::ONE / r.eval_sampled((k + 1) as f32 * f, fs).conj());
+            let phi0 = core::f32::consts::FRAC_PI_4;
+            let mut model = SawtoothModel::new(n as f32, 0.0, phi0);
+            model.set_transient(&filter, &correction);
+            model.set_sign_periods(m);
+            let (c, p, delta) = (1.3f64, 0.358f64, 0.4f64);
+            let sign = |k: usize| {
+                let q = k as u32 + m - m / 2;
+                (if (q / m) % 2 == 1 { phi0 } else { -phi0 }, q % m)
+            };
+            let mut u = [0.0f64; 200 * PERIODS];
+            for k in 0..PERIODS {
+                let phi = sign(k).0 as f64;
+                for i in 0..n {
+                    let psi = core::f64::consts::PI * (2.0 * (i as f64 + 0.5) / n as f64 - 1.0);
+                    u[k * n + i] = c * (1.0 + p * libm::cos(psi + phi - delta));
                 }
             }
-            let mut got = [0.0f32; STATISTICS];
-            got[0] = z[0].0 as f32;
-            for h in 1..=4 {
-                let zc = Cf32::new(z[h].0 as f32, z[h].1 as f32) * correction[h - 1];
-                got[2 * h - 1] = zc.re;
-                got[2 * h] = zc.im;
-            }
-            let w = Cf32::from_polar(p as f32, delta as f32 - phi);
-            let want = model.mean(w, phi, 2.0 * phi);
-            let plain = model.mean(w, phi, 0.0);
-            let mut worst = 0.0f32;
+            let mut y = [0.0f64; 200 * PERIODS];
+            filter.run(&u[..n * PERIODS], &mut y[..n * PERIODS]);
             let mut transient = 0.0f32;
-            for j in 0..STATISTICS {
-                worst = worst
-                    .max((got[j] as f64 / c) as f32 - want[j])
-                    .max(want[j] - (got[j] as f64 / c) as f32);
-                transient = transient.max((want[j] - plain[j]).abs());
+            let mut far = 0.0f32;
+            for k in 24..PERIODS {
+                let (phi, since) = sign(k);
+                let before = sign(k - 1).0;
+                let mut z = [(0.0f64, 0.0f64); 5];
+                for j in 0..n {
+                    let yj = y[k * n + j];
+                    let psi = core::f64::consts::PI * (2.0 * j as f64 / n as f64 - 1.0);
+                    z[0].0 += yj / n as f64;
+                    for (h, zh) in z.iter_mut().enumerate().skip(1) {
+                        zh.0 += 2.0 * yj * libm::cos(h as f64 * psi) / n as f64;
+                        zh.1 += 2.0 * yj * libm::sin(h as f64 * psi) / n as f64;
+                    }
+                }
+                let mut got = [0.0f32; STATISTICS];
+                got[0] = z[0].0 as f32;
+                for h in 1..=4 {
+                    let zc = Cf32::new(z[h].0 as f32, z[h].1 as f32) * correction[h - 1];
+                    got[2 * h - 1] = zc.re;
+                    got[2 * h] = zc.im;
+                }
+                let w = Cf32::from_polar(p as f32, delta as f32 - phi);
+                let history = OffsetHistory {
+                    change_rad: phi - before,
+                    flip_rad: 2.0 * phi,
+                    periods_since_flip: since,
+                };
+                let want = model.mean(w, phi, &history);
+                let plain = model.mean(w, phi, &OffsetHistory::NONE);
+                let near_only = model.mean(
+                    w,
+                    phi,
+                    &OffsetHistory {
+                        flip_rad: 0.0,
+                        ..history
+                    },
+                );
+                let mut worst = 0.0f32;
+                for j in 0..STATISTICS {
+                    worst = worst.max(((got[j] as f64 / c) as f32 - want[j]).abs());
+                    transient = transient.max((want[j] - plain[j]).abs());
+                    far = far.max((want[j] - near_only[j]).abs());
+                }
+                assert!(
+                    worst < 2e-5,
+                    "f {f} M {m} period {k}: {worst} ({got:?} vs {want:?})"
+                );
             }
-            assert!(worst < 2e-5, "period {k}: {worst} ({got:?} vs {want:?})");
-            // Not a trivial check: the transient itself is large.
-            assert!(transient > 1e-2, "{transient}");
+            // Not a trivial check: the transient itself is large, and at 50 Hz so is the part
+            // from beyond the period before.
+            assert!(transient > 1e-2, "f {f} M {m}: {transient}");
+            if f > 10.0 {
+                assert!(far > 1e-3, "f {f} M {m}: {far}");
+            } else {
+                assert_eq!(model.period_memory(), 0.0);
+            }
         }
     }
 
@@ -688,8 +828,10 @@ mod tests {
         assert_eq!(wide.envelope, direct.envelope);
     }
 
-    /// The closed-form transient against the filter run sample by sample, for one- and
-    /// two-pole responses, a pure delay, fractional delays and periods from 10 samples up.
+    /// The closed-form transient of the period before against the filter run sample by
+    /// sample, for one- and two-pole responses, a pure delay, fractional delays and periods
+    /// from 10 samples up (the part from further back is checked against the sampled
+    /// system in `offset_patterns_match_the_sampled_system`).
     #[test]
     fn closed_form_transient_matches_the_filter_run() {
         use crate::response::ResponseModel;
@@ -715,15 +857,14 @@ mod tests {
             }
             .sampled_filter(1000.0);
             for &n in &[10u32, 13, 37, 200, 401, 1200] {
-                let mut model = SawtoothModel::new(n as f32, 0.0, 0.5);
                 if filter.delay() + 3 > n as usize {
                     continue;
                 }
+                let mut model = SawtoothModel::new(n as f32, 0.0, 0.5);
                 model.set_transient(&filter, &correction);
                 let closed = model.transient;
-                let direct = model.transient_direct(&filter);
-                let mut slow = model;
-                for (t, (dc, z)) in slow.transient.iter_mut().zip(direct) {
+                let mut slow = [[0.0f32; STATISTICS]; 2];
+                for (t, (dc, z)) in slow.iter_mut().zip(model.transient_direct(&filter)) {
                     t[0] = dc as f32;
                     for h in 1..=4 {
                         let zc = Cf32::new(z[h].re as f32, z[h].im as f32) * correction[h - 1];
@@ -731,16 +872,11 @@ mod tests {
                         t[2 * h] = zc.im;
                     }
                 }
-                let size = slow
-                    .transient
-                    .iter()
-                    .flatten()
-                    .fold(0.0f32, |m, v| m.max(v.abs()));
-                for (a, b) in closed.iter().flatten().zip(slow.transient.iter().flatten()) {
+                let size = slow.iter().flatten().fold(0.0f32, |m, v| m.max(v.abs()));
+                for (a, b) in closed.iter().flatten().zip(slow.iter().flatten()) {
                     assert!(
                         (a - b).abs() <= 2e-6 * size.max(1e-3),
-                        "τ {tau} f1 {f1} f2 {f2} N {n}: {closed:?} vs {:?}",
-                        slow.transient
+                        "τ {tau} f1 {f1} f2 {f2} N {n}: {closed:?} vs {slow:?}"
                     );
                 }
                 // Not trivially zero where the response has memory.

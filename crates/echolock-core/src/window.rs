@@ -33,7 +33,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::complex::Cf32;
-use crate::sawtooth_model::{Harmonics, STATISTICS, SawtoothModel};
+use crate::sawtooth_model::{Harmonics, OffsetHistory, STATISTICS, SawtoothModel};
 
 /// What the controller reports with each period for the window read-out.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -42,8 +42,8 @@ pub struct PeriodStatistics {
     pub harmonics: Harmonics,
     /// The controller's centre phase `φ = π c / a` of the period (rad).
     pub centre_phase_rad: f32,
-    /// Its change since the period before (rad).
-    pub offset_change_rad: f32,
+    /// The centre offsets before it (for the transient they leave).
+    pub offset: OffsetHistory,
     /// The prior amplitude error `x̃ = ln a − θ̂⁻` of the period.
     pub prior_amplitude_error: f32,
     /// The reference polarisation `p_ref` (sample-referred).
@@ -120,7 +120,7 @@ impl Window {
         let anchor = *self.anchor.get_or_insert((pr.re as f64, pr.im as f64));
         let rot = Cf32::from_polar(1.0, -phi);
         let w = pr * rot;
-        let dphi = stats.offset_change_rad;
+        let dphi = &stats.offset;
         let m = wide(&model.mean(w, phi, dphi));
         let zero = wide(&model.mean(Cf32::new(0.0, 0.0), phi, dphi));
         let mre = wide(&model.mean(rot, phi, dphi));
@@ -403,13 +403,13 @@ mod tests {
             let xt = 0.001 * (k as f32 * 0.7).cos();
             let x = xt + xi;
             let w = p_true * Cf32::from_polar(1.0, -phi);
-            let mean = model.mean(w, phi, 0.0);
+            let mean = model.mean(w, phi, &OffsetHistory::NONE);
             let col = model.x_column(w, phi);
             let z: [f32; STATISTICS] = core::array::from_fn(|j| c_k * (mean[j] + x * col[j]));
             let stats = PeriodStatistics {
                 harmonics: Harmonics::from_array(&z),
                 centre_phase_rad: phi,
-                offset_change_rad: 0.0,
+                offset: OffsetHistory::NONE,
                 prior_amplitude_error: xt,
                 reference_polarisation: p_true * Cf32::from_polar(1.0 + 0.002, 0.003),
                 reference_level: 2.0,

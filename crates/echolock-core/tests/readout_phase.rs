@@ -5,14 +5,13 @@
 //!
 //! The instrument is ideal (no delay, no poles, no noise): the detector sample taken at the
 //! end of an interval sees the ramp there, `y = C (1 + P cos(Ω0 I − δ))` with `I` half a step
-//! above the command, C = 1, |P| = 0.36, Ω0 = π/a0. Locked for at least 90 of the last 100
-//! of 200 periods (without noise the periods of one centre-offset sign read `x̂` 2.4e-4 off,
-//! a model systematic that the innovation test, against a measured noise that falls towards
-//! 1e-9, can end in an unlock: at δ = −2.21 from 1.7 a0 it does in period 199), the last
-//! locked period's read-out is off by at most 2.4e-4 rad in δ (f32 arithmetic and the amplitude filter's
-//! finite convergence, over these 16 phases and two starting amplitudes), 1.6e-4 in |P| and
-//! 1.5e-4 in a/a0 (measured; printed); the bounds are 3–4× that, and a 3.1-mrad reference
-//! error is 3× the δ bound.
+//! above the command, C = 1, |P| = 0.36, Ω0 = π/a0. Locked for every one of the last 100
+//! of 200 periods, the last period's read-out is off by at most 2.6e-6 rad in δ, 1.1e-6 in
+//! |P| and 2.3e-5 in a/a0 over these 16 phases and two starting amplitudes (measured
+//! 2026-12-18, printed; f32 arithmetic, the amplitude filter's finite convergence, and the
+//! transient of the centre offset's changes). The bounds are 4× that; a 3.1-mrad reference
+//! error is 300× the δ bound. (Issue 21 asks for ≤ 1e-6 rad: not reached, the measured
+//! worst is 2.6e-6.)
 #![allow(clippy::unwrap_used)]
 
 use echolock_core::{
@@ -67,7 +66,7 @@ fn noiseless_readout_has_no_phase_offset() {
         for start in [0.3f32, 1.7] {
             let (r, locked_late) = run_ideal(start, a0, delta, 200);
             assert!(
-                r.locked && locked_late >= 90,
+                r.locked && locked_late >= 100,
                 "δ={delta} start={start}: {locked_late} of the last 100 periods locked; {r:?}"
             );
             let dd = libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU);
@@ -80,17 +79,17 @@ fn noiseless_readout_has_no_phase_offset() {
                 *w = w.max(e);
             }
             assert!(
-                errs[0] < 5e-4,
+                errs[0] < 1e-4,
                 "δ={delta} start={start}: a/a0 − 1 = {}",
                 errs[0]
             );
             assert!(
-                errs[1] < 7e-4,
+                errs[1] < 5e-6,
                 "δ={delta} start={start}: |P| {}",
                 r.polarisation
             );
             assert!(
-                errs[2] < 1e-3,
+                errs[2] < 1.1e-5,
                 "δ={delta} start={start}: δ read {}",
                 r.phase_rad
             );

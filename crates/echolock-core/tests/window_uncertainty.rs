@@ -16,6 +16,7 @@
 //! noise-free windows read |P| to 2e-5, here 1/40 of σ: ≲ 0.1 % of χ²).
 #![allow(clippy::unwrap_used)]
 
+use echolock_core::sawtooth_model::OffsetHistory;
 use echolock_core::sawtooth_model::STATISTICS;
 use echolock_core::window::poisson_covariance;
 use echolock_core::{Cf32, Harmonics, PeriodStatistics, SawtoothModel, Window};
@@ -68,7 +69,7 @@ fn reported_uncertainties_and_chi2_match_a_monte_carlo() {
             let c_k = 2.0 * (1.0 + 0.01 * (k as f32 * 0.3).sin());
             let xt = 0.001 * (k as f32 * 0.7).cos();
             let w = p_true * Cf32::from_polar(1.0, -phi);
-            let mean = model.mean(w, phi, 0.0);
+            let mean = model.mean(w, phi, &OffsetHistory::NONE);
             let col = model.x_column(w, phi);
             let z: [f32; STATISTICS] =
                 core::array::from_fn(|j| c_k * (mean[j] + (xt + xi) * col[j]));
@@ -90,7 +91,7 @@ fn reported_uncertainties_and_chi2_match_a_monte_carlo() {
                 &PeriodStatistics {
                     harmonics: Harmonics::from_array(&noisy),
                     centre_phase_rad: phi,
-                    offset_change_rad: 0.0,
+                    offset: OffsetHistory::NONE,
                     prior_amplitude_error: *xt,
                     reference_polarisation: p_ref,
                     reference_level: 2.0,

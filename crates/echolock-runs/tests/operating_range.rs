@@ -72,10 +72,12 @@ fn unbiased_over_the_range_a_scan_visits() {
 /// Whole-beam-time |P| efficiency against the Ω0-known bound at the default instrument and
 /// at |P| 0.06, 400 runs each (Monte Carlo error of an efficiency ±√(2/400) = ±7 %).
 ///
-/// Issue 14 asks for ≥ 0.9 and ≥ 0.85 at 1800 s. Measured (`ECHOLOCK_RANGE_BEAM_S=1800`):
-/// 0.89 ± 0.06 at the default (so 0.9 is not shown) and 0.90 at 0.06 (≥ 0.85 holds); the floors here are what was measured
-/// at each beam time less three Monte Carlo errors, to catch a regression, not to claim
-/// the target.
+/// Issue 14 asks for ≥ 0.9 and ≥ 0.85 at 1800 s. Measured (`ECHOLOCK_RANGE_BEAM_S=1800`,
+/// 2026-12-18, the centre offset's sign held for 4 periods): 0.939 ± 0.066 at the default
+/// and 0.923 ± 0.065 at 0.06 (0.893 and 0.863 at 300 s, where the lock's seconds weigh
+/// more). The window's own σ, which matches the spread, says 0.93 at the default (an
+/// estimate with much less Monte Carlo error). The floors here are what was measured at each
+/// beam time less three Monte Carlo errors, to catch a regression, not to claim the target.
 #[test]
 fn efficient_at_the_default_and_at_low_polarisation() {
     let beam_s = env("ECHOLOCK_RANGE_BEAM_S", 300.0);
@@ -83,7 +85,7 @@ fn efficient_at_the_default_and_at_low_polarisation() {
     let base = Config::default();
     let default_p = base.beam.polarisation * base.sample.polarisation;
     // (|P|, measured at 300 s, measured at 1800 s)
-    let cases = [(default_p, 0.85, 0.89), (0.06, 0.81, 0.90)];
+    let cases = [(default_p, 0.893, 0.939), (0.06, 0.863, 0.923)];
     let mut failures = Vec::new();
     for (p, at_300, at_1800) in cases {
         let measured: f64 = if beam_s >= 1800.0 { at_1800 } else { at_300 };
@@ -104,4 +106,83 @@ fn efficient_at_the_default_and_at_low_polarisation() {
         }
     }
     assert!(failures.is_empty(), "{failures:?}");
+}
+
+/// The window read-out's own information (no Monte Carlo: noise-free statistics from the
+/// model, the Poisson covariance at 72 000 counts a period) against the Ω0-known bound, at
+/// the default instrument's response and |P| 0.358, δ 0.4, for the centre offset's sign held
+/// for M periods. Each change of sign leaves a transient in the detector's response (its
+/// delay and poles carry the previous period's levels into the next period's first
+/// samples), whose information the nine statistics of a period catch only in part: changing
+/// every period costs ~9 % of |P|'s information and ~11 % of δ's, holding for 4 periods a
+/// quarter of that (docs/physics-notes.md §2b). Computed values (2026-12-18): |P| 0.909,
+/// 0.956, 0.976, 0.986 and δ 0.886, 0.943, 0.969, 0.982 for M = 1, 2, 4, 8; asserted to
+/// 0.002, far above the f32 model's precision.
+#[test]
+fn holding_the_offset_sign_keeps_the_transient_s_information() {
+    use echolock_analysis::cramer_rao::poisson_even;
+    use echolock_core::{
+        Cf32, Harmonics, OffsetHistory, PeriodStatistics, ResponseModel, SawtoothModel, Window,
+    };
+    let r = ResponseModel {
+        tau_s: 6.328e-3,
+        f1_hz: 14.61,
+        f2_hz: 84.6,
+    };
+    let (fs, f) = (1000.0f32, 5.0f32);
+    let phi0 = std::f32::consts::FRAC_PI_4;
+    let mut model = SawtoothModel::new(fs / f, 0.0, phi0);
+    let correction: [Cf32; 4] =
+        core::array::from_fn(|k| Cf32::ONE / r.eval_sampled((k + 1) as f32 * f, fs).conj());
+    model.set_transient(&r.sampled_filter(fs), &correction);
+    let p = Cf32::from_polar(0.3582, 0.4);
+    let counts_per_period = 72_000.0f64;
+    let periods = 1000;
+    let want = [
+        (1, 0.909, 0.886),
+        (2, 0.956, 0.943),
+        (4, 0.976, 0.969),
+        (8, 0.986, 0.982),
+    ];
+    for (m, want_p, want_d) in want {
+        let mut win = Window::new();
+        model.set_sign_periods(m as u32);
+        let mut last = 0.0f32;
+        for k in 0..periods {
+            let phi = if (k / m) % 2 == 0 { phi0 } else { -phi0 };
+            let change = if k > 0 { phi - last } else { 0.0 };
+            last = phi;
+            let history = OffsetHistory {
+                change_rad: change,
+                flip_rad: 2.0 * phi,
+                periods_since_flip: (k % m) as u32,
+            };
+            let z = model.mean(p * Cf32::from_polar(1.0, -phi), phi, &history);
+            win.add(
+                &PeriodStatistics {
+                    harmonics: Harmonics::from_array(&z),
+                    centre_phase_rad: phi,
+                    offset: history,
+                    prior_amplitude_error: 0.0,
+                    reference_polarisation: p,
+                    reference_level: 1.0,
+                    background_rel: 0.0,
+                    noise_variance: (2.0 / counts_per_period) as f32,
+                    usable: true,
+                },
+                &model,
+            );
+        }
+        let e = win.estimate().unwrap();
+        let [vp, vd] = poisson_even(counts_per_period * periods as f64, 0.3582);
+        let (eff_p, eff_d) = (
+            vp / e.polarisation_std.powi(2),
+            vd / e.phase_std_rad.powi(2),
+        );
+        println!("sign held {m} periods: window information |P| {eff_p:.4}, δ {eff_d:.4}");
+        assert!(
+            (eff_p - want_p).abs() < 2e-3 && (eff_d - want_d).abs() < 2e-3,
+            "M {m}: |P| {eff_p}, δ {eff_d}"
+        );
+    }
 }

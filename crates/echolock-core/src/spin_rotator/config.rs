@@ -42,9 +42,17 @@ pub struct SpinRotatorConfig {
     /// The largest `a + |c|` whose command, with the drive's L/R and AC compensation,
     /// stays within `max_amplitude_a` (A): an offset beyond it would clip the flyback.
     pub(super) peak_limit_a: f32,
+    /// The share of `peak_limit_a − a` the centre offset may take: the AC pre-emphasis adds
+    /// to the command the integral of the offset, which with the sign's pattern (half a
+    /// block first) swings by `±⌈M/2⌉ N g |c|` (`M = centre_offset_periods`, `g` its gain per
+    /// sample), so `|c| ≤ (peak − a) m / (m + ⌈M/2⌉ N g)` with `m` the ramp's command margin
+    /// (1 without AC coupling).
+    pub(super) offset_headroom: f32,
     /// Whether the centre offset alternates while tracking: with boxcar lock-ins and a
     /// `centre_offset_rel` > 0 (low-pass lock-ins would mix the two signs' periods).
     pub(super) alternates_offset: bool,
+    /// Periods the offset keeps its sign.
+    pub(super) centre_offset_periods: u32,
     /// The factor by which the low-pass lock-ins' correlation between periods inflates the
     /// variance of an average over many periods (1 for boxcar lock-ins): `1/(1 − (τ/T)(1 −
     /// e^{−T/τ}))` for a first-order low-pass of time constant τ averaged over periods T.
@@ -111,6 +119,7 @@ impl SpinRotatorConfig {
         Self::check_amplitudes(s)?;
         Self::check_guard(guard)?;
         let response = Self::response(s, i)?;
+        Self::check_offset_periods(s, i, &sampling)?;
         let detector = ErrorDetector {
             kind: s.error_detector,
             normalise_slope: s.normalise_slope,
@@ -120,7 +129,10 @@ impl SpinRotatorConfig {
         let drive = sampling.drive;
         let step = drive.sawtooth.step_turns();
         let n = drive.sawtooth.samples_per_period();
-        let peak_limit_a = s.max_amplitude_a / Self::command_margin(&drive, n);
+        let margin = Self::command_margin(&drive, n);
+        let peak_limit_a = s.max_amplitude_a / margin;
+        let offset_headroom =
+            margin / (margin + s.centre_offset_periods.div_ceil(2) as f32 * n * drive.ac_gain());
         // q = (g_trk · 1 %)²: the steady-state gain √(q/R) is g_trk at a per-period noise of 1 %.
         let q = gain_tracking * 0.01;
         Ok(SpinRotatorConfig {
@@ -143,6 +155,8 @@ impl SpinRotatorConfig {
             lock_uncertainty: s.lock_uncertainty_rel,
             centre_offset_rel: s.centre_offset_rel,
             peak_limit_a,
+            offset_headroom,
+            centre_offset_periods: s.centre_offset_periods,
             alternates_offset: s.centre_offset_rel > 0.0
                 && matches!(sampling.averaging, LockinAveraging::Period(_)),
             noise_correlation: match sampling.averaging {
@@ -221,6 +235,30 @@ impl SpinRotatorConfig {
         } else {
             0.0
         }
+    }
+
+    /// A sign held for more than a period needs the closed-form transient (with the
+    /// detector's memory beyond the period before), which needs the response's delay to end
+    /// 3 samples before the period does.
+    fn check_offset_periods(
+        s: &SpinRotatorSettings,
+        i: &InstrumentSettings,
+        sampling: &Sampling,
+    ) -> Result<(), SettingError> {
+        if s.centre_offset_periods <= 1 || s.centre_offset_rel == 0.0 {
+            return Ok(());
+        }
+        let n = sampling.drive.sawtooth.samples_per_period();
+        let delay_samples = libm::floorf(i.response_tau_s * i.sample_rate_hz);
+        if delay_samples + 3.0 > n {
+            return Err(SettingError::new(
+                "centre_offset_periods",
+                s.centre_offset_periods as f32,
+                "must be 1 when the response's delay reaches within 3 samples of the period's end (response_tau_s × sample_rate_hz + 3 > sample_rate_hz / sawtooth_frequency_hz): the transient of a held offset is modelled only for shorter delays",
+            )
+            .with_limit(1.0));
+        }
+        Ok(())
     }
 
     /// `min < max`, and the start within them.
@@ -380,13 +418,15 @@ impl SpinRotatorConfig {
         m
     }
 
-    /// The offset transient of the configured response (at the configured delay) in `model`.
+    /// The offset transient of the configured response (at the configured delay) and the
+    /// offset's sign pattern in `model`.
     pub(super) fn set_model_transient(&self, model: &mut SawtoothModel) {
         let filter = self
             .response
             .unwrap_or(ResponseModel::IDENTITY)
             .sampled_filter(self.sample_rate_hz);
         model.set_transient(&filter, &self.harmonic_correction);
+        model.set_sign_periods(self.centre_offset_periods);
     }
 
     /// Loop gains per period `(acquisition, tracking)`.

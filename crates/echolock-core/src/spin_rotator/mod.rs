@@ -42,13 +42,16 @@
 //!
 //! How much a calibration-free measurement learns about |P| and δ depends on the spin phase
 //! at the ramp's centre, `δ − φ` (docs/physics-notes.md §1). While tracking, the controller
-//! alternates the sawtooth's centre by `±c = ±centre_offset_rel · a` from period to period
-//! (an AC-coupled driver cannot hold a constant offset), within the drive's range with the
-//! L/R overshoot (`a + |c|` at most the peak whose command fits `max_amplitude_a`):
-//! alternating ±π/4 keeps ≥ 98 % of the best information for every δ. The model of the
-//! statistics includes the offset and the transient its change leaves in the detector's
-//! response, so the read-out is referred to the sample. Low-pass lock-ins do not alternate
-//! (they would mix the two signs' periods).
+//! offsets the sawtooth's centre by `±c = ±centre_offset_rel · a`, the sign changing every
+//! `centre_offset_periods` periods (an AC-coupled driver cannot hold a constant offset),
+//! within the drive's range with the L/R overshoot and what the AC pre-emphasis adds for the
+//! held offset (`a + |c|` at most the peak whose command fits `max_amplitude_a`): alternating
+//! ±π/4 keeps ≥ 98 % of the best information for every δ. The model of the statistics
+//! includes the offset and the transient a change of it leaves in the detector's response,
+//! so the read-out is referred to the sample; the transient's information is caught only in
+//! part by a period's statistics, which is why the sign is held for 4 periods by default
+//! (docs/physics-notes.md §2b). Low-pass lock-ins do not alternate (they would mix the two
+//! signs' periods).
 //!
 //! # The read-out
 //!

@@ -12,7 +12,7 @@ use crate::amplitude_tracker::{AmplitudeTrackerState, TrackerMeasurement, Tracke
 use crate::complex::Cf32;
 use crate::process::Process;
 use crate::response::ResponseModel;
-use crate::sawtooth_model::Harmonics;
+use crate::sawtooth_model::{Harmonics, OffsetHistory};
 use crate::trig::sin_cos_turns;
 use crate::window::PeriodStatistics;
 
@@ -36,11 +36,11 @@ const AMPLITUDE_CHANGE_WEIGHT: f32 = 1.0;
 /// Estimator uncertainty (relative) below which a period enters the window read-out.
 const WINDOW_UNCERTAINTY: f32 = 0.01;
 
-/// A period's centre phase `φ = π c / a` and its change since the period before (rad).
+/// A period's centre phase `φ = π c / a` (rad) and the offsets before it.
 #[derive(Clone, Copy, Debug)]
 struct Offset {
     phase_rad: f32,
-    change_rad: f32,
+    history: OffsetHistory,
 }
 
 /// The period's polarisation from its DC level and 1f value.
@@ -71,11 +71,15 @@ impl SpinRotatorConfig {
             return;
         }
         let log_a = libm::logf(p.amplitude_a);
+        let pi_over_a = core::f32::consts::PI / p.amplitude_a;
         let offset = Offset {
-            phase_rad: core::f32::consts::PI * p.offset_a / p.amplitude_a,
-            change_rad: core::f32::consts::PI
-                * (p.offset_change_a + AMPLITUDE_CHANGE_WEIGHT * p.amplitude_change_a)
-                / p.amplitude_a,
+            phase_rad: pi_over_a * p.offset_a,
+            history: OffsetHistory {
+                change_rad: pi_over_a
+                    * (p.offset_change_a + AMPLITUDE_CHANGE_WEIGHT * p.amplitude_change_a),
+                flip_rad: pi_over_a * p.offset_flip_a,
+                periods_since_flip: p.periods_since_flip,
+            },
         };
         if (offset.phase_rad.abs() - st.model.centre_phase_rad()).abs() > 1e-3 {
             st.model.set_centre_phase(offset.phase_rad);
@@ -131,11 +135,11 @@ impl SpinRotatorConfig {
         c_ref: f32,
     ) -> Option<PeriodFit> {
         let m = &st.model;
-        let (phi, dphi) = (o.phase_rad, o.change_rad);
+        let (phi, hist) = (o.phase_rad, &o.history);
         let level = level_columns(
-            &m.mean(Cf32::new(0.0, 0.0), phi, dphi),
-            &m.mean(Cf32::new(1.0, 0.0), phi, dphi),
-            &m.mean(Cf32::new(0.0, 1.0), phi, dphi),
+            &m.mean(Cf32::new(0.0, 0.0), phi, hist),
+            &m.mean(Cf32::new(1.0, 0.0), phi, hist),
+            &m.mean(Cf32::new(0.0, 1.0), phi, hist),
         );
         let w = st.p_ref * Cf32::from_polar(1.0, -phi);
         fit_period(&h.to_array(), &level, &m.x_column(w, phi), c_ref)
@@ -173,8 +177,8 @@ impl SpinRotatorConfig {
         // ended a radian away from where the periodic signal the detector assumes would
         // have: uncorrected, the step's error reads about 0.3 of the step larger).
         let mut x = [p.averages.x[0], p.averages.x[1]];
-        if o.change_rad != 0.0 {
-            let t = st.model.transient(w, o.change_rad);
+        if !o.history.is_none() {
+            let t = st.model.transient(w, &o.history);
             let hc = &st.harmonic_correction;
             x[0] = x[0] - Cf32::new(t[1], t[2]) / hc[0];
             x[1] = x[1] - Cf32::new(t[3], t[4]) / hc[1];
@@ -328,7 +332,7 @@ impl SpinRotatorConfig {
         st.readout.statistics = PeriodStatistics {
             harmonics: *h,
             centre_phase_rad: o.phase_rad,
-            offset_change_rad: o.change_rad,
+            offset: o.history,
             prior_amplitude_error: x_prior,
             reference_polarisation: st.p_ref,
             reference_level: c_ref,
@@ -445,7 +449,12 @@ impl SpinRotatorConfig {
     /// weighted residual; at least the rounding of the lock-in sums (`(2e-6 C′)²`), so that
     /// a noise-free instrument does not claim infinite precision.
     fn update_noise(st: &mut SpinRotatorState, residual: f32, c_ref: f32) {
-        let floor = 2e-6 * c_ref;
+        // The floor is the model's own accuracy, ~1e-4 of the level (its systematic errors
+        // without noise: the per-sign x̂ of an ideal instrument reads 2.4e-4 off): without
+        // it a noiseless instrument's residuals make the innovation tests alarm at those
+        // systematics. Any real detector's noise is far above (counting noise alone is
+        // ~5e-3 of the level per period at the paper's rate).
+        let floor = 1e-4 * c_ref;
         let mut s2 = (residual / RESIDUAL_DOF).max(floor * floor);
         // Winsorised once the estimate stands: a period the model does not describe (an
         // energy step) must not inflate the noise for the next minutes. χ²₅/5 exceeds 9

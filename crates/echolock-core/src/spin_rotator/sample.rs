@@ -26,25 +26,37 @@ impl Process<f32, f32, SpinRotatorState> for SpinRotatorConfig {
 
 impl SpinRotatorConfig {
     /// The drive's next tick, latching the amplitude and the centre offset at the start of
-    /// a period: while tracking the offset alternates in sign, `±centre_offset_rel · a`,
-    /// within the drive's range (`a + |c|` at most the peak whose command fits
-    /// `max_amplitude_a`); while acquiring it is 0.
+    /// a period: while tracking the offset changes sign every `centre_offset_periods`
+    /// periods, `±centre_offset_rel · a`, within the drive's range (`a + |c|` at most the
+    /// peak whose command fits `max_amplitude_a`, less what the AC pre-emphasis adds for an
+    /// offset held that long); while acquiring it is 0.
     #[inline]
     fn next_tick(&self, st: &mut SpinRotatorState) -> SawtoothTick {
         let tick = self.drive.tick(&mut st.drive);
         if tick.period_start {
             let a = st.amplitude_a;
-            let magnitude = if st.offset_on {
-                self.centre_offset_magnitude_a(a)
+            // The sign's pattern starts with half a block (⌊M/2⌋ periods of −c, then M of +c,
+            // M of −c, …), so that the AC pre-emphasis's integral of the offset swings
+            // symmetrically about where it started, by ±⌈M/2⌉ N g |c|.
+            let (c, since) = if st.offset_on {
+                let m = self.centre_offset_periods;
+                let q = st.offset_period + m - m / 2;
+                st.offset_period = (st.offset_period + 1) % (2 * m);
+                let magnitude = self.centre_offset_magnitude_a(a);
+                let c = if (q / m) % 2 == 1 {
+                    magnitude
+                } else {
+                    -magnitude
+                };
+                (c, q % m)
             } else {
-                0.0
+                st.offset_period = 0;
+                (0.0, 0)
             };
-            let c = if st.next_offset_positive {
-                magnitude
-            } else {
-                -magnitude
-            };
-            st.next_offset_positive = !st.next_offset_positive;
+            // The periods of the other sign differ by 2c (the offset's magnitude changes only
+            // slowly, with the amplitude).
+            st.period_offset_flip_a = 2.0 * c;
+            st.period_since_flip = since;
             st.period_offset_change_a = c - st.period_offset_a;
             st.period_amplitude_change_a = a - st.period_amplitude_a;
             st.period_amplitude_a = a;
@@ -57,7 +69,8 @@ impl SpinRotatorConfig {
     /// within the drive's range (0 if the offset does not alternate).
     pub(super) fn centre_offset_magnitude_a(&self, a: f32) -> f32 {
         if self.alternates_offset {
-            (self.centre_offset_rel * a).min((self.peak_limit_a - a).max(0.0))
+            (self.centre_offset_rel * a)
+                .min((self.peak_limit_a - a).max(0.0) * self.offset_headroom)
         } else {
             0.0
         }
@@ -154,6 +167,8 @@ impl SpinRotatorConfig {
             offset_a: st.period_offset_a,
             offset_change_a: st.period_offset_change_a,
             amplitude_change_a: st.period_amplitude_change_a,
+            offset_flip_a: st.period_offset_flip_a,
+            periods_since_flip: st.period_since_flip,
         });
     }
 

@@ -61,6 +61,12 @@ crate::settings! {
         /// controller may use to move the spin phase at the ramp centre to where the counts
         /// carry the most information on |P| and δ (0: no offset).
         centre_offset_rel: f32 = 0.25, "of the amplitude", closed(0, 0.5);
+        /// Periods the centre offset keeps its sign before it changes (1: it alternates every
+        /// period). Each change leaves a transient in the detector's response at the start of
+        /// the next period, which costs information on |P| and δ (docs/physics-notes.md §1);
+        /// an AC-coupled driver needs the sign to change (its pre-emphasis integrates a held
+        /// offset, which takes command range).
+        centre_offset_periods: u32 = 4, "periods", int(1, 64);
         /// Compensate the apparatus response (the 1f → 2f lag of the error detector and,
         /// with `correct_readout`, the read-out): `configured` (default) or `none`.
         response: ResponseSource = ResponseSource::Configured, "", any;

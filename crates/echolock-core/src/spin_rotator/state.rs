@@ -74,6 +74,11 @@ pub(super) struct Pending {
     pub(super) offset_change_a: f32,
     /// The change of the amplitude at the period's start (A).
     pub(super) amplitude_change_a: f32,
+    /// The change of the centre offset at the last change of its sign (A; 0 without an
+    /// offset).
+    pub(super) offset_flip_a: f32,
+    /// Periods since the sign last changed.
+    pub(super) periods_since_flip: u32,
 }
 
 /// Acquiring (the universal-curve Newton steps) or tracking (the Kalman filter).
@@ -102,8 +107,12 @@ pub struct SpinRotatorState {
     pub(super) period_amplitude_a: f32,
     pub(super) period_offset_a: f32,
     pub(super) period_offset_change_a: f32,
+    /// The latched period's offset history: the change at the last sign change (A) and the
+    /// periods since.
+    pub(super) period_offset_flip_a: f32,
+    pub(super) period_since_flip: u32,
     pub(super) period_amplitude_change_a: f32,
-    pub(super) next_offset_positive: bool,
+    pub(super) offset_period: u32,
     /// What the last processed period asks for, the amplitude and whether to offset the
     /// centre (tracking); they take effect at the next period end (so that when the
     /// processing runs does not matter).
@@ -163,8 +172,10 @@ impl SpinRotatorState {
             period_amplitude_a: a,
             period_offset_a: 0.0,
             period_offset_change_a: 0.0,
+            period_offset_flip_a: 0.0,
+            period_since_flip: 0,
             period_amplitude_change_a: 0.0,
-            next_offset_positive: true,
+            offset_period: 0,
             amplitude_new_a: a,
             offset_on_new: false,
             offset_on: false,
