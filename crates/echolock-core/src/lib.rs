@@ -50,6 +50,7 @@ pub mod guard;
 pub mod integrator;
 pub mod lockin;
 pub mod lowpass;
+mod model_sums;
 pub mod period_average;
 pub mod pre_emphasis;
 pub mod process;
@@ -70,7 +71,7 @@ pub use four_point::{
 pub use guard::InputGuard;
 pub use process::Process;
 pub use response::{ResponseModel, ResponseSource};
-pub use sawtooth_model::{Harmonics, SawtoothModel};
+pub use sawtooth_model::{Harmonics, OffsetHistory, SawtoothModel};
 pub use settings::{Key, SetError, SettingError, SettingValue};
 pub use spin_rotator::{
     Averaging, InstrumentSettings, Readout, SpinRotator, SpinRotatorConfig, SpinRotatorSettings,

@@ -74,6 +74,11 @@ pub(super) struct Pending {
     pub(super) offset_change_a: f32,
     /// The change of the amplitude at the period's start (A).
     pub(super) amplitude_change_a: f32,
+    /// The change of the centre offset at the last change of its sign (A; 0 without an
+    /// offset).
+    pub(super) offset_flip_a: f32,
+    /// Periods since the sign last changed.
+    pub(super) periods_since_flip: u32,
 }
 
 /// Acquiring (the universal-curve Newton steps) or tracking (the Kalman filter).
@@ -102,8 +107,12 @@ pub struct SpinRotatorState {
     pub(super) period_amplitude_a: f32,
     pub(super) period_offset_a: f32,
     pub(super) period_offset_change_a: f32,
+    /// The latched period's offset history: the change at the last sign change (A) and the
+    /// periods since.
+    pub(super) period_offset_flip_a: f32,
+    pub(super) period_since_flip: u32,
     pub(super) period_amplitude_change_a: f32,
-    pub(super) next_offset_positive: bool,
+    pub(super) offset_period: u32,
     /// What the last processed period asks for, the amplitude and whether to offset the
     /// centre (tracking); they take effect at the next period end (so that when the
     /// processing runs does not matter).
@@ -163,8 +172,10 @@ impl SpinRotatorState {
             period_amplitude_a: a,
             period_offset_a: 0.0,
             period_offset_change_a: 0.0,
+            period_offset_flip_a: 0.0,
+            period_since_flip: 0,
             period_amplitude_change_a: 0.0,
-            next_offset_positive: true,
+            offset_period: 0,
             amplitude_new_a: a,
             offset_on_new: false,
             offset_on: false,
@@ -210,9 +221,17 @@ impl SpinRotatorState {
         self.harmonic_correction = config.harmonic_correction;
         self.response_amplitude_a = config.reference_amplitude_a;
         self.transient_amplitude_a = config.reference_amplitude_a;
-        // The new model, at the centre phase the state's periods run at.
+        // The model for the configuration (its phase moments kept if the period and the
+        // spread are the same), at the centre phase the state's periods run at.
         let phase_rad = self.model.centre_phase_rad();
-        self.model = config.new_model();
+        if self
+            .model
+            .is_for(config.samples_per_period(), config.model_spread_rel)
+        {
+            config.set_model_transient(&mut self.model);
+        } else {
+            self.model = config.new_model();
+        }
         if (self.model.centre_phase_rad() - phase_rad).abs() > 1e-3 {
             self.model.set_centre_phase(phase_rad);
         }
