@@ -8,10 +8,12 @@
 // boot ROM's function table (the B1 ROM), boot2 running from flash, clocks and PLLs, the timer
 // and its alarms, the watchdog (a trigger resets the chip, flash kept), I2C0 with a virtual
 // MCP4725 (byte timing of a 400 kHz bus), the ADC (2 us per conversion), USB device mode with a
-// CDC-ACM host. What is not: the ROM's flash erase/program routines run as host functions
-// (they take the datasheet's typical times in emulated time), the boot ROM's own copy of
-// boot2 into SRAM (execution starts at boot2 in flash), core 1, DMA from flash, analogue errors
-// of the ADC other than those the simulator models.
+// CDC-ACM host, and the ADC's non-linearity of erratum RP2040-E11 (the four wide codes, as the
+// firmware's correction assumes them; --adc-model ideal turns it off). What is not: the ROM's
+// flash erase/program routines run as host functions (they take the datasheet's typical times
+// in emulated time), the boot ROM's own copy of boot2 into SRAM (execution starts at boot2 in
+// flash), core 1, DMA from flash, the ADC's other analogue errors (offset, gain, noise) beyond
+// those the simulator models.
 'use strict';
 
 const fs = require('fs');
@@ -21,7 +23,7 @@ const fs = require('fs');
 
 const USAGE = `harness.js --elf FILE --bootrom FILE [--duration-s T] [--dac-address ADDR|none|nak]
     [--flash FILE] [--hang-at-s T] [--panic-at-s T] [--cut-power-at-program N] [--stats FILE]
-    [--profile-until-s T] [--cycles-from-s T]`;
+    [--profile-until-s T] [--cycles-from-s T] [--adc-model e11|ideal]`;
 
 function fail(message) {
   process.stderr.write(`firmware/emulate: ${message}\n`);
@@ -41,6 +43,7 @@ function parseArgs(argv) {
     profileUntilS: null,
     cyclesFromS: null,
     panicAtS: null,
+    adcModel: 'e11',
     validateOnly: false,
   };
   const number = (name, text, test, allowed) => {
@@ -65,6 +68,14 @@ function parseArgs(argv) {
       case '--duration-s':
         o.durationS = number(a, value(), (v) => v > 0 && v <= 3600, 'a number of seconds in (0, 3600]');
         break;
+      case '--adc-model': {
+        const t = value();
+        if (t !== 'e11' && t !== 'ideal') {
+          fail(`--adc-model = ${JSON.stringify(t)}: must be \`e11\` (the RP2040's four wide codes of erratum E11, the default) or \`ideal\` (the simulator's code as it is)`);
+        }
+        o.adcModel = t;
+        break;
+      }
       case '--cycles-from-s':
         o.cyclesFromS = number(a, value(), (v) => v >= 0, 'a number of seconds ≥ 0');
         break;
@@ -323,7 +334,32 @@ function setDac(code) {
 }
 
 // The ADC: one simulated sample per sample interval; every conversion within an interval
-// reads the same input (the simulator's ADC code).
+// reads the same input (the simulator's ADC code: the firmware's four conversions of a sample
+// all see that sample's level).
+//
+// RP2040-E11 (--adc-model e11, the default): the chip's transfer as the firmware's correction
+// assumes it (echolock_board::hardware::rp2040_adc; the same model is its test's `e11_raw`):
+// the codes 0x1FF, 0x5FF, 0x9FF and 0xDFF are each 1 + 9 ordinary code widths wide, the codes
+// above each shifted down by 9, so that 4096 codes span 4132 ordinary widths over 0 … 3.3 V.
+// The simulator's 12-bit code is taken at the centre of its bin (so the level is requantised:
+// within half an ideal LSB of the simulated one).
+const E11_WIDE_EXTRA_LSB = 9;
+const E11_SPAN_LSB = 4096 + 4 * E11_WIDE_EXTRA_LSB;
+function e11Raw(idealCode) {
+  const x = ((idealCode + 0.5) * E11_SPAN_LSB) / 4096; // in ordinary code widths
+  let start = 0; // where the run of ordinary codes from `first` begins (widths)
+  let first = 0;
+  for (let j = 0; j < 4; j++) {
+    const wide = 0x1ff + 0x400 * j;
+    const wideStart = start + (wide - first);
+    if (x < wideStart) return first + Math.floor(x - start);
+    if (x < wideStart + 1 + E11_WIDE_EXTRA_LSB) return wide;
+    start = wideStart + 1 + E11_WIDE_EXTRA_LSB;
+    first = wide + 1;
+  }
+  return Math.min(4095, first + Math.floor(x - start));
+}
+const adcRaw = opt.adcModel === 'e11' ? e11Raw : (c) => c;
 const samplePeriodNs = 1e9 / sampleRateHz;
 let lastSampleNs = null;
 let currentAdc = firstAdc;
@@ -339,7 +375,7 @@ function attachAdc(adc) {
       lastSampleNs = lastSampleNs === null ? t : lastSampleNs + n * samplePeriodNs;
       samples++;
     }
-    const value = channel === 0 ? currentAdc : 0;
+    const value = channel === 0 ? adcRaw(currentAdc) : 0;
     clock.createAlarm(() => adc.completeADCRead(value, false)).schedule(2000);
   };
 }
@@ -566,7 +602,9 @@ const isr = { n: 0, total: 0, max: 0, maxAtS: 0, maxIndex: 0, list: [] };
 // frame encoded; a period's last sample (its averages); a period's end processed in the
 // interrupt itself (the main loop had not done it in time).
 const MARKS = [
-  ['telemetry', /echolock_protocol5frame6encode|echolock_protocol::frame::encode/],
+  // A frame encoded (the frame's encoder, or its serializer when the encoder is inlined):
+  // in the sample interrupt, only telemetry is.
+  ['telemetry', /echolock_protocol5frame6encode|echolock_protocol::frame::encode|Serialize\$u20\$for\$u20\$echolock_protocol\.\.message\.\.Frame/],
   ['period_end', /period_averages/],
   ['period_work', /process_period/],
 ];
@@ -613,6 +651,7 @@ function finish(reason) {
     wall_s: (Date.now() - wallStart) / 1000,
     samples,
     sample_rate_hz: sampleRateHz,
+    adc_model: opt.adcModel,
     watchdog_resets: resets,
     usb_enumerated: enumerated,
     usb_serial_number: usbSerialNumber,

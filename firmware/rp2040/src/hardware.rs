@@ -22,8 +22,12 @@ pub const DAC_FULL_SCALE_V: f32 = 3.3;
 /// Transconductance of the coil current amplifier (A/V): the paper's 0.428 A/V with a 5 V
 /// DAC, scaled by 5/3.3 for the 3.3 V DAC so that the current range (±1.07 A) stays the same.
 pub const AMPS_PER_VOLT: f32 = 0.65;
-/// The RP2040 ADC: 12 bits over 3.3 V.
+/// The RP2040 ADC: 12 bits over 3.3 V (what the simulated instrument's `adc_bits` must be).
 pub const ADC_BITS: u32 = 12;
+/// Bits of the detector code the board gets: the E11-corrected sum of four 12-bit
+/// conversions (`adc.rs`, `echolock_board::hardware::rp2040_adc`).
+pub const DETECTOR_CODE_BITS: u32 = echolock_board::hardware::rp2040_adc::SUM_BITS;
+const _: () = assert!(DETECTOR_CODE_BITS == ADC_BITS + 2);
 /// ADC reference (V).
 pub const ADC_FULL_SCALE_V: f32 = 3.3;
 /// Highest sample rate accepted (Hz). The emulator counts ≈ 7 650 instructions for a mean
@@ -39,7 +43,9 @@ pub const MAX_SAMPLE_RATE_HZ: f32 = 1_000.0;
 pub fn hardware() -> Result<Hardware, SettingError> {
     Ok(Hardware {
         dac: CoilDac::new(12, DAC_FULL_SCALE_V, AMPS_PER_VOLT)?,
-        adc: DetectorAdc::new(ADC_BITS, ADC_FULL_SCALE_V)?,
+        // The code is the mean of the corrected conversions in quarters of a 12-bit LSB:
+        // a 14-bit code over the same 3.3 V, so that `DetectorAdc::volts` reads its level.
+        adc: DetectorAdc::new(DETECTOR_CODE_BITS, ADC_FULL_SCALE_V)?,
         name: "rp2040",
         max_sample_rate_hz: MAX_SAMPLE_RATE_HZ,
         // The DAC gets each code at the start of the next sample (`main.rs`, `tick`).

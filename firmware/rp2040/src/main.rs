@@ -37,8 +37,8 @@ use critical_section::Mutex;
 use echolock_board::mcp4725::{Mcp4725, PowerDown};
 use echolock_board::wire::{Frame, FrameDecoder, Outcome};
 use echolock_board::{
-    Board, Controller, DetectorInput, Method, MethodConfig, PeriodWork, Plan, default_settings,
-    plan_deferred, store,
+    Board, Controller, Method, MethodConfig, PeriodWork, Plan, default_settings, plan_deferred,
+    store,
 };
 use hal::Clock;
 use hal::fugit::ExtU32;
@@ -153,19 +153,15 @@ impl SampleLoop {
         self.timer.get_counter().ticks() * 1000
     }
 
-    /// One tick: convert, step, write, feed the watchdog, and set the next alarm.
+    /// One tick: convert, write, step, feed the watchdog, and set the next alarm.
     fn tick(&mut self) {
         self.alarm.clear_interrupt();
+        // The sample's conversions first (they sample the input from here on, ≈ 8 µs), then
+        // the DAC's write is queued while they run, then they are collected. The DAC's
+        // output changes only when the write's last byte is acknowledged, ≈ 73 µs from
+        // here: after the conversions.
+        self.detector.start();
         self.watchdog.feed();
-        let code = self.detector.read_code().ok();
-        if self.log.active {
-            if self.log.len < REPLAY_CAPACITY {
-                self.log.codes[self.log.len] = code.unwrap_or(NO_CODE);
-                self.log.len += 1;
-            } else {
-                self.log.overflow = true;
-            }
-        }
         // How the previous sample's DAC write ended (it had a whole interval; one still
         // running is stuck and given up).
         if self.dac_busy {
@@ -180,7 +176,7 @@ impl SampleLoop {
             }
         }
         // The code the previous sample computed, written here, at the same point of every
-        // sample (right after the conversion), whatever the computation takes: a fixed
+        // sample (while the conversions run), whatever the computation takes: a fixed
         // one-sample output delay, which the method's model includes
         // (`Hardware::output_delay_samples`).
         let out = self.next_code;
@@ -203,6 +199,15 @@ impl SampleLoop {
                     DAC_FOUND.store(a, Ordering::Relaxed);
                     self.dac_present = true;
                 }
+            }
+        }
+        let code = self.detector.finish().ok();
+        if self.log.active {
+            if self.log.len < REPLAY_CAPACITY {
+                self.log.codes[self.log.len] = code.unwrap_or(NO_CODE);
+                self.log.len += 1;
+            } else {
+                self.log.overflow = true;
             }
         }
         self.next_code = self.board.sample(code);
@@ -480,11 +485,12 @@ fn main() -> ! {
         dac.set_address(hardware::DAC_ADDRESS);
     }
 
-    let adc = hal::Adc::new(pac.ADC, &mut pac.RESETS);
     let Ok(adc_pin) = hal::adc::AdcPin::new(pins.gpio26.into_floating_input()) else {
         halt()
     };
-    let detector = adc::PicoAdc::new(adc, adc_pin);
+    let Ok(detector) = adc::PicoAdc::new(pac.ADC, &mut pac.RESETS, adc_pin) else {
+        halt()
+    };
 
     let mut flash = flash::FlashStore;
     let Ok(board) = Board::start(hw, &mut flash, &default_settings()) else {
