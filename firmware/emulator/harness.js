@@ -466,11 +466,14 @@ function frameScanner(onFrame) {
     block = [];
   };
 }
-const link = { commands: [], replies: [], telemetry: 0, hello: 0, firstTelemetryS: null };
+const link = { commands: [], replies: [], telemetry: 0, hello: 0, firstTelemetryS: null, toHostS: [] };
 const scanFromHost = frameScanner((seq, index) => {
   if (index === 3 && link.commands.length < 1000) link.commands.push({ seq, at_s: now() / 1e9 });
 });
 const scanToHost = frameScanner((seq, index, first) => {
+  // When every frame reached the host (for the gaps in the link: the largest one around a
+  // rebuild of the method).
+  if (link.toHostS.length < 200000) link.toHostS.push(now() / 1e9);
   if (index === 0) {
     link.telemetry++;
     if (link.firstTelemetryS === null) link.firstTelemetryS = now() / 1e9;
@@ -588,6 +591,7 @@ function powerUp() {
   };
   mcu.core.PC = 0x10000000; // boot2, in flash
   isrEntered = null;
+  usbEntered = false;
 }
 let watchdogPending = false;
 
@@ -595,6 +599,13 @@ let watchdogPending = false;
 // Cycle accounting: the timer interrupt (TIMER_IRQ_0: exception 16) per sample.
 
 const TIMER_EXCEPTION = 16;
+// The USB interrupt (USBCTRL_IRQ, IRQ 5), which serves the host link: its cycles per run
+// (the sample interrupt preempting it not counted), and the largest gap between two of its
+// runs once the board is up.
+const USB_EXCEPTION = 16 + 5;
+let usbEntered = false;
+let usbRunCycles = 0;
+const usbIsr = { n: 0, total: 0, max: 0, maxAtS: 0 };
 let isrEntered = null;
 let isrCycles = 0;
 const isr = { n: 0, total: 0, max: 0, maxAtS: 0, maxIndex: 0, list: [] };
@@ -665,6 +676,9 @@ function finish(reason) {
       [...classes].map(([k, e]) => [k, { count: e.count, mean: e.total / e.count, max: e.max }]),
     ),
     interrupt_cycles_from_s: opt.cyclesFromS ?? 0,
+    // The USB interrupt's runs (from power-up): cycles per run, without those of the sample
+    // interrupt when it preempted one.
+    usb_interrupt_cycles: { count: usbIsr.n, mean: usbIsr.n ? usbIsr.total / usbIsr.n : 0, max: usbIsr.max, max_at_s: usbIsr.maxAtS },
     cpu_cycles: cycles,
     sleeping_cycles: idleCycles,
     true_polarisation: Number(truth[0]),
@@ -674,6 +688,8 @@ function finish(reason) {
       // Emulated time from power-up (the last one, after a watchdog reset: the whole run's
       // clock) of the first telemetry frame the board sent.
       first_telemetry_s: link.firstTelemetryS,
+      // Emulated time (s) at which each frame the board sent reached the host.
+      to_host_s: link.toHostS,
       hello_frames: link.hello,
       commands: link.commands,
       replies: link.replies,
@@ -788,6 +804,21 @@ while (now() < endNs) {
       const c = core.executeInstruction();
       cycles += c;
       clock.tick(c * CYCLE_NS);
+      if (core.IPSR === USB_EXCEPTION) {
+        if (!usbEntered) {
+          usbEntered = true;
+          usbRunCycles = 0;
+        }
+        usbRunCycles += c;
+      } else if (usbEntered && core.IPSR === 0) {
+        usbEntered = false;
+        usbIsr.n++;
+        usbIsr.total += usbRunCycles;
+        if (usbRunCycles > usbIsr.max) {
+          usbIsr.max = usbRunCycles;
+          usbIsr.maxAtS = now() / 1e9;
+        }
+      }
       if (core.IPSR === TIMER_EXCEPTION) {
         if (isrEntered === null) {
           isrEntered = true;

@@ -145,6 +145,20 @@ fn set(pty: &str, changes: &[String]) -> Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// `echolock board get` on the emulated board: its settings.
+fn get(pty: &str) -> Value {
+    let out = bin()
+        .args(["board", "get", "--timeout-s", "300", "--port", pty])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "board get: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 /// Wait for the emulator; its stderr and its stats file.
 fn finish(mut child: Child, stats: &Path) -> (String, Value) {
     let status = child.wait().unwrap();
@@ -456,18 +470,20 @@ fn set_answers_within_50_ms_and_a_torn_write_keeps_the_previous_settings() {
     let stats = d.join("stats.json");
     let stats = stats.to_str().unwrap();
 
-    // 1: a change, answered fast and stored.
+    // 1: a change, answered fast and stored. The board first (USB enumerates at once, the
+    // board answers once its method is built at boot, ≈ 0.8 s: `get` waits for that).
     let (child, pty) = emulate(
         &elf,
         &["--duration-s", "2", "--flash", flash, "--stats", stats],
     );
+    get(&pty);
     let v = set(&pty, &["lock_periods=4".to_string()]);
     assert_eq!(v["outcome"], "applied", "{v}");
     assert_eq!(v["stored"], true, "{v}");
     let (_, s) = finish(child, Path::new(stats));
     let reply_ms = s["link"]["reply_ms"].as_array().unwrap();
-    assert_eq!(reply_ms.len(), 1, "{}", s["link"]);
-    let ms = reply_ms[0].as_f64().unwrap();
+    assert_eq!(reply_ms.len(), 2, "{}", s["link"]);
+    let ms = reply_ms[1].as_f64().unwrap();
     eprintln!("board set answered in {ms:.2} ms of emulated time");
     assert!(ms < 50.0, "board set answered in {ms} ms");
     assert_eq!(s["flash_programs"], 1);
@@ -514,4 +530,108 @@ fn set_answers_within_50_ms_and_a_torn_write_keeps_the_previous_settings() {
     let _ = finish(child, Path::new(stats));
     let v: Value = serde_json::from_slice(&get.stdout).unwrap();
     assert_eq!(v["lock_periods"], 4, "{v}");
+}
+
+/// Issue 20: USB is served by its interrupt, not by the main loop, so the main loop's long
+/// work holds up neither the enumeration at boot (it completes before the board's method is
+/// built, ≈ 0.8 s) nor the link while the method is rebuilt after a `set` that restarts it
+/// (≈ 0.8 s): no gap between the frames reaching the host longer than 50 ms of emulated time,
+/// and commands answered within 50 ms meanwhile.
+#[test]
+fn usb_is_served_while_the_main_loop_builds_the_method() {
+    let Some(elf) = image() else { return };
+    let d = tmp("usb-long-work");
+    let stats = d.join("stats.json");
+    let out = d.join("frames.jsonl");
+    let (child, pty) = emulate(
+        &elf,
+        &["--duration-s", "3.5", "--stats", stats.to_str().unwrap()],
+    );
+    // The board first (answered once its method is built at boot), then a change that
+    // restarts the method, then a command while it is rebuilt, then the logger.
+    get(&pty);
+    let applied = set(&pty, &instrument_settings());
+    assert_eq!(applied["outcome"], "applied", "{applied}");
+    assert_eq!(applied["restarted"], true, "{applied}");
+    get(&pty);
+    let log = log_to_end(&pty, &out);
+    let (_, s) = finish(child, &stats);
+    let summary: Value = serde_json::from_slice(&log.stdout).unwrap();
+    assert_eq!(summary["crc_errors"], 0, "{summary}");
+    assert_eq!(summary["gaps"], 0, "{summary}");
+
+    // Boot: enumerated long before the board's first frame (its method built first).
+    let events = s["events"].as_array().unwrap();
+    let enumerated = events
+        .iter()
+        .find(|e| e[1].as_str().unwrap().starts_with("USB: enumerated"))
+        .map(|e| e[0].as_f64().unwrap())
+        .unwrap();
+    let to_host: Vec<f64> = s["link"]["to_host_s"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_f64().unwrap())
+        .collect();
+    let board_up = to_host[0];
+    eprintln!(
+        "USB enumerated {enumerated:.4} s after power-up; the board's first frame {board_up:.4} s"
+    );
+    assert!(enumerated < 0.1, "enumerated at {enumerated} s");
+    assert!(board_up > enumerated + 0.5, "first frame at {board_up} s");
+
+    // The restart: from the `set`'s reply until the new method is in place the coil current
+    // is held at zero (the DAC at mid-scale); that is the main loop's rebuild.
+    let replies = s["link"]["replies"].as_array().unwrap();
+    assert_eq!(replies.len(), 3, "{}", s["link"]);
+    let reply_ms: Vec<f64> = s["link"]["reply_ms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t.as_f64().unwrap())
+        .collect();
+    let set_at = replies[1]["at_s"].as_f64().unwrap();
+    let history = s["dac"]["history"].as_array().unwrap();
+    let resumed = history
+        .iter()
+        .map(|h| (h[0].as_f64().unwrap(), h[1].as_u64().unwrap()))
+        .find(|&(t, code)| t > set_at + 0.002 && code != 2048)
+        .map(|(t, _)| t)
+        .expect("the method resumes");
+    let rebuild_s = resumed - set_at;
+    // The command sent during the rebuild, and its answer.
+    let get_at = replies[2]["at_s"].as_f64().unwrap();
+    eprintln!(
+        "rebuild after the set: {rebuild_s:.3} s (DAC at mid-scale {set_at:.3} … {resumed:.3} s); replies {reply_ms:?} ms, the second get's at {get_at:.3} s"
+    );
+    assert!(rebuild_s > 0.3, "rebuild {rebuild_s} s");
+    // Answered within 50 ms once the board is up (the first `get`, sent at power-up, waits
+    // for the board).
+    for &ms in &reply_ms[1..] {
+        assert!(ms < 50.0, "replies {reply_ms:?} ms");
+    }
+    // The link during the rebuild: the largest gap between frames reaching the host.
+    let window: Vec<f64> = to_host
+        .iter()
+        .copied()
+        .filter(|&t| t >= set_at - 0.05 && t <= resumed + 0.05)
+        .collect();
+    let gap_s = window
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .fold(0.0f64, f64::max);
+    eprintln!(
+        "{} frames to the host in {:.3} … {:.3} s, largest gap {:.1} ms; USB interrupt {}",
+        window.len(),
+        set_at - 0.05,
+        resumed + 0.05,
+        1e3 * gap_s,
+        s["usb_interrupt_cycles"]
+    );
+    assert!(
+        window.len() as f64 > 0.5 * (rebuild_s + 0.1) * 100.0,
+        "{} frames",
+        window.len()
+    );
+    assert!(gap_s < 0.05, "largest gap {gap_s} s");
 }

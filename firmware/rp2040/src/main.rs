@@ -1,7 +1,8 @@
 //! echolock board firmware for the Raspberry Pi Pico (RP2040, Cortex-M0+ at 125 MHz, no FPU).
 //!
-//! * A fixed-rate loop on the timer's alarm 0 interrupt: at each tick the ADC converts the
-//!   electrometer's output, the MCP4725 gets the code the previous tick computed by an I²C
+//! * A fixed-rate loop on the timer's alarm 0 interrupt (the highest priority): at each tick
+//!   the ADC converts the electrometer's output four times ([`adc`]: corrected for erratum
+//!   RP2040-E11 and summed), the MCP4725 gets the code the previous tick computed by an I²C
 //!   fast write ([`i2c`]: every wait bounded, every NAK counted in the telemetry's
 //!   `hardware_errors`), at the same point of every sample, and
 //!   [`echolock_board::Board::sample`] runs the method (the spin-rotator) for the next code:
@@ -16,10 +17,14 @@
 //!   on a copy of the method while the interrupt goes on sampling
 //!   ([`echolock_board::Board::period_work`]); the copy is stepped with the samples taken
 //!   meanwhile and swapped in.
-//! * The main loop serves USB (CDC-ACM serial): it moves telemetry from the board's queue to
-//!   the host, decodes commands, validates them *outside* the critical section
-//!   ([`echolock_board::plan`]), swaps the result in inside it, stores the settings in flash
-//!   and queues the reply.
+//! * USB (CDC-ACM serial) is served by its own interrupt, of lower priority than the tick's
+//!   (which preempts it), never by the main loop: it moves telemetry from the board's queue
+//!   to the host (the tick makes it run when output waits), decodes commands, validates them
+//!   *outside* the critical section ([`echolock_board::plan_deferred`]), accepts the result
+//!   inside it, stores the settings in flash and queues the reply. So the main loop's long
+//!   work — a period's end, the method rebuilt after a `set` (0.3–0.8 s) — holds up neither
+//!   answers nor telemetry, and USB enumerates at boot while the method is first built.
+//! * The main loop does only that long work, and sleeps otherwise.
 //! * The settings live in the last flash sector ([`flash`]) and are read back at reset.
 //!
 //! Pins and converters: [`hardware`].
@@ -31,7 +36,7 @@ mod flash;
 mod hardware;
 mod i2c;
 
-use core::cell::RefCell;
+use core::cell::{Cell, RefCell};
 use core::sync::atomic::{AtomicU8, Ordering};
 use critical_section::Mutex;
 use echolock_board::mcp4725::{Mcp4725, PowerDown};
@@ -51,7 +56,7 @@ use hal::timer::{Alarm, Alarm0, Instant};
 use rp2040_hal as hal;
 use usb_device::UsbError;
 use usb_device::class_prelude::UsbBusAllocator;
-use usb_device::prelude::{StringDescriptors, UsbDeviceBuilder, UsbVidPid};
+use usb_device::prelude::{StringDescriptors, UsbDevice, UsbDeviceBuilder, UsbVidPid};
 use usbd_serial::SerialPort;
 
 /// Second-stage boot loader for the Pico's W25Q080-compatible flash.
@@ -211,6 +216,11 @@ impl SampleLoop {
             }
         }
         self.next_code = self.board.sample(code);
+        // Output waiting (telemetry, a reply): the USB interrupt runs once this one returns
+        // (it is of lower priority) and hands it to the host.
+        if self.board.output_pending() > 0 {
+            force_usb_interrupt(true);
+        }
         self.next_ns += self.period_ns;
         let now = self.now_ns();
         if self.next_ns < now + LEAD_NS {
@@ -351,22 +361,50 @@ fn period_work() -> bool {
 
 /// Settings accepted and answered, whose method is still to be built (a restart) or
 /// retuned: done in the main loop, outside the critical section (building the method's state
-/// takes ≈ 0.8 s; the sample interrupt runs on with the previous method meanwhile).
+/// takes ≈ 0.8 s; the sample interrupt runs on with the previous method meanwhile, and the
+/// USB interrupt answers the host).
 #[derive(Clone, Copy)]
 struct Rebuild {
     config: MethodConfig,
     restart: bool,
-    /// Main-loop rounds to wait first, so that the reply goes out before the long work.
-    wait: u32,
 }
 
+/// The rebuild the main loop is to do next, handed over by the USB interrupt ([`handle`]).
+#[derive(Clone, Copy)]
+struct Jobs {
+    next: Option<Rebuild>,
+    /// A restart was accepted and its new method is not in place yet (the board holds the
+    /// coil current at zero meanwhile): every later job must be a restart too, since the
+    /// running method is still the one from before it, whatever the later change.
+    restart_owed: bool,
+}
+
+static JOBS: Mutex<Cell<Jobs>> = Mutex::new(Cell::new(Jobs {
+    next: None,
+    restart_owed: false,
+}));
+
+/// Build or retune the method for `job` and swap it in (if no newer settings came meanwhile).
 fn rebuild(job: Rebuild) {
     if job.restart {
         let method = Method::from_config(&job.config);
         let Some((_, generation)) = with_loop(|l| l.board.method_copy()) else {
             return;
         };
-        with_loop(|l| l.board.finish_rebuild(method, generation));
+        critical_section::with(|cs| {
+            let used = LOOP
+                .borrow_ref_mut(cs)
+                .as_mut()
+                .is_some_and(|l| l.board.finish_rebuild(method, generation));
+            if used {
+                // In place, and no settings accepted since (same critical section).
+                let jobs = JOBS.borrow(cs);
+                jobs.set(Jobs {
+                    restart_owed: false,
+                    ..jobs.get()
+                });
+            }
+        });
         return;
     }
     let Some((mut method, generation)) = with_loop(|l| {
@@ -380,14 +418,10 @@ fn rebuild(job: Rebuild) {
     let _ = replay(method, move |board, m| board.finish_rebuild(m, generation));
 }
 
-/// Answer one received frame: validate outside the critical section (cheap: the method's
-/// coefficients only), accept the settings inside it, store them, reply — at once; the
-/// method itself is rebuilt afterwards ([`rebuild`]).
-fn handle(
-    received: Result<Frame, echolock_protocol::DecodeError>,
-    flash: &mut flash::FlashStore,
-    job: &mut Option<Rebuild>,
-) {
+/// Answer one received frame (in the USB interrupt): validate outside the critical section
+/// (cheap: the method's coefficients only), accept the settings inside it, store them, reply
+/// — at once; the method itself is rebuilt afterwards by the main loop ([`rebuild`]).
+fn handle(received: Result<Frame, echolock_protocol::DecodeError>, flash: &mut flash::FlashStore) {
     let Some((settings, hw, info)) = with_loop(|l| {
         (
             *l.board.settings(),
@@ -407,12 +441,26 @@ fn handle(
             config,
         } => {
             let unchanged = next == settings;
-            let restarted = with_loop(|l| {
-                let r = l.board.accept(next);
-                l.retime();
-                r
-            })
-            .unwrap_or(false);
+            let restarted = critical_section::with(|cs| {
+                let restarted = LOOP.borrow_ref_mut(cs).as_mut().is_some_and(|l| {
+                    let r = l.board.accept(next);
+                    l.retime();
+                    r
+                });
+                // The job for the main loop, in the same critical section as the accept.
+                if !unchanged || restarted {
+                    let jobs = JOBS.borrow(cs);
+                    let owed = jobs.get().restart_owed || restarted;
+                    jobs.set(Jobs {
+                        next: Some(Rebuild {
+                            config,
+                            restart: owed,
+                        }),
+                        restart_owed: owed,
+                    });
+                }
+                restarted
+            });
             // Unchanged settings write nothing (the journal keeps them already).
             let stored = store::save(flash, &next);
             with_loop(|l| {
@@ -425,21 +473,132 @@ fn handle(
                     },
                 )
             });
-            if !unchanged || restarted {
-                *job = Some(Rebuild {
-                    config,
-                    restart: restarted,
-                    wait: 20,
-                });
-            }
         }
         Plan::Install { .. } | Plan::Ignore => {}
+    }
+}
+
+/// The USB interrupt's priority (the NVIC's 2 bits, in the top of the byte): below the
+/// sample tick's (0, the highest), so that the tick preempts it.
+const USB_PRIORITY: u8 = 0x80;
+
+/// Bytes from the host kept while the board is still being built at boot (its method takes
+/// ≈ 0.8 s): handled once it exists. More are dropped (a damaged frame, which the host's
+/// retry covers); a `set` or `get` is < 300 bytes.
+const EARLY_CAPACITY: usize = 1024;
+
+/// The host link: USB CDC-ACM, served by the USB interrupt ([`USBCTRL_IRQ`]), never by the
+/// main loop, so that the main loop's long work (a period's end, a rebuild) does not hold it
+/// up.
+struct UsbLink {
+    usb: UsbDevice<'static, hal::usb::UsbBus>,
+    serial: SerialPort<'static, hal::usb::UsbBus>,
+    decoder: FrameDecoder,
+    flash: flash::FlashStore,
+    /// Bytes taken from the board's output queue, not yet all accepted by the serial port.
+    out: [u8; 64],
+    out_pos: usize,
+    out_len: usize,
+    /// The board exists (the sample loop runs).
+    board_up: bool,
+    early: [u8; EARLY_CAPACITY],
+    early_len: usize,
+}
+
+/// The link, until the USB interrupt first runs and takes it.
+static USB_LINK: Mutex<RefCell<Option<UsbLink>>> = Mutex::new(RefCell::new(None));
+
+impl UsbLink {
+    /// One round of the link: the controller's events (enumeration, control requests,
+    /// finished transfers), every byte the host sent (decoded and answered), and as much of
+    /// the board's output as the serial port takes.
+    fn serve(&mut self) {
+        if !self.board_up && with_loop(|_| ()).is_some() {
+            self.board_up = true;
+            for i in 0..self.early_len {
+                let b = self.early[i];
+                if let Some(r) = self.decoder.push(b) {
+                    handle(r, &mut self.flash);
+                }
+            }
+            self.early_len = 0;
+        }
+        self.usb.poll(&mut [&mut self.serial]);
+        // Read whatever arrived, even before the board exists: an OUT buffer left unread
+        // keeps the interrupt asserted. Bounded: a few packets, the endpoint's buffers.
+        for _ in 0..4 {
+            let mut buf = [0u8; 64];
+            let n = match self.serial.read(&mut buf) {
+                Ok(n) if n > 0 => n,
+                _ => break,
+            };
+            for &b in &buf[..n] {
+                if !self.board_up {
+                    if self.early_len < EARLY_CAPACITY {
+                        self.early[self.early_len] = b;
+                        self.early_len += 1;
+                    }
+                } else if let Some(r) = self.decoder.push(b) {
+                    handle(r, &mut self.flash);
+                }
+            }
+        }
+        if !self.board_up {
+            return;
+        }
+        // The board's output: bounded (a few 64-byte chunks; the serial port's buffer takes
+        // 128 bytes, the rest waits for the next transfer's end, which runs this again).
+        for _ in 0..4 {
+            if self.out_pos == self.out_len {
+                self.out_len = with_loop(|l| l.board.poll_output(&mut self.out)).unwrap_or(0);
+                self.out_pos = 0;
+            }
+            if self.out_pos == self.out_len {
+                break;
+            }
+            match self.serial.write(&self.out[self.out_pos..self.out_len]) {
+                Ok(n) => self.out_pos += n,
+                Err(UsbError::WouldBlock) => break,
+                // No host: the bytes are dropped here and the board's queue keeps filling
+                // until it drops whole frames, which the host sees as sequence gaps.
+                Err(_) => self.out_pos = self.out_len,
+            }
+        }
+    }
+}
+
+/// Make the USB interrupt run (the sample tick, when the board has output): USBCTRL's
+/// interrupt-force register, DEV_SOF (a start-of-frame event, which the USB driver ignores),
+/// cleared by the interrupt itself. A real host raises USB interrupts only for transfers,
+/// and with no IN transfer armed there is none to tell the firmware that telemetry waits.
+fn force_usb_interrupt(on: bool) {
+    // SAFETY: INTF is written only here; the HAL's USB driver, which owns the rest of
+    // USBCTRL_REGS, never touches it, and the write is a single 32-bit store.
+    #[allow(unsafe_code)]
+    let regs = unsafe { &*pac::USBCTRL_REGS::ptr() };
+    regs.intf().write(|w| w.dev_sof().bit(on));
+}
+
+#[interrupt]
+fn USBCTRL_IRQ() {
+    // Only this interrupt touches the link once it has it (cortex-m-rt makes this `static
+    // mut` a `&mut` local of the handler, which cannot run twice at once).
+    static mut LINK: Option<UsbLink> = None;
+    force_usb_interrupt(false);
+    if LINK.is_none() {
+        *LINK = critical_section::with(|cs| USB_LINK.borrow_ref_mut(cs).take());
+    }
+    if let Some(link) = LINK.as_mut() {
+        link.serve();
     }
 }
 
 #[hal::entry]
 fn main() -> ! {
     let Some(mut pac) = pac::Peripherals::take() else {
+        halt()
+    };
+    let Some(mut core) = pac::CorePeripherals::take() else {
         halt()
     };
     let mut watchdog = hal::Watchdog::new(pac.WATCHDOG);
@@ -492,6 +651,72 @@ fn main() -> ! {
         halt()
     };
 
+    // USB CDC-ACM, the host link, before the board is built: it enumerates (served by its
+    // interrupt) while the method's state is computed (≈ 0.8 s).
+    let Some(usb_bus) = cortex_m::singleton!(: UsbBusAllocator<hal::usb::UsbBus> =
+    UsbBusAllocator::new(hal::usb::UsbBus::new(
+        pac.USBCTRL_REGS,
+        pac.USBCTRL_DPRAM,
+        clocks.usb_clock,
+        true,
+        &mut pac.RESETS,
+    ))) else {
+        halt()
+    };
+    let usb_bus: &'static UsbBusAllocator<hal::usb::UsbBus> = usb_bus;
+    let serial = SerialPort::new(usb_bus);
+    // The serial number: the flash chip's unique ID in hex, so that boards on one host differ
+    // (read with interrupts off, before the USB interrupt is unmasked).
+    let id = flash::unique_id();
+    let Some(serial_text) = cortex_m::singleton!(: [u8; 16] = [0; 16]) else {
+        halt()
+    };
+    for (i, b) in id.iter().enumerate() {
+        const HEX: &[u8; 16] = b"0123456789ABCDEF";
+        serial_text[2 * i] = HEX[(b >> 4) as usize];
+        serial_text[2 * i + 1] = HEX[(b & 0xF) as usize];
+    }
+    let serial_text: &'static [u8; 16] = serial_text;
+    let serial_number = core::str::from_utf8(serial_text).unwrap_or("rp2040");
+    let strings = [StringDescriptors::default()
+        .manufacturer("echolock")
+        .product("echolock board")
+        .serial_number(serial_number)];
+    let Ok(builder) = UsbDeviceBuilder::new(usb_bus, UsbVidPid(0x16c0, 0x27dd)).strings(&strings)
+    else {
+        halt()
+    };
+    // 64-byte control packets, as the Pico SDK uses (the emulator's USB host reads a
+    // descriptor in one packet).
+    let Ok(builder) = builder.max_packet_size_0(64) else {
+        halt()
+    };
+    let usb = builder.device_class(usbd_serial::USB_CLASS_CDC).build();
+    critical_section::with(|cs| {
+        USB_LINK.borrow(cs).replace(Some(UsbLink {
+            usb,
+            serial,
+            decoder: FrameDecoder::new(),
+            flash: flash::FlashStore,
+            out: [0; 64],
+            out_pos: 0,
+            out_len: 0,
+            board_up: false,
+            early: [0; EARLY_CAPACITY],
+            early_len: 0,
+        }))
+    });
+    // SAFETY: priorities matter to no critical section here (every shared state is behind
+    // `critical_section`, which masks all interrupts); the USB interrupt's handler touches
+    // only `USB_LINK` (initialised just above) and the board through critical sections.
+    #[allow(unsafe_code)]
+    unsafe {
+        core.NVIC.set_priority(pac::Interrupt::TIMER_IRQ_0, 0);
+        core.NVIC
+            .set_priority(pac::Interrupt::USBCTRL_IRQ, USB_PRIORITY);
+        pac::NVIC::unmask(pac::Interrupt::USBCTRL_IRQ);
+    }
+
     let mut flash = flash::FlashStore;
     let Ok(board) = Board::start(hw, &mut flash, &default_settings()) else {
         halt()
@@ -533,84 +758,28 @@ fn main() -> ! {
     unsafe {
         pac::NVIC::unmask(pac::Interrupt::TIMER_IRQ_0);
     }
+    // The board's `Hello` (queued by `Board::start`) and anything the host sent meanwhile.
+    force_usb_interrupt(true);
 
-    // USB CDC-ACM: the host link.
-    let usb_bus = UsbBusAllocator::new(hal::usb::UsbBus::new(
-        pac.USBCTRL_REGS,
-        pac.USBCTRL_DPRAM,
-        clocks.usb_clock,
-        true,
-        &mut pac.RESETS,
-    ));
-    let mut serial = SerialPort::new(&usb_bus);
-    // The serial number: the flash chip's unique ID in hex, so that boards on one host differ.
-    let id = flash::unique_id();
-    let mut serial_text = [0u8; 16];
-    for (i, b) in id.iter().enumerate() {
-        const HEX: &[u8; 16] = b"0123456789ABCDEF";
-        serial_text[2 * i] = HEX[(b >> 4) as usize];
-        serial_text[2 * i + 1] = HEX[(b & 0xF) as usize];
-    }
-    let serial_number = core::str::from_utf8(&serial_text).unwrap_or("rp2040");
-    let strings = [StringDescriptors::default()
-        .manufacturer("echolock")
-        .product("echolock board")
-        .serial_number(serial_number)];
-    let Ok(builder) = UsbDeviceBuilder::new(&usb_bus, UsbVidPid(0x16c0, 0x27dd)).strings(&strings)
-    else {
-        halt()
-    };
-    // 64-byte control packets, as the Pico SDK uses (the emulator's USB host reads a
-    // descriptor in one packet).
-    let Ok(builder) = builder.max_packet_size_0(64) else {
-        halt()
-    };
-    let mut usb = builder.device_class(usbd_serial::USB_CLASS_CDC).build();
-
-    let mut decoder = FrameDecoder::new();
-    let mut out = [0u8; 64];
-    let (mut out_pos, mut out_len) = (0usize, 0usize);
-    let mut job: Option<Rebuild> = None;
+    // The main loop does only the long work; USB is served by its interrupt, the samples by
+    // theirs.
     loop {
         // The period's end first; a retune starts right after one (it takes ≈ 0.3 s, and
         // must be swapped in before the period after next ends, or that period's end falls
         // into the sample interrupt); a restart at once (the method is paused meanwhile).
         let processed = period_work();
-        match job.as_mut() {
-            Some(j) if j.wait > 0 => j.wait -= 1,
-            Some(j) if j.restart || processed => {
-                let j = *j;
-                job = None;
-                rebuild(j);
-            }
-            _ => {}
-        }
-        if usb.poll(&mut [&mut serial]) {
-            let mut buf = [0u8; 64];
-            if let Ok(n) = serial.read(&mut buf) {
-                for &b in &buf[..n] {
-                    if let Some(r) = decoder.push(b) {
-                        handle(r, &mut flash, &mut job);
-                    }
-                }
-            }
-        }
-        if out_pos == out_len {
-            out_len = with_loop(|l| l.board.poll_output(&mut out)).unwrap_or(0);
-            out_pos = 0;
-        }
-        if out_pos < out_len {
-            match serial.write(&out[out_pos..out_len]) {
-                Ok(n) => out_pos += n,
-                Err(UsbError::WouldBlock) => {}
-                // No host: the bytes are dropped here and the board's queue keeps filling
-                // until it drops whole frames, which the host sees as sequence gaps.
-                Err(_) => out_pos = out_len,
-            }
-        }
-        // Sleep until the next interrupt (the sample tick, at the latest): USB is served
-        // once per sample interval, and the core idles in between.
-        if out_pos == out_len {
+        let job = critical_section::with(|cs| {
+            let cell = JOBS.borrow(cs);
+            let mut jobs = cell.get();
+            let j = jobs.next.filter(|j| j.restart || processed)?;
+            jobs.next = None;
+            cell.set(jobs);
+            Some(j)
+        });
+        if let Some(j) = job {
+            rebuild(j);
+        } else if !processed {
+            // Sleep until the next interrupt (the sample tick, at the latest).
             cortex_m::asm::wfi();
         }
     }
