@@ -30,13 +30,11 @@ pub const DETECTOR_CODE_BITS: u32 = echolock_board::hardware::rp2040_adc::SUM_BI
 const _: () = assert!(DETECTOR_CODE_BITS == ADC_BITS + 2);
 /// ADC reference (V).
 pub const ADC_FULL_SCALE_V: f32 = 3.3;
-/// Highest sample rate accepted (Hz). The emulator counts ≈ 7 650 instructions for a mean
-/// sample and ≈ 38 600 for the worst (a period's end, with the read-out's amplitude
-/// correction, and a telemetry frame); at 1.55 cycles per instruction
-/// (`tools/cycle-estimate.py`) and 125 MHz that is 95 µs and 480 µs, plus 73 µs of blocking
-/// I²C and ≈ 3 µs of ADC and interrupt entry: 0.17 ms mean, 0.56 ms worst. At 1 kHz (1 ms,
-/// the paper's rate) the worst sample leaves 44 % of its interval to the USB main loop.
-/// (Without the amplitude correction the worst is ≈ 26 300 instructions, 0.40 ms.)
+/// Highest sample rate accepted (Hz). Measured on the emulated RP2040 (firmware/README.md,
+/// "Measured on the emulated RP2040"): the sample interrupt, with its four ADC conversions,
+/// costs ≈ 14 300 cycles on average and 19 500 at worst outside a period's end (0.16 ms at
+/// 125 MHz), so 1 kHz (1 ms, the paper's rate) leaves most of each interval to the main
+/// loop's period work; that work, not the interrupt, is what keeps 2 kHz out of reach.
 pub const MAX_SAMPLE_RATE_HZ: f32 = 1_000.0;
 
 /// The board's converters and limits.
