@@ -22,24 +22,28 @@ pub const DAC_FULL_SCALE_V: f32 = 3.3;
 /// Transconductance of the coil current amplifier (A/V): the paper's 0.428 A/V with a 5 V
 /// DAC, scaled by 5/3.3 for the 3.3 V DAC so that the current range (±1.07 A) stays the same.
 pub const AMPS_PER_VOLT: f32 = 0.65;
-/// The RP2040 ADC: 12 bits over 3.3 V.
+/// The RP2040 ADC: 12 bits over 3.3 V (what the simulated instrument's `adc_bits` must be).
 pub const ADC_BITS: u32 = 12;
+/// Bits of the detector code the board gets: the E11-corrected sum of four 12-bit
+/// conversions (`adc.rs`, `echolock_board::hardware::rp2040_adc`).
+pub const DETECTOR_CODE_BITS: u32 = echolock_board::hardware::rp2040_adc::SUM_BITS;
+const _: () = assert!(DETECTOR_CODE_BITS == ADC_BITS + 2);
 /// ADC reference (V).
 pub const ADC_FULL_SCALE_V: f32 = 3.3;
-/// Highest sample rate accepted (Hz). The emulator counts ≈ 7 650 instructions for a mean
-/// sample and ≈ 38 600 for the worst (a period's end, with the read-out's amplitude
-/// correction, and a telemetry frame); at 1.55 cycles per instruction
-/// (`tools/cycle-estimate.py`) and 125 MHz that is 95 µs and 480 µs, plus 73 µs of blocking
-/// I²C and ≈ 3 µs of ADC and interrupt entry: 0.17 ms mean, 0.56 ms worst. At 1 kHz (1 ms,
-/// the paper's rate) the worst sample leaves 44 % of its interval to the USB main loop.
-/// (Without the amplitude correction the worst is ≈ 26 300 instructions, 0.40 ms.)
+/// Highest sample rate accepted (Hz). Measured on the emulated RP2040 (firmware/README.md,
+/// "Measured on the emulated RP2040"): the sample interrupt, with its four ADC conversions,
+/// costs ≈ 14 300 cycles on average and 19 500 at worst outside a period's end (0.16 ms at
+/// 125 MHz), so 1 kHz (1 ms, the paper's rate) leaves most of each interval to the main
+/// loop's period work; that work, not the interrupt, is what keeps 2 kHz out of reach.
 pub const MAX_SAMPLE_RATE_HZ: f32 = 1_000.0;
 
 /// The board's converters and limits.
 pub fn hardware() -> Result<Hardware, SettingError> {
     Ok(Hardware {
         dac: CoilDac::new(12, DAC_FULL_SCALE_V, AMPS_PER_VOLT)?,
-        adc: DetectorAdc::new(ADC_BITS, ADC_FULL_SCALE_V)?,
+        // The code is the mean of the corrected conversions in quarters of a 12-bit LSB:
+        // a 14-bit code over the same 3.3 V, so that `DetectorAdc::volts` reads its level.
+        adc: DetectorAdc::new(DETECTOR_CODE_BITS, ADC_FULL_SCALE_V)?,
         name: "rp2040",
         max_sample_rate_hz: MAX_SAMPLE_RATE_HZ,
         // The DAC gets each code at the start of the next sample (`main.rs`, `tick`).
