@@ -96,7 +96,11 @@ fn emulate(elf: &Path, args: &[&str]) -> (Child, String) {
 /// configuration that differ from the firmware's built-in defaults (the response, the coil's
 /// L/R and AC coupling, the background): what a user sets on a Pico for this instrument.
 fn instrument_settings() -> Vec<String> {
-    let config = root().join("firmware/emulator/pico.toml");
+    instrument_settings_for(&root().join("firmware/emulator/pico.toml"))
+}
+
+/// [`instrument_settings`] for the simulator's configuration `config`.
+fn instrument_settings_for(config: &Path) -> Vec<String> {
     let mut board = bin()
         .args(["board", "virtual", "--config", config.to_str().unwrap()])
         .stdin(Stdio::null())
@@ -252,9 +256,10 @@ fn real_image_locks_closed_loop_and_streams_every_frame() {
     }
     let last = telemetry.last().unwrap();
     assert_eq!(last["hardware_errors"], 0, "{last}");
-    // Overruns: a period's end whose work takes longer than a period (the rare worst case,
-    // ≈ 40 M cycles, ≈ 0.3 s) falls back into the sample interrupt (README, "What does not
-    // work yet"); bounded here, so that a regression shows.
+    // Overruns: sample ticks missed (a period's end that fell back into the interrupt, or
+    // the replay's tail with the tick held off). Since the model's sums went closed-form
+    // (issue 14) a period's end takes ≈ 0.7 M cycles at worst and none falls back; bounded
+    // here, so that a regression shows.
     let overruns = last["overruns"].as_u64().unwrap();
     let samples = last["sample_index"].as_u64().unwrap();
     eprintln!("overruns {overruns} in {samples} samples");
@@ -577,8 +582,10 @@ fn usb_is_served_while_the_main_loop_builds_the_method() {
     eprintln!(
         "USB enumerated {enumerated:.4} s after power-up; the board's first frame {board_up:.4} s"
     );
+    // Since the core's model sums went closed-form (issue 14) the method builds in ≈ 45 ms
+    // (it took 0.78 s): USB, served from its interrupt, enumerates before it either way.
     assert!(enumerated < 0.1, "enumerated at {enumerated} s");
-    assert!(board_up > enumerated + 0.5, "first frame at {board_up} s");
+    assert!(board_up > enumerated, "first frame at {board_up} s");
 
     // The restart: from the `set`'s reply until the new method is in place the coil current
     // is held at zero (the DAC at mid-scale); that is the main loop's rebuild.
@@ -604,7 +611,8 @@ fn usb_is_served_while_the_main_loop_builds_the_method() {
     eprintln!(
         "rebuild after the set: {rebuild_s:.3} s (DAC at mid-scale {set_at:.3} … {resumed:.3} s); replies {reply_ms:?} ms, the second get's at {get_at:.3} s"
     );
-    assert!(rebuild_s > 0.3, "rebuild {rebuild_s} s");
+    // The rebuild is short now (≈ 45 ms, from 0.8 s); a bound keeps it so.
+    assert!(rebuild_s < 0.2, "rebuild {rebuild_s} s");
     // Answered within 50 ms once the board is up (the first `get`, sent at power-up, waits
     // for the board).
     for &ms in &reply_ms[1..] {
@@ -634,4 +642,101 @@ fn usb_is_served_while_the_main_loop_builds_the_method() {
         window.len()
     );
     assert!(gap_s < 0.05, "largest gap {gap_s} s");
+}
+
+/// Issue 14's 2 kHz on the real image: the simulator and the board at 2 kHz (a sawtooth of
+/// 400 samples), closed loop for 14 s of emulated time. Before the core's model sums went
+/// closed-form the period's end did not fit in a period at this rate (23 of 27 fell into
+/// the interrupt, the board never locked); now it must lock within 10 s, read |P| within
+/// 1 % and stream every frame.
+#[test]
+fn two_khz_locks_closed_loop() {
+    let Some(elf) = image() else { return };
+    let d = tmp("two-khz");
+    let stats = d.join("stats.json");
+    let out = d.join("frames.jsonl");
+    let config = d.join("pico-2khz.toml");
+    let pico = std::fs::read_to_string(root().join("firmware/emulator/pico.toml")).unwrap();
+    // At 2 kHz the AC pre-emphasis's quarter period is twice as many samples: the DAC's
+    // range allows 0.964 A of sawtooth, not 1 A.
+    std::fs::write(
+        &config,
+        format!("{pico}\n[run]\nsample_rate_hz = 2000\n\n[controller]\nmax_amplitude_a = 0.95\n"),
+    )
+    .unwrap();
+    let (child, pty) = emulate(
+        &elf,
+        &[
+            "--duration-s",
+            "14",
+            "--config",
+            config.to_str().unwrap(),
+            "--cycles-from-s",
+            "2",
+            "--stats",
+            stats.to_str().unwrap(),
+        ],
+    );
+    // At most 8 changes a command: the instrument's and the amplitude limit, then the rate.
+    let mut changes = instrument_settings_for(&config);
+    changes.push("max_amplitude_a=0.95".into());
+    let applied = set(&pty, &changes);
+    assert_eq!(applied["outcome"], "applied", "{applied}");
+    let applied = set(
+        &pty,
+        &[
+            "sample_rate_hz=2000".to_string(),
+            "telemetry_every_samples=20".to_string(),
+        ],
+    );
+    assert_eq!(applied["outcome"], "applied", "{applied}");
+    let log = log_to_end(&pty, &out);
+    let (_, s) = finish(child, &stats);
+    eprintln!(
+        "2 kHz: sample interrupt cycles by kind: {}",
+        s["interrupt_cycles_by_kind"]
+    );
+    let summary: Value = serde_json::from_slice(&log.stdout).unwrap();
+    eprintln!("2 kHz: logger: {summary}");
+    assert_eq!(summary["crc_errors"], 0, "{summary}");
+    assert_eq!(summary["gaps"], 0, "{summary}");
+    let file = lines(&out);
+    let telemetry: Vec<&Value> = file.iter().filter(|f| f["kind"] == "telemetry").collect();
+    let fs = s["sample_rate_hz"].as_f64().unwrap();
+    assert_eq!(fs, 2000.0, "the simulator's rate");
+    let last = telemetry.last().unwrap();
+    let overruns = last["overruns"].as_u64().unwrap();
+    let samples = last["sample_index"].as_u64().unwrap();
+    eprintln!("2 kHz: overruns {overruns} in {samples} samples");
+    assert!(
+        overruns * 1000 < samples,
+        "{overruns} overruns in {samples} samples"
+    );
+    let start = telemetry[0]["sample_index"].as_f64().unwrap();
+    let locked_at = telemetry
+        .iter()
+        .find(|t| t["locked"] == true)
+        .map(|t| (t["sample_index"].as_f64().unwrap() - start) / fs)
+        .expect("the board locks at 2 kHz");
+    eprintln!("2 kHz: locked {locked_at:.2} s after the settings were applied");
+    assert!(locked_at < 10.0, "locked at {locked_at} s");
+    let mut per_period = std::collections::BTreeMap::new();
+    for t in telemetry.iter().filter(|t| t["locked"] == true) {
+        per_period.insert(
+            t["periods"].as_u64().unwrap(),
+            t["polarisation"].as_f64().unwrap(),
+        );
+    }
+    assert!(
+        per_period.len() >= 20,
+        "{} locked periods",
+        per_period.len()
+    );
+    let p = per_period.values().sum::<f64>() / per_period.len() as f64;
+    let truth = s["true_polarisation"].as_f64().unwrap();
+    eprintln!("2 kHz: |P| {p:.5} against the simulated truth {truth:.5}");
+    assert!(
+        ((p - truth) / truth).abs() < 0.01,
+        "|P| {p} against the truth {truth}"
+    );
 }

@@ -32,10 +32,11 @@ const _: () = assert!(DETECTOR_CODE_BITS == ADC_BITS + 2);
 pub const ADC_FULL_SCALE_V: f32 = 3.3;
 /// Highest sample rate accepted (Hz). Measured on the emulated RP2040 (firmware/README.md,
 /// "Measured on the emulated RP2040"): the sample interrupt, with its four ADC conversions,
-/// costs ≈ 14 300 cycles on average and 19 500 at worst outside a period's end (0.16 ms at
-/// 125 MHz), so 1 kHz (1 ms, the paper's rate) leaves most of each interval to the main
-/// loop's period work; that work, not the interrupt, is what keeps 2 kHz out of reach.
-pub const MAX_SAMPLE_RATE_HZ: f32 = 1_000.0;
+/// costs ≈ 15 000 cycles on average and 23 500 at worst (a telemetry frame; 0.19 ms at
+/// 125 MHz), 38 % of a 0.5-ms interval; a period's end, in the main loop, ≈ 0.7 M cycles at
+/// worst (the QEMU Cortex-M0's 0.35 M instructions), a few per cent of a 0.2-s period. The
+/// emulator test `two_khz_locks_closed_loop` runs the image at 2 kHz closed loop.
+pub const MAX_SAMPLE_RATE_HZ: f32 = 2_000.0;
 
 /// The board's converters and limits.
 pub fn hardware() -> Result<Hardware, SettingError> {

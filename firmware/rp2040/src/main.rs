@@ -97,6 +97,10 @@ const PROBE_EVERY_SAMPLES: u32 = 1_000;
 /// kept for it to replay); longer than any period the firmware accepts.
 const REPLAY_CAPACITY: usize = 4096;
 
+/// Samples the replay steps inside the critical section at its end (with the sample tick
+/// held off): at most this many, each a controller step of a few thousand cycles.
+const REPLAY_TAIL: usize = 2;
+
 /// ADC codes taken while a period's end is processed in the main loop.
 struct ReplayLog {
     active: bool,
@@ -303,8 +307,9 @@ fn replay<F: FnOnce(&mut Board, Method) -> bool>(mut method: Method, finish: F) 
                 l.log.active = false;
                 return None;
             }
-            if l.log.len - done <= chunk.len() / 4 {
-                // Few left: finish inside, so that none is taken meanwhile.
+            if l.log.len - done <= REPLAY_TAIL {
+                // Few left: finish inside, so that none is taken meanwhile (few, so that
+                // the sample tick, held off meanwhile, is not missed at 2 kHz).
                 for &c in &l.log.codes[done..l.log.len] {
                     method.step(if c == NO_CODE { f32::NAN } else { adc.volts(c) });
                 }
