@@ -563,3 +563,36 @@ fn an_estimate_beyond_the_amplitude_limit_does_not_stick() {
     );
     assert!(last.tracking && off.abs() < 0.03, "a/a0 − 1 = {off}");
 }
+
+/// A run whose polarisation is zero from the start (issue 14: "a run that never reaches
+/// |P| > 0 stays within its amplitude limits"): 120 s of counting noise alone, every
+/// period's amplitude within `[min_amplitude_a, max_amplitude_a]`, finite, and never marked
+/// locked.
+#[test]
+fn a_run_without_polarisation_stays_within_its_amplitude_limits() {
+    let mut c = Config::default();
+    c.sample.polarisation = 0.0;
+    c.run.duration_s = 120.0;
+    let mut p = Periods(Vec::new());
+    run_closed_loop(&c, None, &mut p).unwrap();
+    let (lo, hi) = (
+        f64::from(c.controller.min_amplitude_a),
+        f64::from(c.controller.max_amplitude_a),
+    );
+    assert!(p.0.len() >= 590, "{} periods", p.0.len());
+    let (mut min, mut max) = (f64::INFINITY, 0.0f64);
+    for q in &p.0 {
+        assert!(
+            q.amplitude_a.is_finite() && q.amplitude_a >= lo && q.amplitude_a <= hi,
+            "t {} s: amplitude {} A outside [{lo}, {hi}]",
+            q.t_s,
+            q.amplitude_a
+        );
+        assert!(!q.locked, "t {} s: locked without polarisation", q.t_s);
+        min = min.min(q.amplitude_a);
+        max = max.max(q.amplitude_a);
+    }
+    println!(
+        "|P| = 0 for 120 s: amplitude {min:.4} … {max:.4} A within [{lo}, {hi}], never locked"
+    );
+}
