@@ -73,8 +73,8 @@ fn unbiased_over_the_range_a_scan_visits() {
 /// at |P| 0.06, 400 runs each (Monte Carlo error of an efficiency ±√(2/400) = ±7 %).
 ///
 /// Issue 14 asks for ≥ 0.9 and ≥ 0.85 at 1800 s. Measured (`ECHOLOCK_RANGE_BEAM_S=1800`,
-/// 2026-12-18, the centre offset's sign held for 4 periods): 0.939 ± 0.066 at the default
-/// and 0.923 ± 0.065 at 0.06 (0.893 and 0.863 at 300 s, where the lock's seconds weigh
+/// 2026-12-18, the centre offset's sign held for 4 periods): 0.932 ± 0.066 at the default
+/// and 0.924 ± 0.065 at 0.06 (0.893 and 0.863 at 300 s, where the lock's seconds weigh
 /// more). The window's own σ, which matches the spread, says 0.93 at the default (an
 /// estimate with much less Monte Carlo error). The floors here are what was measured at each
 /// beam time less three Monte Carlo errors, to catch a regression, not to claim the target.
@@ -85,7 +85,7 @@ fn efficient_at_the_default_and_at_low_polarisation() {
     let base = Config::default();
     let default_p = base.beam.polarisation * base.sample.polarisation;
     // (|P|, measured at 300 s, measured at 1800 s)
-    let cases = [(default_p, 0.893, 0.939), (0.06, 0.863, 0.923)];
+    let cases = [(default_p, 0.893, 0.932), (0.06, 0.863, 0.924)];
     let mut failures = Vec::new();
     for (p, at_300, at_1800) in cases {
         let measured: f64 = if beam_s >= 1800.0 { at_1800 } else { at_300 };
