@@ -12,44 +12,55 @@
 #![no_main]
 
 use core::fmt::Write;
+use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m::peripheral::syst::SystClkSource;
-use cortex_m_rt::entry;
+use cortex_m_rt::{entry, exception};
 use cortex_m_semihosting::{debug, hio};
 use echolock_board::vector::{Clock, STANDARD_SAMPLES, run};
 
-/// SysTick as a free-running up-counter, extended past its 24 bits in software (it must be
-/// read at least once per 2²⁴ ticks, which every caller here does).
+/// SysTick as a free-running up-counter, extended past its 24 bits by counting its wraps in
+/// its exception (a single measurement may take more than 2²⁴ ticks: a period's work once
+/// did, and would then have read as its remainder).
 struct SysTickClock {
     syst: cortex_m::peripheral::SYST,
-    last: u32,
-    total: u32,
 }
 
 const RELOAD: u32 = 0x00FF_FFFF;
+
+/// SysTick wraps, counted by its exception.
+static WRAPS: AtomicU32 = AtomicU32::new(0);
+
+#[exception]
+fn SysTick() {
+    WRAPS.store(
+        WRAPS.load(Ordering::Relaxed).wrapping_add(1),
+        Ordering::Relaxed,
+    );
+}
 
 impl SysTickClock {
     fn new(mut syst: cortex_m::peripheral::SYST) -> Self {
         syst.set_clock_source(SystClkSource::Core);
         syst.set_reload(RELOAD);
         syst.clear_current();
+        syst.enable_interrupt();
         syst.enable_counter();
-        SysTickClock {
-            syst,
-            last: RELOAD,
-            total: 0,
-        }
+        SysTickClock { syst }
     }
 }
 
 impl Clock for SysTickClock {
+    /// Ticks since the start, modulo 2³² (callers take differences).
     #[inline(never)]
     fn now(&mut self) -> u32 {
         let _ = &self.syst;
-        let current = cortex_m::peripheral::SYST::get_current();
-        let elapsed = self.last.wrapping_sub(current) & RELOAD;
-        self.last = current;
-        self.total = self.total.wrapping_add(elapsed);
-        self.total
+        loop {
+            let w = WRAPS.load(Ordering::Relaxed);
+            let current = cortex_m::peripheral::SYST::get_current();
+            if WRAPS.load(Ordering::Relaxed) == w {
+                return (w << 24).wrapping_add(RELOAD - current);
+            }
+        }
     }
 }
 
