@@ -337,6 +337,48 @@ mod tests {
         (dc + plus + minus) * (2.0 / n as f64)
     }
 
+    /// The relative 2f zero `a/a0 − 1` of the ideal staircase with the Gaussian envelope,
+    /// from the DFT summed sample by sample (the sample after command k,
+    /// `bkg + C′(1 + |P| e^{−s²θ_k²/2} cos(θ_k − δ))`, θ_k = Ω a ((2k+1)/N − 1), paired with
+    /// ψ_{k+1}; the signed 2f component `Re(c2 c̄1)/|c1|`), by bisection.
+    fn envelope_zero_reference(c: &Config) -> f64 {
+        let n = (c.run.sample_rate_hz / c.controller.sawtooth_frequency_hz as f64) as usize;
+        let omega = echolock_physics::precession_constant_rad_per_a(
+            c.phase_coil.field_integral_t_m_per_a,
+            c.beam.energy_mev,
+        )
+        .abs();
+        let a0 = core::f64::consts::PI / omega;
+        let p = c.beam.polarisation * c.sample.polarisation;
+        let (delta, s) = (c.sample.phase_rad, c.beam.wavelength_spread_rel);
+        let (cp, bkg) = (c.beam.detector_current_a, c.detector.background_a);
+        let pi = core::f64::consts::PI;
+        let h2 = |a: f64| {
+            let mut coef = [Complex64::new(0.0, 0.0); 3];
+            for k in 0..n {
+                let theta = omega * a * ((2 * k + 1) as f64 / n as f64 - 1.0);
+                let y = bkg
+                    + cp * (1.0 + p * (-0.5 * s * s * theta * theta).exp() * (theta - delta).cos());
+                let psi = pi * (2.0 * (k + 1) as f64 / n as f64 - 1.0);
+                for (h, c) in coef.iter_mut().enumerate() {
+                    *c += Complex64::from_polar(2.0 * y / n as f64, -(h as f64) * psi);
+                }
+            }
+            (coef[2] * coef[1].conj()).re / coef[1].norm()
+        };
+        let (mut lo, mut hi) = (0.99 * a0, 1.01 * a0);
+        assert!(h2(lo).signum() != h2(hi).signum(), "no 2f zero bracketed");
+        while hi - lo > 1e-9 * a0 {
+            let mid = 0.5 * (lo + hi);
+            if h2(mid).signum() == h2(lo).signum() {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        0.5 * (lo + hi) / a0 - 1.0
+    }
+
     #[test]
     fn simulated_harmonics_match_the_analytic_ones() {
         let c = ideal();
@@ -387,8 +429,16 @@ mod tests {
         eprintln!("2f zero: ideal {none:.3e}, envelope shift {shift:.3e}");
         // The bisection stops at 1e-7 of a0 (measured 8.8e-9).
         assert!(none.abs() < 2e-7, "ideal instrument: {none}");
-        // The README's −0.0156 % (measured −1.556e-4; the simulator's envelope, not an
-        // independent reference).
+        // The README's −0.0156 % (measured −1.556e-4), against an independent reference:
+        // the same staircase's DFT summed sample by sample with the Gaussian envelope of a
+        // Gaussian wavelength spread written out, `⟨cos(θ(1 + ε) − δ)⟩ = e^{−s²θ²/2}
+        // cos(θ − δ)` for ε ~ N(0, s²), and its 2f zero found by bisection to 1e-9 of a0.
+        let reference = envelope_zero_reference(&ideal_env);
+        eprintln!("2f zero with the envelope: reference {reference:.4e}");
+        assert!(
+            (shift - reference).abs() < 3e-7,
+            "envelope shift {shift}, reference {reference}"
+        );
         assert!(
             (-1.6e-4..-1.5e-4).contains(&shift),
             "envelope shift {shift}"
