@@ -326,7 +326,7 @@ mod tests {
     fn refuses_bad_settings_by_name() {
         let s = SpinRotatorSettings::default();
         let i = InstrumentSettings::default();
-        let cases: [(SpinRotatorSettings, InstrumentSettings, &str); 8] = [
+        let cases: [(SpinRotatorSettings, InstrumentSettings, &str); 10] = [
             (
                 SpinRotatorSettings {
                     averaging: Averaging::Lowpass,
@@ -392,6 +392,28 @@ mod tests {
                 },
                 "response_fixed_delay_s",
             ),
+            (
+                SpinRotatorSettings {
+                    centre_offset_periods: 0,
+                    ..s
+                },
+                i,
+                "centre_offset_periods",
+            ),
+            // A held sign needs the response's delay to end 3 samples before the period:
+            // 9.5 ms at 1 kHz is 9 samples of a 10-sample (100 Hz) period.
+            (
+                SpinRotatorSettings {
+                    sawtooth_frequency_hz: 100.0,
+                    acquisition_bandwidth_hz: 5.0,
+                    ..s
+                },
+                InstrumentSettings {
+                    response_tau_s: 9.5e-3,
+                    ..i
+                },
+                "centre_offset_periods",
+            ),
         ];
         for (settings, instrument, name) in cases {
             let e = config_error(&settings, &instrument);
@@ -400,6 +422,18 @@ mod tests {
         // The stability limit is computed: a gain of 1 per period, f / 2π.
         let e = config_error(&cases[3].0, &i);
         assert!((e.limit.unwrap() - 5.0 / core::f32::consts::TAU).abs() < 1e-4);
+        // … and is fine with the sign changing every period.
+        assert!(
+            SpinRotatorConfig::new(
+                &SpinRotatorSettings {
+                    centre_offset_periods: 1,
+                    ..cases[9].0
+                },
+                &cases[9].1,
+                InputGuard::UNBOUNDED
+            )
+            .is_ok()
+        );
         // A non-whole period is fine with the low-pass.
         let lp = SpinRotatorSettings {
             averaging: Averaging::Lowpass,
