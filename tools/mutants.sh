@@ -17,8 +17,8 @@
 #   response     analysis/src/response/
 #   core         core/src outside the files rewritten for issue 14
 #   core-rewrite the files rewritten for issue 14 (spin_rotator/, amplitude_estimate.rs,
-#                amplitude_tracker.rs, sawtooth_model.rs): not in the default list, since
-#                their tests are being replaced; run by name
+#                amplitude_tracker.rs, sawtooth_model.rs, model_sums.rs): not in the default
+#                list; run by name
 #
 # Environment:
 #   MUTANTS_OUT         results folder (default /tmp/echolock-mutants; one subfolder per
@@ -84,7 +84,7 @@ export CARGO_TARGET_DIR="${MUTANTS_TARGET_DIR:-$out/target}"
 a=crates/echolock-analysis/src
 c=crates/echolock-core/src
 loop_files=("$c/spin_rotator/**" "$c/amplitude_estimate.rs" "$c/amplitude_tracker.rs"
-    "$c/sawtooth_model.rs")
+    "$c/sawtooth_model.rs" "$c/model_sums.rs")
 
 # name → one line per part: the cargo-mutants arguments that select it | the test targets
 # built for each mutant | the test-name filters
