@@ -237,6 +237,8 @@ mod tests {
             let mut state = 0x1234_5678_9abc_def0u64 + k as u64;
             let runs = 4000;
             let (mut sum, mut sum2, mut rss) = (0.0f64, 0.0f64, 0.0f64);
+            // W's components: sums and sums of squares about the true C′w.
+            let (mut sum_w, mut sum_w2) = ([0.0f64; 2], 0.0f64);
             for _ in 0..runs {
                 let zn: [f32; STATISTICS] = core::array::from_fn(|j| {
                     z[j] + sigma * gauss(&mut state) / libm::sqrtf(WHITE_WEIGHTS[j])
@@ -245,6 +247,10 @@ mod tests {
                 sum += f.amplitude_error as f64;
                 sum2 += (f.amplitude_error as f64) * (f.amplitude_error as f64);
                 rss += f.residual as f64;
+                let dw = f.w - w.scale(c);
+                sum_w[0] += dw.re as f64;
+                sum_w[1] += dw.im as f64;
+                sum_w2 += (dw.re as f64).powi(2) + (dw.im as f64).powi(2);
             }
             let m = sum / runs as f64;
             let var = sum2 / runs as f64 - m * m;
@@ -255,6 +261,18 @@ mod tests {
                 m - x as f64
             );
             assert!((var / claimed - 1.0).abs() < 0.1, "{var} vs {claimed}");
+            // The polarisation's claimed variance (mean of the two components'): the
+            // Monte Carlo's relative error on it is √(1/runs) = 1.6 % (two components of
+            // `runs` draws each), so 10 % is over 6 of its errors.
+            let claimed_w = (sigma * sigma * f.polarisation_variance_per_noise) as f64;
+            let var_w = 0.5 * sum_w2 / runs as f64;
+            assert!(
+                (var_w / claimed_w - 1.0).abs() < 0.1,
+                "{var_w} vs {claimed_w}"
+            );
+            for s in sum_w {
+                assert!((s / runs as f64).abs() < 4.0 * libm::sqrt(claimed_w / runs as f64));
+            }
             let s2 = rss / runs as f64 / RESIDUAL_DOF as f64;
             assert!((s2 / (sigma * sigma) as f64 - 1.0).abs() < 0.05, "{s2}");
         }
@@ -266,5 +284,21 @@ mod tests {
         let w = Cf32::new(0.0, 0.0);
         let z = [1.0f32; STATISTICS];
         assert!(fit_period(&z, &columns(&model), &model.x_column(w, 0.0), 1.0).is_none());
+    }
+
+    /// A statistic that is not finite gives no fit (the columns, from earlier periods, are
+    /// fine: only the estimate would be NaN).
+    #[test]
+    fn non_finite_statistics_no_estimate() {
+        let model = SawtoothModel::new(200.0, 0.0105, 0.6);
+        let w = Cf32::from_polar(0.3, 0.5);
+        let col = model.x_column(w, 0.6);
+        let mean = model.mean(w, 0.6, &OffsetHistory::NONE);
+        assert!(fit_period(&mean, &columns(&model), &col, 1.0).is_some());
+        for bad in [f32::NAN, f32::INFINITY] {
+            let mut z = mean;
+            z[3] = bad;
+            assert!(fit_period(&z, &columns(&model), &col, 1.0).is_none());
+        }
     }
 }

@@ -631,9 +631,90 @@ mod tests {
             "{st:?}"
         );
         assert_eq!(st, before);
+        // The test is two-sided: a step of a0 the other way is caught as well.
+        let stepped = period(0, log_a0, -shift, Some(&mut seed));
+        assert_eq!(
+            t.process(&mut st, Some(&stepped)),
+            TrackerOutcome::Inconsistent,
+            "{st:?}"
+        );
+        assert_eq!(st, before);
         let mut s2 = st;
         t.process(&mut s2, None);
         assert_eq!(s2.state, st.state);
         assert!(s2.variance() > st.variance());
+    }
+
+    /// A measurement that claims no information on the amplitude (infinite variance) or an
+    /// impossible one (zero variance, zero noise) is the prediction only: the state, its
+    /// covariance and the CUSUM sums exactly as `predict` leaves them.
+    #[test]
+    fn a_measurement_without_information_is_the_prediction_only() {
+        let t = AmplitudeTracker {
+            process_noise: 1e-8,
+        };
+        let log_a0 = libm::logf(0.735);
+        let mut st = AmplitudeTrackerState::start(log_a0, 1e-4, None);
+        let mut seed = 5u64;
+        for k in 0..40 {
+            t.process(&mut st, Some(&period(k, log_a0, 0.0, Some(&mut seed))));
+        }
+        // Some CUSUM sum is away from 0, so that a taken measurement would move it.
+        assert!(st.cusum.0 > 0.0 || st.cusum.1 > 0.0, "{st:?}");
+        let good = period(40, log_a0, 0.003, Some(&mut seed));
+        let mut predicted = st;
+        predicted.predict(&t);
+        let mut no_info = good;
+        no_info.fit.variance_per_noise = f32::INFINITY;
+        let mut zero_var = good;
+        zero_var.fit.variance_per_noise = 0.0;
+        let mut no_noise = good;
+        no_noise.noise_variance = 0.0;
+        for m in [no_info, zero_var, no_noise] {
+            let mut s = st;
+            assert_eq!(
+                t.process(&mut s, Some(&m)),
+                TrackerOutcome::Updated {
+                    normalised_innovation: 0.0
+                }
+            );
+            assert_eq!(s, predicted, "{m:?}");
+        }
+        // The good one is taken.
+        let mut s = st;
+        t.process(&mut s, Some(&good));
+        assert_ne!(s.state, predicted.state);
+        // One whose nuisance variances are not finite is taken, but leaves the nuisance's
+        // process noise as it was: the covariance stays finite.
+        let mut bad_nuisance = good;
+        bad_nuisance.fit.covariance_per_noise[0][0] = f32::INFINITY;
+        let mut s = st;
+        t.process(&mut s, Some(&bad_nuisance));
+        assert_eq!(s.nuisance_noise, st.nuisance_noise);
+        assert!(
+            s.covariance.iter().flatten().all(|v| v.is_finite()),
+            "{s:?}"
+        );
+    }
+
+    /// The nuisance's memory is the same whether it starts from a period
+    /// (`restart_nuisance`) or follows the periods' updates: its process noise per period is
+    /// the period's marginal variances over `M²` (16 periods for `C′`, 64 for `W`), and the
+    /// start takes the period's values with those variances.
+    #[test]
+    fn the_nuisance_memory_is_the_same_after_a_restart() {
+        let t = AmplitudeTracker { process_noise: 0.0 };
+        let log_a0 = libm::logf(0.735);
+        let m = period(0, log_a0, 0.0, None);
+        let started = AmplitudeTrackerState::start(log_a0, 1e-4, Some(&m));
+        let mut updated = AmplitudeTrackerState::start(log_a0, 1e-4, None);
+        t.process(&mut updated, Some(&m));
+        assert_eq!(started.nuisance_noise, updated.nuisance_noise);
+        let [vc, vw] = m.nuisance_variances();
+        assert_eq!(started.nuisance_noise, [vc / 256.0, vw / 4096.0]);
+        assert_eq!(started.covariance[0][0], vc);
+        assert_eq!(started.covariance[1][1], vw);
+        assert_eq!(started.covariance[3][3], UNKNOWN_VARIANCE);
+        assert!((started.state[0] - C).abs() < 1e-5 * C, "{started:?}");
     }
 }

@@ -900,5 +900,13 @@ mod tests {
         };
         assert_eq!(Harmonics::from_array(&h.to_array()), h);
         assert!(h.is_finite());
+        // Any number not finite, the DC level or a harmonic's component.
+        for k in 0..STATISTICS {
+            for bad in [f32::NAN, f32::INFINITY] {
+                let mut v = h.to_array();
+                v[k] = bad;
+                assert!(!Harmonics::from_array(&v).is_finite(), "[{k}] = {bad}");
+            }
+        }
     }
 }
