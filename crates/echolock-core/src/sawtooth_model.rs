@@ -795,7 +795,8 @@ mod tests {
     #[test]
     fn envelope_series_matches_the_direct_sum() {
         for &n in &[10u32, 37, 200, 400] {
-            for &spread in &[0.0f32, 0.0105, 0.03, 0.06] {
+            // 0.2 %: a series of one term (K = 1), whose c_2 M_2 ≈ a π²/3 is 7e-6.
+            for &spread in &[0.0f32, 0.002, 0.0105, 0.03, 0.06] {
                 let base = SawtoothModel::new(n as f32, spread, 0.0);
                 assert!(base.series_terms <= MAX_SERIES_TERMS);
                 for &phi in &[0.0f32, 0.3, core::f32::consts::FRAC_PI_4, -1.1, 1.55] {
@@ -885,6 +886,23 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// `is_for` asks for both the period and the spread (the phase moments depend on both).
+    #[test]
+    fn is_for_needs_the_period_and_the_spread_and_the_phase_is_kept() {
+        let mut m = SawtoothModel::new(200.0, 0.0105, 0.3);
+        m.set_centre_phase(0.9);
+        assert!(m.is_for(200.0, 0.0105));
+        assert!(m.is_for(200.2, 0.0105));
+        assert!(!m.is_for(100.0, 0.0105));
+        assert!(!m.is_for(200.0, 0.02));
+        assert!(!m.is_for(100.0, 0.02));
+        // The centre phase is its magnitude, as last set.
+        assert_eq!(m.centre_phase_rad(), 0.9);
+        m.set_centre_phase(-0.4);
+        assert_eq!(m.centre_phase_rad(), 0.4);
+        assert_eq!(SawtoothModel::new(37.0, 0.0, -1.2).centre_phase_rad(), 1.2);
     }
 
     #[test]
