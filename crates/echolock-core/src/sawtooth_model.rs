@@ -820,6 +820,11 @@ mod tests {
                 }
             }
         }
+        // The stored terms serve every spread up to 6 % at every centre phase the controller
+        // uses (the board never runs the direct sum there).
+        for &spread in &[0.002f32, 0.0105, 0.03, 0.06] {
+            assert!(series_terms_for(envelope_a(spread), MAX_CENTRE_PHASE_RAD).is_some());
+        }
         // A spread too large for the stored terms falls back to the direct sum.
         assert!(series_terms_for(envelope_a(0.3), MAX_CENTRE_PHASE_RAD).is_none());
         let mut wide = SawtoothModel::new(200.0, 0.3, 0.0);
@@ -886,6 +891,31 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The series' length is the fewest terms whose remainder bound `X^{K+1}/(K+1)!`,
+    /// `X = a (π + |φ|)²`, is at most 1e-9 (counted here term by term from the factorial).
+    #[test]
+    fn series_terms_are_the_fewest_that_reach_1e_9() {
+        let mut seen = [false; MAX_SERIES_TERMS as usize + 1];
+        for &spread in &[0.0f32, 1e-5, 3e-4, 0.002, 0.0105, 0.03, 0.06, 0.1] {
+            for &phi in &[0.0f64, 0.5, -1.2, MAX_CENTRE_PHASE_RAD, 2.5] {
+                let a = envelope_a(spread);
+                let x = a * (core::f64::consts::PI + phi.abs()).powi(2);
+                let remainder = |k: u32| {
+                    let fact: f64 = (1..=k + 1).map(|i| i as f64).product();
+                    x.powi(k as i32 + 1) / fact
+                };
+                let want = (0..=MAX_SERIES_TERMS as u32).find(|&k| remainder(k) <= 1e-9);
+                let got = series_terms_for(a, phi);
+                assert_eq!(got.map(u32::from), want, "s {spread} φ {phi}");
+                if let Some(k) = got {
+                    seen[k as usize] = true;
+                }
+            }
+        }
+        // Every length occurs in the grid.
+        assert!(seen.iter().all(|&s| s), "{seen:?}");
     }
 
     /// `is_for` asks for both the period and the spread (the phase moments depend on both).

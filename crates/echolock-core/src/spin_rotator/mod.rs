@@ -326,7 +326,7 @@ mod tests {
     fn refuses_bad_settings_by_name() {
         let s = SpinRotatorSettings::default();
         let i = InstrumentSettings::default();
-        let cases: [(SpinRotatorSettings, InstrumentSettings, &str); 8] = [
+        let cases: [(SpinRotatorSettings, InstrumentSettings, &str); 10] = [
             (
                 SpinRotatorSettings {
                     averaging: Averaging::Lowpass,
@@ -392,6 +392,27 @@ mod tests {
                 },
                 "response_fixed_delay_s",
             ),
+            // An empty amplitude range, even with the start in it.
+            (
+                SpinRotatorSettings {
+                    min_amplitude_a: 0.5,
+                    max_amplitude_a: 0.5,
+                    initial_amplitude_a: 0.5,
+                    ..s
+                },
+                i,
+                "max_amplitude_a",
+            ),
+            // A held offset sign (4 periods by default) with a delay of 198 of the period's
+            // 200 samples: its transient is not modelled.
+            (
+                s,
+                InstrumentSettings {
+                    response_tau_s: 0.198,
+                    ..i
+                },
+                "centre_offset_periods",
+            ),
         ];
         for (settings, instrument, name) in cases {
             let e = config_error(&settings, &instrument);
@@ -414,6 +435,114 @@ mod tests {
         // An empty input range.
         let e = SpinRotatorConfig::new(&s, &i, InputGuard { min: 1.0, max: 1.0 }).unwrap_err();
         assert_eq!(e.setting, "input_max");
+        // That delay is fine with a sign changed every period, or without an offset.
+        let long = InstrumentSettings {
+            response_tau_s: 0.198,
+            ..i
+        };
+        for ok in [
+            SpinRotatorSettings {
+                centre_offset_periods: 1,
+                ..s
+            },
+            SpinRotatorSettings {
+                centre_offset_rel: 0.0,
+                ..s
+            },
+        ] {
+            assert!(SpinRotatorConfig::new(&ok, &long, InputGuard::UNBOUNDED).is_ok());
+        }
+    }
+
+    /// The compensations asked for reach the drive and the response: the AC pre-emphasis
+    /// at the instrument's corner (none without `ac_compensation`), the coil's L/R taken
+    /// out of the response's delay (it is in `response_tau_s`, and the drive removes it).
+    #[test]
+    fn compensations_reach_the_drive_and_the_response() {
+        let i = InstrumentSettings {
+            ac_corner_hz: 0.1,
+            coil_time_constant_s: 20e-6,
+            ..Default::default()
+        };
+        let on = SpinRotatorConfig::new(&SpinRotatorSettings::default(), &i, InputGuard::UNBOUNDED)
+            .unwrap();
+        let direct = crate::drive::SawtoothDrive::new(5.0, 1000.0, true, 0.1).unwrap();
+        assert!(direct.ac_gain() > 0.0);
+        assert_eq!(on.drive.ac_gain(), direct.ac_gain());
+        assert!(on.drive.lag_headroom() > 1.0);
+        let tau = on.response.unwrap().tau_s;
+        assert!((tau - (6.328e-3 - 20e-6)).abs() < 1e-9, "{tau}");
+        let off = SpinRotatorConfig::new(
+            &SpinRotatorSettings {
+                ac_compensation: false,
+                coil_lag_compensation: false,
+                ..Default::default()
+            },
+            &i,
+            InputGuard::UNBOUNDED,
+        )
+        .unwrap();
+        assert_eq!(off.drive.ac_gain(), 0.0);
+        assert_eq!(off.drive.lag_headroom(), 1.0);
+        assert_eq!(off.response.unwrap().tau_s, 6.328e-3);
+    }
+
+    /// The centre offset while tracking: `±centre_offset_rel · a` (π/4 of spin phase at the
+    /// default 0.25) where it fits, else what is left of the drive's range, whose ramp
+    /// reaches ±(1 − 1/N) of the amplitude (no L/R or AC compensation here): `a + |c| =
+    /// max_amplitude_a / (1 − 1/N)`; none with the low-pass lock-ins.
+    #[test]
+    fn centre_offset_within_the_drive_range() {
+        let sr = controller(&ideal_settings());
+        let phi = sr.centre_phase_rad(0.5);
+        assert!((phi - core::f32::consts::FRAC_PI_4).abs() < 1e-6, "{phi}");
+        let a = 0.95f32;
+        let c = 1.0 / (1.0 - 1.0 / 200.0) - a;
+        let phi = sr.centre_phase_rad(a);
+        assert!(
+            (phi - core::f32::consts::PI * c / a).abs() < 1e-5,
+            "{phi} vs {}",
+            core::f32::consts::PI * c / a
+        );
+        let lp = controller(&SpinRotatorSettings {
+            averaging: Averaging::Lowpass,
+            acquisition_bandwidth_hz: 0.3,
+            ..ideal_settings()
+        });
+        assert_eq!(lp.centre_phase_rad(0.5), 0.0);
+    }
+
+    /// `retune` takes the new coefficients and their corrections but keeps the run: a locked
+    /// loop stays locked at its amplitude.
+    #[test]
+    fn retune_keeps_the_state_and_takes_the_corrections() {
+        let mut sr = controller(&ideal_settings());
+        let a0 = 0.5f32;
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 1.0;
+        for _ in 0..200 * 40 {
+            let i = sr.step(y);
+            y = ideal_sample(&sr, i, omega, 0.36, 0.4);
+        }
+        assert!(sr.readout().locked);
+        let before = sr.state;
+        let new = SpinRotatorConfig::new(
+            &SpinRotatorSettings {
+                response: ResponseSource::Configured,
+                tracking_bandwidth_hz: 0.005,
+                ..ideal_settings()
+            },
+            &InstrumentSettings::default(),
+            InputGuard::UNBOUNDED,
+        )
+        .unwrap();
+        assert_ne!(new.harmonic_correction, sr.config.harmonic_correction);
+        sr.retune(new);
+        assert_eq!(sr.config, new);
+        assert_eq!(sr.state.harmonic_correction, new.harmonic_correction);
+        assert_eq!(sr.state.tracker, before.tracker);
+        assert_eq!(sr.state.amplitude_a, before.amplitude_a);
+        assert!(sr.readout().locked);
     }
 
     #[test]
