@@ -545,6 +545,334 @@ mod tests {
         assert!(sr.readout().locked);
     }
 
+    /// An instrument exactly as the statistics' model describes it: the level of sample
+    /// interval `i` at the spin phase `Ω0 I_i` of its command (which holds the mid-interval
+    /// ramp value), `b + C (1 + e P cos(Ω0 I − δ))` with the Gaussian envelope
+    /// `e = exp(−s² (Ω0 I)²/2)` of the wavelength spread `s`, through the sampled response
+    /// (delay and poles), read at the interval's end; white Gaussian noise of `sigma` per
+    /// sample (fixed seed). `a0(period)`, `pol(period)` = `(|P|, δ)` may change with time.
+    /// Calls `each(sr, period)` after every period's end.
+    struct Instrument {
+        background: f32,
+        spread: f32,
+        sigma: f32,
+        seed: u64,
+        /// The instrument's response if not the one configured.
+        response: Option<crate::response::ResponseModel>,
+    }
+
+    impl Instrument {
+        fn gauss(&mut self) -> f32 {
+            let mut u = || {
+                self.seed = self
+                    .seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((self.seed >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            let (a, b) = (u(), u());
+            (libm::sqrt(-2.0 * libm::log(a)) * libm::cos(core::f64::consts::TAU * b)) as f32
+        }
+
+        fn run(
+            &mut self,
+            sr: &mut SpinRotator,
+            periods: usize,
+            a0: impl Fn(usize) -> f32,
+            pol: impl Fn(usize) -> (f32, f32),
+            mut each: impl FnMut(&SpinRotator, usize),
+        ) {
+            use core::cell::Cell;
+            let n = sr.config.samples_per_period() as usize;
+            let filter = self
+                .response
+                .or(sr.config.response)
+                .unwrap_or(crate::response::ResponseModel::IDENTITY)
+                .sampled_filter(sr.config.sample_rate_hz);
+            // The commands by interval (the filter asks for interval i's level after the
+            // reading that made command i).
+            let commands: [Cell<f32>; 64] = core::array::from_fn(|_| Cell::new(0.0));
+            let noise: [Cell<f32>; 64] = core::array::from_fn(|_| Cell::new(0.0));
+            let sr = core::cell::RefCell::new(sr);
+            let (b, s) = (self.background as f64, self.spread as f64);
+            let this = core::cell::RefCell::new(self);
+            filter.run_with(
+                periods * n,
+                |i| {
+                    let k = i / n;
+                    let omega = core::f64::consts::PI / a0(k) as f64;
+                    let (p, delta) = pol(k);
+                    let phase = omega * commands[i % 64].get() as f64;
+                    let env = libm::exp(-0.5 * s * s * phase * phase);
+                    b + 1.0 + env * p as f64 * libm::cos(phase - delta as f64)
+                },
+                |m, y| {
+                    let mut sr = sr.borrow_mut();
+                    let e = {
+                        let mut t = this.borrow_mut();
+                        if t.sigma > 0.0 {
+                            t.sigma * t.gauss()
+                        } else {
+                            0.0
+                        }
+                    };
+                    noise[m % 64].set(e);
+                    let command = sr.step(y as f32 + e);
+                    commands[m % 64].set(command);
+                    if (m + 1) % n == 0 {
+                        sr.finish_period();
+                        each(&sr, (m + 1) / n - 1);
+                    }
+                },
+            );
+        }
+    }
+
+    /// With the configured response (delay and two poles), the wavelength spread's envelope
+    /// and a background, all as the model has them, the noiseless loop locks and reads out
+    /// the sample's |P| and δ: every one of the last 20 periods locked, its read-out within
+    /// 3e-4 of |P| and 5e-4 rad of δ, a/a0 within 1e-4 (measured worst over these four
+    /// phases, 2026-12-18: 1.1e-4, 1.8e-4 rad and 2.1e-5: one period's read-out, with the
+    /// model's approximations — the envelope's x-dependence and the transient's envelope
+    /// left out — and f32 arithmetic; bounds 2.5–5× that).
+    #[test]
+    fn reads_out_through_the_response_envelope_and_background() {
+        let s = SpinRotatorSettings::default();
+        let i = InstrumentSettings {
+            background_v: 0.2,
+            ..Default::default()
+        };
+        let mut worst = [0.0f32; 3];
+        for delta in [-2.6f32, -0.9, 0.4, 1.9] {
+            let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
+            let mut inst = Instrument {
+                background: 0.2,
+                spread: i.wavelength_spread_rel,
+                sigma: 0.0,
+                seed: 1,
+                response: None,
+            };
+            let a0 = 0.5f32;
+            let mut previous: Option<(f32, u32)> = None;
+            inst.run(
+                &mut sr,
+                120,
+                |_| a0,
+                |_| (0.36, delta),
+                |sr, k| {
+                    if k >= 100 {
+                        let r = sr.readout();
+                        // The centre offset: ±0.25 a, its sign held 4 periods, the periods
+                        // since it changed counted.
+                        let c = r.centre_offset_a;
+                        assert!((c.abs() - 0.25 * r.amplitude_a).abs() < 1e-6, "{r:?}");
+                        let since = r.statistics.offset.periods_since_flip;
+                        if let Some((c0, s0)) = previous {
+                            if since == 0 {
+                                assert!(c * c0 < 0.0 && s0 == 3, "period {k}: {r:?}");
+                            } else {
+                                assert!(c * c0 > 0.0 && since == s0 + 1, "period {k}: {r:?}");
+                            }
+                        }
+                        previous = Some((c, since));
+                        assert!(r.locked, "δ {delta} period {k}: {r:?}");
+                        let e = [
+                            (r.polarisation - 0.36).abs(),
+                            libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU).abs(),
+                            (r.amplitude_a / a0 - 1.0).abs(),
+                        ];
+                        for (w, e) in worst.iter_mut().zip(e) {
+                            *w = w.max(e);
+                        }
+                    }
+                },
+            );
+        }
+        assert!(
+            worst[0] < 3e-4 && worst[1] < 5e-4 && worst[2] < 1e-4,
+            "{worst:?}"
+        );
+    }
+
+    /// The low-pass lock-ins (their outputs averaged over each period), on the ideal
+    /// instrument: after 150 periods the loop is locked, without a centre offset, and reads
+    /// out C, |P| and δ within 1e-5, 1e-5 and 2e-5 rad, a/a0 within 1e-4 (measured
+    /// 2026-12-18 over these phases: 1.2e-6, 1.1e-6, 2.4e-6 rad and 1.3e-5; f32 arithmetic).
+    #[test]
+    fn locks_and_reads_out_with_low_pass_lockins() {
+        let s = SpinRotatorSettings {
+            averaging: Averaging::Lowpass,
+            acquisition_bandwidth_hz: 0.3,
+            ..ideal_settings()
+        };
+        for delta in [-2.0f32, 0.4, 2.9] {
+            let r = run_ideal(&s, 0.5, delta, 200 * 150);
+            assert!(r.locked && r.centre_offset_a == 0.0, "{r:?}");
+            assert!((r.offset - 1.0).abs() < 1e-5, "{r:?}");
+            assert!((r.polarisation - 0.36).abs() < 1e-5, "{r:?}");
+            let dd = libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU);
+            assert!(dd.abs() < 2e-5, "{r:?}");
+            assert!((r.amplitude_a / 0.5 - 1.0).abs() < 1e-4, "{r:?}");
+        }
+    }
+
+    /// The flight part of the response's delay scales with 1/a0 (a0 ∝ the beam speed): with
+    /// the delay configured at a reference amplitude of 0.6 A and a0 = 0.5 A, the instrument's
+    /// delay is `fixed + (τ − fixed) · 0.6/0.5`; the controller, following the time of flight,
+    /// reads δ as well as with the right delay configured (measured 1.9e-4 rad); without
+    /// following it is off by about `2π f Δτ` = 33 mrad.
+    #[test]
+    fn follows_the_time_of_flight() {
+        let a0 = 0.5f32;
+        let (tau, fixed, reference) = (6.328e-3f32, 1.0e-3f32, 0.6f32);
+        let i = InstrumentSettings {
+            response_reference_amplitude_a: reference,
+            response_fixed_delay_s: fixed,
+            ..Default::default()
+        };
+        let true_tau = fixed + (tau - fixed) * reference / a0;
+        let instrument = crate::response::ResponseModel {
+            tau_s: true_tau,
+            f1_hz: i.response_f1_hz,
+            f2_hz: i.response_f2_hz,
+        };
+        for follow in [true, false] {
+            let s = SpinRotatorSettings {
+                follow_time_of_flight: follow,
+                ..Default::default()
+            };
+            let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
+            let mut inst = Instrument {
+                background: 0.0,
+                spread: i.wavelength_spread_rel,
+                sigma: 0.0,
+                seed: 1,
+                response: Some(instrument),
+            };
+            let delta = 0.4f32;
+            let mut worst = 0.0f32;
+            inst.run(
+                &mut sr,
+                120,
+                |_| a0,
+                |_| (0.36, delta),
+                |sr, k| {
+                    if k >= 100 {
+                        let r = sr.readout();
+                        let dd = libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU);
+                        worst = worst.max(dd.abs());
+                    }
+                },
+            );
+            let expected_miss = core::f32::consts::TAU * 5.0 * (true_tau - tau);
+            if follow {
+                // As `reads_out_through_the_response_envelope_and_background`.
+                assert!(worst < 5e-4, "{worst}");
+            } else {
+                assert!(worst > 0.5 * expected_miss, "{worst} vs {expected_miss}");
+            }
+        }
+    }
+
+    /// A noisy run (σ = 0.02 per sample, C = 1, a background of 0.2, the envelope; no
+    /// response, so that the noise of the statistics is white): the loop locks, estimates
+    /// the variance of a harmonic's component, `2σ²/N`, and reads out |P| without bias;
+    /// then the sample changes (|P| 0.36 → 0.12, δ 0.4 → −1.0), which restarts the
+    /// polarisation reference and leaves the loop tracking; then a0 steps by +8 % (a
+    /// beam-energy step), which returns the loop to acquisition at once and locks it again
+    /// at the new a0.
+    #[test]
+    fn noise_sample_change_and_energy_step() {
+        let s = SpinRotatorSettings {
+            response: ResponseSource::None,
+            ..Default::default()
+        };
+        let i = InstrumentSettings {
+            background_v: 0.2,
+            ..Default::default()
+        };
+        let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
+        let sigma = 0.02f32;
+        let mut inst = Instrument {
+            background: 0.2,
+            spread: i.wavelength_spread_rel,
+            sigma,
+            seed: 3,
+            response: None,
+        };
+        let (step_pol, step_a0, end) = (150usize, 260usize, 360usize);
+        let a0 = |k: usize| if k < step_a0 { 0.5f32 } else { 0.54 };
+        let pol = |k: usize| {
+            if k < step_pol {
+                (0.36f32, 0.4f32)
+            } else {
+                (0.12, -1.0)
+            }
+        };
+        let mut noise = (0.0f64, 0);
+        let mut p_sums = [(0.0f64, 0.0f64, 0usize); 2];
+        let mut unlocked_at = None;
+        let mut tracking_through_the_change = true;
+        let mut locked = [(0usize, 0usize); 3];
+        let bands = [
+            (60..step_pol),
+            (step_pol + 10..step_a0),
+            (step_a0 + 40..end),
+        ];
+        let mut last = *sr.readout();
+        inst.run(&mut sr, end, a0, pol, |sr, k| {
+            let r = *sr.readout();
+            if (80..step_pol).contains(&k) {
+                noise.0 += r.statistics.noise_variance as f64;
+                noise.1 += 1;
+            }
+            for (sums, range) in p_sums.iter_mut().zip([(100..step_pol), (200..step_a0)]) {
+                if range.contains(&k) {
+                    sums.0 += r.polarisation as f64;
+                    sums.1 += (r.polarisation as f64).powi(2);
+                    sums.2 += 1;
+                }
+            }
+            if (step_pol..step_a0).contains(&k) && !r.tracking {
+                tracking_through_the_change = false;
+            }
+            if k >= step_a0 && unlocked_at.is_none() && !r.tracking {
+                unlocked_at = Some(k);
+            }
+            for (l, b) in locked.iter_mut().zip(bands.clone()) {
+                if b.contains(&k) {
+                    l.0 += r.locked as usize;
+                    l.1 += 1;
+                }
+            }
+            last = r;
+        });
+        // The noise estimate: the running mean of χ²₅/5 (relative error √(2/5) a period)
+        // over ~100 periods, 6 %; 20 % is 3 of its errors.
+        let want = 2.0 * (sigma * sigma) as f64 / 200.0;
+        let got = noise.0 / noise.1 as f64;
+        assert!((got / want - 1.0).abs() < 0.2, "noise {got} vs {want}");
+        // |P| unbiased to 4 standard errors of the periods' mean, before and after the change.
+        for ((sum, sum2, n), p) in p_sums.into_iter().zip([0.36f64, 0.12]) {
+            let mean = sum / n as f64;
+            let se = libm::sqrt((sum2 / n as f64 - mean * mean) / n as f64);
+            assert!((mean - p).abs() < 4.0 * se, "|P| {mean} vs {p} (se {se})");
+        }
+        assert!(tracking_through_the_change);
+        for l in locked {
+            assert_eq!(l.0, l.1, "{locked:?}");
+        }
+        // The step is found within its first processed periods (a period's update acts two
+        // periods on; the period of the step and the next run at the old amplitude).
+        let at = unlocked_at.unwrap();
+        assert!(at <= step_a0 + 4, "{at}");
+        let off = last.amplitude_estimate_a / 0.54 - 1.0;
+        assert!(
+            off.abs() < 4.0 * last.amplitude_uncertainty_rel,
+            "{off} {last:?}"
+        );
+    }
+
     #[test]
     fn nan_and_saturated_samples_do_not_corrupt_the_state() {
         let mut sr = SpinRotator::new(
