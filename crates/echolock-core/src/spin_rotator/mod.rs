@@ -487,6 +487,58 @@ mod tests {
         assert_eq!(off.response.unwrap().tau_s, 6.328e-3);
     }
 
+    /// The loop gains per period are `2π B/f` (acquisition, tracking), the tracker's process
+    /// noise `(2π B_trk/f · 1 %)²`, the period `1/f`.
+    #[test]
+    fn gains_process_noise_and_period() {
+        let sr = controller(&SpinRotatorSettings::default());
+        let (ga, gt) = sr.config.gains();
+        let tau = core::f32::consts::TAU;
+        assert!((ga - tau * 0.65 / 5.0).abs() < 1e-6, "{ga}");
+        assert!((gt - tau * 0.01 / 5.0).abs() < 1e-7, "{gt}");
+        let q = (tau * 0.01 / 5.0 * 0.01).powi(2);
+        assert!((sr.config.tracker.process_noise / q - 1.0).abs() < 1e-5);
+        assert!((sr.config.period_s() - 0.2).abs() < 1e-7);
+    }
+
+    /// `dac_limited_max_amplitude_a` is the largest amplitude whose commands fit the DAC:
+    /// driven at it (no offset), the commands reach the DAC's range and stay within it —
+    /// exactly, `a (1 − 1/N)`, for the plain ramp; within it, for at least 85 % of it (the
+    /// bound adds the L/R overshoot and the AC pre-emphasis's integral, which do not peak
+    /// together), with both compensations.
+    #[test]
+    fn dac_limited_amplitude_fits_the_dac() {
+        let dac = crate::coil::CoilDac::new(12, 5.0, 0.428).unwrap();
+        let max = dac.max_current_a();
+        for (ac, lag) in [(0.0f32, 0.0f32), (0.5, 20e-6)] {
+            let i = InstrumentSettings {
+                ac_corner_hz: ac,
+                coil_time_constant_s: lag,
+                ..Default::default()
+            };
+            let cfg =
+                SpinRotatorConfig::new(&SpinRotatorSettings::default(), &i, InputGuard::UNBOUNDED)
+                    .unwrap();
+            let a = cfg.dac_limited_max_amplitude_a(&dac);
+            let mut st = crate::drive::SawtoothDriveState::default();
+            let mut peak = 0.0f32;
+            for _ in 0..200 * 20 {
+                let t = cfg.drive.tick(&mut st);
+                let u = cfg.drive.process(&mut st, (t, a, 0.0));
+                peak = peak.max(u.abs());
+            }
+            assert!(
+                peak <= max * (1.0 + 1e-6),
+                "AC {ac} L/R {lag}: {peak} vs {max}"
+            );
+            if ac == 0.0 {
+                assert!((peak / max - 1.0).abs() < 1e-6, "{peak} vs {max}");
+            } else {
+                assert!(peak > 0.85 * max, "AC {ac} L/R {lag}: {peak} vs {max}");
+            }
+        }
+    }
+
     /// The centre offset while tracking: `±centre_offset_rel · a` (π/4 of spin phase at the
     /// default 0.25) where it fits, else what is left of the drive's range, whose ramp
     /// reaches ±(1 − 1/N) of the amplitude (no L/R or AC compensation here): `a + |c| =
@@ -838,6 +890,12 @@ mod tests {
             }
             if k >= step_a0 && unlocked_at.is_none() && !r.tracking {
                 unlocked_at = Some(k);
+                // That period's own read-out, at the old amplitude (7 % off) and at the
+                // centre phase ±π/4 it ran at, which is removed: δ within 0.3 rad (read
+                // 0.097 off; not removed, or removed twice, it would be π/4 off more).
+                assert!(r.centre_offset_a != 0.0, "{r:?}");
+                let dd = libm::remainderf(r.phase_rad + 1.0, core::f32::consts::TAU);
+                assert!(dd.abs() < 0.3, "{r:?}");
             }
             for (l, b) in locked.iter_mut().zip(bands.clone()) {
                 if b.contains(&k) {
@@ -898,6 +956,65 @@ mod tests {
         assert!(r.invalid_samples > 10);
         assert!((r.amplitude_a / a0 - 1.0).abs() < 5e-3, "{}", r.amplitude_a);
         assert!(r.polarisation.is_finite() && r.error.is_finite());
+    }
+
+    /// A retune that needs a new model (here the envelope correction turned on) keeps the
+    /// centre phase the periods run at: while acquiring, 0 (not the configured π/4), so that
+    /// `model()` stays the model of the last period processed.
+    #[test]
+    fn retune_keeps_the_model_at_the_running_centre_phase() {
+        let mut sr = controller(&ideal_settings());
+        let omega = core::f32::consts::PI / 0.5;
+        let mut y = 1.0;
+        for _ in 0..200 * 3 {
+            let i = sr.step(y);
+            sr.finish_period();
+            y = ideal_sample(&sr, i, omega, 0.36, 0.4);
+        }
+        assert!(!sr.readout().tracking);
+        assert_eq!(sr.model().centre_phase_rad(), 0.0);
+        let new = SpinRotatorConfig::new(
+            &SpinRotatorSettings {
+                envelope_correction: true,
+                ..ideal_settings()
+            },
+            &InstrumentSettings::default(),
+            InputGuard::UNBOUNDED,
+        )
+        .unwrap();
+        sr.retune(new);
+        assert!(sr.model().is_for(200.0, 0.0105));
+        assert_eq!(sr.model().centre_phase_rad(), 0.0);
+    }
+
+    /// A period with an invalid sample is not a measurement: while tracking it leaves the
+    /// estimate and the references as they were (the prediction only), and says so.
+    #[test]
+    fn an_invalid_period_is_not_a_measurement() {
+        let mut sr = controller(&ideal_settings());
+        let a0 = 0.5f32;
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 1.0;
+        let mut before = None;
+        for k in 0..200 * 52 {
+            if k == 200 * 50 + 50 {
+                assert!(sr.readout().locked && sr.readout().valid);
+                before = Some(sr.state);
+            }
+            let i = sr.step(if k == 200 * 50 + 100 { f32::NAN } else { y });
+            sr.finish_period();
+            // Between the invalid period's processing and the next one's.
+            if k == 200 * 51 + 50 {
+                let b = before.unwrap();
+                let r = sr.readout();
+                assert!(!r.valid && r.tracking, "{r:?}");
+                assert_eq!(sr.state.tracker.state, b.tracker.state);
+                assert_eq!(sr.state.p_ref, b.p_ref);
+                assert_eq!(sr.state.noise_var, b.noise_var);
+                assert!(sr.state.tracker.variance() > b.tracker.variance());
+            }
+            y = ideal_sample(&sr, i, omega, 0.36, 0.4);
+        }
     }
 
     /// While |P| = 0 the amplitude stays where it was (the measurements carry no
