@@ -605,6 +605,8 @@ mod tests {
     /// sample (fixed seed). `a0(period)`, `pol(period)` = `(|P|, δ)` may change with time.
     /// Calls `each(sr, period)` after every period's end.
     struct Instrument {
+        /// The level `C` above the background.
+        level: f32,
         background: f32,
         spread: f32,
         sigma: f32,
@@ -646,7 +648,11 @@ mod tests {
             let commands: [Cell<f32>; 64] = core::array::from_fn(|_| Cell::new(0.0));
             let noise: [Cell<f32>; 64] = core::array::from_fn(|_| Cell::new(0.0));
             let sr = core::cell::RefCell::new(sr);
-            let (b, s) = (self.background as f64, self.spread as f64);
+            let (b, s, c) = (
+                self.background as f64,
+                self.spread as f64,
+                self.level as f64,
+            );
             let this = core::cell::RefCell::new(self);
             filter.run_with(
                 periods * n,
@@ -656,7 +662,7 @@ mod tests {
                     let (p, delta) = pol(k);
                     let phase = omega * commands[i % 64].get() as f64;
                     let env = libm::exp(-0.5 * s * s * phase * phase);
-                    b + 1.0 + env * p as f64 * libm::cos(phase - delta as f64)
+                    b + c * (1.0 + env * p as f64 * libm::cos(phase - delta as f64))
                 },
                 |m, y| {
                     let mut sr = sr.borrow_mut();
@@ -681,8 +687,10 @@ mod tests {
     }
 
     /// With the configured response (delay and two poles), the wavelength spread's envelope
-    /// and a background, all as the model has them, the noiseless loop locks and reads out
-    /// the sample's |P| and δ: every one of the last 20 periods locked, its read-out within
+    /// and a background, all as the model has them (C = 1.7, b = 0.2), the noiseless loop
+    /// locks and reads out the sample's |P| and δ: every one of the last 20 periods locked,
+    /// with `A1 + iA2 = C P e^{iδ}`, the level reference C′ = C, and its
+    /// read-out within
     /// 3e-4 of |P| and 5e-4 rad of δ, a/a0 within 1e-4 (measured worst over these four
     /// phases, 2026-12-18: 1.1e-4, 1.8e-4 rad and 2.1e-5: one period's read-out, with the
     /// model's approximations — the envelope's x-dependence and the transient's envelope
@@ -698,6 +706,7 @@ mod tests {
         for delta in [-2.6f32, -0.9, 0.4, 1.9] {
             let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
             let mut inst = Instrument {
+                level: 1.7,
                 background: 0.2,
                 spread: i.wavelength_spread_rel,
                 sigma: 0.0,
@@ -728,6 +737,10 @@ mod tests {
                         }
                         previous = Some((c, since));
                         assert!(r.locked, "δ {delta} period {k}: {r:?}");
+                        // A1 + iA2 = C P e^{iδ}.
+                        let want = crate::complex::Cf32::from_polar(1.7 * 0.36, delta);
+                        assert!((r.a - want).norm() < 1.7 * 1e-3, "{r:?}");
+                        assert!((r.statistics.reference_level / 1.7 - 1.0).abs() < 1e-3);
                         let e = [
                             (r.polarisation - 0.36).abs(),
                             libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU).abs(),
@@ -795,6 +808,7 @@ mod tests {
             };
             let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
             let mut inst = Instrument {
+                level: 1.0,
                 background: 0.0,
                 spread: i.wavelength_spread_rel,
                 sigma: 0.0,
@@ -846,6 +860,7 @@ mod tests {
         let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
         let sigma = 0.02f32;
         let mut inst = Instrument {
+            level: 1.0,
             background: 0.2,
             spread: i.wavelength_spread_rel,
             sigma,
@@ -861,7 +876,7 @@ mod tests {
                 (0.12, -1.0)
             }
         };
-        let mut noise = (0.0f64, 0);
+        let mut noise = (0.0f64, 0, 0.0f64);
         let mut p_sums = [(0.0f64, 0.0f64, 0usize); 2];
         let mut unlocked_at = None;
         let mut tracking_through_the_change = true;
@@ -875,8 +890,10 @@ mod tests {
         inst.run(&mut sr, end, a0, pol, |sr, k| {
             let r = *sr.readout();
             if (80..step_pol).contains(&k) {
-                noise.0 += r.statistics.noise_variance as f64;
+                let v = r.statistics.noise_variance as f64;
+                noise.0 += v;
                 noise.1 += 1;
+                noise.2 += v * v;
             }
             for (sums, range) in p_sums.iter_mut().zip([(100..step_pol), (200..step_a0)]) {
                 if range.contains(&k) {
@@ -910,6 +927,10 @@ mod tests {
         let want = 2.0 * (sigma * sigma) as f64 / 200.0;
         let got = noise.0 / noise.1 as f64;
         assert!((got / want - 1.0).abs() < 0.2, "noise {got} vs {want}");
+        // It averages 32 periods: its scatter over these 70 periods is at most √(2/5/32) =
+        // 11 % of it (measured 5.4 %; one period's estimate alone scatters by √(2/5) = 63 %).
+        let scatter = libm::sqrt(noise.2 / noise.1 as f64 - got * got) / got;
+        assert!(scatter < 0.25, "{scatter}");
         // |P| unbiased to 4 standard errors of the periods' mean, before and after the change.
         for ((sum, sum2, n), p) in p_sums.into_iter().zip([0.36f64, 0.12]) {
             let mean = sum / n as f64;
