@@ -952,6 +952,55 @@ mod tests {
         );
     }
 
+    /// A step to a quarter of the beam energy halves a0: the amplitude is then two
+    /// rotations off, where the period's linearised fit no longer holds. The loop returns
+    /// to acquisition within the step's first processed periods and locks again at the new
+    /// a0.
+    #[test]
+    fn a_step_to_a_quarter_of_the_energy_relocks() {
+        let s = SpinRotatorSettings {
+            response: ResponseSource::None,
+            ..Default::default()
+        };
+        let i = InstrumentSettings::default();
+        let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
+        let mut inst = Instrument {
+            level: 1.0,
+            background: 0.0,
+            spread: i.wavelength_spread_rel,
+            sigma: 0.02,
+            seed: 11,
+            response: None,
+        };
+        let step = 100usize;
+        let mut unlocked_at = None;
+        let mut last = *sr.readout();
+        inst.run(
+            &mut sr,
+            200,
+            |k| if k < step { 0.5 } else { 0.25 },
+            |_| (0.36, 0.4),
+            |sr, k| {
+                let r = *sr.readout();
+                if k == step - 1 {
+                    assert!(r.locked, "{r:?}");
+                }
+                if k >= step && unlocked_at.is_none() && !r.tracking {
+                    unlocked_at = Some(k);
+                }
+                last = r;
+            },
+        );
+        let at = unlocked_at.unwrap();
+        assert!(at <= step + 4, "{at}");
+        assert!(last.locked, "{last:?}");
+        let off = last.amplitude_estimate_a / 0.25 - 1.0;
+        assert!(
+            off.abs() < 4.0 * last.amplitude_uncertainty_rel,
+            "{off} {last:?}"
+        );
+    }
+
     #[test]
     fn nan_and_saturated_samples_do_not_corrupt_the_state() {
         let mut sr = SpinRotator::new(
