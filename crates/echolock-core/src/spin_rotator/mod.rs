@@ -737,6 +737,8 @@ mod tests {
                         }
                         previous = Some((c, since));
                         assert!(r.locked, "δ {delta} period {k}: {r:?}");
+                        // A locked period goes to the window read-out.
+                        assert!(r.statistics.usable, "{r:?}");
                         // A1 + iA2 = C P e^{iδ}.
                         let want = crate::complex::Cf32::from_polar(1.7 * 0.36, delta);
                         assert!((r.a - want).norm() < 1.7 * 1e-3, "{r:?}");
@@ -1057,6 +1059,22 @@ mod tests {
         assert_eq!(sr.model().centre_phase_rad(), 0.0);
     }
 
+    /// Without any polarisation from the start there is nothing to acquire: no harmonic
+    /// dominates (all are zero), the amplitude stays at its start, and the read-out |P| is 0.
+    #[test]
+    fn no_polarisation_from_the_start_keeps_the_amplitude() {
+        let mut sr = controller(&ideal_settings());
+        let omega = core::f32::consts::PI / 0.5;
+        let mut y = 1.0;
+        for _ in 0..200 * 30 {
+            let i = sr.step(y);
+            y = ideal_sample(&sr, i, omega, 0.0, 0.4);
+            let r = sr.readout();
+            assert!((r.amplitude_a / 0.6 - 1.0).abs() < 1e-6, "{r:?}");
+            assert!(r.polarisation.abs() < 1e-5 && !r.locked, "{r:?}");
+        }
+    }
+
     /// A period with an invalid sample is not a measurement: while tracking it leaves the
     /// estimate and the references as they were (the prediction only), and says so.
     #[test]
@@ -1114,6 +1132,12 @@ mod tests {
             if (200 * 41..200 * 80).contains(&k) {
                 let drift = sr.readout().amplitude_a / held_amplitude - 1.0;
                 assert!(drift.abs() < 1e-3, "{k}: {drift}");
+            }
+            // Once the absence is seen (a period processed a period after its end), the
+            // loop says it holds, and a hold is not a lock.
+            if (200 * 43..200 * 80).contains(&k) {
+                let r = sr.readout();
+                assert!(r.tracking && r.holding && !r.locked, "{k}: {r:?}");
             }
             if k >= 200 * 80 && relocked_at.is_none() && sr.readout().locked {
                 relocked_at = Some(k);
