@@ -761,6 +761,56 @@ mod tests {
         );
     }
 
+    /// Without `correct_readout` the read-out is referred to the uncorrected 1f, as a
+    /// lock-in behind the apparatus sees it: |P| |h(f)| and δ − arg h(f) (`h` the sampled
+    /// response at f), while the loop still locks on the corrected statistics.
+    #[test]
+    fn uncorrected_readout_is_referred_to_the_response() {
+        let s = SpinRotatorSettings {
+            correct_readout: false,
+            ..Default::default()
+        };
+        let i = InstrumentSettings::default();
+        let h = crate::response::ResponseModel {
+            tau_s: i.response_tau_s,
+            f1_hz: i.response_f1_hz,
+            f2_hz: i.response_f2_hz,
+        }
+        .eval_sampled(5.0, 1000.0);
+        let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
+        let mut inst = Instrument {
+            level: 1.0,
+            background: 0.0,
+            spread: i.wavelength_spread_rel,
+            sigma: 0.0,
+            seed: 1,
+            response: None,
+        };
+        let delta = 0.4f32;
+        inst.run(
+            &mut sr,
+            110,
+            |_| 0.5,
+            |_| (0.36, delta),
+            |sr, k| {
+                if k >= 100 {
+                    let r = sr.readout();
+                    assert!(r.locked, "{r:?}");
+                    // The bounds of the corrected read-out (see above).
+                    assert!(
+                        (r.polarisation - 0.36 * h.norm()).abs() < 3e-4,
+                        "{r:?} {h:?}"
+                    );
+                    let dd =
+                        libm::remainderf(r.phase_rad - (delta - h.arg()), core::f32::consts::TAU);
+                    assert!(dd.abs() < 5e-4, "{r:?} {h:?}");
+                }
+            },
+        );
+        // The response is not a trivial one here.
+        assert!(h.norm() < 0.97 && h.arg().abs() > 0.3, "{h:?}");
+    }
+
     /// The low-pass lock-ins (their outputs averaged over each period), on the ideal
     /// instrument: after 150 periods the loop is locked, without a centre offset, and reads
     /// out C, |P| and δ within 1e-5, 1e-5 and 2e-5 rad, a/a0 within 1e-4 (measured
