@@ -1004,6 +1004,46 @@ mod tests {
         );
     }
 
+    /// A polarisation that drops to almost nothing (0.36 → 0.003, with noise: the period's
+    /// information on the amplitude 10⁴ times less) makes the loop hold: a period's gain
+    /// would be below a tenth of the steady state's for its own noise (`q R > 100 P⁻²`).
+    /// Before the drop it does not hold.
+    #[test]
+    fn a_weak_polarisation_holds() {
+        let s = SpinRotatorSettings {
+            response: ResponseSource::None,
+            ..Default::default()
+        };
+        let i = InstrumentSettings::default();
+        let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
+        let mut inst = Instrument {
+            level: 1.0,
+            background: 0.0,
+            spread: i.wavelength_spread_rel,
+            sigma: 0.02,
+            seed: 5,
+            response: None,
+        };
+        let drop = 100usize;
+        let mut held = [0usize; 2];
+        inst.run(
+            &mut sr,
+            160,
+            |_| 0.5,
+            |k| if k < drop { (0.36, 0.4) } else { (0.003, 0.4) },
+            |sr, k| {
+                let r = sr.readout();
+                if (60..drop).contains(&k) {
+                    held[0] += r.holding as usize;
+                }
+                if (drop + 10..160).contains(&k) {
+                    held[1] += r.holding as usize;
+                }
+            },
+        );
+        assert_eq!(held, [0, 50]);
+    }
+
     /// A step to a quarter of the beam energy halves a0: the amplitude is then two
     /// rotations off, where the period's linearised fit no longer holds. The loop returns
     /// to acquisition within the step's first processed periods and locks again at the new
