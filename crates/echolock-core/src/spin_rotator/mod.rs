@@ -613,6 +613,9 @@ mod tests {
         seed: u64,
         /// The instrument's response if not the one configured.
         response: Option<crate::response::ResponseModel>,
+        /// From the period `.0` on, a signal the model does not have: `C d cos 3Ω0I`,
+        /// `d = .1` (none: `(usize::MAX, 0.0)`).
+        distortion: (usize, f32),
     }
 
     impl Instrument {
@@ -653,6 +656,7 @@ mod tests {
                 self.spread as f64,
                 self.level as f64,
             );
+            let distortion = self.distortion;
             let this = core::cell::RefCell::new(self);
             filter.run_with(
                 periods * n,
@@ -662,7 +666,13 @@ mod tests {
                     let (p, delta) = pol(k);
                     let phase = omega * commands[i % 64].get() as f64;
                     let env = libm::exp(-0.5 * s * s * phase * phase);
+                    let d = if k >= distortion.0 {
+                        distortion.1 as f64
+                    } else {
+                        0.0
+                    };
                     b + c * (1.0 + env * p as f64 * libm::cos(phase - delta as f64))
+                        + c * d * libm::cos(3.0 * phase)
                 },
                 |m, y| {
                     let mut sr = sr.borrow_mut();
@@ -712,6 +722,7 @@ mod tests {
                 sigma: 0.0,
                 seed: 1,
                 response: None,
+                distortion: (usize::MAX, 0.0),
             };
             let a0 = 0.5f32;
             let mut previous: Option<(f32, u32)> = None;
@@ -785,6 +796,7 @@ mod tests {
             sigma: 0.0,
             seed: 1,
             response: None,
+            distortion: (usize::MAX, 0.0),
         };
         let delta = 0.4f32;
         inst.run(
@@ -866,6 +878,7 @@ mod tests {
                 sigma: 0.0,
                 seed: 1,
                 response: Some(instrument),
+                distortion: (usize::MAX, 0.0),
             };
             let delta = 0.4f32;
             let mut worst = 0.0f32;
@@ -918,6 +931,7 @@ mod tests {
             sigma,
             seed: 3,
             response: None,
+            distortion: (usize::MAX, 0.0),
         };
         let (step_pol, step_a0, end) = (150usize, 260usize, 360usize);
         let a0 = |k: usize| if k < step_a0 { 0.5f32 } else { 0.54 };
@@ -1023,6 +1037,7 @@ mod tests {
             sigma: 0.02,
             seed: 5,
             response: None,
+            distortion: (usize::MAX, 0.0),
         };
         let drop = 100usize;
         let mut held = [0usize; 2];
@@ -1044,6 +1059,46 @@ mod tests {
         assert_eq!(held, [0, 50]);
     }
 
+    /// A signal the model does not have (a third harmonic of the spin phase, 5 % of C,
+    /// from period 100) fails the residual's CUSUM in its first period: the loop returns to
+    /// acquisition at once (without that test the loop unlocks two periods later).
+    #[test]
+    fn a_signal_the_model_lacks_fails_the_residual_test() {
+        let s = SpinRotatorSettings {
+            response: ResponseSource::None,
+            ..Default::default()
+        };
+        let i = InstrumentSettings::default();
+        let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
+        let at = 100usize;
+        let mut inst = Instrument {
+            level: 1.0,
+            background: 0.0,
+            spread: i.wavelength_spread_rel,
+            sigma: 0.02,
+            seed: 5,
+            response: None,
+            distortion: (at, 0.05),
+        };
+        let mut first = None;
+        inst.run(
+            &mut sr,
+            at + 5,
+            |_| 0.5,
+            |_| (0.36, 0.4),
+            |sr, k| {
+                let r = sr.readout();
+                if k == at - 1 {
+                    assert!(r.locked, "{r:?}");
+                }
+                if k >= at && first.is_none() && !r.tracking {
+                    first = Some(k);
+                }
+            },
+        );
+        assert_eq!(first, Some(at));
+    }
+
     /// A step to a quarter of the beam energy halves a0: the amplitude is then two
     /// rotations off, where the period's linearised fit no longer holds. The loop returns
     /// to acquisition within the step's first processed periods and locks again at the new
@@ -1063,6 +1118,7 @@ mod tests {
             sigma: 0.02,
             seed: 11,
             response: None,
+            distortion: (usize::MAX, 0.0),
         };
         let step = 100usize;
         let mut unlocked_at = None;
