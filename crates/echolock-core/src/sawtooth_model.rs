@@ -795,7 +795,8 @@ mod tests {
     #[test]
     fn envelope_series_matches_the_direct_sum() {
         for &n in &[10u32, 37, 200, 400] {
-            for &spread in &[0.0f32, 0.0105, 0.03, 0.06] {
+            // 0.2 %: a series of one term (K = 1), whose c_2 M_2 ≈ a π²/3 is 7e-6.
+            for &spread in &[0.0f32, 0.002, 0.0105, 0.03, 0.06] {
                 let base = SawtoothModel::new(n as f32, spread, 0.0);
                 assert!(base.series_terms <= MAX_SERIES_TERMS);
                 for &phi in &[0.0f32, 0.3, core::f32::consts::FRAC_PI_4, -1.1, 1.55] {
@@ -818,6 +819,11 @@ mod tests {
                     }
                 }
             }
+        }
+        // The stored terms serve every spread up to 6 % at every centre phase the controller
+        // uses (the board never runs the direct sum there).
+        for &spread in &[0.002f32, 0.0105, 0.03, 0.06] {
+            assert!(series_terms_for(envelope_a(spread), MAX_CENTRE_PHASE_RAD).is_some());
         }
         // A spread too large for the stored terms falls back to the direct sum.
         assert!(series_terms_for(envelope_a(0.3), MAX_CENTRE_PHASE_RAD).is_none());
@@ -887,6 +893,48 @@ mod tests {
         }
     }
 
+    /// The series' length is the fewest terms whose remainder bound `X^{K+1}/(K+1)!`,
+    /// `X = a (π + |φ|)²`, is at most 1e-9 (counted here term by term from the factorial).
+    #[test]
+    fn series_terms_are_the_fewest_that_reach_1e_9() {
+        let mut seen = [false; MAX_SERIES_TERMS as usize + 1];
+        for &spread in &[0.0f32, 1e-5, 3e-4, 0.002, 0.0105, 0.03, 0.06, 0.1] {
+            for &phi in &[0.0f64, 0.5, -1.2, MAX_CENTRE_PHASE_RAD, 2.5] {
+                let a = envelope_a(spread);
+                let x = a * (core::f64::consts::PI + phi.abs()).powi(2);
+                let remainder = |k: u32| {
+                    let fact: f64 = (1..=k + 1).map(|i| i as f64).product();
+                    x.powi(k as i32 + 1) / fact
+                };
+                let want = (0..=MAX_SERIES_TERMS as u32).find(|&k| remainder(k) <= 1e-9);
+                let got = series_terms_for(a, phi);
+                assert_eq!(got.map(u32::from), want, "s {spread} φ {phi}");
+                if let Some(k) = got {
+                    seen[k as usize] = true;
+                }
+            }
+        }
+        // Every length occurs in the grid.
+        assert!(seen.iter().all(|&s| s), "{seen:?}");
+    }
+
+    /// `is_for` asks for both the period and the spread (the phase moments depend on both).
+    #[test]
+    fn is_for_needs_the_period_and_the_spread_and_the_phase_is_kept() {
+        let mut m = SawtoothModel::new(200.0, 0.0105, 0.3);
+        m.set_centre_phase(0.9);
+        assert!(m.is_for(200.0, 0.0105));
+        assert!(m.is_for(200.2, 0.0105));
+        assert!(!m.is_for(100.0, 0.0105));
+        assert!(!m.is_for(200.0, 0.02));
+        assert!(!m.is_for(100.0, 0.02));
+        // The centre phase is its magnitude, as last set.
+        assert_eq!(m.centre_phase_rad(), 0.9);
+        m.set_centre_phase(-0.4);
+        assert_eq!(m.centre_phase_rad(), 0.4);
+        assert_eq!(SawtoothModel::new(37.0, 0.0, -1.2).centre_phase_rad(), 1.2);
+    }
+
     #[test]
     fn statistics_round_trip() {
         let h = Harmonics {
@@ -900,5 +948,13 @@ mod tests {
         };
         assert_eq!(Harmonics::from_array(&h.to_array()), h);
         assert!(h.is_finite());
+        // Any number not finite, the DC level or a harmonic's component.
+        for k in 0..STATISTICS {
+            for bad in [f32::NAN, f32::INFINITY] {
+                let mut v = h.to_array();
+                v[k] = bad;
+                assert!(!Harmonics::from_array(&v).is_finite(), "[{k}] = {bad}");
+            }
+        }
     }
 }
