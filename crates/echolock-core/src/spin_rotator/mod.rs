@@ -322,6 +322,34 @@ mod tests {
         }
     }
 
+    /// Without noise the noise estimate is its floor, the model's accuracy: 1e-4 of the level
+    /// (at C = 2, where a floor relative to the level and an absolute one differ), so that
+    /// the innovation tests do not alarm at the model's own systematics.
+    #[test]
+    fn without_noise_the_noise_estimate_is_the_floor() {
+        let mut sr = controller(&ideal_settings());
+        let a0 = 0.5f32;
+        let omega = core::f32::consts::PI / a0;
+        let mut y = 2.0;
+        for _ in 0..200 * 100 {
+            let i = sr.step(y);
+            y = 2.0 * ideal_sample(&sr, i, omega, 0.36, 0.4);
+        }
+        let r = sr.readout();
+        assert!(r.tracking && r.locked, "{r:?}");
+        let st = r.statistics;
+        assert!((st.reference_level / 2.0 - 1.0).abs() < 0.01, "{st:?}");
+        let floor = (1e-4 * st.reference_level).powi(2);
+        // At the floor, or a little above where a period's residual is (the periods after
+        // a sign change: 4 % above on average, measured).
+        let ratio = st.noise_variance / floor;
+        assert!(
+            (0.999..1.1).contains(&ratio),
+            "noise variance {} against the floor {floor}",
+            st.noise_variance
+        );
+    }
+
     #[test]
     fn refuses_bad_settings_by_name() {
         let s = SpinRotatorSettings::default();
@@ -899,12 +927,44 @@ mod tests {
             f1_hz: i.response_f1_hz,
             f2_hz: i.response_f2_hz,
         };
+        // Known answers: each harmonic's correction is `1/conj(h(n f))` of the sampled
+        // response at the configured delay, then at the followed one (the followed
+        // corrections turn the configured ones by the change of delay, exact for the
+        // continuous response; for the sampled one the aliased terms' change is left out:
+        // 1.3e-5 at 3f for this 0.9-ms change, measured), and the error detector's lag
+        // `h(f)/h(2f)` with them.
+        use crate::complex::Cf32;
+        let check = |corr: &[Cf32; 4], lag: Cf32, tau_s: f32, what: &str| {
+            let r = crate::response::ResponseModel {
+                tau_s,
+                f1_hz: i.response_f1_hz,
+                f2_hz: i.response_f2_hz,
+            };
+            let h: [Cf32; 4] =
+                core::array::from_fn(|k| r.eval_sampled((k + 1) as f32 * 5.0, i.sample_rate_hz));
+            for k in 0..4 {
+                let one = corr[k] * h[k].conj();
+                assert!(
+                    (one - Cf32::ONE).norm() < 5e-5,
+                    "{what}: harmonic {}: {one:?}",
+                    k + 1
+                );
+            }
+            let l = lag * h[1] / h[0];
+            assert!((l - Cf32::ONE).norm() < 5e-5, "{what}: lag {l:?}");
+        };
         for follow in [true, false] {
             let s = SpinRotatorSettings {
                 follow_time_of_flight: follow,
                 ..Default::default()
             };
             let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
+            check(
+                &sr.config.harmonic_correction,
+                sr.config.lag_compensation,
+                tau,
+                "configured",
+            );
             let mut inst = Instrument {
                 level: 1.0,
                 background: 0.0,
@@ -933,6 +993,15 @@ mod tests {
             if follow {
                 // As `reads_out_through_the_response_envelope_and_background`.
                 assert!(worst < 5e-4, "{worst}");
+                let st = &sr.state;
+                let followed = fixed + (tau - fixed) * reference / st.response_amplitude_a;
+                assert!((st.response_amplitude_a / a0 - 1.0).abs() < 3e-3);
+                check(
+                    &st.harmonic_correction,
+                    st.detector.lag_compensation,
+                    followed,
+                    "followed",
+                );
             } else {
                 assert!(worst > 0.5 * expected_miss, "{worst} vs {expected_miss}");
             }

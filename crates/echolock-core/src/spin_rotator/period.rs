@@ -541,7 +541,7 @@ impl SpinRotatorConfig {
         // The sampled responses at the configured delay, turned by the change of delay: a
         // few polynomial sines, cheap enough for a microcontroller without FPU (exact for
         // the continuous response; for the sampled one the change of the aliased terms with
-        // the delay is of second order and below 1e-6 here).
+        // the delay is left out: 1.3e-5 of the 3f correction for a 0.9-ms change, measured).
         let tau = fixed + (model.tau_s - fixed) * reference / a0;
         let dtau = tau - model.tau_s;
         let f = self.frequency_hz;
