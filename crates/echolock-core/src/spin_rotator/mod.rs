@@ -907,6 +907,46 @@ mod tests {
         }
     }
 
+    /// The low-pass lanes give a period's statistics as the boxcar does: with a 4f term in
+    /// the signal (`0.05 cos(4 π I/a0 + 0.7)`, I the coil current; no centre offset, so that
+    /// every period sees the same), both amplitudes within 1 % of a0, the 4f statistic of
+    /// both agrees to 5 % of that term (their amplitudes differ by up to 0.1 %, which turns
+    /// the 4f by 4π × 0.1 %), and it is there.
+    #[test]
+    fn low_pass_statistics_match_the_boxcar_s() {
+        let a0 = 0.5f32;
+        let run = |averaging: Averaging| {
+            let s = SpinRotatorSettings {
+                averaging,
+                acquisition_bandwidth_hz: 0.3,
+                centre_offset_rel: 0.0,
+                ..ideal_settings()
+            };
+            let mut sr = controller(&s);
+            let omega = core::f32::consts::PI / a0;
+            let mut y = 1.0;
+            for _ in 0..200 * 150 {
+                let i = sr.step(y);
+                let half_step = sr.readout().amplitude_a / sr.config.samples_per_period();
+                let current = i + half_step;
+                y = 1.0
+                    + 0.36 * libm::cosf(omega * current - 0.4)
+                    + 0.05 * libm::cosf(4.0 * omega * current + 0.7);
+            }
+            let r = *sr.readout();
+            assert!(
+                (r.amplitude_a / a0 - 1.0).abs() < 0.01,
+                "{averaging:?}: {r:?}"
+            );
+            r.statistics.harmonics
+        };
+        let boxcar = run(Averaging::Boxcar);
+        let lowpass = run(Averaging::Lowpass);
+        assert!(boxcar.z[3].norm() > 0.04, "{boxcar:?}");
+        let d = (boxcar.z[3] - lowpass.z[3]).norm();
+        assert!(d < 0.05 * 0.05, "4f: {boxcar:?} vs {lowpass:?}");
+    }
+
     /// The flight part of the response's delay scales with 1/a0 (a0 ∝ the beam speed): with
     /// the delay configured at a reference amplitude of 0.6 A and a0 = 0.5 A, the instrument's
     /// delay is `fixed + (τ − fixed) · 0.6/0.5`; the controller, following the time of flight,
