@@ -102,12 +102,29 @@ pub fn fit_period(
         }
     }
     let inv = invert(&n)?;
-    let beta: [f32; 4] = core::array::from_fn(|q| (0..4).map(|r| inv[q][r] * b[r]).sum());
+    // β = N⁻¹ b, then once refined by the same solve of the residual's normal equations,
+    // `β += N⁻¹ AᵀW(z − Aβ)`: the normal equations square the columns' condition (the
+    // x column and W's are close to parallel when W is near real or imaginary), and in
+    // f32 the first solve alone leaves errors up to 2e-6 rad in a noiseless period's δ
+    // (after the refinement: f32's last bit, as a solve in f64 gives).
+    let mut beta: [f32; 4] = core::array::from_fn(|q| (0..4).map(|r| inv[q][r] * b[r]).sum());
     let mut rss = 0.0f32;
-    for k in 0..STATISTICS {
-        let fitted: f32 = (0..4).map(|q| beta[q] * col(q, k)).sum();
-        let r = z[k] - fitted;
-        rss += WHITE_WEIGHTS[k] * r * r;
+    for pass in 0..2 {
+        let mut ar = [0.0f32; 4];
+        rss = 0.0;
+        for k in 0..STATISTICS {
+            let fitted: f32 = (0..4).map(|q| beta[q] * col(q, k)).sum();
+            let r = z[k] - fitted;
+            rss += WHITE_WEIGHTS[k] * r * r;
+            for (q, ar) in ar.iter_mut().enumerate() {
+                *ar += WHITE_WEIGHTS[k] * col(q, k) * r;
+            }
+        }
+        if pass == 0 {
+            for (q, beta) in beta.iter_mut().enumerate() {
+                *beta += (0..4).map(|r| inv[q][r] * ar[r]).sum::<f32>();
+            }
+        }
     }
     let fit = PeriodFit {
         c_prime: beta[0],

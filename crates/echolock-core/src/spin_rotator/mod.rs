@@ -304,10 +304,13 @@ mod tests {
                     ..s
                 };
                 let r = run_ideal(&st, a0, delta, 200 * 80);
-                // Noiseless, the last period's read-out is off by at most 1.1e-4 (a/a0),
-                // 1.6e-4 (|P|) and 2.5e-4 rad (δ) over these 32 runs (f32 arithmetic and the
-                // filter's finite convergence); the bounds are 4–5× that, so that a lock-in
-                // reference shifted by 0.0005 turn (3.1 mrad) fails here.
+                // Noiseless, the last period's read-out is off by at most 2.1e-5 (a/a0),
+                // 5.4e-7 (|P|) and 7.7e-7 rad (δ) over these 32 runs (measured 2026-12-18).
+                // The bounds are loose: this instrument reads a continuous ramp, whose
+                // periods that change the offset's sign the model reads 1.4e-4 rad off (see
+                // `tests/readout_phase.rs`, which pins every period to 1e-6 rad on the
+                // sampled identity response); a lock-in reference shifted by 0.0005 turn
+                // (3.1 mrad) fails here too.
                 assert!(
                     (r.amplitude_a / a0 - 1.0).abs() < 5e-4,
                     "δ={delta} start={start}: a/a0={}",
@@ -1096,8 +1099,19 @@ mod tests {
             (step_a0 + 40..end),
         ];
         let mut last = *sr.readout();
+        let mut restarts = 0;
+        let mut p_ref_n = 0;
         inst.run(&mut sr, end, a0, pol, |sr, k| {
             let r = *sr.readout();
+            // The polarisation reference is not restarted while the sample stays as it is
+            // (a false alarm about once in 10⁷ periods; its CUSUM compares each period
+            // with the reference's variance `σ²(1 + 1/n)` of their difference).
+            let n = sr.state.p_ref_n;
+            let steady = (60..step_pol).contains(&k) || (step_pol + 4..step_a0).contains(&k);
+            if steady && n < p_ref_n {
+                restarts += 1;
+            }
+            p_ref_n = n;
             if (80..step_pol).contains(&k) {
                 let v = r.statistics.noise_variance as f64;
                 noise.0 += v;
@@ -1147,6 +1161,7 @@ mod tests {
             assert!((mean - p).abs() < 4.0 * se, "|P| {mean} vs {p} (se {se})");
         }
         assert!(tracking_through_the_change);
+        assert_eq!(restarts, 0);
         for l in locked {
             assert_eq!(l.0, l.1, "{locked:?}");
         }

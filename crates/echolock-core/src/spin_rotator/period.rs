@@ -33,6 +33,9 @@ const RESIDUAL_CUSUM_LIMIT: f32 = 20.0;
 /// the previous ramp ended `Δa` lower than the model's periodic one, and only its end is
 /// still in the response's memory.
 const AMPLITUDE_CHANGE_WEIGHT: f32 = 1.0;
+/// Passes of the acquisition's removal of the transient from the period's `W` (each
+/// multiplies the error by the transient's share of the 1f, a few per cent).
+const TRANSIENT_PASSES: usize = 2;
 /// Estimator uncertainty (relative) below which a period enters the window read-out.
 const WINDOW_UNCERTAINTY: f32 = 0.01;
 
@@ -167,22 +170,32 @@ impl SpinRotatorConfig {
         log_a: f32,
     ) {
         let c_ref = Self::level_reference(st, h);
-        let pol = self.period_polarisation(st, h, o.phase_rad);
-        let (c_prime, w) = pol
-            .as_ref()
-            .map_or((0.0, Cf32::default()), |q| (q.c_prime, q.w));
-        // The detector takes the measured 1f and 2f values (it compensates the 1f → 2f lag
-        // itself) and the coil-side phase, less the transient of the period's change of
-        // amplitude and offset (after a Newton step of tens of per cent the previous ramp
-        // ended a radian away from where the periodic signal the detector assumes would
-        // have: uncorrected, the step's error reads about 0.3 of the step larger).
+        // The period's polarisation and the detector's 1f and 2f without the transient of
+        // the period's change of amplitude and offset (after a Newton step of tens of per
+        // cent the previous ramp ended a radian away from where the periodic signal the
+        // detector assumes would have: uncorrected, the step's error reads about 0.3 of the
+        // step larger, and a 5 % step moves the period's |P| by 2 %). The transient is
+        // linear in the period's `W`, which is measured with it: `W` from the statistics
+        // as they are, then again with that `W`'s transient removed, twice (off by the
+        // transient's
+        // share to the power of the passes plus one: 2e-6 of |P| after a 5 % step).
+        let mut pol = self.period_polarisation(st, h, o.phase_rad);
         let mut x = [p.averages.x[0], p.averages.x[1]];
         if !o.history.is_none() {
+            for _ in 0..TRANSIENT_PASSES {
+                let Some(q) = &pol else { break };
+                let t = st.model.transient(q.w, &o.history);
+                pol = self.period_polarisation(st, &without_transient(h, &t), o.phase_rad);
+            }
+            let w = pol.as_ref().map_or(Cf32::default(), |q| q.w);
             let t = st.model.transient(w, &o.history);
             let hc = &st.harmonic_correction;
             x[0] = x[0] - Cf32::new(t[1], t[2]) / hc[0];
             x[1] = x[1] - Cf32::new(t[3], t[4]) / hc[1];
         }
+        let (c_prime, w) = pol
+            .as_ref()
+            .map_or((0.0, Cf32::default()), |q| (q.c_prime, q.w));
         let e = self
             .detector
             .process(&mut st.detector, (c_prime, x[0], x[1], cos_2delta(w)));
@@ -193,11 +206,7 @@ impl SpinRotatorConfig {
         };
         st.readout.error = e;
         st.readout.amplitude_error = -e;
-        let z1 = h.z[0].norm();
-        let dominant = (2..=4)
-            .filter(|&n| h.z[n - 1].norm() > 2.0 * z1)
-            .max_by(|&a, &b| h.z[a - 1].norm().total_cmp(&h.z[b - 1].norm()));
-        if let Some(n) = dominant {
+        if let Some(n) = dominant_harmonic(h) {
             st.acquisition_log_amplitude = log_a - libm::logf(n as f32);
             st.lock_count = 0;
         } else {
@@ -223,11 +232,7 @@ impl SpinRotatorConfig {
         if st.lock_count >= self.lock_periods {
             // Hand over: the acquisition's estimate, with a variance of at least the
             // tolerance squared and at least what the acquisition's gain leaves of the noise.
-            let g = self.gain_acquisition;
-            let r = fit.map_or(0.0, |f| {
-                st.noise_var * f.variance_per_noise * self.noise_correlation
-            });
-            let p0 = (self.lock_tolerance * self.lock_tolerance).max(g / (2.0 - g) * r);
+            let p0 = self.handover_variance(st.noise_var, fit.as_ref());
             let m = fit
                 .filter(|_| st.noise_n > 0)
                 .map(|f| self.measurement(st, f, o, log_a));
@@ -253,6 +258,19 @@ impl SpinRotatorConfig {
             st.residual_cusum = 0.0;
             st.lock_count = 0;
         }
+    }
+
+    /// The tracker's prior variance at the hand-over: at least the lock tolerance squared,
+    /// and at least the variance the acquisition's smoothing `z̄ ← z̄ + g (z − z̄)` leaves of
+    /// the periods' measurement noise `r` in its steady state, `Σ_k g² (1 − g)^{2k} r =
+    /// g r / (2 − g)` (`r` the period fit's amplitude variance at the noise `noise_var`; 0
+    /// without a fit).
+    fn handover_variance(&self, noise_var: f32, fit: Option<&PeriodFit>) -> f32 {
+        let g = self.gain_acquisition;
+        let r = fit.map_or(0.0, |f| {
+            noise_var * f.variance_per_noise * self.noise_correlation
+        });
+        (self.lock_tolerance * self.lock_tolerance).max(g / (2.0 - g) * r)
     }
 
     /// A tracking step: the period's amplitude error by least squares into the tracker; an
@@ -572,6 +590,23 @@ impl SpinRotatorConfig {
     }
 }
 
+/// The corrected statistics `h` less a transient `t` (as nine reals, per the unit of `W`).
+fn without_transient(h: &Harmonics, t: &[f32; crate::sawtooth_model::STATISTICS]) -> Harmonics {
+    Harmonics {
+        dc: h.dc - t[0],
+        z: core::array::from_fn(|n| h.z[n] - Cf32::new(t[2 * n + 1], t[2 * n + 2])),
+    }
+}
+
+/// The harmonic `n` of 2–4 whose amplitude exceeds twice the 1f's and is the largest such,
+/// if any: the spin turns about `n` times per period (the amplitude is `n a0`).
+fn dominant_harmonic(h: &Harmonics) -> Option<usize> {
+    let z1 = h.z[0].norm();
+    (2..=4)
+        .filter(|&n| h.z[n - 1].norm() > 2.0 * z1)
+        .max_by(|&a, &b| h.z[a - 1].norm().total_cmp(&h.z[b - 1].norm()))
+}
+
 /// `cos 2δ = (re² − im²)/|a|²` without trigonometry.
 #[inline]
 fn cos_2delta(a: Cf32) -> f32 {
@@ -580,5 +615,358 @@ fn cos_2delta(a: Cf32) -> f32 {
         (a.re * a.re - a.im * a.im) / n
     } else {
         0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::SpinRotator;
+    use super::super::settings::{InstrumentSettings, SpinRotatorSettings};
+    use super::super::state::PeriodAverages;
+    use super::*;
+    use crate::guard::InputGuard;
+    use core::f32::consts::PI;
+
+    /// The default controller on an instrument of wavelength spread `spread_rel`.
+    fn controller(spread_rel: f32) -> SpinRotator {
+        let i = InstrumentSettings {
+            wavelength_spread_rel: spread_rel,
+            background_v: 0.2,
+            ..Default::default()
+        };
+        SpinRotator::new(&SpinRotatorSettings::default(), &i, InputGuard::UNBOUNDED).unwrap()
+    }
+
+    /// A period exactly as the statistics' model has it at `x = 0` (the amplitude `a_a` is
+    /// a0): level `c`, sample polarisation `p`, centre offset `offset_a`, the offset and
+    /// the amplitude changed at its start by `offset_change_a` and `amplitude_change_a`
+    /// (the transient they leave through the response in the statistics), the averages as
+    /// measured (before the response correction). Sets the model's centre phase.
+    fn model_period(
+        sr: &mut SpinRotator,
+        c: f32,
+        p: Cf32,
+        a_a: f32,
+        offset_a: f32,
+        offset_change_a: f32,
+        amplitude_change_a: f32,
+    ) -> Pending {
+        let phi = PI * offset_a / a_a;
+        let history = OffsetHistory {
+            change_rad: PI / a_a * (offset_change_a + AMPLITUDE_CHANGE_WEIGHT * amplitude_change_a),
+            flip_rad: 0.0,
+            periods_since_flip: 0,
+        };
+        let st = &mut sr.state;
+        st.model.set_centre_phase(phi);
+        let m = st
+            .model
+            .mean(p * Cf32::from_polar(1.0, -phi), phi, &history);
+        let hc = st.harmonic_correction;
+        Pending {
+            averages: PeriodAverages {
+                c: c * m[0] + sr.config.background,
+                x: core::array::from_fn(|n| Cf32::new(c * m[2 * n + 1], c * m[2 * n + 2]) / hc[n]),
+            },
+            valid: true,
+            amplitude_a: a_a,
+            offset_a,
+            offset_change_a,
+            amplitude_change_a,
+            offset_flip_a: 0.0,
+            periods_since_flip: 0,
+        }
+    }
+
+    /// An acquisition period whose statistics are the model's at `x = 0`, after the
+    /// amplitude changed at its start by ±5 % (the transient the change leaves through the
+    /// default response, a delay and two poles, is in the statistics): its polarisation is
+    /// the sample's and its level `C`, and the detector's error the same as without the
+    /// change, once the transient is removed. (Measured 2026-12-18: |P| to 2e-7, δ to
+    /// 6e-7 rad, the error equal to f32's last bit; left in, the transient moves |P| by 2 %
+    /// and the error by 1e-4, and the removal's first pass alone leaves 5e-5 of |P|.) The
+    /// error itself, −1.4e-4, is the detector's at this 1 % wavelength spread, whose
+    /// envelope it leaves out.
+    #[test]
+    fn acquisition_reads_a_model_period_with_its_transient_removed() {
+        let p = Cf32::from_polar(0.36, 0.4);
+        let (c, a) = (1.3f32, 0.5f32);
+        let mut errors = [0.0f32; 3];
+        for (k, change) in [0.0f32, 0.05, -0.05].into_iter().enumerate() {
+            let mut sr = controller(0.01);
+            let pending = model_period(&mut sr, c, p, a, 0.0, 0.0, change * a);
+            sr.config.process_period(&mut sr.state, &pending);
+            let r = &sr.state.readout;
+            errors[k] = r.error;
+            assert!(!r.tracking);
+            assert!((r.polarisation - 0.36).abs() < 2e-6, "{change}: {r:?}");
+            assert!((r.phase_rad - 0.4).abs() < 5e-6, "{change}: {r:?}");
+            assert!((r.a - p.scale(c)).norm() < 5e-6, "{change}: {r:?}");
+        }
+        assert!(errors[0].abs() < 2e-4, "{errors:?}");
+        assert!(
+            errors.iter().all(|e| (e - errors[0]).abs() < 1e-6),
+            "{errors:?}"
+        );
+    }
+
+    /// The period's polarisation from its level and 1f alone removes the envelope's part of
+    /// the level, `Re(W̄ E_1)` with the moments of the period's centre-phase sign: on an
+    /// instrument with a 5 % wavelength spread (|Re(W̄ E_1)| ≈ 3e-4 and 1e-3 of the level at
+    /// ∓π/4 for |P| = 0.36) `p` and `C′` are the model's to 1e-5, where the term's sign
+    /// reversed, or the other sign's moments, is ≥ 20 times that.
+    #[test]
+    fn period_polarisation_removes_the_envelope_s_level() {
+        let (c, a) = (1.3f32, 0.5f32);
+        let p = Cf32::from_polar(0.36, 0.4);
+        for offset in [-0.25f32 * a, 0.25 * a] {
+            let mut sr = controller(0.05);
+            let pending = model_period(&mut sr, c, p, a, offset, 0.0, 0.0);
+            let phi = PI * offset / a;
+            let h = sr.config.corrected(&sr.state, &pending);
+            let q = sr.config.period_polarisation(&sr.state, &h, phi).unwrap();
+            assert!((q.p - p).norm() < 1e-5, "{offset}: {:?}", q.p);
+            assert!(
+                (q.c_prime / c - 1.0).abs() < 1e-5,
+                "{offset}: {}",
+                q.c_prime
+            );
+            let model = &sr.state.model;
+            let w = p * Cf32::from_polar(1.0, -phi);
+            for negative in [false, true] {
+                let e1 = model.envelope_moment(1, negative);
+                let term = (w.conj() * e1).re;
+                let other = (w.conj() * model.envelope_moment(1, !negative)).re;
+                assert!(
+                    term.abs() > 2e-4 && (term - other).abs() > 2e-4,
+                    "{term} {other}"
+                );
+            }
+        }
+    }
+
+    /// The n-th harmonic dominates when it exceeds twice the 1f; of several, the largest.
+    #[test]
+    fn dominant_harmonic_is_the_largest_beyond_twice_the_first() {
+        let h = |z: [f32; 4]| Harmonics {
+            dc: 1.0,
+            z: z.map(|v| Cf32::new(0.6 * v, -0.8 * v)),
+        };
+        assert_eq!(dominant_harmonic(&h([0.3, 0.5, 0.2, 0.1])), None);
+        assert_eq!(dominant_harmonic(&h([0.1, 0.19, 0.19, 0.19])), None);
+        assert_eq!(dominant_harmonic(&h([0.1, 0.5, 0.3, 0.05])), Some(2));
+        assert_eq!(dominant_harmonic(&h([0.1, 0.3, 0.5, 0.05])), Some(3));
+        assert_eq!(dominant_harmonic(&h([0.1, 0.3, 0.05, 0.5])), Some(4));
+        assert_eq!(dominant_harmonic(&h([0.1, 0.4, 0.5, 0.3])), Some(3));
+        assert_eq!(dominant_harmonic(&h([0.0, 0.0, 0.0, 1e-3])), Some(4));
+    }
+
+    /// The hand-over's prior variance: the tolerance squared, or the acquisition smoothing's
+    /// steady-state variance of the periods' noise, summed as a series here.
+    #[test]
+    fn handover_variance_is_the_smoothing_s_steady_state() {
+        let mut sr = controller(0.01);
+        // (Boxcar lock-ins' noise is white, a correlation of 1: a low-pass's is not.)
+        sr.config.noise_correlation = 1.7;
+        let cfg = &sr.config;
+        let tol2 = cfg.lock_tolerance * cfg.lock_tolerance;
+        let fit = PeriodFit {
+            variance_per_noise: 3.0,
+            ..Default::default()
+        };
+        assert_eq!(cfg.handover_variance(0.5, None), tol2);
+        assert_eq!(cfg.handover_variance(1e-9, Some(&fit)), tol2);
+        for noise_var in [0.01f32, 0.2] {
+            let r = noise_var as f64 * 3.0 * cfg.noise_correlation as f64;
+            let g = cfg.gain_acquisition as f64;
+            let steady: f64 = (0..10_000).map(|k| g * g * (1.0 - g).powi(2 * k) * r).sum();
+            let want = steady.max(tol2 as f64);
+            assert!(steady > 2.0 * tol2 as f64, "{steady} {tol2}");
+            let got = cfg.handover_variance(noise_var, Some(&fit)) as f64;
+            assert!((got / want - 1.0).abs() < 1e-5, "{got} {want}");
+        }
+    }
+
+    /// A controller acquiring a period from the hand-over, with the references of the
+    /// sample's `p` and level `c` and a noise estimate of `noise_n` periods at σ² = 1e-6.
+    fn one_period_from_the_hand_over(noise_n: u32, p: Cf32, c: f32) -> SpinRotator {
+        let mut sr = controller(0.01);
+        let st = &mut sr.state;
+        st.lock_count = sr.config.lock_periods - 1;
+        (st.p_ref, st.p_ref_n, st.c_ref, st.c_ref_n) = (p, 4, c, 4);
+        st.noise_var = 1e-6;
+        st.noise_n = noise_n;
+        sr
+    }
+
+    /// The hand-over's tracker starts from the acquisition's prior and takes the period's
+    /// own measurement (its variance then well below the prior's, the period's amplitude
+    /// variance at σ² = 1e-6 about 1e-3 of it), whether or not the noise was known
+    /// before: the hand-over period's own residual (within the lock tolerance) gives it.
+    #[test]
+    fn the_hand_over_takes_its_period_s_measurement() {
+        let p = Cf32::from_polar(0.36, 0.4);
+        for noise_n in [0u32, 1, 5] {
+            let mut sr = one_period_from_the_hand_over(noise_n, p, 1.3);
+            let pending = model_period(&mut sr, 1.3, p, 0.5, 0.0, 0.0, 0.0);
+            sr.config.process_period(&mut sr.state, &pending);
+            let st = &sr.state;
+            assert_eq!(st.mode, Mode::Tracking);
+            let prior = sr.config.lock_tolerance * sr.config.lock_tolerance;
+            let v = st.tracker.variance();
+            assert!(v < 1e-2 * prior, "{noise_n}: {v} {prior}");
+            assert!(st.noise_n > noise_n);
+        }
+    }
+
+    /// A tracking period goes to the window read-out only with a fit, a noise estimate,
+    /// and the estimate of a0 precise to 1 % before it (`WINDOW_UNCERTAINTY`).
+    #[test]
+    fn a_period_is_usable_only_with_a_precise_estimate_and_a_noise_estimate() {
+        let p = Cf32::from_polar(0.36, 0.4);
+        let (c, a) = (1.3f32, 0.5f32);
+        for (variance, noise_n, usable) in [
+            (1e-6f32, 32u32, true),
+            (0.9e-4, 32, true),
+            (1.1e-4, 32, false),
+            (1e-3, 32, false),
+            (1e-6, 0, false),
+        ] {
+            let mut sr = controller(0.01);
+            let st = &mut sr.state;
+            st.mode = Mode::Tracking;
+            st.tracker = AmplitudeTrackerState::start(libm::logf(a), variance, None);
+            st.p_ref = p;
+            st.p_ref_n = 64;
+            st.c_ref = c;
+            st.c_ref_n = 16;
+            st.noise_var = 1e-6;
+            st.noise_n = noise_n;
+            let pending = model_period(&mut sr, c, p, a, 0.0, 0.0, 0.0);
+            sr.config.process_period(&mut sr.state, &pending);
+            let r = &sr.state.readout;
+            assert!(r.tracking, "{r:?}");
+            assert_eq!(r.statistics.usable, usable, "{variance} {noise_n}: {r:?}");
+        }
+    }
+
+    /// The response corrections follow the estimated a0 once it has moved by 0.1 % from
+    /// where they were last computed, the model's offset transient (costly) once by 0.3 %;
+    /// below, nothing is recomputed; while acquiring, nothing follows.
+    #[test]
+    fn the_time_of_flight_is_followed_after_a_move_only() {
+        let i = InstrumentSettings {
+            response_reference_amplitude_a: 0.6,
+            response_fixed_delay_s: 1e-3,
+            ..Default::default()
+        };
+        let s = SpinRotatorSettings::default();
+        let reference = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
+        let a_ref = reference.config.reference_amplitude_a;
+        assert!(a_ref > 0.0 && reference.state.response_amplitude_a == a_ref);
+        for (moved, corrections, transient) in [
+            (0.0f32, false, false),
+            (5e-4, false, false),
+            (-8e-4, false, false),
+            (2e-3, true, false),
+            (-2.5e-3, true, false),
+            (5e-3, true, true),
+            (-4e-3, true, true),
+        ] {
+            let mut sr = reference;
+            let a0 = a_ref * (1.0 + moved);
+            sr.state.tracker = AmplitudeTrackerState::start(libm::logf(a0), 1e-6, None);
+            let acquiring = sr.state;
+            sr.config.follow_time_of_flight(&mut sr.state);
+            assert_eq!(sr.state, acquiring, "acquiring, {moved}");
+            sr.state.mode = Mode::Tracking;
+            let before = sr.state;
+            sr.config.follow_time_of_flight(&mut sr.state);
+            let st = &sr.state;
+            assert_eq!(
+                st.harmonic_correction != before.harmonic_correction,
+                corrections,
+                "{moved}"
+            );
+            assert_eq!(
+                st.detector.lag_compensation != before.detector.lag_compensation,
+                corrections,
+                "{moved}"
+            );
+            assert_eq!(st.model != before.model, transient, "{moved}");
+            if corrections {
+                assert!((st.response_amplitude_a / a0 - 1.0).abs() < 1e-6, "{moved}");
+            }
+            if transient {
+                assert!(
+                    (st.transient_amplitude_a / a0 - 1.0).abs() < 1e-6,
+                    "{moved}"
+                );
+            }
+        }
+    }
+
+    /// A tracking period whose statistics are the model's (no response, no envelope, at
+    /// either sign of the centre offset, for 16 phases) reads the sample's δ and |P| to
+    /// f32's last bits and x̂ = 0 to 1e-9: the fit's solve is refined once (measured
+    /// 2026-12-18: δ 6e-8 rad, |P| 6e-8, x̂ 3e-12; the first solve alone leaves δ 1.8e-6
+    /// rad, |P| 1.3e-6 and x̂ 2.9e-6 where the lock-in-frame W is near real).
+    #[test]
+    fn a_model_period_s_fit_is_exact_to_rounding() {
+        use crate::response::ResponseSource;
+        let (c, a) = (1.0f32, 0.5f32);
+        let settings = SpinRotatorSettings {
+            response: ResponseSource::None,
+            envelope_correction: false,
+            ..Default::default()
+        };
+        for k in 0..16 {
+            let delta = k as f32 * core::f32::consts::TAU / 16.0 - 3.0;
+            let p = Cf32::from_polar(0.36, delta);
+            for offset in [-0.25f32 * a, 0.25 * a] {
+                let mut sr = SpinRotator::new(
+                    &settings,
+                    &InstrumentSettings::default(),
+                    InputGuard::UNBOUNDED,
+                )
+                .unwrap();
+                let st = &mut sr.state;
+                st.mode = Mode::Tracking;
+                st.tracker = AmplitudeTrackerState::start(libm::logf(a), 1e-8, None);
+                (st.p_ref, st.p_ref_n, st.c_ref, st.c_ref_n) = (p, 64, c, 16);
+                (st.noise_var, st.noise_n) = (1e-8, 32);
+                let pending = model_period(&mut sr, c, p, a, offset, 0.0, 0.0);
+                sr.config.process_period(&mut sr.state, &pending);
+                let r = &sr.state.readout;
+                let dd = libm::remainderf(r.phase_rad - delta, core::f32::consts::TAU);
+                assert!(dd.abs() < 2e-7, "δ {delta} offset {offset}: {dd}");
+                assert!((r.polarisation - 0.36).abs() < 1.2e-7, "{r:?}");
+                assert!(r.amplitude_error.abs() < 1e-9, "{r:?}");
+            }
+        }
+    }
+
+    /// An acquisition period run at `1 + x` of a0 (the model's statistics to first order,
+    /// `mean + x ∂/∂x`) reads the amplitude error `x` (the detector's error `−x`), to the
+    /// linearisation's O(x²) and the detector's own error (measured 2026-12-18: 1.5e-4 off
+    /// at x = ±1 %, the slope 1.5 % high; a Newton step's error, which the next corrects).
+    #[test]
+    fn acquisition_reads_the_amplitude_error() {
+        let p = Cf32::from_polar(0.36, 0.4);
+        let (c, a) = (1.3f32, 0.5f32);
+        for x in [0.01f32, -0.01] {
+            let mut sr = controller(0.01);
+            let mut pending = model_period(&mut sr, c, p, a, 0.0, 0.0, 0.0);
+            let col = sr.state.model.x_column(p, 0.0);
+            let hc = sr.state.harmonic_correction;
+            pending.averages.c += c * x * col[0];
+            for (n, v) in pending.averages.x.iter_mut().enumerate() {
+                *v = *v + Cf32::new(c * x * col[2 * n + 1], c * x * col[2 * n + 2]) / hc[n];
+            }
+            sr.config.process_period(&mut sr.state, &pending);
+            let r = &sr.state.readout;
+            assert!((r.amplitude_error - x).abs() < 5e-4, "{x}: {r:?}");
+            assert_eq!(r.error, -r.amplitude_error);
+        }
     }
 }
