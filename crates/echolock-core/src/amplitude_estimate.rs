@@ -54,6 +54,24 @@ pub struct PeriodFit {
     pub covariance_per_noise: [[f32; 4]; 4],
 }
 
+impl PeriodFit {
+    /// The variance of a component of the polarisation `p = W e^{iφ} / C′`, per `σ²` (the
+    /// mean of the two): `W`'s and `C′`'s uncertainties and their covariance propagated,
+    /// `J Σ Jᵀ` with `∂(W/C′)/∂C′ = −W/C′²` (the rotation keeps the variance).
+    pub fn sample_polarisation_variance_per_noise(&self) -> f32 {
+        let s = &self.covariance_per_noise;
+        let c = self.c_prime;
+        let mut sum = 0.0f32;
+        for (k, wk) in [(1usize, self.w.re), (2, self.w.im)] {
+            // J = [−W_k/C′², δ_{1k}/C′, δ_{2k}/C′] over (C′, Re W, Im W).
+            let j0 = -wk / (c * c);
+            let jk = 1.0 / c;
+            sum += j0 * j0 * s[0][0] + 2.0 * j0 * jk * s[0][k] + jk * jk * s[k][k];
+        }
+        0.5 * sum
+    }
+}
+
 /// The columns of the model that do not depend on the references: `e_0`, `L(1)`, `L(i)`,
 /// from the model's mean per unit `C′` at `w = 0`, `1` and `i`.
 pub fn level_columns(

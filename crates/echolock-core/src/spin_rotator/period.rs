@@ -435,10 +435,7 @@ impl SpinRotatorConfig {
         if st.p_ref_n == 0 || st.noise_n == 0 {
             return false;
         }
-        let var = st.noise_var * f.polarisation_variance_per_noise / (q.c_prime * q.c_prime)
-            * (1.0 + 1.0 / st.p_ref_n as f32)
-            * self.noise_correlation;
-        let v = (q.p - st.p_ref).norm_sqr() / (2.0 * var);
+        let v = self.polarisation_departure(st, q, f);
         if !v.is_finite() {
             return false;
         }
@@ -449,6 +446,25 @@ impl SpinRotatorConfig {
             return true;
         }
         false
+    }
+
+    /// `v = |p − p_ref|² / (2 var)`, the period's departure from the polarisation
+    /// reference: `var` the variance of a component of `p − p_ref`, the period's own
+    /// (`σ²` times the fit's, `W`'s and `C′`'s uncertainty propagated to `p = W/C′`) and
+    /// the reference's, a mean of `n` such periods, `var = σ_p² (1 + 1/n)`. While the
+    /// sample is unchanged `v` is exponential, mean 1. (`W`'s variance alone over `C′²`
+    /// left out `C′`'s and made the mean 1.22 at the default instrument.)
+    fn polarisation_departure(
+        &self,
+        st: &SpinRotatorState,
+        q: &PeriodPolarisation,
+        f: &PeriodFit,
+    ) -> f32 {
+        let var = st.noise_var
+            * f.sample_polarisation_variance_per_noise()
+            * (1.0 + 1.0 / st.p_ref_n as f32)
+            * self.noise_correlation;
+        (q.p - st.p_ref).norm_sqr() / (2.0 * var)
     }
 
     /// Running means of the polarisation and the level.
@@ -847,6 +863,11 @@ mod tests {
             let r = &sr.state.readout;
             assert!(r.tracking, "{r:?}");
             assert_eq!(r.statistics.usable, usable, "{variance} {noise_n}: {r:?}");
+            assert_eq!(r.statistics.reference_level, c);
+            assert!(
+                (r.statistics.background_rel - 0.2 / c).abs() < 1e-7,
+                "{r:?}"
+            );
         }
     }
 
@@ -967,6 +988,107 @@ mod tests {
             let r = &sr.state.readout;
             assert!((r.amplitude_error - x).abs() < 5e-4, "{x}: {r:?}");
             assert_eq!(r.error, -r.amplitude_error);
+        }
+    }
+
+    /// The polarisation CUSUM's statistic is normalised: with the periods' statistics
+    /// noisy as the fit assumes (white in the corrected statistics, as counting noise
+    /// before the detector's poles is: σ² per harmonic component, σ²/2 for the level; no
+    /// response, so that the corrections do not colour it; a noise correlation of 1.6 in
+    /// the configuration and σ²/1.6 in the estimate, so that their product is the noise),
+    /// the reference the mean of `n` = 1 or 3 such periods, `v` has mean 1 (an exponential
+    /// variable): 4 000 periods each, within 3 of the Monte Carlo's errors (1/√4000 =
+    /// 1.6 %, so 4.7 %; measured 1.000 and 0.994; W's variance alone, without C′'s, gave
+    /// 1.22). Without a reference, or a noise estimate, there is no test and the CUSUM
+    /// stays as it is.
+    #[test]
+    fn the_polarisation_departure_has_mean_one_without_a_change() {
+        let (c, a, sigma) = (1.3f32, 0.5f32, 0.01f32);
+        let p = Cf32::from_polar(0.36, 0.4);
+        let settings = SpinRotatorSettings {
+            response: crate::response::ResponseSource::None,
+            ..Default::default()
+        };
+        let i = InstrumentSettings {
+            background_v: 0.2,
+            ..Default::default()
+        };
+        let mut sr = SpinRotator::new(&settings, &i, InputGuard::UNBOUNDED).unwrap();
+        sr.config.noise_correlation = 1.6;
+        let mut seed = 7u64;
+        let mut gauss = || {
+            let mut u = || {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((seed >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            let (x, y) = (u(), u());
+            (libm::sqrt(-2.0 * libm::log(x)) * libm::cos(core::f64::consts::TAU * y)) as f32
+        };
+        let offset = 0.25 * a;
+        let clean = model_period(&mut sr, c, p, a, offset, 0.0, 0.0);
+        let rot = Cf32::from_polar(1.0, PI * offset / a);
+        let o = Offset {
+            phase_rad: PI * offset / a,
+            history: OffsetHistory::default(),
+        };
+        let mut noisy = || {
+            let mut pending = clean;
+            pending.averages.c += sigma / core::f32::consts::SQRT_2 * gauss();
+            for x in pending.averages.x.iter_mut() {
+                *x = *x + Cf32::new(sigma * gauss(), sigma * gauss());
+            }
+            pending
+        };
+        let st0 = {
+            let st = &mut sr.state;
+            st.mode = Mode::Tracking;
+            (st.p_ref, st.c_ref, st.c_ref_n) = (p, c, 16);
+            (st.noise_var, st.noise_n) = (sigma * sigma / 1.6, 32);
+            *st
+        };
+        let cfg = sr.config;
+        for n in [1u32, 3] {
+            let trials = 4000;
+            let mut sum = 0.0f64;
+            for _ in 0..trials {
+                let mut st = st0;
+                let mut fitted = || {
+                    let h = cfg.corrected(&st, &noisy());
+                    let f = cfg.fit(&st, &h, o, c).unwrap();
+                    (SpinRotatorConfig::fitted_polarisation(&f, rot).unwrap(), f)
+                };
+                let mut reference = Cf32::default();
+                for _ in 0..n {
+                    reference = reference + fitted().0.p.scale(1.0 / n as f32);
+                }
+                let (q, f) = fitted();
+                st.p_ref = reference;
+                st.p_ref_n = n;
+                sum += cfg.polarisation_departure(&st, &q, &f) as f64;
+            }
+            let mean = sum / trials as f64;
+            assert!(
+                (mean - 1.0).abs() < 3.0 / libm::sqrt(trials as f64),
+                "n {n}: {mean}"
+            );
+        }
+        // No reference, or no noise estimate: no test.
+        let q = PeriodPolarisation {
+            p: p.scale(2.0),
+            c_prime: c,
+            w: p,
+        };
+        let f = PeriodFit {
+            polarisation_variance_per_noise: 1.0,
+            ..Default::default()
+        };
+        for (p_ref_n, noise_n) in [(0u32, 32u32), (8, 0)] {
+            let mut st = st0;
+            (st.p_ref_n, st.noise_n, st.p_ref_cusum) = (p_ref_n, noise_n, 5.0);
+            assert!(!cfg.polarisation_changed(&mut st, &q, &f));
+            assert_eq!(st.p_ref_cusum, 5.0);
         }
     }
 }
