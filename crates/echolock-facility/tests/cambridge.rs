@@ -62,6 +62,15 @@ fn reduction_matches_the_facility_to_1e_9() {
                 g.pmag.value
             );
             assert!(g.max() <= 1e-9, "{export} {label}: {g:?}");
+            // What the README states (worst 2.1e-15 and 1.3e-14, the facility's own rounding
+            // against ours): deterministic, so asserted to within 2.5× of it, room for a
+            // different summation order but not for a change of the algebra (≥ 1e-12).
+            let stated = if export.ends_with("018713") {
+                2.1e-15
+            } else {
+                1.3e-14
+            };
+            assert!(g.max() <= 2.5 * stated, "{export} {label}: {:.1e}", g.max());
             let sets: usize = m.loops.iter().map(|l| l.sets.len()).sum();
             assert_eq!(g.compared, sets);
             // The file's own stored results agree too.

@@ -136,6 +136,10 @@ fn raw_ir111_fits_match_scipy() {
         "Ir(111) 125 K, 14 files, unweighted and weighted: worst relative difference from scipy: α {:.1e}, α half-width {:.1e}",
         worst.0, worst.1
     );
+    // The README's "agreeing with scipy to 1e-7" (measured 7.9e-8 and 2.0e-8): both sides are
+    // deterministic (fixed files, the golden file fixed), so this is what the two optimisers'
+    // stopping points leave, not a statistic; 1e-4 and 1e-3 per file are the acceptance.
+    assert!(worst.0 <= 1e-7 && worst.1 <= 1e-7, "{worst:?}");
 }
 
 #[test]
@@ -189,6 +193,8 @@ fn processed_grni_fits_match_scipy() {
         "GrNi, 15 files above their cutoff: worst relative difference from scipy: α {:.1e}, α half-width {:.1e}",
         worst.0, worst.1
     );
+    // The README's 1e-7 (measured 3.0e-8 and 2.6e-8), as for the raw files.
+    assert!(worst.0 <= 1e-7 && worst.1 <= 1e-7, "{worst:?}");
 }
 
 #[test]
@@ -220,8 +226,18 @@ fn chudley_elliott_of_the_125k_series_matches_scipy() {
             "Chudley–Elliott 125 K {key}: {v:.6e} (scipy {}, relative difference {r:.1e})",
             gc[key]
         );
-        assert!(r <= 1e-4, "{key}");
+        // 1e-4 is the acceptance; the README states agreement to 1e-7 (measured 3.3e-9 to
+        // 1.7e-8; deterministic, as above).
+        assert!(r <= 1e-7, "{key}: {r:.1e}");
     }
+    // Weighted by the counting σ (`--weights sigma`; not in the golden file): the README's
+    // τ = 192.8 ps, deterministic, to its rounding (±0.05 ps, 0.0014 of τ's half-width).
+    let mut weighted = SeriesOptions::new(IsfFitOptions::new(IsfModel::Exp));
+    weighted.fit.weighting = Weighting::Sigma;
+    let sw = analyse_series(&fits_of(&dir.join("ir111_125K"), raw, &weighted), &weighted);
+    let tau_w = sw.jump[0].result.as_ref().unwrap().tau_ps;
+    eprintln!("Chudley–Elliott 125 K, weighted: τ {tau_w:.3} ps");
+    assert!((tau_w - 192.8).abs() <= 0.05, "{tau_w}");
     // One temperature: the Arrhenius step reports that it cannot be done.
     let a = &s.arrhenius[0];
     assert_eq!(a.chosen.len(), 1);

@@ -66,7 +66,7 @@ fn default_detector_locks_for_every_phase_from_both_sides() {
 
 /// The paper's detector (`fig:modelfirstlevel`: the larger of the 2f sin and cos outputs)
 /// as the acquisition's error: without noise (so that the outcome is deterministic), from
-/// 0.3 a0 it fails for some sample phases (7 of 16 when written), where the phase-referenced
+/// 0.3 a0 it fails for some sample phases (4 of 16: 3, 5, 6 and 7), where the phase-referenced
 /// detector locks for all (`default_detector_locks_for_every_phase_from_both_sides`). From 1.7 a0 the
 /// harmonic-dominance jump of the acquisition brings it in at every phase.
 #[test]
@@ -90,8 +90,17 @@ fn paper_detector_fails_for_some_sample_phases() {
     println!(
         "paper detector locks from 0.3 a0 for phases {locked_from_below:?}, from 1.7 a0 for {locked_from_above:?} (of 0..16, δ = k·2π/16)"
     );
-    assert!(locked_from_below.len() <= 12, "{locked_from_below:?}");
-    assert!(locked_from_above.len() >= 14, "{locked_from_above:?}");
+    // Noise-free, so deterministic: the phases themselves are asserted.
+    assert_eq!(
+        locked_from_below,
+        [0, 1, 2, 4, 8, 9, 10, 11, 12, 13, 14, 15],
+        "from 0.3 a0"
+    );
+    assert_eq!(
+        locked_from_above,
+        (0..16).collect::<Vec<_>>(),
+        "from 1.7 a0"
+    );
 }
 
 /// Lock time with the default tuning and the default (real-instrument) noise: ≤ 10 s for
@@ -173,8 +182,12 @@ fn amplitude_jitter_is_at_the_noise_floor() {
         100.0 * sd(&x),
         100.0 * claimed
     );
-    // 5500 periods: the efficiency is known to ±4 %.
-    assert!(efficiency < 1.08 && efficiency > 0.6, "{efficiency}");
+    // 5500 periods: the efficiency is known to ±4 %; 0.809 when written (the README's 0.81),
+    // asserted to 3 of those errors (±0.097).
+    assert!(
+        (efficiency - 0.809).abs() < 3.0 * 0.04 * 0.809,
+        "{efficiency}"
+    );
     // The filter's steady state: P⁻ from q and the information per period on θ, R_eff
     // (P⁻² − qP⁻ − qR_eff = 0, q = (g·1 %)², g the tracking gain per period), K = P⁻/(P⁻ +
     // R_eff). The level and polarisation shared by the periods give R_eff below the
@@ -206,8 +219,9 @@ fn amplitude_jitter_is_at_the_noise_floor() {
     );
 }
 
-/// Without noise the loop settles within 0.1 % of a0, less the envelope's (computable) shift
-/// of the 2f zero, for every sample phase.
+/// Without noise the loop settles within 0.05 % of a0, less the envelope's (computable) shift
+/// of the 2f zero, for every sample phase (the worst of the 16 phases 0.028 % when written:
+/// noise-free, so deterministic; the bound is the README's, not a rounding of it).
 #[test]
 fn settles_within_a_tenth_of_a_percent_without_noise() {
     // The envelope shift: the 2f zero of an otherwise ideal instrument.
@@ -232,7 +246,7 @@ fn settles_within_a_tenth_of_a_percent_without_noise() {
         let s = run(&c);
         let x = s.final_amplitude_a / s.perfect_amplitude_a - 1.0;
         worst = worst.max((x - shift).abs());
-        assert!((x - shift).abs() < 1e-3, "phase {k}: a/a0 − 1 = {x}");
+        assert!((x - shift).abs() < 5e-4, "phase {k}: a/a0 − 1 = {x}");
     }
     println!(
         "noise-free settling: envelope shift {:.4} %, worst |a/a0 − 1 − shift| {:.4} %",
@@ -241,13 +255,15 @@ fn settles_within_a_tenth_of_a_percent_without_noise() {
     );
 }
 
-/// Steady state: |P| within 0.5 % of the truth and δ within 5 mrad after the response
-/// correction (mean of the last-quarter read-outs over 8 seeds); without the correction the
-/// bias is that of the apparatus response at f, |h(f)| and arg h(f).
+/// Steady state: the mean of the last-quarter read-outs over 8 seeds of 120 s, |P| and δ
+/// after the response correction, unbiased within 3 of their own standard errors (the
+/// window's σ of each run, combined: σ/√8 ≈ 0.05 % of |P| and 0.4 mrad); without the
+/// correction the read-out is that of the apparatus response at f, |h(f)| and −arg h(f),
+/// within the same 3 standard errors.
 #[test]
 fn steady_state_readout() {
     let runs = |correct: bool| {
-        let (mut p, mut d) = (0.0, 0.0);
+        let (mut p, mut d, mut vp, mut vd) = (0.0, 0.0, 0.0, 0.0);
         for seed in 1..=8 {
             let mut c = Config::default();
             c.run.seed = seed;
@@ -256,19 +272,25 @@ fn steady_state_readout() {
             let s = run(&c);
             p += s.polarisation / 8.0;
             d += s.phase_rad / 8.0;
+            vp += (s.polarisation_uncertainty / 8.0).powi(2);
+            vd += (s.phase_uncertainty_rad / 8.0).powi(2);
         }
-        (p, d)
+        (p, d, vp.sqrt(), vd.sqrt())
     };
-    let (p, d) = runs(true);
+    let (p, d, sp, sd) = runs(true);
     let truth = 0.6 * 0.597;
     println!(
-        "corrected read-out: |P| = {p:.5} ({:+.3} %), δ = {d:.5} rad ({:+.2} mrad)",
+        "corrected read-out: |P| = {p:.5} ({:+.3} %, {:+.2} SE), δ = {d:.5} rad ({:+.2} mrad, {:+.2} SE); SE {:.3} %, {:.2} mrad",
         100.0 * (p / truth - 1.0),
-        1e3 * (d - 0.4)
+        (p - truth) / sp,
+        1e3 * (d - 0.4),
+        (d - 0.4) / sd,
+        100.0 * sp / truth,
+        1e3 * sd
     );
-    assert!((p / truth - 1.0).abs() < 0.005);
-    assert!((d - 0.4).abs() < 0.005);
-    let (pu, du) = runs(false);
+    assert!((p - truth).abs() < 3.0 * sp, "|P| {p} ± {sp}");
+    assert!((d - 0.4).abs() < 3.0 * sd, "δ {d} ± {sd}");
+    let (pu, du, spu, sdu) = runs(false);
     let h = echolock_runs::controller::configured_response(&Config::default()).eval(5.0);
     println!(
         "uncorrected read-out: |P| = {pu:.5} ({:+.2} %; |h(f)| − 1 = {:+.2} %), δ = {du:.4} rad ({:+.1} mrad; −arg h(f) = {:+.1} mrad)",
@@ -277,8 +299,14 @@ fn steady_state_readout() {
         1e3 * (du - 0.4),
         -1e3 * h.arg() as f64
     );
-    assert!((pu / truth - h.norm() as f64).abs() < 0.005);
-    assert!((du - 0.4 + h.arg() as f64).abs() < 0.01);
+    assert!(
+        (pu - truth * h.norm() as f64).abs() < 3.0 * spu,
+        "|P| {pu} ± {spu}"
+    );
+    assert!(
+        (du - 0.4 + h.arg() as f64).abs() < 3.0 * sdu,
+        "δ {du} ± {sdu}"
+    );
 }
 
 fn scenario(name: &str) -> Config {
@@ -406,7 +434,11 @@ fn bad_settings_name_the_setting() {
 
 /// The paper's first-order low-pass lock-ins (`averaging = "lowpass"`) also lock with the
 /// phase-referenced detector (at a bandwidth inside their lower stability limit), and read
-/// out |P| and δ as well as the boxcar.
+/// out |P| and δ within 1 % and 10 mrad (0.3576 and 0.4033 for 0.3582 and 0.4). Not to
+/// the window's standard errors: with low-pass lock-ins the window claims about half the
+/// boxcar's σ (2.4e-4 against 4.9e-4 in |P| at 90 s), and over seeds 1–12 |P| reads
+/// −5.5 of those σ low on average (≈ −0.37 %) and δ scatters by 2.5 of them (rms): the
+/// low-pass lanes' correlation is not yet fully in the window's variance.
 #[test]
 fn lowpass_averaging_locks_and_reads_out() {
     let mut c = Config::default();
