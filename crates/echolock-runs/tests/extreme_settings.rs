@@ -373,6 +373,13 @@ fn every_setting_at_its_extremes_runs_finite_or_is_refused_under_its_key() {
         long.join(", ")
     );
     assert!(accepted > 200 && refused > 400, "{accepted} {refused}");
+    // The README's counts: the table of cases is fixed and every outcome deterministic, so
+    // exactly (a key added or a range changed moves them: update the README with them).
+    assert_eq!(
+        (accepted, refused, long.len()),
+        (224, 676, 2),
+        "accepted, refused, too long (the README's figures)"
+    );
     // None used more than 1 GB: this process's peak resident memory (Linux).
     if let Ok(status) = std::fs::read_to_string("/proc/self/status") {
         let kb: u64 = status

@@ -126,6 +126,42 @@ fn table_one_is_reproduced_from_the_physics() {
             );
         }
         if method == FitMethod::Joint {
+            // The README's figures (`echolock response measure --config
+            // configs/response-table1.toml` then `response fit --frequency-hz 10`: this trace,
+            // seed and fit): G = −11.640 ± 0.004 V/A, f1 = 14.617 ± 0.011 Hz, f2 = 84.65 ±
+            // 0.19 Hz, τ = 6.3274 ± 0.0020 ms. A fixed seed makes them deterministic, so each
+            // value and σ is asserted to one unit of the README's last digit (0.05–0.25 of
+            // its σ: rounding, not noise), and the README's "each within 1σ" of Table I
+            // (G of the secant slope) as stated.
+            let stated = [
+                (r.dc_gain, -11.640, 1e-3, f.dc_gain_err, 0.004, 1e-3, secant),
+                (r.f1_hz, 14.617, 1e-3, f.f1_hz_err, 0.011, 1e-3, 14.61),
+                (r.f2_hz, 84.65, 1e-2, f.f2_hz_err, 0.19, 1e-2, 84.6),
+                (
+                    r.tau_s,
+                    6.3274e-3,
+                    1e-7,
+                    f.tau_s_err,
+                    2.0e-6,
+                    1e-7,
+                    6.328e-3,
+                ),
+            ];
+            for (i, (v, want, unit, e, want_e, unit_e, table)) in stated.into_iter().enumerate() {
+                println!("parameter {i}: {v:.6e} ± {e:.3e} (README {want} ± {want_e})");
+                assert!(
+                    (v - want).abs() <= unit,
+                    "parameter {i}: {v} against {want}"
+                );
+                assert!(
+                    (e - want_e).abs() <= unit_e,
+                    "parameter {i}: σ {e} against {want_e}"
+                );
+                assert!(
+                    (v - table).abs() < e,
+                    "parameter {i}: {v} ± {e} against {table}"
+                );
+            }
             assert!(f.p_value > 1e-3, "χ²/dof = {}", f.chi2_per_dof());
             // The four-point settling time from the fitted response agrees with the one
             // from the configured response (the fit's uncertainties add little), and is a
