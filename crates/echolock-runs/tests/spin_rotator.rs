@@ -66,7 +66,7 @@ fn default_detector_locks_for_every_phase_from_both_sides() {
 
 /// The paper's detector (`fig:modelfirstlevel`: the larger of the 2f sin and cos outputs)
 /// as the acquisition's error: without noise (so that the outcome is deterministic), from
-/// 0.3 a0 it fails for some sample phases (4 of 16: 3, 5, 6 and 7), where the phase-referenced
+/// 0.3 a0 it fails for some sample phases (4 of 16: 4, 5, 6 and 7), where the phase-referenced
 /// detector locks for all (`default_detector_locks_for_every_phase_from_both_sides`). From 1.7 a0 the
 /// harmonic-dominance jump of the acquisition brings it in at every phase.
 #[test]
@@ -93,7 +93,7 @@ fn paper_detector_fails_for_some_sample_phases() {
     // Noise-free, so deterministic: the phases themselves are asserted.
     assert_eq!(
         locked_from_below,
-        [0, 1, 2, 4, 8, 9, 10, 11, 12, 13, 14, 15],
+        [0, 1, 2, 3, 8, 9, 10, 11, 12, 13, 14, 15],
         "from 0.3 a0"
     );
     assert_eq!(

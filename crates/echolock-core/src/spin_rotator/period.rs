@@ -36,6 +36,8 @@ const AMPLITUDE_CHANGE_WEIGHT: f32 = 1.0;
 /// Passes of the acquisition's removal of the transient from the period's `W` (each
 /// multiplies the error by the transient's share of the 1f, a few per cent).
 const TRANSIENT_PASSES: usize = 2;
+/// Largest transient (its 1f, against the period's 1f) the passes remove.
+const TRANSIENT_SHARE_MAX: f32 = 0.1;
 /// Estimator uncertainty (relative) below which a period enters the window read-out.
 const WINDOW_UNCERTAINTY: f32 = 0.01;
 
@@ -185,6 +187,16 @@ impl SpinRotatorConfig {
             for _ in 0..TRANSIENT_PASSES {
                 let Some(q) = &pol else { break };
                 let t = st.model.transient(q.w, &o.history);
+                // Only a transient well below the 1f (a step of up to ~15 %), where each
+                // pass shrinks the error by its share: after the large steps early in an
+                // acquisition the linear transient is itself rough, and passes on it can
+                // take `W` further off (the paper's detector, which reads it, then failed
+                // to lock at a sample phase it locks at otherwise).
+                if Cf32::new(t[1], t[2]).norm_sqr()
+                    > TRANSIENT_SHARE_MAX * TRANSIENT_SHARE_MAX * h.z[0].norm_sqr()
+                {
+                    break;
+                }
                 pol = self.period_polarisation(st, &without_transient(h, &t), o.phase_rad);
             }
             let w = pol.as_ref().map_or(Cf32::default(), |q| q.w);
