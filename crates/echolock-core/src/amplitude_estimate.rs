@@ -125,11 +125,10 @@ pub fn fit_period(
     // x column and W's are close to parallel when W is near real or imaginary), and in
     // f32 the first solve alone leaves errors up to 2e-6 rad in a noiseless period's δ
     // (after the refinement: f32's last bit, as a solve in f64 gives).
-    let mut beta: [f32; 4] = core::array::from_fn(|q| (0..4).map(|r| inv[q][r] * b[r]).sum());
-    let mut rss = 0.0f32;
-    for pass in 0..2 {
+    // The residual's weighted sum of squares and `AᵀW r`.
+    let residual = |beta: &[f32; 4]| {
         let mut ar = [0.0f32; 4];
-        rss = 0.0;
+        let mut rss = 0.0f32;
         for k in 0..STATISTICS {
             let fitted: f32 = (0..4).map(|q| beta[q] * col(q, k)).sum();
             let r = z[k] - fitted;
@@ -138,12 +137,14 @@ pub fn fit_period(
                 *ar += WHITE_WEIGHTS[k] * col(q, k) * r;
             }
         }
-        if pass == 0 {
-            for (q, beta) in beta.iter_mut().enumerate() {
-                *beta += (0..4).map(|r| inv[q][r] * ar[r]).sum::<f32>();
-            }
-        }
+        (rss, ar)
+    };
+    let mut beta: [f32; 4] = core::array::from_fn(|q| (0..4).map(|r| inv[q][r] * b[r]).sum());
+    let (_, ar) = residual(&beta);
+    for (q, beta) in beta.iter_mut().enumerate() {
+        *beta += (0..4).map(|r| inv[q][r] * ar[r]).sum::<f32>();
     }
+    let (rss, _) = residual(&beta);
     let fit = PeriodFit {
         c_prime: beta[0],
         w: Cf32::new(beta[1], beta[2]),

@@ -679,11 +679,27 @@ mod tests {
         offset_change_a: f32,
         amplitude_change_a: f32,
     ) -> Pending {
-        let phi = PI * offset_a / a_a;
+        let pending = Pending {
+            amplitude_a: a_a,
+            offset_a,
+            offset_change_a,
+            amplitude_change_a,
+            ..Default::default()
+        };
+        with_model_averages(sr, c, p, pending)
+    }
+
+    /// `pending` (its amplitude, offset and offset history) with the averages of the
+    /// model's statistics at `x = 0` for the level `c` and the sample polarisation `p`: the
+    /// offset history's transient as the period's `Offset` is defined (the change at the
+    /// start, amplitude and offset, in spin phase `π/a` per ampere; the last sign change).
+    fn with_model_averages(sr: &mut SpinRotator, c: f32, p: Cf32, pending: Pending) -> Pending {
+        let a_a = pending.amplitude_a;
+        let phi = PI * pending.offset_a / a_a;
         let history = OffsetHistory {
-            change_rad: PI / a_a * (offset_change_a + AMPLITUDE_CHANGE_WEIGHT * amplitude_change_a),
-            flip_rad: 0.0,
-            periods_since_flip: 0,
+            change_rad: PI / a_a * (pending.offset_change_a + pending.amplitude_change_a),
+            flip_rad: PI / a_a * pending.offset_flip_a,
+            periods_since_flip: pending.periods_since_flip,
         };
         let st = &mut sr.state;
         st.model.set_centre_phase(phi);
@@ -697,12 +713,64 @@ mod tests {
                 x: core::array::from_fn(|n| Cf32::new(c * m[2 * n + 1], c * m[2 * n + 2]) / hc[n]),
             },
             valid: true,
-            amplitude_a: a_a,
-            offset_a,
-            offset_change_a,
-            amplitude_change_a,
-            offset_flip_a: 0.0,
-            periods_since_flip: 0,
+            ..pending
+        }
+    }
+
+    /// A tracking controller with the references of `p` and `c`, the estimate at `a` with
+    /// variance `variance`, and a noise estimate of σ² = `noise_var`.
+    fn tracking(sr: &mut SpinRotator, p: Cf32, c: f32, a: f32, variance: f32, noise_var: f32) {
+        let st = &mut sr.state;
+        st.mode = Mode::Tracking;
+        st.tracker = AmplitudeTrackerState::start(libm::logf(a), variance, None);
+        (st.p_ref, st.p_ref_n, st.c_ref, st.c_ref_n) = (p, 64, c, 16);
+        (st.noise_var, st.noise_n) = (noise_var, 32);
+    }
+
+    /// With a 50 Hz sawtooth (20 samples a period) the default response's slow pole keeps
+    /// 16 % of a period's state into the next: a tracking period after a change of the
+    /// centre offset's sign, and those after it while the sign is held, carry the older
+    /// periods' other sign through that memory. Their statistics as the model has them
+    /// read the sample and x̂ = 0 to 1e-6 (measured 2026-12-18: |P| 6e-8, δ 6e-8 rad, x̂
+    /// 1.5e-7) at each period of the held sign; the flip's and the change's weights in the
+    /// history are the amplitude's `π/a` per ampere (a = 0.55 A, so that `2π` is not one).
+    #[test]
+    fn a_held_offset_s_history_is_read_through_the_response_s_memory() {
+        let settings = SpinRotatorSettings {
+            sawtooth_frequency_hz: 50.0,
+            ..Default::default()
+        };
+        let i = InstrumentSettings {
+            background_v: 0.2,
+            ..Default::default()
+        };
+        let (c, a) = (1.3f32, 0.55f32);
+        let p = Cf32::from_polar(0.36, 0.4);
+        let offset = 0.25 * a;
+        for since in 0..4u32 {
+            let mut sr = SpinRotator::new(&settings, &i, InputGuard::UNBOUNDED).unwrap();
+            assert!(
+                sr.state.model.period_memory() > 0.1,
+                "{}",
+                sr.state.model.period_memory()
+            );
+            tracking(&mut sr, p, c, a, 1e-6, 1e-8);
+            let pending = Pending {
+                amplitude_a: a,
+                offset_a: offset,
+                offset_change_a: if since == 0 { 2.0 * offset } else { 0.0 },
+                amplitude_change_a: 0.0,
+                offset_flip_a: 2.0 * offset,
+                periods_since_flip: since,
+                ..Default::default()
+            };
+            let pending = with_model_averages(&mut sr, c, p, pending);
+            sr.config.process_period(&mut sr.state, &pending);
+            let r = &sr.state.readout;
+            assert!(r.tracking, "{since}: {r:?}");
+            assert!((r.polarisation - 0.36).abs() < 1e-6, "{since}: {r:?}");
+            assert!((r.phase_rad - 0.4).abs() < 1e-6, "{since}: {r:?}");
+            assert!(r.amplitude_error.abs() < 1e-6, "{since}: {r:?}");
         }
     }
 
@@ -718,7 +786,7 @@ mod tests {
     #[test]
     fn acquisition_reads_a_model_period_with_its_transient_removed() {
         let p = Cf32::from_polar(0.36, 0.4);
-        let (c, a) = (1.3f32, 0.5f32);
+        let (c, a) = (1.3f32, 0.55f32);
         let mut errors = [0.0f32; 3];
         for (k, change) in [0.0f32, 0.05, -0.05].into_iter().enumerate() {
             let mut sr = controller(0.01);
