@@ -53,7 +53,10 @@ pub struct PeriodStatistics {
     /// The background (detector units) relative to `C′_ref`.
     pub background_rel: f32,
     /// The noise estimate σ² of one component of a harmonic (detector units²), from earlier
-    /// periods.
+    /// periods, times the lock-ins' correlation between periods (1 for the boxcar; for
+    /// low-pass lock-ins their outputs' memory makes the periods' errors correlated: the
+    /// window, which takes the periods as independent, then gets the variance their mean
+    /// has).
     pub noise_variance: f32,
     /// Whether the controller was tracking, with its estimate to better than 1 % and no
     /// change of the centre offset at the period's start.

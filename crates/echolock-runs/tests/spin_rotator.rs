@@ -457,6 +457,22 @@ fn lowpass_averaging_locks_and_reads_out() {
     assert!(lock < 15.0);
     assert!((s.polarisation / s.true_polarisation - 1.0).abs() < 0.01);
     assert!((s.phase_rad - s.true_phase_rad).abs() < 0.01);
+    // The window's σ takes the low-pass outputs' correlation between periods: about the
+    // boxcar's of the same run (over seeds 1–12, 2026-12-18: 0.154 % and 1.5 mrad against
+    // the boxcar's 0.138 % and 1.4 mrad, and a scatter of the low-pass read-out of 0.12 %
+    // and 1.5 mrad; without the correlation the window claimed half the boxcar's).
+    let mut b = c.clone();
+    b.controller.averaging = Averaging::Boxcar;
+    let sb = run(&b);
+    let ratio = [
+        s.polarisation_uncertainty / sb.polarisation_uncertainty,
+        s.phase_uncertainty_rad / sb.phase_uncertainty_rad,
+    ];
+    println!(
+        "low-pass σ over the boxcar's: |P| {:.2}, δ {:.2}",
+        ratio[0], ratio[1]
+    );
+    assert!(ratio.iter().all(|r| (0.8..1.6).contains(r)), "{ratio:?}");
 }
 
 /// Issue 14: beam-energy steps at 30 s from 8 meV to 2, 2.5, 5, 10, 12 and 14 meV (two

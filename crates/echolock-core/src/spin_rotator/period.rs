@@ -367,7 +367,7 @@ impl SpinRotatorConfig {
             reference_polarisation: st.p_ref,
             reference_level: c_ref,
             background_rel: self.background / c_ref,
-            noise_variance: st.noise_var,
+            noise_variance: st.noise_var * self.noise_correlation,
             usable: fit.is_some()
                 && st.noise_n > 0
                 && prior_var <= WINDOW_UNCERTAINTY * WINDOW_UNCERTAINTY,
@@ -1169,6 +1169,35 @@ mod tests {
             (st.p_ref_n, st.noise_n, st.p_ref_cusum) = (p_ref_n, noise_n, 5.0);
             assert!(!cfg.polarisation_changed(&mut st, &q, &f));
             assert_eq!(st.p_ref_cusum, 5.0);
+        }
+    }
+
+    /// An acquisition period whose 3f dominates (the spin turning three times a period: the
+    /// amplitude is 3 a0) jumps the amplitude to a third, and restarts the lock count.
+    #[test]
+    fn a_dominant_harmonic_jumps_the_amplitude_to_its_fraction() {
+        for (n, a) in [(2usize, 1.1f32), (3, 0.9), (4, 0.9)] {
+            let mut sr = controller(0.01);
+            sr.state.lock_count = 1;
+            let mut pending = Pending {
+                amplitude_a: a,
+                valid: true,
+                ..Default::default()
+            };
+            pending.averages.c = 1.0 + sr.config.background;
+            let hc = sr.state.harmonic_correction;
+            for k in 0..4 {
+                let v = if k + 1 == n { 0.3 } else { 0.02 };
+                pending.averages.x[k] = Cf32::new(v, 0.0) / hc[k];
+            }
+            sr.config.process_period(&mut sr.state, &pending);
+            let want = a / n as f32;
+            assert!(
+                (sr.state.amplitude_new_a / want - 1.0).abs() < 1e-5,
+                "{n}: {}",
+                sr.state.amplitude_new_a
+            );
+            assert_eq!(sr.state.lock_count, 0);
         }
     }
 }
