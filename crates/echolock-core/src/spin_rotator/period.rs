@@ -1186,9 +1186,9 @@ mod tests {
             };
             pending.averages.c = 1.0 + sr.config.background;
             let hc = sr.state.harmonic_correction;
-            for k in 0..4 {
+            for (k, (x, hc)) in pending.averages.x.iter_mut().zip(hc).enumerate() {
                 let v = if k + 1 == n { 0.3 } else { 0.02 };
-                pending.averages.x[k] = Cf32::new(v, 0.0) / hc[k];
+                *x = Cf32::new(v, 0.0) / hc;
             }
             sr.config.process_period(&mut sr.state, &pending);
             let want = a / n as f32;
