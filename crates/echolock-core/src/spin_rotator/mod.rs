@@ -881,6 +881,9 @@ mod tests {
                     let dd =
                         libm::remainderf(r.phase_rad - (delta - h.arg()), core::f32::consts::TAU);
                     assert!(dd.abs() < 5e-4, "{r:?} {h:?}");
+                    // A1 + iA2 referred the same way: C P h*(f) (C = 1).
+                    let want = crate::complex::Cf32::from_polar(0.36 * h.norm(), delta - h.arg());
+                    assert!((r.a - want).norm() < 5e-4, "{r:?} {h:?}");
                 }
             },
         );

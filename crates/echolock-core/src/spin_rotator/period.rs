@@ -1160,10 +1160,14 @@ mod tests {
             c_prime: c,
             w: p,
         };
-        let f = PeriodFit {
-            polarisation_variance_per_noise: 1.0,
+        let mut f = PeriodFit {
+            c_prime: c,
+            w: p,
             ..Default::default()
         };
+        for (k, row) in f.covariance_per_noise.iter_mut().enumerate() {
+            row[k] = 1.0;
+        }
         for (p_ref_n, noise_n) in [(0u32, 32u32), (8, 0)] {
             let mut st = st0;
             (st.p_ref_n, st.noise_n, st.p_ref_cusum) = (p_ref_n, noise_n, 5.0);
@@ -1198,6 +1202,127 @@ mod tests {
                 sr.state.amplitude_new_a
             );
             assert_eq!(sr.state.lock_count, 0);
+        }
+    }
+
+    /// The residual's CUSUM runs only once the noise estimate stands (32 periods): before,
+    /// a period whose residual is 1 000 times the noise's neither alarms nor counts; after,
+    /// it alarms at once (`v − 2` > 20) and the CUSUM restarts.
+    #[test]
+    fn the_residual_test_waits_for_the_noise_estimate() {
+        let sr = controller(0.01);
+        let f = PeriodFit {
+            residual: 1000.0 * RESIDUAL_DOF * 1e-6,
+            ..Default::default()
+        };
+        for (noise_n, alarm) in [(1u32, false), (31, false), (32, true)] {
+            let mut st = sr.state;
+            (st.noise_var, st.noise_n, st.residual_cusum) = (1e-6, noise_n, 3.0);
+            assert_eq!(sr.config.model_misfit(&mut st, &f), alarm, "{noise_n}");
+            assert_eq!(
+                st.residual_cusum,
+                if alarm { 0.0 } else { 3.0 },
+                "{noise_n}"
+            );
+        }
+        // A residual at the noise: the CUSUM drifts down (v − 2 = −1 a period).
+        let mut st = sr.state;
+        (st.noise_var, st.noise_n, st.residual_cusum) = (1e-6, 32, 3.0);
+        let f = PeriodFit {
+            residual: RESIDUAL_DOF * 1e-6,
+            ..Default::default()
+        };
+        assert!(!sr.config.model_misfit(&mut st, &f));
+        assert!(
+            (st.residual_cusum - 2.0).abs() < 1e-6,
+            "{}",
+            st.residual_cusum
+        );
+    }
+
+    /// The references are running means: the level over up to 16 periods, the
+    /// polarisation over up to 64.
+    #[test]
+    fn the_references_are_running_means() {
+        let mut st = controller(0.01).state;
+        for k in 1..=20 {
+            SpinRotatorConfig::update_references(
+                &mut st,
+                Cf32::new(k as f32, -(k as f32)),
+                k as f32,
+            );
+            // Means of 1…k while k ≤ 16 (level) and ≤ 64 (polarisation).
+            let mean = (k as f32 + 1.0) / 2.0;
+            if k <= 16 {
+                assert!((st.c_ref - mean).abs() < 1e-5, "{k}: {}", st.c_ref);
+            }
+            assert!(
+                (st.p_ref - Cf32::new(mean, -mean)).norm() < 1e-5,
+                "{k}: {:?}",
+                st.p_ref
+            );
+        }
+        assert_eq!((st.c_ref_n, st.p_ref_n), (16, 20));
+    }
+
+    /// The noise estimate, once it stands, is winsorised: a period's χ²/5 counts at most
+    /// 9 times the estimate (a period the model does not describe must not inflate it).
+    #[test]
+    fn the_noise_estimate_is_winsorised_once_it_stands() {
+        let mut st = controller(0.01).state;
+        (st.noise_var, st.noise_n) = (1e-6, 32);
+        SpinRotatorConfig::update_noise(&mut st, 100.0 * RESIDUAL_DOF * 1e-6, 1.0);
+        let want = 1e-6 + (9e-6 - 1e-6) / 32.0;
+        assert!((st.noise_var / want - 1.0).abs() < 1e-5, "{}", st.noise_var);
+        // Before it stands, the running mean takes the period as it is.
+        (st.noise_var, st.noise_n) = (1e-6, 3);
+        SpinRotatorConfig::update_noise(&mut st, 100.0 * RESIDUAL_DOF * 1e-6, 1.0);
+        let want = 1e-6 + (1e-4 - 1e-6) / 4.0;
+        assert!((st.noise_var / want - 1.0).abs() < 1e-5, "{}", st.noise_var);
+    }
+
+    /// While tracking, |P| is the period's `p` projected on the reference's direction
+    /// (linear in the noise: no Rice bias); while acquiring it is |p| whatever the
+    /// reference.
+    #[test]
+    fn tracking_projects_the_polarisation_on_the_reference() {
+        let (c, a) = (1.3f32, 0.55f32);
+        let p = Cf32::from_polar(0.36, 0.4);
+        let turned = Cf32::from_polar(0.36, 0.45);
+        // Tracking with the reference 0.05 rad from the period's p, a departure the noise
+        // (σ² = 1e-3) does not make a change of the sample (v ≈ 0.1): the reference's x
+        // column, and the fit of a period at x = 0 still gives p.
+        let mut sr = controller(0.01);
+        tracking(&mut sr, turned, c, a, 1e-6, 1e-3);
+        let pending = model_period(&mut sr, c, p, a, 0.0, 0.0, 0.0);
+        sr.config.process_period(&mut sr.state, &pending);
+        let r = sr.state.readout;
+        assert!(r.tracking);
+        assert!(
+            (r.polarisation - 0.36 * libm::cosf(0.05)).abs() < 2e-5,
+            "{r:?}"
+        );
+        assert_eq!(r.statistics.reference_polarisation, turned);
+        assert!((r.phase_rad - 0.4).abs() < 5e-5, "{r:?}");
+        // Acquiring, with the same reference.
+        let mut sr = controller(0.01);
+        (sr.state.p_ref, sr.state.p_ref_n) = (turned, 4);
+        let pending = model_period(&mut sr, c, p, a, 0.0, 0.0, 0.0);
+        sr.config.process_period(&mut sr.state, &pending);
+        let r = sr.state.readout;
+        assert!(!r.tracking);
+        assert!((r.polarisation - 0.36).abs() < 2e-6, "{r:?}");
+    }
+
+    /// `cos 2δ` of a zero vector is 0 (no phase: the detector's slope term vanishes), of
+    /// others the trigonometric value.
+    #[test]
+    fn cos_2delta_of_zero_is_zero() {
+        assert_eq!(cos_2delta(Cf32::default()), 0.0);
+        for k in 0..8 {
+            let d = k as f32 * 0.7 - 2.0;
+            let got = cos_2delta(Cf32::from_polar(0.3, d));
+            assert!((got - libm::cosf(2.0 * d)).abs() < 1e-6, "{d}: {got}");
         }
     }
 }
