@@ -684,6 +684,20 @@ mod tests {
     }
 
     impl Instrument {
+        /// Level `C`, background, wavelength spread and noise `σ` per sample (fixed seed),
+        /// through the configured response, with no distortion.
+        fn new(level: f32, background: f32, spread: f32, sigma: f32, seed: u64) -> Self {
+            Instrument {
+                level,
+                background,
+                spread,
+                sigma,
+                seed,
+                response: None,
+                distortion: (usize::MAX, 0.0),
+            }
+        }
+
         fn gauss(&mut self) -> f32 {
             let mut u = || {
                 self.seed = self
@@ -780,15 +794,7 @@ mod tests {
         let mut worst = [0.0f32; 3];
         for delta in [-2.6f32, -0.9, 0.4, 1.9] {
             let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
-            let mut inst = Instrument {
-                level: 1.7,
-                background: 0.2,
-                spread: i.wavelength_spread_rel,
-                sigma: 0.0,
-                seed: 1,
-                response: None,
-                distortion: (usize::MAX, 0.0),
-            };
+            let mut inst = Instrument::new(1.7, 0.2, i.wavelength_spread_rel, 0.0, 1);
             let a0 = 0.5f32;
             let mut previous: Option<(f32, u32)> = None;
             inst.run(
@@ -854,15 +860,7 @@ mod tests {
         }
         .eval_sampled(5.0, 1000.0);
         let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
-        let mut inst = Instrument {
-            level: 1.0,
-            background: 0.0,
-            spread: i.wavelength_spread_rel,
-            sigma: 0.0,
-            seed: 1,
-            response: None,
-            distortion: (usize::MAX, 0.0),
-        };
+        let mut inst = Instrument::new(1.0, 0.0, i.wavelength_spread_rel, 0.0, 1);
         let delta = 0.4f32;
         inst.run(
             &mut sr,
@@ -1012,13 +1010,8 @@ mod tests {
                 "configured",
             );
             let mut inst = Instrument {
-                level: 1.0,
-                background: 0.0,
-                spread: i.wavelength_spread_rel,
-                sigma: 0.0,
-                seed: 1,
                 response: Some(instrument),
-                distortion: (usize::MAX, 0.0),
+                ..Instrument::new(1.0, 0.0, i.wavelength_spread_rel, 0.0, 1)
             };
             let delta = 0.4f32;
             let mut worst = 0.0f32;
@@ -1191,15 +1184,7 @@ mod tests {
         };
         let i = InstrumentSettings::default();
         let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
-        let mut inst = Instrument {
-            level: 1.0,
-            background: 0.0,
-            spread: i.wavelength_spread_rel,
-            sigma: 0.02,
-            seed: 5,
-            response: None,
-            distortion: (usize::MAX, 0.0),
-        };
+        let mut inst = Instrument::new(1.0, 0.0, i.wavelength_spread_rel, 0.02, 5);
         let drop = 100usize;
         let mut held = [0usize; 2];
         inst.run(
@@ -1233,13 +1218,8 @@ mod tests {
         let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
         let at = 100usize;
         let mut inst = Instrument {
-            level: 1.0,
-            background: 0.0,
-            spread: i.wavelength_spread_rel,
-            sigma: 0.02,
-            seed: 5,
-            response: None,
             distortion: (at, 0.05),
+            ..Instrument::new(1.0, 0.0, i.wavelength_spread_rel, 0.02, 5)
         };
         let mut first = None;
         inst.run(
@@ -1272,15 +1252,7 @@ mod tests {
         };
         let i = InstrumentSettings::default();
         let mut sr = SpinRotator::new(&s, &i, InputGuard::UNBOUNDED).unwrap();
-        let mut inst = Instrument {
-            level: 1.0,
-            background: 0.0,
-            spread: i.wavelength_spread_rel,
-            sigma: 0.02,
-            seed: 11,
-            response: None,
-            distortion: (usize::MAX, 0.0),
-        };
+        let mut inst = Instrument::new(1.0, 0.0, i.wavelength_spread_rel, 0.02, 11);
         let step = 100usize;
         let mut unlocked_at = None;
         let mut last = *sr.readout();
