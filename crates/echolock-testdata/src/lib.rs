@@ -68,13 +68,17 @@ pub fn record_skip(message: &str) {
 fn append_skip(path: &Path, message: &str) {
     {
         use std::io::Write;
-        let line = message.replace('\n', " ");
+        // The whole line in one write: test binaries run in parallel, and `writeln!` on a
+        // file writes the text and its newline separately, so two skips could interleave
+        // on one line (seen: "…failure)SKIPPED …"). A single append of a short line is not
+        // split.
+        let line = message.replace('\n', " ") + "\n";
         if let Ok(mut f) = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(path)
         {
-            let _ = writeln!(f, "{line}");
+            let _ = f.write_all(line.as_bytes());
         }
     }
 }
@@ -105,6 +109,42 @@ mod tests {
             text,
             "SKIPPED one: because of two lines\nSKIPPED two: why\n"
         );
+        let _ = std::fs::remove_file(&log);
+    }
+
+    /// Skips recorded at once from many places (test binaries run in parallel) each stay
+    /// one whole line.
+    #[test]
+    fn concurrent_skips_stay_whole_lines() {
+        let log = std::env::temp_dir().join(format!(
+            "echolock-skips-concurrent-{}.txt",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_file(&log);
+        let threads: Vec<_> = (0..8)
+            .map(|t| {
+                let log = log.clone();
+                std::thread::spawn(move || {
+                    for k in 0..200 {
+                        append_skip(&log, &format!("SKIPPED thread {t} number {k}: a reason"));
+                    }
+                })
+            })
+            .collect();
+        for t in threads {
+            t.join().unwrap();
+        }
+        let text = std::fs::read_to_string(&log).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 1600);
+        for l in lines {
+            assert!(
+                l.starts_with("SKIPPED thread ")
+                    && l.ends_with(": a reason")
+                    && l.matches("SKIPPED").count() == 1,
+                "{l}"
+            );
+        }
         let _ = std::fs::remove_file(&log);
     }
 
